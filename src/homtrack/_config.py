@@ -1,0 +1,11 @@
+"""Numerical configuration applied when :mod:`homtrack` is imported.
+
+homtrack computes in float64: the lift's exactness (``|R_d e_n - q_d| <= 1e-12``) and the
+error-dynamics identities the tests check are float64 statements. JAX defaults to float32,
+so importing homtrack turns on ``jax_enable_x64`` before any array is created. Code that wants
+float32 for speed passes float32 arrays explicitly; nothing in homtrack silently downcasts.
+"""
+
+import jax
+
+jax.config.update("jax_enable_x64", True)

@@ -1,0 +1,1 @@
+"""Tracking controllers: Corollary 1 (S^n)."""

@@ -1,0 +1,172 @@
+"""The rotation groups SO(n): skew <-> vector maps, exponential, logarithm.
+
+Conventions (``DESIGN.md``):
+
+* ``hat(w) @ b == cross(w, b)`` for ``w, b`` in R^3 and ``vee`` is its inverse;
+* for general n, ``skew(v)`` fills the strict upper triangle of an n x n skew matrix row by row
+  (``W[i, j] = v_k`` for the k-th pair ``i < j`` in lexicographic order) and ``unskew`` reads it
+  back. For n = 3 this ordering is *not* the cross-product one: use ``hat``/``vee`` there.
+
+All maps broadcast over leading axes and are safe to differentiate at the identity and, for
+``so3_log``, at rotation angle pi (Taylor branches and the double-``where`` trick keep both
+values and gradients finite).
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax.numpy as jnp
+import jax.scipy.linalg
+
+from homtrack.typing import Array, ArrayLike
+
+# Below this angle (rad) the Taylor branches are used; their truncation error is O(theta^6),
+# i.e. below 1e-18 here, while the closed forms lose digits to cancellation.
+_SMALL_ANGLE = 1e-3
+
+
+def hat(w: ArrayLike) -> Array:
+    """so(3) hat map: ``(*batch, 3) -> (*batch, 3, 3)`` with ``hat(w) @ b = w x b``."""
+    w = jnp.asarray(w)
+    w1, w2, w3 = w[..., 0], w[..., 1], w[..., 2]
+    z = jnp.zeros_like(w1)
+    return jnp.stack(
+        [
+            jnp.stack([z, -w3, w2], axis=-1),
+            jnp.stack([w3, z, -w1], axis=-1),
+            jnp.stack([-w2, w1, z], axis=-1),
+        ],
+        axis=-2,
+    )
+
+
+def vee(W: ArrayLike) -> Array:
+    """Inverse of :func:`hat`: ``(*batch, 3, 3) -> (*batch, 3)``.
+
+    Reads the skew part ``(W - W^T) / 2``, so it is also the orthogonal projection of any 3 x 3
+    matrix onto so(3) followed by ``vee``.
+    """
+    W = jnp.asarray(W)
+    return 0.5 * jnp.stack(
+        [W[..., 2, 1] - W[..., 1, 2], W[..., 0, 2] - W[..., 2, 0], W[..., 1, 0] - W[..., 0, 1]],
+        axis=-1,
+    )
+
+
+def _dim_from_coords(k: int) -> int:
+    n = int(round((1 + math.sqrt(1 + 8 * k)) / 2))
+    if n * (n - 1) // 2 != k:
+        raise ValueError(f"v has {k} coordinates, which is not n(n-1)/2 for any integer n")
+    return n
+
+
+def skew(v: ArrayLike, n: int | None = None) -> Array:
+    """General so(n) map: ``(*batch, n(n-1)/2) -> (*batch, n, n)``, upper triangle row-major.
+
+    ``n`` is inferred from the last axis when omitted (``n = 1`` needs ``n`` explicitly, its
+    algebra being zero-dimensional).
+    """
+    v = jnp.asarray(v)
+    k = v.shape[-1]
+    n = _dim_from_coords(k) if n is None else n
+    if n * (n - 1) // 2 != k:
+        raise ValueError(f"v has {k} coordinates; so({n}) needs {n * (n - 1) // 2}")
+    rows, cols = jnp.triu_indices(n, k=1)
+    W = jnp.zeros(v.shape[:-1] + (n, n), dtype=v.dtype)
+    W = W.at[..., rows, cols].set(v)
+    return W - jnp.swapaxes(W, -1, -2)
+
+
+def unskew(W: ArrayLike) -> Array:
+    """Inverse of :func:`skew`: ``(*batch, n, n) -> (*batch, n(n-1)/2)`` of the skew part."""
+    W = jnp.asarray(W)
+    n = W.shape[-1]
+    rows, cols = jnp.triu_indices(n, k=1)
+    A = 0.5 * (W - jnp.swapaxes(W, -1, -2))
+    return A[..., rows, cols]
+
+
+def _safe_norm(v: Array) -> tuple[Array, Array]:
+    """Norm of the last axis and a mask of where it is nonzero, with finite gradients at 0."""
+    sq = jnp.sum(v * v, axis=-1)
+    nonzero = sq > 0.0
+    return jnp.where(nonzero, jnp.sqrt(jnp.where(nonzero, sq, 1.0)), 0.0), nonzero
+
+
+def so3_exp(w: ArrayLike) -> Array:
+    """Exponential map so(3) -> SO(3), Rodrigues' formula: ``(*batch, 3) -> (*batch, 3, 3)``.
+
+    ``exp(hat(w)) = I + (sin t / t) hat(w) + ((1 - cos t) / t^2) hat(w)^2`` with ``t = |w|`` (rad),
+    evaluated by its Taylor series below 1e-3 rad so that values and gradients are exact at 0.
+    """
+    w = jnp.asarray(w)
+    theta2 = jnp.sum(w * w, axis=-1)
+    small = theta2 < _SMALL_ANGLE**2
+    theta2_safe = jnp.where(small, 1.0, theta2)
+    theta = jnp.sqrt(theta2_safe)
+    a = jnp.where(small, 1.0 - theta2 / 6.0 + theta2**2 / 120.0, jnp.sin(theta) / theta)
+    b = jnp.where(
+        small, 0.5 - theta2 / 24.0 + theta2**2 / 720.0, (1.0 - jnp.cos(theta)) / theta2_safe
+    )
+    K = hat(w)
+    eye = jnp.eye(3, dtype=K.dtype)
+    return eye + a[..., None, None] * K + b[..., None, None] * (K @ K)
+
+
+def so3_log(R: ArrayLike) -> Array:
+    """Logarithm SO(3) -> so(3): ``(*batch, 3, 3) -> (*batch, 3)``, angle in [0, pi] (rad).
+
+    Uses ``theta = atan2(|v|, (tr R - 1) / 2)`` with ``v = vee(R - R^T) / 2 = sin(theta) a``
+    (accurate at every angle, unlike ``arccos``). Near pi, where ``v`` vanishes, the axis comes
+    from the symmetric part ``(R + R^T) / 2 - cos(theta) I = (1 - cos(theta)) a a^T``. At exactly
+    pi the sign of the axis is a convention (both are logarithms).
+    """
+    R = jnp.asarray(R)
+    v = vee(R)
+    c = 0.5 * (jnp.trace(R, axis1=-2, axis2=-1) - 1.0)
+    c = jnp.clip(c, -1.0, 1.0)
+    s, _ = _safe_norm(v)
+    theta = jnp.arctan2(s, c)
+
+    # Branch 1 (theta <= 2pi/3): w = theta / sin(theta) * v, Taylor-expanded in s near 0.
+    small = s < _SMALL_ANGLE
+    s_safe = jnp.where(small, 1.0, s)
+    ratio = jnp.where(small, 1.0 + s * s / 6.0 + 3.0 * s**4 / 40.0, theta / s_safe)
+    w_regular = ratio[..., None] * v
+
+    # Branch 2 (theta > 2pi/3): axis from the largest diagonal entry of (1 - c) a a^T.
+    near_pi = c < -0.5
+    eye = jnp.eye(3, dtype=R.dtype)
+    M = 0.5 * (R + jnp.swapaxes(R, -1, -2)) - c[..., None, None] * eye
+    k = jnp.argmax(jnp.diagonal(M, axis1=-2, axis2=-1), axis=-1)
+    col = jnp.take_along_axis(M, k[..., None, None], axis=-1)[..., 0]
+    mkk = jnp.take_along_axis(col, k[..., None], axis=-1)[..., 0]
+    den = jnp.where(near_pi, mkk * (1.0 - c), 1.0)
+    axis = col / jnp.sqrt(den)[..., None]
+    sign = jnp.where(jnp.sum(axis * v, axis=-1) < 0.0, -1.0, 1.0)
+    w_pi = (sign * theta)[..., None] * axis
+
+    return jnp.where(near_pi[..., None], w_pi, w_regular)
+
+
+def expm_skew(W: ArrayLike) -> Array:
+    """Exponential of skew matrices so(n) -> SO(n): ``(*batch, n, n) -> (*batch, n, n)``.
+
+    Closed forms for n <= 3 (n = 3 by :func:`so3_exp`), a Pade matrix exponential otherwise.
+    The input is assumed skew (its symmetric part is discarded for n <= 3).
+    """
+    W = jnp.asarray(W)
+    n = W.shape[-1]
+    if n == 1:
+        return jnp.ones_like(W)
+    if n == 2:
+        a = 0.5 * (W[..., 1, 0] - W[..., 0, 1])
+        c, s = jnp.cos(a), jnp.sin(a)
+        return jnp.stack([jnp.stack([c, -s], -1), jnp.stack([s, c], -1)], -2)
+    if n == 3:
+        return so3_exp(vee(W))
+    batch = W.shape[:-2]
+    flat = W.reshape((-1, n, n))
+    out = jax.vmap(jax.scipy.linalg.expm)(flat)
+    return out.reshape(batch + (n, n))

@@ -1,0 +1,148 @@
+"""Horizontal lifts of reference curves on S^n to SO(n+1) (Proposition 2, Remark 2).
+
+The lift is written ``R_d(t) = sigma_j(q_d(t)) blockdiag(F(t), 1)`` in the local trivialisation of
+chart ``j`` (:func:`homtrack.spaces.sphere.section`). With ``Omega = sigma_j^T d/dt sigma_j`` and
+``Omega_f`` its f-block (top-left n x n), horizontality ``R_d^T R_d_dot in q`` is the fiber IVP
+(eq. ``fiber_IVP``) ``F_dot = -Omega_f F`` on SO(n). Only this ODE is integrated, by the
+fourth-order Magnus method (two Gauss points, one matrix exponential per step), so
+``R_d e_n = sigma_j(q_d) e_n = q_d`` holds to round-off however coarse the step (eq.
+``lift_reconstruction``): integration error only moves ``R_d`` along the fiber. Each step uses
+the chart whose singularity is farther from the reference at both ends of the step, and the
+fiber coordinate is re-expressed when the chart changes, ``F_k = sigma_k^T sigma_j F_j``.
+
+Given ``R_d``, the derivatives are algebraic (``DESIGN.md``): ``v = R_d^T q_d_dot = (u, 0)``,
+``xi_d = [[0, u], [-u^T, 0]]``, ``R_d_dot = R_d xi_d``; ``d/dt v = -xi_d v + R_d^T q_d_ddot`` gives
+``xi_d_dot`` and ``R_d_ddot = R_d (xi_d^2 + xi_d_dot)``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from homtrack.groups.so import expm_skew
+from homtrack.spaces import sphere
+from homtrack.typing import Array, ArrayLike
+
+Reference = Callable[[Array], tuple[Array, Array, Array]]
+
+_GAUSS = (0.5 - math.sqrt(3.0) / 6.0, 0.5 + math.sqrt(3.0) / 6.0)
+
+
+def _fiber_generator(reference: Reference, t: Array, chart: Array) -> Array:
+    """``-Omega_f(t)`` in so(n): the fiber ODE's right-hand side is ``this @ F``."""
+    q, qdot, _ = reference(t)
+    sigma, sigma_dot = jax.jvp(lambda x: sphere.section(x, chart), (q,), (qdot,))
+    n = q.shape[-1] - 1
+    return -(sigma.T @ sigma_dot)[:n, :n]
+
+
+def _step_chart(reference: Reference, t0: Array, h: Array) -> Array:
+    q0 = reference(t0)[0]
+    q1 = reference(t0 + h)[0]
+    return jnp.where(q0[-1] + q1[-1] >= 0.0, 0, 1)
+
+
+def advance(reference: Reference, Rd0: Array, t0: Array, h: Array) -> Array:
+    """Advance a lift from ``(t0, Rd0)`` to ``t0 + h`` by one Magnus-4 step of the fiber IVP.
+
+    ``Rd0``: ``(n+1, n+1)`` with ``Rd0 e_n = q_d(t0)``; ``h`` (s) may be any real, including 0
+    (which returns ``Rd0`` up to round-off). Returns ``R_d(t0 + h)`` with
+    ``R_d e_n = q_d(t0 + h)`` to round-off. Remark 2, eqs. ``fiber_IVP``, ``lift_reconstruction``.
+    """
+    n = Rd0.shape[-1] - 1
+    chart = _step_chart(reference, t0, h)
+    q0 = reference(t0)[0]
+    # Re-embedding drops the O(eps) off-block part, so R_d e_n never drifts from q_d.
+    F0 = (sphere.section(q0, chart).T @ Rd0)[:n, :n]
+    if n == 1:
+        F = F0
+    else:
+        A1 = _fiber_generator(reference, t0 + _GAUSS[0] * h, chart)
+        A2 = _fiber_generator(reference, t0 + _GAUSS[1] * h, chart)
+        Om = 0.5 * h * (A1 + A2) + (math.sqrt(3.0) / 12.0) * h * h * (A2 @ A1 - A1 @ A2)
+        F = expm_skew(Om) @ F0
+    q1 = reference(t0 + h)[0]
+    return sphere.section(q1, chart) @ sphere.embed_fiber(F)
+
+
+def derivatives(Rd: Array, qd_dot: Array, qd_ddot: Array) -> tuple[Array, Array]:
+    """``(R_d_dot, R_d_ddot)`` of the horizontal lift through ``Rd`` (algebraic, ``DESIGN.md``).
+
+    ``Rd``: ``(*b, n+1, n+1)``; ``qd_dot``, ``qd_ddot``: ``(*b, n+1)``.
+    """
+    n = Rd.shape[-1] - 1
+    v = jnp.einsum("...ji,...j->...i", Rd, qd_dot)
+    xi = sphere.horizontal(v[..., :n])
+    a = -jnp.einsum("...ij,...j->...i", xi, v) + jnp.einsum("...ji,...j->...i", Rd, qd_ddot)
+    xi_dot = sphere.horizontal(a[..., :n])
+    return Rd @ xi, Rd @ (xi @ xi + xi_dot)
+
+
+def default_initial(q0: Array) -> Array:
+    """A lift's default starting point ``sigma_j(q_d(t0))`` in the better chart for ``q_d(t0)``."""
+    return sphere.section(q0, sphere.chart_for(q0))
+
+
+@dataclasses.dataclass(frozen=True)
+class SphereLift:
+    """A horizontal lift ``t -> (R_d, R_d_dot, R_d_ddot)`` on a stored grid, evaluated just in time.
+
+    Build it with :func:`horizontal_lift`. ``lift(t)`` for a scalar ``t`` returns three
+    ``(n+1, n+1)`` arrays; for an array of times of shape ``S``, three ``S + (n+1, n+1)`` arrays.
+    Between grid nodes the value comes from one Magnus step from the node below, so any time in
+    ``[t_nodes[0], t_nodes[-1]]`` can be evaluated and ``R_d e_n = q_d`` holds exactly everywhere.
+    """
+
+    reference: Reference
+    t_nodes: Array
+    Rd_nodes: Array
+
+    @property
+    def t_span(self) -> tuple[float, float]:
+        return float(self.t_nodes[0]), float(self.t_nodes[-1])
+
+    def __call__(self, t: ArrayLike) -> tuple[Array, Array, Array]:
+        t_arr = jnp.asarray(t, dtype=float)
+        try:
+            tn = np.asarray(t_arr)
+        except jax.errors.TracerArrayConversionError:
+            tn = None  # traced inside a user's jit: checked by the caller, not here
+        if tn is not None:
+            lo, hi = self.t_span
+            slack = 1e-12 * max(1.0, abs(lo), abs(hi))
+            if not np.all(np.isfinite(tn)) or tn.min() < lo - slack or tn.max() > hi + slack:
+                raise ValueError(
+                    f"t must be finite and within the lift's t_span [{lo}, {hi}], "
+                    f"got values in [{tn.min()}, {tn.max()}]"
+                )
+        out = _evaluate(self.reference, self.t_nodes, self.Rd_nodes, t_arr.reshape(-1))
+        return tuple(x.reshape(t_arr.shape + x.shape[-2:]) for x in out)  # type: ignore[return-value]
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _evaluate(reference: Reference, t_nodes: Array, Rd_nodes: Array, t: Array):
+    def one(ti: Array) -> tuple[Array, Array, Array]:
+        k = jnp.clip(jnp.searchsorted(t_nodes, ti, side="right") - 1, 0, t_nodes.shape[0] - 2)
+        Rd = advance(reference, Rd_nodes[k], t_nodes[k], ti - t_nodes[k])
+        _, qd_dot, qd_ddot = reference(ti)
+        Rd_dot, Rd_ddot = derivatives(Rd, qd_dot, qd_ddot)
+        return Rd, Rd_dot, Rd_ddot
+
+    return jax.vmap(one)(t)
+
+
+@functools.partial(jax.jit, static_argnums=(0, 3))
+def _lift_nodes(reference: Reference, t0: Array, h: Array, num_steps: int, R0: Array) -> Array:
+    def body(Rd: Array, k: Array) -> tuple[Array, Array]:
+        Rd_next = advance(reference, Rd, t0 + k * h, h)
+        return Rd_next, Rd_next
+
+    _, rest = jax.lax.scan(body, R0, jnp.arange(num_steps))
+    return jnp.concatenate([R0[None], rest])

@@ -1,0 +1,1 @@
+"""The mechanical systems being controlled."""

@@ -1,0 +1,119 @@
+"""Checks of user input at the public API boundary, raising ``ValueError`` that names the
+argument and the condition it broke. These run once per call, in numpy, never inside jitted
+loops."""
+
+from __future__ import annotations
+
+from typing import Any, Callable
+
+import numpy as np
+
+# Tolerances for "on the manifold": loose enough for data that went through float64
+# arithmetic, tight enough that the tracking and lift accuracy claims stay meaningful.
+UNIT_TOL = 1e-8
+TANGENT_TOL = 1e-8
+ROTATION_TOL = 1e-8
+
+
+def as_array(name: str, x: Any, *, ndim: int | None = None, last: int | None = None) -> np.ndarray:
+    """``x`` as a finite float64 numpy array, with optional rank and last-axis checks."""
+    try:
+        arr = np.asarray(x, dtype=float)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"{name} must be a numeric array, got {type(x).__name__}") from err
+    if ndim is not None and arr.ndim != ndim:
+        raise ValueError(f"{name} must have {ndim} dimensions, got shape {arr.shape}")
+    if last is not None and (arr.ndim == 0 or arr.shape[-1] != last):
+        raise ValueError(f"{name} must have last axis of length {last}, got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        bad = int(np.size(arr) - np.count_nonzero(np.isfinite(arr)))
+        raise ValueError(f"{name} must be finite, but {bad} entries are NaN or infinite")
+    return arr
+
+
+def positive(name: str, value: Any) -> float:
+    """``value`` as a float that is finite and > 0."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"{name} must be a positive number, got {value!r}") from err
+    if not np.isfinite(v) or v <= 0.0:
+        raise ValueError(f"{name} must be finite and > 0, got {v}")
+    return v
+
+
+def positive_int(name: str, value: Any) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+        raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+    return int(value)
+
+
+def unit_vectors(name: str, q: np.ndarray, tol: float = UNIT_TOL) -> None:
+    dev = np.abs(np.linalg.norm(q, axis=-1) - 1.0)
+    if dev.size and dev.max() > tol:
+        i = np.unravel_index(int(np.argmax(dev)), dev.shape)
+        raise ValueError(
+            f"{name} must have unit norm (lie on the sphere): |{name}[{', '.join(map(str, i))}]| "
+            f"differs from 1 by {dev.max():.3g} > {tol:g}"
+        )
+
+
+def tangent_vectors(name: str, q: np.ndarray, v: np.ndarray, qname: str, tol: float = TANGENT_TOL) -> None:
+    dots = np.abs(np.sum(q * v, axis=-1)) / np.maximum(1.0, np.linalg.norm(v, axis=-1))
+    if dots.size and dots.max() > tol:
+        raise ValueError(
+            f"{name} must be tangent to the sphere at {qname} ({qname} . {name} = 0), but "
+            f"|{qname} . {name}| / max(1, |{name}|) reaches {dots.max():.3g} > {tol:g}"
+        )
+
+
+def rotation(name: str, R: np.ndarray, tol: float = ROTATION_TOL) -> None:
+    d = R.shape[-1]
+    if R.ndim < 2 or R.shape[-2] != d:
+        raise ValueError(f"{name} must be a square matrix (or a batch of them), got shape {R.shape}")
+    err = np.abs(np.swapaxes(R, -1, -2) @ R - np.eye(d)).max()
+    if err > tol:
+        raise ValueError(f"{name} must be orthogonal: max |{name}^T {name} - I| = {err:.3g} > {tol:g}")
+    det = np.linalg.det(R)
+    if np.any(det < 0):
+        raise ValueError(f"{name} must have determinant +1 (a rotation), got det = {det.min():.3g}")
+
+
+def sphere_reference(reference: Callable, t_span: tuple[float, float], n: int | None = None) -> int:
+    """Evaluate ``reference`` at a few times in ``t_span`` and check that it is a smooth curve on
+    S^n with consistent derivatives; return n."""
+    if not callable(reference):
+        raise ValueError(f"reference must be callable as reference(t) -> (q_d, q_d_dot, q_d_ddot), got {reference!r}")
+    lo, hi = t_span
+    times = np.unique(np.concatenate([[lo, hi], np.linspace(lo, hi, 17)]))
+    for t in times:
+        try:
+            out = reference(float(t))
+            q, qd, qdd = (np.asarray(x, dtype=float) for x in out)
+        except (TypeError, ValueError) as err:
+            raise ValueError(
+                f"reference(t) must return three arrays (q_d, q_d_dot, q_d_ddot); at t = {t} it failed: {err}"
+            ) from err
+        if q.ndim != 1 or q.shape != qd.shape or q.shape != qdd.shape or q.size < 2:
+            raise ValueError(
+                f"reference(t) must return three vectors of one length n+1 >= 2, got shapes "
+                f"{q.shape}, {qd.shape}, {qdd.shape} at t = {t}"
+            )
+        if n is None:
+            n = q.size - 1
+        if q.size != n + 1:
+            raise ValueError(f"reference(t) returns points of R^{q.size}, but the state lives in R^{n + 1}")
+        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(qd)) and np.all(np.isfinite(qdd))):
+            raise ValueError(f"reference(t) returned NaN or infinite values at t = {t}")
+        if abs(np.linalg.norm(q) - 1.0) > UNIT_TOL:
+            raise ValueError(f"reference(t) must lie on the unit sphere; |q_d| = {np.linalg.norm(q):.12g} at t = {t}")
+        scale = max(1.0, float(qd @ qd), float(np.linalg.norm(qdd)))
+        if abs(q @ qd) > TANGENT_TOL * scale:
+            raise ValueError(f"reference(t): q_d_dot must be tangent (q_d . q_d_dot = 0); it is {q @ qd:.3g} at t = {t}")
+        if abs(q @ qdd + qd @ qd) > 1e-6 * scale:
+            raise ValueError(
+                "reference(t): q_d_ddot is not the second derivative of a curve on the sphere "
+                f"(q_d . q_d_ddot + |q_d_dot|^2 = {q @ qdd + qd @ qd:.3g} at t = {t})"
+            )
+    assert n is not None
+    return n

@@ -1,0 +1,32 @@
+"""Shared test set-up: float64 everywhere, seeded randomness, hypothesis profile."""
+
+import os
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+from hypothesis import settings  # noqa: E402
+
+# Derandomised so CI is reproducible; a failure still shrinks to a minimal example.
+settings.register_profile("ci", max_examples=60, deadline=None, derandomize=True)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
+
+import homtrack  # noqa: E402,F401  (also enables x64; imported here to fail fast)
+
+
+@pytest.fixture
+def rng() -> np.random.Generator:
+    return np.random.default_rng(20240601)
+
+
+def random_rotation(rng: np.random.Generator, d: int, size: tuple[int, ...] = ()) -> np.ndarray:
+    """Haar-random rotations of R^d (QR of a Gaussian with the sign fix), shape size+(d, d)."""
+    A = rng.standard_normal(size + (d, d))
+    Q, R = np.linalg.qr(A)
+    Q = Q * np.sign(np.diagonal(R, axis1=-2, axis2=-1))[..., None, :]
+    det = np.linalg.det(Q)
+    Q[..., :, 0] *= np.sign(det)[..., None]
+    return Q
