@@ -68,6 +68,9 @@ def advance(reference: Reference, Rd0: Array, t0: Array, h: Array) -> Array:
         A2 = _fiber_generator(reference, t0 + _GAUSS[1] * h, chart)
         Om = 0.5 * h * (A1 + A2) + (math.sqrt(3.0) / 12.0) * h * h * (A2 @ A1 - A1 @ A2)
         F = expm_skew(Om) @ F0
+        # One Newton-Schulz polar step: removes the O(eps) loss of orthogonality of this step, so
+        # that it does not accumulate over 1e5 steps (cost: two n x n products).
+        F = 0.5 * F @ (3.0 * jnp.eye(n, dtype=F.dtype) - F.T @ F)
     q1 = reference(t0 + h)[0]
     return sphere.section(q1, chart) @ sphere.embed_fiber(F)
 
@@ -94,19 +97,32 @@ def default_initial(q0: Array) -> Array:
 class SphereLift:
     """A horizontal lift ``t -> (R_d, R_d_dot, R_d_ddot)`` on a stored grid, evaluated just in time.
 
-    Build it with :func:`horizontal_lift`. ``lift(t)`` for a scalar ``t`` returns three
-    ``(n+1, n+1)`` arrays; for an array of times of shape ``S``, three ``S + (n+1, n+1)`` arrays.
-    Between grid nodes the value comes from one Magnus step from the node below, so any time in
-    ``[t_nodes[0], t_nodes[-1]]`` can be evaluated and ``R_d e_n = q_d`` holds exactly everywhere.
+    Build it with :func:`homtrack.sphere.horizontal_lift`. ``lift(t)`` for a scalar ``t`` returns
+    three ``(n+1, n+1)`` arrays; for an array of times of shape ``S``, three ``S + (n+1, n+1)``
+    arrays. Between grid nodes the value comes from one Magnus step from the node below, so any
+    time in ``t_span`` can be evaluated and ``R_d e_n = q_d`` holds to round-off everywhere.
+    The grid is stored padded to a power-of-two length (``num_nodes`` entries are real) so that
+    lifts of similar length share one compiled evaluator.
     """
 
     reference: Reference
-    t_nodes: Array
-    Rd_nodes: Array
+    t_grid: Array
+    Rd_grid: Array
+    num_nodes: int
+
+    @property
+    def t_nodes(self) -> Array:
+        """Grid times, ``(num_nodes,)``."""
+        return self.t_grid[: self.num_nodes]
+
+    @property
+    def Rd_nodes(self) -> Array:
+        """The lift at the grid times, ``(num_nodes, n+1, n+1)``."""
+        return self.Rd_grid[: self.num_nodes]
 
     @property
     def t_span(self) -> tuple[float, float]:
-        return float(self.t_nodes[0]), float(self.t_nodes[-1])
+        return float(self.t_grid[0]), float(self.t_grid[self.num_nodes - 1])
 
     def __call__(self, t: ArrayLike) -> tuple[Array, Array, Array]:
         t_arr = jnp.asarray(t, dtype=float)
@@ -122,15 +138,19 @@ class SphereLift:
                     f"t must be finite and within the lift's t_span [{lo}, {hi}], "
                     f"got values in [{tn.min()}, {tn.max()}]"
                 )
-        out = _evaluate(self.reference, self.t_nodes, self.Rd_nodes, t_arr.reshape(-1))
-        return tuple(x.reshape(t_arr.shape + x.shape[-2:]) for x in out)  # type: ignore[return-value]
+        flat = t_arr.reshape(-1)
+        size = flat.shape[0]
+        # Pad to a power of two so that a lift compiles once per size bucket, not per call.
+        padded = jnp.pad(flat, (0, _bucket(size) - size), mode="edge")
+        out = _evaluate(self.reference, self.t_grid, self.Rd_grid, jnp.asarray(self.num_nodes), padded)
+        return tuple(x[:size].reshape(t_arr.shape + x.shape[-2:]) for x in out)  # type: ignore[return-value]
 
 
 @functools.partial(jax.jit, static_argnums=0)
-def _evaluate(reference: Reference, t_nodes: Array, Rd_nodes: Array, t: Array):
+def _evaluate(reference: Reference, t_grid: Array, Rd_grid: Array, num_nodes: Array, t: Array):
     def one(ti: Array) -> tuple[Array, Array, Array]:
-        k = jnp.clip(jnp.searchsorted(t_nodes, ti, side="right") - 1, 0, t_nodes.shape[0] - 2)
-        Rd = advance(reference, Rd_nodes[k], t_nodes[k], ti - t_nodes[k])
+        k = jnp.clip(jnp.searchsorted(t_grid, ti, side="right") - 1, 0, num_nodes - 2)
+        Rd = advance(reference, Rd_grid[k], t_grid[k], ti - t_grid[k])
         _, qd_dot, qd_ddot = reference(ti)
         Rd_dot, Rd_ddot = derivatives(Rd, qd_dot, qd_ddot)
         return Rd, Rd_dot, Rd_ddot
@@ -138,11 +158,30 @@ def _evaluate(reference: Reference, t_nodes: Array, Rd_nodes: Array, t: Array):
     return jax.vmap(one)(t)
 
 
-@functools.partial(jax.jit, static_argnums=(0, 3))
-def _lift_nodes(reference: Reference, t0: Array, h: Array, num_steps: int, R0: Array) -> Array:
-    def body(Rd: Array, k: Array) -> tuple[Array, Array]:
-        Rd_next = advance(reference, Rd, t0 + k * h, h)
-        return Rd_next, Rd_next
+def _bucket(size: int, smallest: int = 16) -> int:
+    return max(smallest, 1 << max(0, (size - 1).bit_length()))
 
-    _, rest = jax.lax.scan(body, R0, jnp.arange(num_steps))
-    return jnp.concatenate([R0[None], rest])
+
+def build_lift(reference: Reference, t0: float, h: float, num_steps: int, R0: Array) -> SphereLift:
+    """The lift through ``R0`` on the grid ``t0 + k h``, ``k = 0..num_steps`` (unchecked core of
+    :func:`homtrack.sphere.horizontal_lift`)."""
+    size = _bucket(num_steps + 1, smallest=64)
+    Rd = _lift_nodes(reference, jnp.asarray(t0), jnp.asarray(h), jnp.asarray(num_steps), R0, size)
+    k = jnp.minimum(jnp.arange(size), num_steps)
+    t = t0 + h * k
+    # Padding repeats the last node, so searchsorted never selects a padded interval.
+    Rd = jnp.where((jnp.arange(size) <= num_steps)[:, None, None], Rd, Rd[num_steps])
+    return SphereLift(reference=reference, t_grid=t, Rd_grid=Rd, num_nodes=num_steps + 1)
+
+
+@functools.partial(jax.jit, static_argnums=(0, 5))
+def _lift_nodes(reference: Reference, t0: Array, h: Array, num_steps: Array, R0: Array, size: int) -> Array:
+    buf = jnp.zeros((size,) + R0.shape, dtype=R0.dtype).at[0].set(R0)
+
+    def body(k, carry):
+        Rd, buf = carry
+        Rd = advance(reference, Rd, t0 + k * h, h)
+        return Rd, buf.at[k + 1].set(Rd)
+
+    # The trip count is traced, so one compilation serves every grid length in the bucket.
+    return jax.lax.fori_loop(0, num_steps, body, (R0, buf))[1]

@@ -152,9 +152,7 @@ def horizontal_lift(
     R_start = _check_initial_lift(R0, q_d0)
     num = max(1, math.ceil((t1 - t0) / dt - 1e-9))
     h = (t1 - t0) / num
-    nodes = lifts._lift_nodes(reference, jnp.asarray(t0), jnp.asarray(h), num, R_start)
-    t_nodes = t0 + h * jnp.arange(num + 1)
-    return lifts.SphereLift(reference=reference, t_nodes=t_nodes, Rd_nodes=nodes)
+    return lifts.build_lift(reference, t0, h, num, R_start)
 
 
 def _steps(t_final: float, dt: float, save_every: int) -> int:

@@ -4,8 +4,11 @@ loops."""
 
 from __future__ import annotations
 
+import functools
 from typing import Any, Callable
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
 # Tolerances for "on the manifold": loose enough for data that went through float64
@@ -86,14 +89,14 @@ def sphere_reference(reference: Callable, t_span: tuple[float, float], n: int | 
         raise ValueError(f"reference must be callable as reference(t) -> (q_d, q_d_dot, q_d_ddot), got {reference!r}")
     lo, hi = t_span
     times = np.unique(np.concatenate([[lo, hi], np.linspace(lo, hi, 17)]))
-    for t in times:
-        try:
-            out = reference(float(t))
-            q, qd, qdd = (np.asarray(x, dtype=float) for x in out)
-        except (TypeError, ValueError) as err:
-            raise ValueError(
-                f"reference(t) must return three arrays (q_d, q_d_dot, q_d_ddot); at t = {t} it failed: {err}"
-            ) from err
+    try:
+        qs, qds, qdds = (np.asarray(x, dtype=float) for x in _evaluate_reference(reference, jnp.asarray(times)))
+    except Exception as err:  # any failure to trace is the user's reference, reported as such
+        raise ValueError(
+            "reference(t) must be a jax.numpy function of a scalar time returning three arrays "
+            f"(q_d, q_d_dot, q_d_ddot); evaluating it under jax.jit/vmap failed: {type(err).__name__}: {err}"
+        ) from err
+    for t, q, qd, qdd in zip(times, qs, qds, qdds):
         if q.ndim != 1 or q.shape != qd.shape or q.shape != qdd.shape or q.size < 2:
             raise ValueError(
                 f"reference(t) must return three vectors of one length n+1 >= 2, got shapes "
@@ -116,4 +119,24 @@ def sphere_reference(reference: Callable, t_span: tuple[float, float], n: int | 
                 f"(q_d . q_d_ddot + |q_d_dot|^2 = {q @ qdd + qd @ qd:.3g} at t = {t})"
             )
     assert n is not None
+    # The derivatives must be those of the curve: central differences at three times.
+    h = 1e-5 * max(1.0, hi - lo)
+    probe = lo + (hi - lo) * np.array([0.21, 0.5, 0.83])
+    stencil = np.concatenate([probe - h, probe, probe + h])
+    q, qd, qdd = (np.asarray(x, dtype=float) for x in _evaluate_reference(reference, jnp.asarray(stencil)))
+    k = probe.size
+    scale = 1.0 + np.abs(qdd).max()
+    for name, f, df in (("q_d_dot", q, qd), ("q_d_ddot", qd, qdd)):
+        fd = (f[2 * k :] - f[:k]) / (2 * h)
+        gap = np.abs(fd - df[k : 2 * k]).max()
+        if gap > 1e-4 * scale * max(1.0, np.abs(df).max()):
+            raise ValueError(
+                f"reference(t): {name} disagrees with the finite difference of the previous output by "
+                f"{gap:.3g}; the derivatives must be those of the curve"
+            )
     return n
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _evaluate_reference(reference: Callable, times: jax.Array):
+    return jax.vmap(lambda t: tuple(jnp.asarray(x) for x in reference(t)))(times)

@@ -1,0 +1,128 @@
+"""Batch closed-loop simulation: the strongest test (error dynamics), invariants, convergence,
+integrator order, decimation."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+import homtrack.sphere as hs
+from homtrack.integrators import EULER, MIDPOINT, RK4, rk_step
+from homtrack.references import FigureEight, Loxodrome, PoleToPole, SphereSweep
+
+
+def _error_system(kp, kd, m):
+    """m e'' = -m |e'|^2 e + kP (e_n - (e.e_n) e) - kD e', written out again in numpy."""
+
+    def rhs(_, z):
+        d = z.size // 2
+        e, v = z[:d], z[d:]
+        en = np.zeros(d)
+        en[-1] = 1.0
+        acc = -(v @ v) * e + (kp * (en - e[-1] * e) - kd * v) / m
+        return np.concatenate([v, acc])
+
+    return rhs
+
+
+CASES = [
+    (1, SphereSweep(n=1, omega=1.3)),
+    (2, PoleToPole(omega=1.1)),
+    (2, Loxodrome()),
+    (3, SphereSweep(n=3)),
+    (5, SphereSweep(n=5)),
+]
+
+
+@pytest.mark.parametrize("n, ref", CASES, ids=[f"S{n}-{type(r).__name__}" for n, r in CASES])
+def test_simulated_error_matches_independent_integration_of_error_system(n, ref):
+    kp, kd, m = 3.0, 1.5, 0.8
+    q0, qd0 = hs.random_states(jax.random.key(n), 6, n, speed_std=2.0)
+    out = hs.simulate(ref, q0, qd0, kp=kp, kd=kd, mass=m, t_final=5.0, dt=1e-3, save_every=50)
+    e, edot, t = np.asarray(out.error), np.asarray(out.error_velocity), np.asarray(out.t)
+    for i in range(q0.shape[0]):
+        sol = solve_ivp(
+            _error_system(kp, kd, m), (0.0, 5.0), np.concatenate([e[0, i], edot[0, i]]),
+            method="DOP853", rtol=1e-12, atol=1e-12, t_eval=t,
+        )
+        np.testing.assert_allclose(e[:, i], sol.y[: n + 1].T, atol=1e-6)
+        np.testing.assert_allclose(edot[:, i], sol.y[n + 1 :].T, atol=1e-6)
+
+
+def test_invariants_hold_to_round_off_over_1e5_steps():
+    ref = PoleToPole(omega=0.9)
+    q0, qd0 = hs.random_states(jax.random.key(11), 4, 2, speed_std=4.0)
+    out = hs.simulate(ref, q0, qd0, kp=2.0, kd=0.5, t_final=100.0, dt=1e-3, save_every=1000)
+    q, qd, Rd = np.asarray(out.q), np.asarray(out.qdot), np.asarray(out.Rd)
+    assert out.t.shape == (101,)
+    assert np.abs(np.linalg.norm(q, axis=-1) - 1.0).max() <= 1e-12
+    assert (np.abs(np.sum(q * qd, -1)) / (1 + np.linalg.norm(qd, axis=-1))).max() <= 1e-12
+    assert np.abs(np.swapaxes(Rd, -1, -2) @ Rd - np.eye(3)).max() <= 1e-12
+    assert np.abs(Rd[..., :, -1] - np.asarray(out.q_d)).max() <= 1e-12
+
+
+@pytest.mark.parametrize("n, ref", [(2, FigureEight()), (3, SphereSweep(n=3, omega=0.6))], ids=["S2", "S3"])
+def test_1000_random_initial_states_converge(n, ref):
+    q0, qd0 = hs.random_states(jax.random.key(100 + n), 1000, n, speed_std=2.0)
+    out = hs.simulate(ref, q0, qd0, kp=4.0, kd=4.0, t_final=20.0, dt=2e-3, save_every=500)
+    assert np.asarray(out.position_error[-1]).max() < 1e-6
+    assert np.asarray(out.velocity_error[-1]).max() < 1e-5
+    assert np.all(np.isfinite(np.asarray(out.q)))
+
+
+def _order(errors):
+    return np.log2(np.asarray(errors[:-1]) / np.asarray(errors[1:]))
+
+
+@pytest.mark.parametrize("tableau", [EULER, MIDPOINT, RK4], ids=["euler", "midpoint", "rk4"])
+def test_rk_tableaux_converge_at_their_order(tableau):
+    # y' = A(t) y with a time-dependent, non-commuting A: nothing special about the test ODE.
+    def f(t, y):
+        A = jnp.array([[0.0, 1.0 + 0.5 * jnp.sin(t)], [-1.0, -0.2 * t]])
+        return A @ y
+
+    def solve(h, steps):
+        def body(y, k):
+            return rk_step(tableau, f, lambda c: k * h + c * h, y, h), None
+
+        return jax.lax.scan(body, jnp.array([1.0, 0.0]), jnp.arange(steps))[0]
+
+    ref = solve_ivp(lambda t, y: np.asarray(f(t, y)), (0, 2.0), [1.0, 0.0], rtol=1e-13, atol=1e-13).y[:, -1]
+    errs = [np.abs(np.asarray(solve(2.0 / s, s)) - ref).max() for s in (40, 80, 160)]
+    assert np.all(np.abs(_order(errs) - tableau.order) < 0.25), _order(errs)
+
+
+def test_closed_loop_converges_at_order_four():
+    ref = PoleToPole(omega=1.4)
+    q0, qd0 = hs.random_states(jax.random.key(5), 4, 2, speed_std=3.0)
+    runs = {dt: hs.simulate(ref, q0, qd0, kp=5.0, kd=1.0, t_final=2.0, dt=dt, save_every=int(round(2.0 / dt)))
+            for dt in (0.04, 0.02, 0.01, 0.000625)}
+    exact = np.asarray(runs[0.000625].q[-1])
+    errs = [np.abs(np.asarray(runs[dt].q[-1]) - exact).max() for dt in (0.04, 0.02, 0.01)]
+    assert np.all(_order(errs) > 3.6), (errs, _order(errs))
+
+
+def test_decimation_and_progress_chunks_do_not_change_the_result():
+    ref = FigureEight()
+    q0, qd0 = hs.random_states(jax.random.key(2), 5, 2, speed_std=2.0)
+    full = hs.simulate(ref, q0, qd0, kp=2.0, kd=2.0, t_final=1.0, dt=1e-2)
+    deci = hs.simulate(ref, q0, qd0, kp=2.0, kd=2.0, t_final=1.0, dt=1e-2, save_every=10, progress=True)
+    assert full.q.shape == (101, 5, 3) and deci.q.shape == (11, 5, 3)
+    np.testing.assert_allclose(deci.t, full.t[::10], atol=1e-14)
+    for name in ("q", "qdot", "q_d", "qd_dot", "Rd", "Rd_dot"):
+        np.testing.assert_allclose(getattr(deci, name), getattr(full, name)[::10], atol=1e-13)
+    # The first sample is the initial state at t = 0.
+    np.testing.assert_allclose(full.q[0], q0, atol=1e-15)
+    np.testing.assert_allclose(full.qdot[0], qd0, atol=1e-15)
+    assert float(full.t[0]) == 0.0
+
+
+def test_the_lift_advanced_alongside_matches_the_standalone_lift():
+    ref = Loxodrome()
+    q0, qd0 = hs.random_states(jax.random.key(8), 2, 2)
+    out = hs.simulate(ref, q0, qd0, kp=1.0, kd=1.0, t_final=10.0, dt=1e-3, save_every=100)
+    lift = hs.horizontal_lift(ref, (0.0, 10.0), dt=1e-3)
+    Rd, Rd_dot, _ = lift(np.asarray(out.t))
+    np.testing.assert_allclose(out.Rd, Rd, atol=1e-10)
+    np.testing.assert_allclose(out.Rd_dot, Rd_dot, atol=1e-9)
