@@ -1,0 +1,66 @@
+"""The ``homtrack`` command line."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from homtrack import __version__
+
+
+def _sphere_demo(args: argparse.Namespace) -> int:
+    from homtrack.demos.sphere import SphereDemoConfig, run
+
+    cfg = SphereDemoConfig(num=args.n, seed=args.seed, speed_std=args.speed_std, kp=args.kp, kd=args.kd,
+                           mass=args.mass, t_final=args.t_final, dt=args.dt, save_every=args.save_every,
+                           tol=args.tol, out=args.out)
+    summary = run(cfg)
+    return 0 if summary["fraction_converged"] == 1.0 else 1
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="homtrack",
+        description="Almost-global tracking control on homogeneous Riemannian manifolds (Welde & Kumar 2024).",
+    )
+    parser.add_argument("--version", action="version", version=f"homtrack {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True)
+    demo = sub.add_parser("demo", help="run a demo", description="Run one of the demos.")
+    demos = demo.add_subparsers(dest="demo", required=True)
+    from homtrack.demos.sphere import SphereDemoConfig
+
+    d = SphereDemoConfig()
+    sp = demos.add_parser(
+        "sphere",
+        help="Corollary 1 on S^2 from random initial states (the paper's Fig. 1)",
+        description="Track a figure-eight on S^2 from N random states (q uniform, qdot tangent Gaussian); "
+        "print the fraction converged, the worst final error and the wall time; write figures. "
+        "Exit status 1 if any rollout did not converge.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    sp.add_argument("--n", type=int, default=d.num, help="number of initial states")
+    sp.add_argument("--seed", type=int, default=d.seed, help="random seed")
+    sp.add_argument("--speed-std", type=float, default=d.speed_std, help="std of each tangent velocity component (rad/s)")
+    sp.add_argument("--kp", type=float, default=d.kp, help="potential gain")
+    sp.add_argument("--kd", type=float, default=d.kd, help="damping gain")
+    sp.add_argument("--mass", type=float, default=d.mass, help="m in the metric m*rho")
+    sp.add_argument("--t-final", type=float, default=d.t_final, help="horizon (s)")
+    sp.add_argument("--dt", type=float, default=d.dt, help="integration step (s)")
+    sp.add_argument("--save-every", type=int, default=d.save_every, help="keep every k-th step")
+    sp.add_argument("--tol", type=float, default=d.tol, help="convergence tolerance on |q-q_d| and |qdot-qd_dot|")
+    sp.add_argument("--out", default=d.out, help="output folder for figures and summary")
+    sp.set_defaults(func=_sphere_demo)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except ValueError as err:
+        print(f"homtrack: error: {err}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""Demos run by ``homtrack demo NAME``."""

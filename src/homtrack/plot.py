@@ -1,0 +1,144 @@
+"""Figures: rollouts on a shaded sphere (the paper's Fig. 1) and tracking error vs time.
+
+Rendering uses matplotlib's object API (no pyplot, no display needed). The sphere is drawn in
+an orthographic view computed here, so points behind the sphere are really hidden (faded),
+which matplotlib's 3D axes do not do.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+from matplotlib.collections import LineCollection
+from matplotlib.figure import Figure
+
+from homtrack.simulate import SphereRollout
+
+
+def _view_basis(view: Sequence[float]) -> np.ndarray:
+    """Rows (right, up, toward-viewer) of an orthonormal view frame looking along ``-view``."""
+    v = np.asarray(view, dtype=float)
+    v = v / np.linalg.norm(v)
+    up_hint = np.array([0.0, 0.0, 1.0]) if abs(v[2]) < 0.95 else np.array([0.0, 1.0, 0.0])
+    r = np.cross(up_hint, v)
+    r /= np.linalg.norm(r)
+    return np.stack([r, np.cross(v, r), v])
+
+
+def _shaded_disk(ax, basis: np.ndarray, light: np.ndarray, res: int = 400) -> None:
+    x = np.linspace(-1, 1, res)
+    X, Y = np.meshgrid(x, x)
+    inside = X**2 + Y**2 <= 1.0
+    Z = np.sqrt(np.clip(1.0 - X**2 - Y**2, 0.0, None))
+    normals = X[..., None] * basis[0] + Y[..., None] * basis[1] + Z[..., None] * basis[2]
+    shade = 0.35 + 0.65 * np.clip(normals @ light, 0.0, None)
+    img = np.ones((res, res, 4))
+    img[..., :3] = shade[..., None] * np.array([0.62, 0.74, 0.90])
+    img[..., 3] = inside
+    ax.imshow(img, extent=(-1, 1, -1, 1), origin="lower", interpolation="bilinear", zorder=0)
+    t = np.linspace(0, 2 * np.pi, 200)
+    ax.plot(np.cos(t), np.sin(t), color="0.35", lw=0.8, zorder=1)
+
+
+def _project(points: np.ndarray, basis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    p = points @ basis.T
+    return p[..., :2], p[..., 2] >= 0.0
+
+
+def sphere_snapshots(
+    rollout: SphereRollout,
+    path: str | Path,
+    *,
+    reference_path: np.ndarray | None = None,
+    fractions: Sequence[float] = (0.0, 0.05, 0.15, 1.0),
+    tail: int = 12,
+    view: Sequence[float] = (1.0, -0.6, 0.55),
+    title: str | None = None,
+) -> Path:
+    """Snapshots of all rollouts on S^2 (like the paper's Fig. 1) at the given fractions of the
+    horizon (by default early frames, where the motion is, and the converged end).
+
+    Each panel shows the shaded sphere, the reference curve (``reference_path``, ``(K, 3)``;
+    by default the rollout's own reference samples), the current reference point (star) and every
+    rollout's current position with a short tail of its ``tail`` previous samples. Points on the
+    far side are drawn faded. Returns the PNG path.
+    """
+    q = np.asarray(rollout.q)
+    qd = np.asarray(rollout.q_d)
+    t = np.asarray(rollout.t)
+    if q.shape[-1] != 3:
+        raise ValueError(f"sphere_snapshots draws S^2 only; the rollout lives in R^{q.shape[-1]}")
+    basis = _view_basis(view)
+    light = np.array([-0.4, 0.6, 0.7]) @ basis  # upper left, in front of the viewer
+    light /= np.linalg.norm(light)
+    ref_curve = qd if reference_path is None else np.asarray(reference_path)
+    idx = np.unique(np.round(np.asarray(fractions) * (q.shape[0] - 1)).astype(int))
+    fig = Figure(figsize=(3.2 * len(idx), 3.5), dpi=150)
+    for j, k in enumerate(idx):
+        ax = fig.add_subplot(1, len(idx), j + 1)
+        _shaded_disk(ax, basis, light)
+        rc, rfront = _project(ref_curve, basis)
+        seg = np.stack([rc[:-1], rc[1:]], axis=1)
+        front = rfront[:-1] & rfront[1:]
+        ax.add_collection(LineCollection(seg[front], colors="k", linewidths=1.2, zorder=2))
+        ax.add_collection(LineCollection(seg[~front], colors="k", linewidths=0.6, alpha=0.25, linestyles="--", zorder=2))
+        lo = max(0, k - tail)
+        tails, tfront = _project(q[lo : k + 1], basis)
+        if k > lo:
+            segs = np.stack([tails[:-1], tails[1:]], axis=2).reshape(-1, 2, 2)
+            vis = (tfront[:-1] & tfront[1:]).reshape(-1)
+            ax.add_collection(LineCollection(segs[vis], colors="tab:orange", linewidths=0.5, alpha=0.35, zorder=3))
+        pos, front_pts = tails[-1], tfront[-1]
+        ax.scatter(*pos[front_pts].T, s=3, color="tab:red", zorder=4, linewidths=0)
+        ax.scatter(*pos[~front_pts].T, s=2, color="tab:red", alpha=0.15, zorder=3, linewidths=0)
+        ref_pt, ref_front = _project(qd[k], basis)
+        ax.scatter(*ref_pt, s=120, marker="*", color="gold", edgecolors="k", linewidths=0.8,
+                   alpha=1.0 if ref_front else 0.4, zorder=5)
+        ax.set_title(f"t = {t[k]:.2f} s", fontsize=10)
+        ax.set_xlim(-1.05, 1.05)
+        ax.set_ylim(-1.05, 1.05)
+        ax.set_aspect("equal")
+        ax.axis("off")
+    if title:
+        fig.suptitle(title, fontsize=11)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    return path
+
+
+def error_vs_time(rollout: SphereRollout, path: str | Path, *, tol: float = 1e-6, title: str | None = None) -> Path:
+    """Log-scale ``|q - q_d|`` and ``|qdot - qd_dot|`` vs time for every rollout, with the median
+    and the worst rollout highlighted and the convergence tolerance drawn. Returns the PNG path."""
+    t = np.asarray(rollout.t)
+    floor = 1e-16
+    errs = [
+        (np.maximum(np.asarray(rollout.position_error), floor), r"$|q - q_d|$"),
+        (np.maximum(np.asarray(rollout.velocity_error), floor), r"$|\dot q - \dot q_d|$ (rad/s)"),
+    ]
+    fig = Figure(figsize=(10, 3.8), dpi=150)
+    for j, (E, label) in enumerate(errs):
+        ax = fig.add_subplot(1, 2, j + 1)
+        lines = np.stack([np.broadcast_to(t[:, None], E.shape), E], axis=-1).transpose(1, 0, 2)
+        ax.add_collection(LineCollection(lines, colors="tab:blue", linewidths=0.3, alpha=0.08))
+        ax.semilogy(t, np.median(E, axis=1), color="k", lw=1.5, label="median")
+        worst = int(np.argmax(E[-1]))
+        ax.semilogy(t, E[:, worst], color="tab:red", lw=1.0, label="worst at the end")
+        ax.axhline(tol, color="0.3", ls=":", lw=1.0, label=f"tolerance {tol:g}")
+        ax.set_xlim(t[0], t[-1])
+        ax.set_ylim(max(floor, E.min() * 0.5), E.max() * 2)
+        ax.set_xlabel("t (s)")
+        ax.set_ylabel(label)
+        ax.grid(True, which="major", alpha=0.3)
+        if j == 0:
+            ax.legend(loc="upper right", fontsize=8)
+    if title:
+        fig.suptitle(title, fontsize=11)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    return path

@@ -1,0 +1,55 @@
+"""The command line and the example scripts run, and produce what they claim."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+ENV = {**os.environ, "MPLBACKEND": "Agg"}
+
+
+def _run(*args, cwd=ROOT):
+    return subprocess.run([sys.executable, *args], cwd=cwd, env=ENV, capture_output=True, text=True, timeout=600)
+
+
+@pytest.mark.parametrize("argv", [["--help"], ["demo", "--help"], ["demo", "sphere", "--help"], ["--version"]])
+def test_every_subcommand_has_help(argv):
+    res = _run("-m", "homtrack.cli", *argv)
+    assert res.returncode == 0, res.stderr
+    assert "homtrack" in res.stdout
+
+
+def test_sphere_demo_small_run_writes_figures_and_summary(tmp_path):
+    res = _run("-m", "homtrack.cli", "demo", "sphere", "--n", "24", "--t-final", "16", "--save-every", "100",
+               "--out", str(tmp_path))
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert "converged" in res.stdout and "24/24 = 100.0%" in res.stdout
+    for name in ("sphere_snapshots.png", "sphere_error.png"):
+        png = tmp_path / name
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
+    summary = json.loads((tmp_path / "sphere_summary.json").read_text())
+    assert summary["fraction_converged"] == 1.0
+    assert summary["worst_final_position_error"] < 1e-6
+
+
+def test_cli_reports_bad_arguments_without_a_traceback(tmp_path):
+    res = _run("-m", "homtrack.cli", "demo", "sphere", "--n", "4", "--dt", "-1", "--out", str(tmp_path))
+    assert res.returncode == 2
+    assert "dt must be finite and > 0" in res.stderr and "Traceback" not in res.stderr
+
+
+@pytest.mark.parametrize("script, expect", [
+    ("quickstart.py", "100% of 200 rollouts within 1e-6"),
+    ("your_own_loop.py", "|q - q_d| after 12 s"),
+])
+def test_examples_run(script, expect):
+    res = _run(str(ROOT / "examples" / script))
+    assert res.returncode == 0, res.stderr
+    assert expect in res.stdout
+    if script == "your_own_loop.py":
+        # First-order plant integration at dt = 2e-3 leaves an O(dt) error; it must still track.
+        assert float(res.stdout.strip().split()[-1]) < 1e-2

@@ -1,0 +1,108 @@
+"""Bad input is refused at the API boundary with a ValueError naming the argument."""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import homtrack.sphere as hs
+from homtrack.references import CurveFromPosition, FigureEight
+
+REF = FigureEight()
+Q0 = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+QD0 = np.array([[0.0, 1.0, 0.0], [0.5, 0.0, 0.0]])
+GOOD = dict(kp=1.0, kd=1.0, t_final=0.1, dt=0.01)
+
+
+def _sim(**kw):
+    args = dict(reference=REF, q0=Q0, qdot0=QD0, **GOOD)
+    args.update(kw)
+    ref, q0, qd0 = args.pop("reference"), args.pop("q0"), args.pop("qdot0")
+    return hs.simulate(ref, q0, qd0, **args)
+
+
+@pytest.mark.parametrize(
+    "kw, match",
+    [
+        (dict(q0=Q0 * 1.01), r"q0 must have unit norm"),
+        (dict(qdot0=QD0 + np.array([[0.3, 0, 0], [0, 0, 0]])), r"qdot0 must be tangent"),
+        (dict(kp=0.0), r"kp must be finite and > 0"),
+        (dict(kd=-1.0), r"kd must be finite and > 0"),
+        (dict(mass=-2.0), r"mass must be finite and > 0"),
+        (dict(kp=float("nan")), r"kp must be finite"),
+        (dict(q0=np.where(Q0 == 0, np.nan, Q0)), r"q0 must be finite"),
+        (dict(qdot0=np.array([[0.0, np.inf, 0.0], [0.5, 0, 0]])), r"qdot0 must be finite"),
+        (dict(q0=Q0[0], qdot0=QD0[0]), r"q0 must have 2 dimensions"),
+        (dict(qdot0=QD0[:1]), r"qdot0 must have the shape of q0"),
+        (dict(q0=np.array([[0, 0, 0, 1.0]]), qdot0=np.zeros((1, 4))), r"R\^3, but the state lives in R\^4"),
+        (dict(dt=0.0), r"dt must be finite and > 0"),
+        (dict(dt=-0.1), r"dt must be finite and > 0"),
+        (dict(t_final=0.105), r"t_final must be a positive integer multiple of dt"),
+        (dict(save_every=3), r"save_every must divide"),
+        (dict(save_every=0), r"save_every must be an integer >= 1"),
+        (dict(reference="not a curve"), r"reference must be callable"),
+        (dict(reference=CurveFromPosition(lambda t: 1.5 * jnp.stack([jnp.cos(t), jnp.sin(t), 0 * t]), n=2)),
+         r"reference\(t\) must lie on the unit sphere"),
+        (dict(reference=lambda t: (jnp.array([1.0, 0, 0]), jnp.array([0, 1.0, 0]), jnp.zeros(3))),
+         r"q_d_ddot is not the second derivative"),
+        (dict(reference=lambda t: (jnp.stack([jnp.cos(t), jnp.sin(t), 0 * t]),
+                                   2.0 * jnp.stack([-jnp.sin(t), jnp.cos(t), 0 * t]),
+                                   -4.0 * jnp.stack([jnp.cos(t), jnp.sin(t), 0 * t]))),
+         r"q_d_dot disagrees with the finite difference"),
+        (dict(reference=lambda t: (np.cos(float(t)),)), r"must be a jax.numpy function"),
+        (dict(R0=np.eye(3)), r"R0 must lift the reference's start"),
+        (dict(R0=2 * np.eye(3)), r"R0 must be orthogonal"),
+    ],
+)
+def test_simulate_refuses_bad_input(kw, match):
+    with pytest.raises(ValueError, match=match):
+        _sim(**kw)
+
+
+def _jet():
+    Rd = np.eye(3)
+    return Rd, np.zeros((3, 3)), np.zeros((3, 3))
+
+
+@pytest.mark.parametrize(
+    "args, kw, match",
+    [
+        ((np.array([2.0, 0, 0]), np.zeros(3)), {}, r"q must have unit norm"),
+        ((np.array([1.0, 0, 0]), np.array([1.0, 1, 0])), {}, r"qdot must be tangent"),
+        ((np.array([1.0, 0, 0]), np.zeros(2)), {}, r"qdot must have last axis 3"),
+        ((np.array([1.0, 0, 0]), np.zeros(3)), dict(kp=-1.0), r"kp must be finite and > 0"),
+        ((np.array([1.0, 0, 0]), np.zeros(3)), dict(mass=0.0), r"mass must be finite and > 0"),
+        ((np.array([np.nan, 0, 0]), np.zeros(3)), {}, r"q must be finite"),
+    ],
+)
+def test_tracking_force_refuses_bad_input(args, kw, match):
+    gains = dict(kp=1.0, kd=1.0)
+    gains.update(kw)
+    with pytest.raises(ValueError, match=match):
+        hs.tracking_force(*args, *_jet(), **gains)
+
+
+def test_tracking_force_refuses_a_non_rotation_or_mismatched_lift():
+    q, qd = np.array([1.0, 0, 0]), np.zeros(3)
+    Rd, Z, _ = _jet()
+    with pytest.raises(ValueError, match=r"Rd must be orthogonal"):
+        hs.tracking_force(q, qd, 1.1 * Rd, Z, Z, kp=1.0, kd=1.0)
+    with pytest.raises(ValueError, match=r"Rd must have determinant \+1"):
+        hs.tracking_force(q, qd, np.diag([1.0, 1.0, -1.0]), Z, Z, kp=1.0, kd=1.0)
+    with pytest.raises(ValueError, match=r"Rd_dot must have shape \(\*batch, 3, 3\)"):
+        hs.tracking_force(q, qd, Rd, np.zeros((4, 4)), Z, kp=1.0, kd=1.0)
+
+
+def test_horizontal_lift_refuses_bad_input():
+    with pytest.raises(ValueError, match=r"t_span must satisfy t1 > t0"):
+        hs.horizontal_lift(REF, (1.0, 0.0))
+    with pytest.raises(ValueError, match=r"t_span must have last axis of length 2"):
+        hs.horizontal_lift(REF, (0.0, 1.0, 2.0))
+    with pytest.raises(ValueError, match=r"dt must be finite and > 0"):
+        hs.horizontal_lift(REF, (0.0, 1.0), dt=0.0)
+    with pytest.raises(ValueError, match=r"R0 must have determinant \+1"):
+        hs.horizontal_lift(REF, (0.0, 1.0), R0=np.diag([1.0, -1.0, 1.0]))
+    lift = hs.horizontal_lift(REF, (0.0, 1.0), dt=0.1)
+    with pytest.raises(ValueError, match=r"t must be finite and within the lift's t_span"):
+        lift(1.5)
+    with pytest.raises(ValueError, match=r"t must be finite"):
+        lift(np.nan)
