@@ -46,8 +46,9 @@ def test_simulated_error_matches_independent_integration_of_error_system(n, ref)
             _error_system(kp, kd, m), (0.0, 5.0), np.concatenate([e[0, i], edot[0, i]]),
             method="DOP853", rtol=1e-12, atol=1e-12, t_eval=t,
         )
-        np.testing.assert_allclose(e[:, i], sol.y[: n + 1].T, atol=1e-6)
-        np.testing.assert_allclose(edot[:, i], sol.y[n + 1 :].T, atol=1e-6)
+        # Measured: ~5e-11 (dt = 1e-3); the issue asks for 1e-6, asserted tighter.
+        np.testing.assert_allclose(e[:, i], sol.y[: n + 1].T, atol=1e-9)
+        np.testing.assert_allclose(edot[:, i], sol.y[n + 1 :].T, atol=1e-9)
 
 
 def test_invariants_hold_to_round_off_over_1e5_steps():
