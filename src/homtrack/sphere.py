@@ -155,18 +155,6 @@ def horizontal_lift(
     return lifts.build_lift(reference, t0, h, num, R_start)
 
 
-def _steps(t_final: float, dt: float, save_every: int) -> int:
-    ratio = t_final / dt
-    num = int(round(ratio))
-    if num < 1 or abs(num - ratio) > 1e-6 * max(1.0, ratio):
-        raise ValueError(f"t_final must be a positive integer multiple of dt, got t_final / dt = {ratio}")
-    if num % save_every:
-        raise ValueError(
-            f"save_every must divide the number of steps t_final / dt = {num}, got save_every = {save_every}"
-        )
-    return num
-
-
 def simulate(
     reference: Reference,
     q0: ArrayLike,
@@ -216,7 +204,7 @@ def simulate(
     check.tangent_vectors("qdot0", q, qd, "q0")
     n = q.shape[1] - 1
     check.sphere_reference(reference, (t0, t0 + t_final), n)
-    num_steps = _steps(t_final, dt, save_every)
+    num_steps = check.num_steps(t_final, dt, save_every)
     R_start = _check_initial_lift(R0, np.asarray(reference(t0)[0], dtype=float))
     qj, qdj = project_state(jnp.asarray(q), jnp.asarray(qd))
     return rollout(

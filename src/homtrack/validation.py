@@ -51,6 +51,19 @@ def positive_int(name: str, value: Any) -> int:
     return int(value)
 
 
+def num_steps(t_final: float, dt: float, save_every: int) -> int:
+    """``t_final / dt`` as an integer that ``save_every`` divides, or a ValueError."""
+    ratio = t_final / dt
+    num = int(round(ratio))
+    if num < 1 or abs(num - ratio) > 1e-6 * max(1.0, ratio):
+        raise ValueError(f"t_final must be a positive integer multiple of dt, got t_final / dt = {ratio}")
+    if num % save_every:
+        raise ValueError(
+            f"save_every must divide the number of steps t_final / dt = {num}, got save_every = {save_every}"
+        )
+    return num
+
+
 def unit_vectors(name: str, q: np.ndarray, tol: float = UNIT_TOL) -> None:
     dev = np.abs(np.linalg.norm(q, axis=-1) - 1.0)
     if dev.size and dev.max() > tol:

@@ -1,0 +1,77 @@
+"""The omnidirectional aerial robot (Brescianini & D'Andrea 2016; the paper's second example).
+
+A rigid body of mass ``m`` (kg) and body inertia ``J`` (kg m^2) under gravity ``g0`` (m/s^2,
+along ``-e3``), whose actuators produce an arbitrary body-frame wrench ``(f_b, tau_b)``:
+
+    m x_ddot = R f_b - m g0 e3,     J Omega_dot = (J Omega) x Omega + tau_b,     R_dot = R hat(Omega).
+
+Configuration ``(x, R)`` in R^3 x SO(3) = ``Product(Rn(3), SO3())``; body velocity ``(v, Omega)``
+with ``v = x_dot`` in world coordinates (the R^3 factor is additive). With the invariant metric
+``I = diag(m I3, J)`` the abstract system of Corollary 2 is ``m v_dot = u``, ``J Omega_dot =
+(J Omega) x Omega + tau`` for the controller's output ``(u, tau)``; gravity compensation makes
+the robot realise it exactly: ``f_b = R^T (u + m g0 e3)``, ``tau_b = tau``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax.numpy as jnp
+import numpy as np
+
+from homtrack.groups.so import hat
+from homtrack.lie.groups import SO3, LieGroup, Product, Rn
+from homtrack.lie.simulate import Plant
+from homtrack.typing import Array
+
+GROUP = Product(Rn(3), SO3())
+
+
+@dataclasses.dataclass(frozen=True)
+class AerialRobot(Plant):
+    """The physical robot with gravity, driven through :meth:`wrench` by Corollary 2's output."""
+
+    mass: float = 1.5
+    J: tuple[float, float, float] = (0.03, 0.04, 0.05)
+    gravity: float = 9.81
+    group: LieGroup = dataclasses.field(default=GROUP, init=False)
+
+    def __post_init__(self) -> None:
+        J = np.asarray(self.J, dtype=float)
+        if not (np.isfinite(self.mass) and self.mass > 0):
+            raise ValueError(f"mass must be finite and > 0, got {self.mass}")
+        if J.shape != (3,) or not np.all(np.isfinite(J)) or np.any(J <= 0):
+            raise ValueError(f"J must be three positive principal moments of inertia, got {self.J}")
+        if np.any(J.sum() - 2 * J <= 0):
+            raise ValueError(f"J must satisfy the triangle inequality J_i < J_j + J_k of a rigid body, got {self.J}")
+        if not np.isfinite(self.gravity):
+            raise ValueError(f"gravity must be finite, got {self.gravity}")
+        object.__setattr__(self, "J", tuple(float(x) for x in J))
+
+    @property
+    def inertia(self) -> np.ndarray:
+        """The invariant metric ``diag(m I3, J)`` of the gravity-compensated system, ``(6, 6)``."""
+        return np.diag([self.mass] * 3 + list(self.J))
+
+    def wrench(self, g, tau: Array) -> tuple[Array, Array]:
+        """Body-frame force and torque ``(f_b, tau_b)`` realising Corollary 2's output ``tau = (u, tau_R)``.
+
+        ``f_b = R^T (u + m g0 e3)`` cancels gravity; ``tau_b`` is the rotational part as is.
+        """
+        _, R = g
+        up = jnp.array([0.0, 0.0, self.mass * self.gravity])
+        f_world = tau[..., :3] + up
+        return jnp.einsum("...ji,...j->...i", R, f_world), tau[..., 3:]
+
+    def physical_acceleration(self, g, xi: Array, f_b: Array, tau_b: Array) -> Array:
+        """``(x_ddot, Omega_dot)`` of the rigid body under gravity and the body wrench."""
+        _, R = g
+        J = jnp.asarray(self.J)
+        Om = xi[..., 3:]
+        x_ddot = jnp.einsum("...ij,...j->...i", R, f_b) / self.mass - jnp.array([0.0, 0.0, self.gravity])
+        Om_dot = (jnp.einsum("...ij,...j->...i", hat(J * Om), Om) + tau_b) / J
+        return jnp.concatenate([x_ddot, Om_dot], -1)
+
+    def acceleration(self, g, xi, tau):
+        f_b, tau_b = self.wrench(g, tau)
+        return self.physical_acceleration(g, xi, f_b, tau_b)

@@ -1,0 +1,182 @@
+"""Checked public entry points for Lie groups: :func:`tracking_torque` and :func:`simulate`.
+
+Inputs are validated once, in numpy, and bad input raises ``ValueError`` naming the argument.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from homtrack import validation as check
+from homtrack.lie import control
+from homtrack.lie.groups import LieGroup
+from homtrack.lie.simulate import EulerPoincare, Gains, LieRollout, Plant, rollout
+from homtrack.navigation import NavigationFunction
+from homtrack.typing import Array
+
+GroupReference = Callable[[Array], tuple[Any, Array, Array]]
+
+
+def spd_matrix(name: str, A: Any, dim: int) -> np.ndarray:
+    """``A`` as a symmetric positive-definite ``dim x dim`` matrix (``dim`` entries: diagonal)."""
+    M = check.as_array(name, A)
+    if M.ndim == 1 and M.size == dim:
+        M = np.diag(M)
+    if M.shape != (dim, dim):
+        raise ValueError(f"{name} must be a {dim}x{dim} matrix (or {dim} diagonal entries), got shape {M.shape}")
+    if np.abs(M - M.T).max() > 1e-12 * max(1.0, np.abs(M).max()):
+        raise ValueError(f"{name} must be symmetric")
+    eig = np.linalg.eigvalsh(M)
+    if eig.min() <= 0:
+        raise ValueError(f"{name} must be positive definite; its smallest eigenvalue is {eig.min():.3g}")
+    return M
+
+
+def _check_nav(group: LieGroup, nav: Any) -> None:
+    if not isinstance(nav, NavigationFunction):
+        raise ValueError(f"nav must be a homtrack.navigation.NavigationFunction, got {type(nav).__name__}")
+    if nav.group != group:
+        raise ValueError(f"nav is a navigation function on {nav.group}, but the group is {group}")
+
+
+def _check_velocity(name: str, xi: Any, group: LieGroup, batch: tuple[int, ...] | None = None) -> np.ndarray:
+    v = check.as_array(name, xi, last=group.dim)
+    if batch is not None and v.shape[:-1] != batch:
+        raise ValueError(f"{name} must have shape {batch + (group.dim,)}, got {v.shape}")
+    return v
+
+
+_jit_torque = jax.jit(control.tracking_torque, static_argnums=(0, 8))
+
+
+def tracking_torque(
+    group: LieGroup,
+    g: Any,
+    xi: Any,
+    g_d: Any,
+    xi_d: Any,
+    xi_d_dot: Any,
+    *,
+    inertia: Any,
+    damping: Any,
+    nav: NavigationFunction,
+) -> Array:
+    """Corollary 2, eq. ``lie_group_tracking_control``, checked; batched over leading axes.
+
+    Args:
+        group: a :class:`~homtrack.lie.groups.LieGroup` (``SO3()``, ``SE3()``, ``Product(...)``).
+        g, xi: state: configuration (an element, leading batch axes allowed) and body velocity
+            ``(*batch, dim)``.
+        g_d, xi_d, xi_d_dot: reference configuration, body velocity and its time derivative.
+        inertia, damping: ``dim x dim`` symmetric positive-definite ``I`` and ``D``.
+        nav: a navigation function on ``group`` (``homtrack.navigation``).
+
+    Returns:
+        ``tau = dL_g^* f``, ``(*batch, dim)``. Under the Euler-Poincare plant the errors obey
+        ``I xi_e_dot = ad*_{xi_e}(I xi_e) - zeta_P(e) - D xi_e``, ``e_dot = e xi_e``.
+    """
+    if not isinstance(group, LieGroup):
+        raise ValueError(f"group must be a homtrack LieGroup, got {type(group).__name__}")
+    I = spd_matrix("inertia", inertia, group.dim)
+    D = spd_matrix("damping", damping, group.dim)
+    _check_nav(group, nav)
+    g_, gd_ = group.check("g", g), group.check("g_d", g_d)
+    xi_ = _check_velocity("xi", xi, group)
+    xid_ = _check_velocity("xi_d", xi_d, group)
+    xidd_ = _check_velocity("xi_d_dot", xi_d_dot, group)
+    return _jit_torque(group, g_, xi_, gd_, xid_, xidd_, jnp.asarray(I), jnp.asarray(D), nav)
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _evaluate_reference(reference: GroupReference, times: Array):
+    return jax.vmap(reference)(times)
+
+
+def group_reference(reference: GroupReference, group: LieGroup, t_span: tuple[float, float]) -> None:
+    """Check that ``reference(t) -> (g_d, xi_d, xi_d_dot)`` is a valid curve on ``group`` whose
+    velocities match finite differences of its configuration."""
+    if not callable(reference):
+        raise ValueError(f"reference must be callable as reference(t) -> (g_d, xi_d, xi_d_dot), got {reference!r}")
+    lo, hi = t_span
+    h = 1e-5 * max(1.0, hi - lo)
+    probe = lo + (hi - lo) * np.array([0.0, 0.21, 0.5, 0.83, 1.0])
+    times = jnp.asarray(np.concatenate([probe - h, probe, probe + h]))
+    try:
+        g, xi, xid = _evaluate_reference(reference, times)
+    except Exception as err:  # a reference that cannot be traced is reported as the user's error
+        raise ValueError(f"reference(t) must be a jax.numpy function returning (g_d, xi_d, xi_d_dot): {type(err).__name__}: {err}") from err
+    k = probe.size
+    group.check("reference(t)[0]", jax.tree_util.tree_map(lambda x: np.asarray(x)[k : 2 * k], g))
+    _check_velocity("reference(t)[1]", np.asarray(xi), group, (3 * k,))
+    _check_velocity("reference(t)[2]", np.asarray(xid), group, (3 * k,))
+    mid = jax.tree_util.tree_map(lambda x: x[k : 2 * k], g)
+    g_fd = jax.tree_util.tree_map(lambda a, b: (b[2 * k :] - a[:k]) / (2 * h), g, g)
+    xi_fd = np.asarray(group.body_velocity(mid, g_fd))
+    xid_fd = (np.asarray(xi)[2 * k :] - np.asarray(xi)[:k]) / (2 * h)
+    scale = 1.0 + np.abs(np.asarray(xid)).max()
+    for name, fd, val in (("xi_d", xi_fd, np.asarray(xi)[k : 2 * k]), ("xi_d_dot", xid_fd, np.asarray(xid)[k : 2 * k])):
+        gap = np.abs(fd - val).max()
+        if gap > 1e-4 * scale * max(1.0, np.abs(val).max()):
+            raise ValueError(
+                f"reference(t): {name} disagrees with the finite difference of the configuration by {gap:.3g}; "
+                "xi_d must be the body velocity vee(g_d^-1 g_d_dot) and xi_d_dot its derivative"
+            )
+
+
+def simulate(
+    group: LieGroup,
+    reference: GroupReference,
+    g0: Any,
+    xi0: Any,
+    *,
+    inertia: Any,
+    damping: Any,
+    nav: NavigationFunction,
+    t_final: float,
+    dt: float,
+    save_every: int = 1,
+    t0: float = 0.0,
+    plant: Plant | None = None,
+) -> LieRollout:
+    """Closed-loop rollouts of N initial states under Corollary 2 (RKMK4, fixed step).
+
+    Args:
+        group, reference: the group and ``reference(t) -> (g_d, xi_d, xi_d_dot)`` in jax.numpy
+            (hashable; the shipped references are frozen dataclasses).
+        g0, xi0: N initial states (leading axis N on every leaf; ``xi0 (N, dim)``).
+        inertia, damping, nav: Corollary 2's design data (``inertia`` is also the plant's, unless
+            ``plant`` is given).
+        t_final, dt, save_every, t0: horizon (an integer multiple of ``dt``), step, decimation,
+            start time (s).
+        plant: the system driven by the controller; default ``EulerPoincare(group, inertia)``.
+    """
+    if not isinstance(group, LieGroup):
+        raise ValueError(f"group must be a homtrack LieGroup, got {type(group).__name__}")
+    I = spd_matrix("inertia", inertia, group.dim)
+    D = spd_matrix("damping", damping, group.dim)
+    _check_nav(group, nav)
+    dt = check.positive("dt", dt)
+    t_final = check.positive("t_final", t_final)
+    save_every = check.positive_int("save_every", save_every)
+    t0 = float(check.as_array("t0", t0, ndim=0))
+    g0_ = group.check("g0", g0)
+    batch = group.batch_shape(g0_)
+    if len(batch) != 1:
+        raise ValueError(f"g0 must hold N elements along one leading axis, got batch shape {batch}")
+    xi0_ = _check_velocity("xi0", xi0, group, batch)
+    num_steps = check.num_steps(t_final, dt, save_every)
+    group_reference(reference, group, (t0, t0 + t_final))
+    if plant is None:
+        plant = EulerPoincare(group, tuple(map(tuple, I.tolist())))
+    elif not isinstance(plant, Plant) or plant.group != group:
+        raise ValueError(f"plant must be a homtrack Plant on {group}")
+    gains = Gains(tuple(map(tuple, I.tolist())), tuple(map(tuple, D.tolist())), nav)
+    g0j = jax.tree_util.tree_map(jnp.asarray, g0_)
+    return rollout(group, plant, gains, reference, g0j, jnp.asarray(xi0_), t0=t0, dt=dt,
+                   num_steps=num_steps, save_every=save_every)
