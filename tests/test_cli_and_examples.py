@@ -16,7 +16,8 @@ def _run(*args, cwd=ROOT):
     return subprocess.run([sys.executable, *args], cwd=cwd, env=ENV, capture_output=True, text=True, timeout=600)
 
 
-@pytest.mark.parametrize("argv", [["--help"], ["demo", "--help"], ["demo", "sphere", "--help"], ["--version"]])
+@pytest.mark.parametrize("argv", [["--help"], ["demo", "--help"], ["demo", "sphere", "--help"], ["demo", "aerial", "--help"],
+                                  ["--version"]])
 def test_every_subcommand_has_help(argv):
     res = _run("-m", "homtrack.cli", *argv)
     assert res.returncode == 0, res.stderr
@@ -34,6 +35,17 @@ def test_sphere_demo_small_run_writes_figures_and_summary(tmp_path):
     summary = json.loads((tmp_path / "sphere_summary.json").read_text())
     assert summary["fraction_converged"] == 1.0
     assert summary["worst_final_position_error"] < 1e-6
+
+
+def test_aerial_demo_small_run_writes_figures_and_summary(tmp_path):
+    res = _run("-m", "homtrack.cli", "demo", "aerial", "--n", "12", "--t-final", "14", "--dt", "2e-3",
+               "--save-every", "50", "--out", str(tmp_path))
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert "12/12 = 100.0%" in res.stdout
+    for name in ("aerial_errors.png", "aerial_trajectories.png"):
+        assert (tmp_path / name).stat().st_size > 20_000
+    summary = json.loads((tmp_path / "aerial_summary.json").read_text())
+    assert summary["worst_final_log_error"] < 1e-6 and summary["worst_final_xi_error"] < 1e-6
 
 
 def test_cli_reports_bad_arguments_without_a_traceback(tmp_path):

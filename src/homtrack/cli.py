@@ -18,6 +18,15 @@ def _sphere_demo(args: argparse.Namespace) -> int:
     return 0 if summary["fraction_converged"] == 1.0 else 1
 
 
+def _aerial_demo(args: argparse.Namespace) -> int:
+    from homtrack.demos.aerial import AerialDemoConfig, run
+
+    cfg = AerialDemoConfig(num=args.n, seed=args.seed, max_spin=args.max_spin, max_offset=args.max_offset,
+                           t_final=args.t_final, dt=args.dt, save_every=args.save_every, tol=args.tol, out=args.out)
+    summary = run(cfg)
+    return 0 if summary["fraction_converged"] == 1.0 else 1
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="homtrack",
@@ -50,6 +59,29 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--tol", type=float, default=d.tol, help="convergence tolerance on |q-q_d| and |qdot-qd_dot|")
     sp.add_argument("--out", default=d.out, help="output folder for figures and summary")
     sp.set_defaults(func=_sphere_demo)
+
+    from homtrack.demos.aerial import AerialDemoConfig
+
+    a = AerialDemoConfig()
+    ap = demos.add_parser(
+        "aerial",
+        help="Corollary 2 on R^3 x SO(3): the omnidirectional aerial robot with gravity (the paper's Fig. 2)",
+        description="Track a flipping helix from N random poses (attitudes uniform on SO(3), spins up to "
+        "--max-spin rad/s, positions within --max-offset m); simulate the physical robot with gravity; "
+        "print the fraction converged and the worst final error; write figures. Exit status 1 if any "
+        "rollout did not converge.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    ap.add_argument("--n", type=int, default=a.num, help="number of initial states")
+    ap.add_argument("--seed", type=int, default=a.seed, help="random seed")
+    ap.add_argument("--max-spin", type=float, default=a.max_spin, help="largest initial |Omega| (rad/s)")
+    ap.add_argument("--max-offset", type=float, default=a.max_offset, help="largest initial distance from the reference (m)")
+    ap.add_argument("--t-final", type=float, default=a.t_final, help="horizon (s)")
+    ap.add_argument("--dt", type=float, default=a.dt, help="integration step (s)")
+    ap.add_argument("--save-every", type=int, default=a.save_every, help="keep every k-th step")
+    ap.add_argument("--tol", type=float, default=a.tol, help="convergence tolerance on |log e| and |xi_e|")
+    ap.add_argument("--out", default=a.out, help="output folder for figures and summary")
+    ap.set_defaults(func=_aerial_demo)
     return parser
 
 

@@ -1,0 +1,185 @@
+"""Lie-group closed loops: error dynamics against an independent integration, RKMK order,
+invariants over 1e5 steps, convergence of 500 random states (SO(3), aerial robot), references."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from homtrack import lie
+from homtrack.aerial import AerialRobot
+from homtrack.integrators import RK4
+from homtrack.lie import SE3, SO3, Product, Rn
+from homtrack.lie.plant import acceleration, rkmk_step
+from homtrack.lie.references import ConstantScrew, FlippingHelix, TumblingAttitude
+from homtrack.navigation import ProductSum, QuadraticRn, SE3Navigation, SO3Trace
+
+
+def _hat(w):
+    return np.array([[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]])
+
+
+def _vee_skew(A):
+    return 0.5 * np.array([A[2, 1] - A[1, 2], A[0, 2] - A[2, 0], A[1, 0] - A[0, 1]])
+
+
+# Independent numpy statements of the error system on each group (ad*, zeta written out again).
+def _so3_rhs(I, D, K):
+    Iinv = np.linalg.inv(I)
+
+    def rhs(_, z):
+        E, w = z[:9].reshape(3, 3), z[9:]
+        zeta = _vee_skew(K @ E - E.T @ K)  # DESIGN.md: zeta_P(R) = vee(K R - R^T K)
+        wdot = Iinv @ (np.cross(I @ w, w) - zeta - D @ w)
+        return np.concatenate([(E @ _hat(w)).ravel(), wdot])
+
+    return rhs
+
+
+def _se3_rhs(I, D, KR, Kx):
+    Iinv = np.linalg.inv(I)
+
+    def rhs(_, z):
+        E = z[:16].reshape(4, 4)
+        xi = z[16:]
+        v, w = xi[:3], xi[3:]
+        R, x = E[:3, :3], E[:3, 3]
+        zeta = np.concatenate([2 * R.T @ Kx @ x, _vee_skew(KR @ R - R.T @ KR)])
+        mu = I @ xi
+        ad_star = np.concatenate([np.cross(mu[:3], w), np.cross(mu[3:], w) + np.cross(mu[:3], v)])
+        hat = np.zeros((4, 4))
+        hat[:3, :3], hat[:3, 3] = _hat(w), v
+        return np.concatenate([(E @ hat).ravel(), Iinv @ (ad_star - zeta - D @ xi)])
+
+    return rhs
+
+
+def _r3so3_rhs(I, D, KR, Kx):
+    Iinv = np.linalg.inv(I)
+
+    def rhs(_, z):
+        x, E, xi = z[:3], z[3:12].reshape(3, 3), z[12:]
+        v, w = xi[:3], xi[3:]
+        zeta = np.concatenate([2 * Kx @ x, _vee_skew(KR @ E - E.T @ KR)])
+        mu = I @ xi
+        ad_star = np.concatenate([np.zeros(3), np.cross(mu[3:], w)])
+        return np.concatenate([v, (E @ _hat(w)).ravel(), Iinv @ (ad_star - zeta - D @ xi)])
+
+    return rhs
+
+
+KR = np.diag([0.5, 0.8, 1.1])
+KX = np.diag([1.0, 1.5, 2.0])
+
+SO3_CASE = (SO3(), TumblingAttitude(), SO3Trace(np.diag(KR)), np.diag([0.03, 0.05, 0.04]) + 0.005,
+            np.diag([0.2, 0.3, 0.25]))
+SE3_CASE = (SE3(), FlippingHelix(on_se3=True), SE3Navigation(np.diag(KR), np.diag(KX)),
+            np.diag([1.2, 1.2, 1.2, 0.03, 0.05, 0.04]), np.diag([2.0, 2.5, 3.0, 0.2, 0.3, 0.25]))
+PROD_CASE = (Product(Rn(3), SO3()), FlippingHelix(), ProductSum(QuadraticRn(np.diag(KX)), SO3Trace(np.diag(KR))),
+             np.diag([1.2, 1.2, 1.2, 0.03, 0.05, 0.04]), np.diag([2.0, 2.5, 3.0, 0.2, 0.3, 0.25]))
+
+
+def _flat(G, e, xi_e):
+    if isinstance(G, Product):
+        return np.concatenate([np.asarray(e[0]), np.asarray(e[1]).ravel(), xi_e])
+    return np.concatenate([np.asarray(e).ravel(), xi_e])
+
+
+@pytest.mark.parametrize("case", [SO3_CASE, SE3_CASE, PROD_CASE], ids=["SO3", "SE3", "R3xSO3"])
+def test_error_matches_independent_integration_of_error_system(case):
+    G, ref, nav, I, D = case
+    N = 5
+    g0 = G.random(jax.random.key(0), (N,), scale=2.0)
+    xi0 = 2.0 * jax.random.normal(jax.random.key(1), (N, G.dim))
+    out = lie.simulate(G, ref, g0, xi0, inertia=I, damping=D, nav=nav, t_final=5.0, dt=1e-3, save_every=100)
+    e, xi_e, t = out.error, np.asarray(out.xi_error), np.asarray(out.t)
+    if isinstance(G, SO3):
+        rhs = _so3_rhs(I, D, KR)
+    elif isinstance(G, SE3):
+        rhs = _se3_rhs(I, D, KR, KX)
+    else:
+        rhs = _r3so3_rhs(I, D, KR, KX)
+    worst = 0.0
+    for i in range(N):
+        ei = jax.tree_util.tree_map(lambda x: np.asarray(x)[:, i], e)
+        z0 = _flat(G, jax.tree_util.tree_map(lambda x: x[0], ei), xi_e[0, i])
+        sol = solve_ivp(rhs, (0.0, 5.0), z0, method="DOP853", rtol=1e-12, atol=1e-12, t_eval=t)
+        sim = np.stack([_flat(G, jax.tree_util.tree_map(lambda x: x[k], ei), xi_e[k, i]) for k in range(t.size)])
+        worst = max(worst, np.abs(sim - sol.y.T).max())
+    assert worst < 1e-8, worst
+
+
+def test_rkmk4_converges_at_order_four_on_the_free_rigid_body():
+    G = SO3()
+    I = jnp.asarray(np.diag([1.0, 2.0, 3.5]))
+
+    def solve(h, steps):
+        field = lambda ctx, g, xi: acceleration(G, xi, jnp.zeros(3), I)  # noqa: E731
+
+        def body(c, _):
+            return rkmk_step(RK4, G, field, lambda c: None, *c, h), None
+
+        return jax.lax.scan(body, (jnp.eye(3), jnp.array([1.0, 0.3, -0.7])), None, length=steps)[0]
+
+    exact = solve(2.0 / 2560, 2560)
+    errs = [np.abs(np.asarray(solve(2.0 / s, s)[0]) - np.asarray(exact[0])).max() for s in (20, 40, 80)]
+    orders = np.log2(np.array(errs[:-1]) / np.array(errs[1:]))
+    assert np.all(orders > 3.7), (errs, orders)
+    # Energy and spatial angular momentum are conserved by the flow (to the method's accuracy).
+    R, w = solve(2.0 / 200, 200)
+    m0 = np.array([1.0, 0.6, -2.45])
+    np.testing.assert_allclose(np.asarray(R) @ (np.asarray(I) @ np.asarray(w)), m0, atol=1e-7)
+
+
+def test_rotation_stays_orthogonal_over_1e5_steps():
+    G, ref, nav, I, D = SO3_CASE
+    g0 = G.random(jax.random.key(5), (2,))
+    xi0 = jnp.array([[8.0, -3.0, 5.0], [0.0, 9.0, -4.0]])
+    out = lie.simulate(G, ref, g0, xi0, inertia=I, damping=D, nav=nav, t_final=100.0, dt=1e-3, save_every=10000)
+    R = np.asarray(out.g)
+    assert np.abs(np.swapaxes(R, -1, -2) @ R - np.eye(3)).max() <= 1e-12
+    assert np.abs(np.linalg.det(R) - 1).max() <= 1e-12
+
+
+def test_500_random_attitudes_converge_on_so3():
+    G, ref, nav, I, D = SO3_CASE
+    N = 500
+    g0 = G.random(jax.random.key(10), (N,))
+    w = jax.random.normal(jax.random.key(11), (N, 3))
+    xi0 = 10.0 * w / jnp.linalg.norm(w, axis=-1, keepdims=True) * jax.random.uniform(jax.random.key(12), (N, 1))
+    out = lie.simulate(G, ref, g0, xi0, inertia=I, damping=D, nav=nav, t_final=16.0, dt=2e-3, save_every=2000)
+    assert np.asarray(out.log_error_norm[-1]).max() < 1e-6
+    assert np.asarray(out.xi_error_norm[-1]).max() < 1e-6
+
+
+def test_500_random_poses_of_the_aerial_robot_converge_with_gravity():
+    from homtrack.demos.aerial import AerialDemoConfig, initial_states, design
+
+    cfg = AerialDemoConfig(num=500)
+    robot, ref, nav, D = design(cfg)
+    g0, xi0 = initial_states(cfg)
+    out = lie.simulate(robot.group, ref, g0, xi0, inertia=robot.inertia, damping=D, nav=nav, t_final=cfg.t_final,
+                       dt=2e-3, save_every=500, plant=robot)
+    assert np.asarray(out.log_error_norm[-1]).max() < 1e-6
+    assert np.asarray(out.xi_error_norm[-1]).max() < 1e-6
+
+
+@pytest.mark.parametrize("ref", [TumblingAttitude(), FlippingHelix(), FlippingHelix(on_se3=True),
+                                 ConstantScrew(SE3(), (0.5, 0.0, 0.2, 0.0, 0.3, 1.0), (1.0, 0, 0, 0.2, 0, 0))],
+                         ids=["tumbling", "helix", "helix_se3", "screw"])
+def test_group_references_velocities_match_finite_differences(ref):
+    G = ref.group
+    t = np.linspace(0.0, 9.0, 23)
+    h = 1e-5
+    g, xi, xid = ref(t)
+    gp, xip, _ = ref(t + h)
+    gm, xim, _ = ref(t - h)
+    gdot = jax.tree_util.tree_map(lambda a, b: (a - b) / (2 * h), gp, gm)
+    np.testing.assert_allclose(G.body_velocity(g, gdot), xi, atol=1e-8)
+    np.testing.assert_allclose((np.asarray(xip) - np.asarray(xim)) / (2 * h), xid, atol=1e-7)
+    assert np.abs(np.asarray(xi)).max() < 10.0  # bounded body velocity
+    if isinstance(ref, TumblingAttitude):
+        # Full flips: within one flip period the body z axis turns more than 150 degrees from up.
+        R = np.asarray(ref(np.linspace(0, 2 * np.pi / ref.flip_rate, 400))[0])
+        assert R[:, 2, 2].min() < np.cos(np.radians(150))
