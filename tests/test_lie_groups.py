@@ -100,6 +100,9 @@ def test_algebraic_identities(name, a, b, c, mu):
     jac = G.bracket(a, G.bracket(b, c)) + G.bracket(b, G.bracket(c, a)) + G.bracket(c, G.bracket(a, b))
     np.testing.assert_allclose(jac, 0.0, atol=1e-10)
     np.testing.assert_allclose(G.bracket(a, b), -G.bracket(b, a), atol=1e-12)
+    # exp/log round trip inside the injectivity radius (|rotation angle| < pi): scale a down.
+    small = a * min(1.0, 2.5 / max(np.linalg.norm(a), 1e-300))
+    np.testing.assert_allclose(G.log(G.exp(small)), small, atol=1e-10)
     # Inverse and identity.
     e = G.compose(ga, G.inverse(ga))
     for x, y in zip(jax.tree_util.tree_leaves(e), jax.tree_util.tree_leaves(G.identity())):

@@ -183,3 +183,27 @@ def test_group_references_velocities_match_finite_differences(ref):
         # Full flips: within one flip period the body z axis turns more than 150 degrees from up.
         R = np.asarray(ref(np.linspace(0, 2 * np.pi / ref.flip_rate, 400))[0])
         assert R[:, 2, 2].min() < np.cos(np.radians(150))
+
+
+@pytest.mark.parametrize(
+    "kw, match",
+    [
+        (dict(inertia=np.diag([1.0, 0.0, 1.0])), "inertia must be positive definite"),
+        (dict(damping=-np.eye(3)), "damping must be positive definite"),
+        (dict(g0=np.stack([np.eye(3), 2 * np.eye(3)])), r"g0 must be orthogonal"),
+        (dict(g0=np.eye(3)), r"g0 must hold N elements along one leading axis"),
+        (dict(xi0=np.zeros((3, 3))), r"xi0 must have shape \(2, 3\)"),
+        (dict(xi0=np.array([[np.inf, 0, 0], [0, 0, 0]])), "xi0 must be finite"),
+        (dict(dt=0.0), "dt must be finite and > 0"),
+        (dict(nav=SE3Navigation()), "nav is a navigation function on SE3"),
+        (dict(reference=lambda t: (jnp.eye(3), jnp.array([1.0, 0, 0]), jnp.zeros(3))),
+         "xi_d disagrees with the finite difference"),
+        (dict(plant=AerialRobot()), "plant must be a homtrack Plant on SO3"),
+    ],
+)
+def test_simulate_refuses_bad_input(kw, match):
+    args = dict(reference=TumblingAttitude(), g0=np.stack([np.eye(3)] * 2), xi0=np.zeros((2, 3)),
+                inertia=np.eye(3), damping=np.eye(3), nav=SO3Trace(), t_final=0.1, dt=0.01)
+    args.update(kw)
+    with pytest.raises(ValueError, match=match):
+        lie.simulate(SO3(), args.pop("reference"), args.pop("g0"), args.pop("xi0"), **args)

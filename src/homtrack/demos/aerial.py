@@ -117,7 +117,7 @@ def run(cfg: AerialDemoConfig) -> dict:
           f"|Omega| up to {cfg.max_spin} rad/s; RKMK4, dt = {cfg.dt} s, horizon {cfg.t_final} s")
     start = time.perf_counter()
     out = lie.simulate(robot.group, ref, g0, xi0, inertia=robot.inertia, damping=D, nav=nav,
-                       t_final=cfg.t_final, dt=cfg.dt, save_every=cfg.save_every, plant=robot)
+                       t_final=cfg.t_final, dt=cfg.dt, save_every=cfg.save_every, plant=robot, progress=True)
     jax.block_until_ready(out.xi)
     wall = time.perf_counter() - start
     t = np.asarray(out.t)

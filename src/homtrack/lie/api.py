@@ -143,6 +143,7 @@ def simulate(
     save_every: int = 1,
     t0: float = 0.0,
     plant: Plant | None = None,
+    progress: bool = False,
 ) -> LieRollout:
     """Closed-loop rollouts of N initial states under Corollary 2 (RKMK4, fixed step).
 
@@ -155,6 +156,11 @@ def simulate(
         t_final, dt, save_every, t0: horizon (an integer multiple of ``dt``), step, decimation,
             start time (s).
         plant: the system driven by the controller; default ``EulerPoincare(group, inertia)``.
+        progress: print a progress bar on stderr.
+
+    Returns:
+        :class:`~homtrack.lie.simulate.LieRollout` with ``t_final / (dt save_every) + 1`` samples,
+        the first being the initial state.
     """
     if not isinstance(group, LieGroup):
         raise ValueError(f"group must be a homtrack LieGroup, got {type(group).__name__}")
@@ -179,4 +185,4 @@ def simulate(
     gains = Gains(tuple(map(tuple, I.tolist())), tuple(map(tuple, D.tolist())), nav)
     g0j = jax.tree_util.tree_map(jnp.asarray, g0_)
     return rollout(group, plant, gains, reference, g0j, jnp.asarray(xi0_), t0=t0, dt=dt,
-                   num_steps=num_steps, save_every=save_every)
+                   num_steps=num_steps, save_every=save_every, progress=progress)
