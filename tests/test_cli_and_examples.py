@@ -17,6 +17,7 @@ def _run(*args, cwd=ROOT):
 
 
 @pytest.mark.parametrize("argv", [["--help"], ["demo", "--help"], ["demo", "sphere", "--help"], ["demo", "aerial", "--help"],
+                                  ["demo", "satellite", "--help"],
                                   ["--version"]])
 def test_every_subcommand_has_help(argv):
     res = _run("-m", "homtrack.cli", *argv)
@@ -46,6 +47,21 @@ def test_aerial_demo_small_run_writes_figures_and_summary(tmp_path):
         assert (tmp_path / name).stat().st_size > 20_000
     summary = json.loads((tmp_path / "aerial_summary.json").read_text())
     assert summary["worst_final_log_error"] < 1e-6 and summary["worst_final_xi_error"] < 1e-6
+
+
+def test_satellite_demo_small_run_writes_gif_and_figures(tmp_path):
+    res = _run("-m", "homtrack.cli", "demo", "satellite", "--n", "8", "--t-final", "16", "--dt", "2e-3",
+               "--save-every", "40", "--out", str(tmp_path))
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert "spin 0 (the paper's case): converged 8/8 = 100.0%" in res.stdout
+    assert "with Remark 1 cancellation: converged 8/8 = 100.0%" in res.stdout
+    gif = (tmp_path / "satellite.gif").read_bytes()
+    assert gif[:6] == b"GIF89a" and len(gif) > 50_000
+    for name in ("satellite_snapshots.png", "satellite_error.png", "satellite_spin.png"):
+        assert (tmp_path / name).stat().st_size > 20_000
+    summary = json.loads((tmp_path / "satellite_summary.json").read_text())
+    without = [c for label, c in summary["cases"].items() if "without" in label][0]
+    assert without["worst_final_bearing_error"] > 1e-3
 
 
 def test_cli_reports_bad_arguments_without_a_traceback(tmp_path):

@@ -27,6 +27,16 @@ def _aerial_demo(args: argparse.Namespace) -> int:
     return 0 if summary["fraction_converged"] == 1.0 else 1
 
 
+def _satellite_demo(args: argparse.Namespace) -> int:
+    from homtrack.demos.satellite import SatelliteDemoConfig, run
+
+    cfg = SatelliteDemoConfig(num=args.n, seed=args.seed, spin=args.spin, J1=args.J1, J3=args.J3, kp=args.kp,
+                              kd=args.kd, t_final=args.t_final, dt=args.dt, save_every=args.save_every,
+                              tol=args.tol, out=args.out)
+    summary = run(cfg)
+    return 0 if summary["fraction_converged"] == 1.0 else 1
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="homtrack",
@@ -82,6 +92,32 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--tol", type=float, default=a.tol, help="convergence tolerance on |log e| and |xi_e|")
     ap.add_argument("--out", default=a.out, help="output folder for figures and summary")
     ap.set_defaults(func=_aerial_demo)
+
+    from homtrack.demos.satellite import SatelliteDemoConfig
+
+    c = SatelliteDemoConfig()
+    st = demos.add_parser(
+        "satellite",
+        help="the axisymmetric satellite of Example 1: bearing tracking through reduction to S^2, with spin",
+        description="Full SO(3) rigid bodies with torque about e1, e2 only; the bearing y = R e3 tracks a "
+        "loxodrome sweeping the sphere. Runs spin 0 (the paper's case) and spin --spin with and without the "
+        "Remark 1 cancellation; writes an animated GIF, snapshots, error and spin figures. Exit status 1 if a "
+        "compensated run does not converge.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    st.add_argument("--n", type=int, default=c.num, help="number of initial states")
+    st.add_argument("--seed", type=int, default=c.seed, help="random seed")
+    st.add_argument("--spin", type=float, default=c.spin, help="axial spin Omega_3 of the spinning runs (rad/s)")
+    st.add_argument("--J1", type=float, default=c.J1, help="transverse moment of inertia (kg m^2)")
+    st.add_argument("--J3", type=float, default=c.J3, help="axial moment of inertia (kg m^2)")
+    st.add_argument("--kp", type=float, default=c.kp, help="potential gain")
+    st.add_argument("--kd", type=float, default=c.kd, help="damping gain")
+    st.add_argument("--t-final", type=float, default=c.t_final, help="horizon (s)")
+    st.add_argument("--dt", type=float, default=c.dt, help="integration step (s)")
+    st.add_argument("--save-every", type=int, default=c.save_every, help="keep every k-th step")
+    st.add_argument("--tol", type=float, default=c.tol, help="convergence tolerance on |y - y_d| and its rate")
+    st.add_argument("--out", default=c.out, help="output folder")
+    st.set_defaults(func=_satellite_demo)
     return parser
 
 

@@ -14,7 +14,6 @@ import numpy as np
 from matplotlib.collections import LineCollection
 from matplotlib.figure import Figure
 
-from homtrack.simulate import SphereRollout
 
 
 def _view_basis(view: Sequence[float]) -> np.ndarray:
@@ -47,8 +46,48 @@ def _project(points: np.ndarray, basis: np.ndarray) -> tuple[np.ndarray, np.ndar
     return p[..., :2], p[..., 2] >= 0.0
 
 
+def _draw_panel(ax, q, qd, t, k, ref_curve, basis, light, tail) -> None:
+    """One orthographic frame: shaded sphere, reference curve, rollouts at sample ``k`` with tails."""
+    _shaded_disk(ax, basis, light)
+    rc, rfront = _project(ref_curve, basis)
+    seg = np.stack([rc[:-1], rc[1:]], axis=1)
+    front = rfront[:-1] & rfront[1:]
+    ax.add_collection(LineCollection(seg[front], colors="k", linewidths=1.2, zorder=2))
+    ax.add_collection(LineCollection(seg[~front], colors="k", linewidths=0.6, alpha=0.25, linestyles="--", zorder=2))
+    lo = max(0, k - tail)
+    tails, tfront = _project(q[lo : k + 1], basis)
+    if k > lo:
+        segs = np.stack([tails[:-1], tails[1:]], axis=2).reshape(-1, 2, 2)
+        vis = (tfront[:-1] & tfront[1:]).reshape(-1)
+        ax.add_collection(LineCollection(segs[vis], colors="tab:orange", linewidths=0.5, alpha=0.35, zorder=3))
+    pos, front_pts = tails[-1], tfront[-1]
+    ax.scatter(*pos[front_pts].T, s=3, color="tab:red", zorder=4, linewidths=0)
+    ax.scatter(*pos[~front_pts].T, s=2, color="tab:red", alpha=0.15, zorder=3, linewidths=0)
+    ref_pt, ref_front = _project(qd[k], basis)
+    ax.scatter(*ref_pt, s=120, marker="*", color="gold", edgecolors="k", linewidths=0.8,
+               alpha=1.0 if ref_front else 0.4, zorder=5)
+    ax.set_title(f"t = {t[k]:.2f} s", fontsize=10)
+    ax.set_xlim(-1.05, 1.05)
+    ax.set_ylim(-1.05, 1.05)
+    ax.set_aspect("equal")
+    ax.axis("off")
+
+
+def _view_and_light(view: Sequence[float]) -> tuple[np.ndarray, np.ndarray]:
+    basis = _view_basis(view)
+    light = np.array([-0.4, 0.6, 0.7]) @ basis  # upper left, in front of the viewer
+    return basis, light / np.linalg.norm(light)
+
+
+def _s2_arrays(rollout) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    q, qd, t = np.asarray(rollout.q), np.asarray(rollout.q_d), np.asarray(rollout.t)
+    if q.shape[-1] != 3:
+        raise ValueError(f"sphere figures draw S^2 only; the rollout lives in R^{q.shape[-1]}")
+    return q, qd, t
+
+
 def sphere_snapshots(
-    rollout: SphereRollout,
+    rollout,
     path: str | Path,
     *,
     reference_path: np.ndarray | None = None,
@@ -60,47 +99,19 @@ def sphere_snapshots(
     """Snapshots of all rollouts on S^2 (like the paper's Fig. 1) at the given fractions of the
     horizon (by default early frames, where the motion is, and the converged end).
 
-    Each panel shows the shaded sphere, the reference curve (``reference_path``, ``(K, 3)``;
-    by default the rollout's own reference samples), the current reference point (star) and every
-    rollout's current position with a short tail of its ``tail`` previous samples. Points on the
-    far side are drawn faded. Returns the PNG path.
+    ``rollout`` has ``q (T, N, 3)``, ``q_d (T, 3)`` and ``t (T,)`` (a
+    :class:`~homtrack.simulate.SphereRollout`, or a satellite rollout, whose ``q`` is the bearing). Each panel shows the shaded sphere, the
+    reference curve (``reference_path``, ``(K, 3)``; by default the reference samples), the
+    current reference point (star) and every rollout's current position with a tail of its
+    ``tail`` previous samples. Points on the far side are drawn faded. Returns the PNG path.
     """
-    q = np.asarray(rollout.q)
-    qd = np.asarray(rollout.q_d)
-    t = np.asarray(rollout.t)
-    if q.shape[-1] != 3:
-        raise ValueError(f"sphere_snapshots draws S^2 only; the rollout lives in R^{q.shape[-1]}")
-    basis = _view_basis(view)
-    light = np.array([-0.4, 0.6, 0.7]) @ basis  # upper left, in front of the viewer
-    light /= np.linalg.norm(light)
+    q, qd, t = _s2_arrays(rollout)
+    basis, light = _view_and_light(view)
     ref_curve = qd if reference_path is None else np.asarray(reference_path)
     idx = np.unique(np.round(np.asarray(fractions) * (q.shape[0] - 1)).astype(int))
     fig = Figure(figsize=(3.2 * len(idx), 3.5), dpi=150)
     for j, k in enumerate(idx):
-        ax = fig.add_subplot(1, len(idx), j + 1)
-        _shaded_disk(ax, basis, light)
-        rc, rfront = _project(ref_curve, basis)
-        seg = np.stack([rc[:-1], rc[1:]], axis=1)
-        front = rfront[:-1] & rfront[1:]
-        ax.add_collection(LineCollection(seg[front], colors="k", linewidths=1.2, zorder=2))
-        ax.add_collection(LineCollection(seg[~front], colors="k", linewidths=0.6, alpha=0.25, linestyles="--", zorder=2))
-        lo = max(0, k - tail)
-        tails, tfront = _project(q[lo : k + 1], basis)
-        if k > lo:
-            segs = np.stack([tails[:-1], tails[1:]], axis=2).reshape(-1, 2, 2)
-            vis = (tfront[:-1] & tfront[1:]).reshape(-1)
-            ax.add_collection(LineCollection(segs[vis], colors="tab:orange", linewidths=0.5, alpha=0.35, zorder=3))
-        pos, front_pts = tails[-1], tfront[-1]
-        ax.scatter(*pos[front_pts].T, s=3, color="tab:red", zorder=4, linewidths=0)
-        ax.scatter(*pos[~front_pts].T, s=2, color="tab:red", alpha=0.15, zorder=3, linewidths=0)
-        ref_pt, ref_front = _project(qd[k], basis)
-        ax.scatter(*ref_pt, s=120, marker="*", color="gold", edgecolors="k", linewidths=0.8,
-                   alpha=1.0 if ref_front else 0.4, zorder=5)
-        ax.set_title(f"t = {t[k]:.2f} s", fontsize=10)
-        ax.set_xlim(-1.05, 1.05)
-        ax.set_ylim(-1.05, 1.05)
-        ax.set_aspect("equal")
-        ax.axis("off")
+        _draw_panel(fig.add_subplot(1, len(idx), j + 1), q, qd, t, k, ref_curve, basis, light, tail)
     if title:
         fig.suptitle(title, fontsize=11)
     fig.tight_layout()
@@ -110,7 +121,49 @@ def sphere_snapshots(
     return path
 
 
-def error_vs_time(rollout: SphereRollout, path: str | Path, *, tol: float = 1e-6, title: str | None = None) -> Path:
+def sphere_animation(
+    rollout,
+    path: str | Path,
+    *,
+    reference_path: np.ndarray | None = None,
+    frames: int = 80,
+    fps: int = 15,
+    t_max: float | None = None,
+    tail: int = 6,
+    view: Sequence[float] = (1.0, -0.6, 0.55),
+    title: str | None = None,
+) -> Path:
+    """An animated GIF of all rollouts moving on the shaded sphere (like the paper's Fig. 1).
+
+    ``frames`` frames evenly spaced over the saved samples up to time ``t_max`` (default: all),
+    at ``fps`` frames per second. Returns the GIF path.
+    """
+    from matplotlib.animation import FuncAnimation, PillowWriter
+
+    q, qd, t = _s2_arrays(rollout)
+    basis, light = _view_and_light(view)
+    ref_curve = qd if reference_path is None else np.asarray(reference_path)
+    last = q.shape[0] - 1 if t_max is None else int(np.searchsorted(t, t_max))
+    idx = np.unique(np.round(np.linspace(0, min(last, q.shape[0] - 1), frames)).astype(int))
+    qs, qds, ts = q[idx], qd[idx], t[idx]
+    fig = Figure(figsize=(4.0, 4.2), dpi=80)
+    ax = fig.add_subplot(1, 1, 1)
+
+    def draw(j):
+        ax.clear()
+        _draw_panel(ax, qs, qds, ts, j, ref_curve, basis, light, tail)
+        if title:
+            ax.set_title(f"{title}\nt = {ts[j]:.1f} s", fontsize=9)
+        return []
+
+    anim = FuncAnimation(fig, draw, frames=len(idx), blit=False)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    anim.save(path, writer=PillowWriter(fps=fps))
+    return path
+
+
+def error_vs_time(rollout, path: str | Path, *, tol: float = 1e-6, title: str | None = None) -> Path:
     """Log-scale ``|q - q_d|`` and ``|qdot - qd_dot|`` vs time for every rollout, with the median
     and the worst rollout highlighted and the convergence tolerance drawn. Returns the PNG path."""
     t = np.asarray(rollout.t)

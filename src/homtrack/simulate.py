@@ -89,10 +89,9 @@ def _lift_data(reference, Rd, t):
     return Rd, Rd_dot, Rd_ddot
 
 
-def _step(reference, params, carry):
-    kp, kd, mass, dt, t0 = params
-    k, Rd, q, qdot = carry
-    t = t0 + k * dt
+def lift_stage_context(reference, Rd: Array, t: Array, dt: Array) -> Callable[[float], tuple[Array, Array, Array]]:
+    """Stage context for an RK step from ``t`` of size ``dt``: ``c -> (Rd, Rd_dot, Rd_ddot)`` at
+    ``t + c dt``, the lift advanced from ``(t, Rd)`` by one Magnus step, computed once per node."""
     cache: dict[float, tuple[Array, Array, Array]] = {}
 
     def context(c: float):
@@ -101,6 +100,14 @@ def _step(reference, params, carry):
             cache[c] = _lift_data(reference, Rc, t + c * dt)
         return cache[c]
 
+    return context
+
+
+def _step(reference, params, carry):
+    kp, kd, mass, dt, t0 = params
+    k, Rd, q, qdot = carry
+    t = t0 + k * dt
+    context = lift_stage_context(reference, Rd, t, dt)
     field = jax.vmap(lambda ctx, y: _closed_loop_field(ctx, y, kp, kd, mass), in_axes=(None, 0))
     q, qdot = project_sphere_state(rk_step(RK4, field, context, (q, qdot), dt))
     return k + 1, context(1.0)[0], q, qdot
