@@ -1,0 +1,768 @@
+"""Benchmarks of homtrack's closed loops against plain numpy / scipy / numba baselines.
+
+Run ``python bench/bench.py`` (full size, a few minutes on 2 cores) or
+``python bench/bench.py --quick`` (tiny sizes, a smoke test). Results are printed as a table and
+written as JSON (``--out``, default ``bench/results.json``).
+
+What is measured (all float64, RK4 with fixed dt = 1e-3 unless stated):
+
+1. throughput (state-steps per second, compile time excluded, median of repeats) of the batch
+   simulators: ``homtrack.sphere.simulate`` on S^2, ``homtrack.lie.simulate`` on SO(3) and on
+   R^3 x SO(3), saving only the first and last sample;
+2. baselines on the same S^2 problem (FigureEight reference, kp = kd = 4, m = 1, the same
+   Corollary 1 formula), all reading one precomputed table of the lift ``Rd, Rd_dot, Rd_ddot``
+   on the grid of RK stage times: scipy ``solve_ivp`` (RK45) one state at a time, vectorised
+   numpy RK4, and a numba ``prange`` RK4 kernel (only if numba imports); each is checked
+   against homtrack's final ``q`` from the same initial states;
+3. single-call latency of ``homtrack.sphere.tracking_force`` and ``homtrack.lie.tracking_torque``
+   with numpy inputs, against the plain numpy formula;
+4. peak RSS of an N = 1e6 S^2 run in a subprocess (and of SO(3) at N = 1e6), compile time;
+5. what happens with float32 initial states.
+
+numba is optional: without it the numba baseline is recorded as skipped.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import resource
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+import jax
+import jax.numpy as jnp
+import scipy
+from scipy.integrate import solve_ivp
+
+import homtrack
+import homtrack.lie as lie
+import homtrack.navigation as navigation
+import homtrack.sphere as hs
+from homtrack.lie.references import FlippingHelix, TumblingAttitude
+from homtrack.references import FigureEight
+
+try:  # optional baseline
+    import numba
+except ImportError:  # pragma: no cover - depends on the environment
+    numba = None
+
+HERE = Path(__file__).resolve().parent
+KP, KD, MASS, DT = 4.0, 4.0, 1.0, 1e-3
+
+# Sizes: {N: number of RK steps per timed run}. Steps are chosen so that one timed run takes
+# roughly 0.5-3 s on the 2-core development machine.
+FULL = dict(
+    sphere={100: 10_000, 1_000: 1_000, 10_000: 200, 100_000: 20, 1_000_000: 2},
+    so3={100: 3_000, 1_000: 500, 10_000: 100, 100_000: 10},
+    so3_million_steps=1,  # N = 1e6 on SO(3) runs in a subprocess (memory measured there)
+    product={100: 1_000, 1_000: 200, 10_000: 20, 100_000: 2},
+    repeats=3,
+    ivp_source=1_000,  # solve_ivp starts from the first states of the S^2 run with this N ...
+    ivp_states=5,  # ... this many of them, over that run's horizon
+    rk4_source=10_000,  # numpy / numba RK4 use all states and the horizon of this S^2 run
+    latency_calls=2_000,
+    float32_source=10_000,
+    memory=True,
+)
+QUICK = dict(
+    sphere={100: 40},
+    so3={100: 20},
+    so3_million_steps=None,
+    product={100: 20},
+    repeats=1,
+    ivp_source=100,
+    ivp_states=5,
+    rk4_source=100,
+    latency_calls=50,
+    float32_source=100,
+    memory=False,
+)
+MAX_SECONDS_PER_RUN = 3.0  # a size whose estimated run time exceeds this is skipped
+MEMORY_LIMIT_MIB = 2048.0
+
+SO3_KW = dict(
+    inertia=np.diag([0.03, 0.05, 0.04]),
+    damping=np.diag([0.2, 0.3, 0.25]),
+    nav=navigation.SO3Trace((0.5, 0.8, 1.1)),
+)
+PRODUCT_KW = dict(
+    inertia=np.diag([1.5, 1.5, 1.5, 0.03, 0.04, 0.05]),
+    damping=np.diag([6.0, 6.3, 6.6, 0.3, 0.32, 0.34]),
+    nav=navigation.ProductSum(navigation.QuadraticRn((3.0, 3.3, 3.6)), navigation.SO3Trace((0.3, 0.4, 0.5))),
+)
+
+
+# --------------------------------------------------------------------------------------------
+# helpers
+
+
+def _timed(fn, repeats: int) -> dict:
+    """Call ``fn`` once (warm-up: compilation), then ``repeats`` times; wall times in s."""
+    t = time.perf_counter()
+    result = fn()
+    first = time.perf_counter() - t
+    runs = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        result = fn()
+        runs.append(time.perf_counter() - t)
+    return dict(first_call_s=first, runs_s=runs, median_s=statistics.median(runs), result=result)
+
+
+def _peak_rss_mib() -> float:
+    """Peak resident set size of this process (VmHWM), MiB."""
+    try:
+        with open("/proc/self/status") as fh:
+            for line in fh:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def sphere_states(N: int):
+    """The benchmark's S^2 initial states: ``random_states(key(0), N, n=2, speed_std=2)``."""
+    return hs.random_states(jax.random.key(0), N, n=2, speed_std=2.0)
+
+
+def sphere_run(q0, qdot0, steps: int):
+    """One checked homtrack S^2 run over ``steps`` steps saving two samples; blocks on the result."""
+    out = hs.simulate(FigureEight(), q0, qdot0, kp=KP, kd=KD, t_final=steps * DT, dt=DT, save_every=steps)
+    jax.block_until_ready(out.q)
+    return out
+
+
+def group_problem(name: str, N: int):
+    """``(group, reference, g0, xi0, kwargs)`` for ``name`` in {"so3", "r3xso3"}."""
+    if name == "so3":
+        group, ref, kw = lie.SO3(), TumblingAttitude(), SO3_KW
+        g0 = group.random(jax.random.key(0), (N,))
+    else:
+        group, ref, kw = lie.Product(lie.Rn(3), lie.SO3()), FlippingHelix(), PRODUCT_KW
+        g0 = group.random(jax.random.key(0), (N,), scale=3.0)
+    xi0 = jax.random.normal(jax.random.key(1), (N, group.dim))
+    return group, ref, g0, xi0, kw
+
+
+def group_run(group, ref, g0, xi0, kw, steps: int):
+    """One checked homtrack Lie-group run over ``steps`` steps saving two samples; blocks."""
+    out = lie.simulate(group, ref, g0, xi0, t_final=steps * DT, dt=DT, save_every=steps, **kw)
+    jax.block_until_ready((out.g, out.xi))
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# 1. homtrack throughput
+
+
+def bench_sphere(cfg: dict, cache: dict) -> list[dict]:
+    """S^2 closed loop (Corollary 1 + plant, RK4): state-steps/s of ``homtrack.sphere.simulate``
+    per N, the median of ``repeats`` timed calls after one warm-up call with the same shapes.
+    The final states are kept in ``cache`` for the baselines' accuracy checks."""
+    rows = []
+    for N, steps in cfg["sphere"].items():
+        q0, qdot0 = sphere_states(N)
+        jax.block_until_ready((q0, qdot0))
+        r = _timed(lambda: sphere_run(q0, qdot0, steps), cfg["repeats"])
+        cache[("sphere", N, steps)] = (np.asarray(q0), np.asarray(qdot0), np.asarray(r.pop("result").q[-1]))
+        rows.append(dict(N=N, steps=steps, **r, throughput=N * steps / r["median_s"]))
+        _progress(f"S^2 N={N:>8} steps={steps:>6}: {rows[-1]['throughput']:.3g} state-steps/s")
+    return rows
+
+
+def bench_group(name: str, cfg: dict) -> list[dict]:
+    """Lie-group closed loop (Corollary 2 + Euler-Poincare plant, RKMK4): state-steps/s of
+    ``homtrack.lie.simulate`` per N, median of ``repeats`` after one warm-up call."""
+    rows = []
+    sizes = cfg["so3"] if name == "so3" else cfg["product"]
+    for N, steps in sizes.items():
+        group, ref, g0, xi0, kw = group_problem(name, N)
+        r = _timed(lambda: group_run(group, ref, g0, xi0, kw, steps), cfg["repeats"])
+        r.pop("result")
+        rows.append(dict(N=N, steps=steps, **r, throughput=N * steps / r["median_s"]))
+        _progress(f"{name} N={N:>8} steps={steps:>6}: {rows[-1]['throughput']:.3g} state-steps/s")
+    return rows
+
+
+def group_million(name: str, rows: list[dict], cfg: dict) -> dict:
+    """N = 1e6 on a Lie group, only if one step is estimated (from the largest measured N) to fit
+    in ``MAX_SECONDS_PER_RUN``; run in a subprocess that also reports its peak RSS."""
+    steps = cfg.get("so3_million_steps") if name == "so3" else None
+    largest = rows[-1]
+    est = 1e6 / largest["throughput"]
+    if steps is None or not cfg["memory"]:
+        if not cfg["memory"]:
+            return dict(N=1_000_000, skipped="quick mode")
+        return dict(N=1_000_000, skipped=(
+            f"estimated {est:.1f} s per step at N = 1e6 (from {largest['throughput']:.3g} state-steps/s "
+            f"at N = {largest['N']}), over the {MAX_SECONDS_PER_RUN:g} s budget per run"))
+    if est * steps > MAX_SECONDS_PER_RUN:
+        return dict(N=1_000_000, skipped=f"estimated {est * steps:.1f} s per run > {MAX_SECONDS_PER_RUN:g} s")
+    child = _child(name, 1_000_000, steps, cfg["repeats"])
+    if "error" in child:
+        return dict(N=1_000_000, skipped=f"subprocess failed: {child['error']}")
+    child["fits_2GB"] = child["peak_rss_mib"] <= MEMORY_LIMIT_MIB
+    if not child["fits_2GB"]:
+        child["note"] = f"peak RSS {child['peak_rss_mib']:.0f} MiB exceeds {MEMORY_LIMIT_MIB:.0f} MiB"
+    return child
+
+
+# --------------------------------------------------------------------------------------------
+# 2. baselines (plain numpy / scipy / numba) on the same S^2 problem
+
+
+def lift_table(t_final: float) -> dict:
+    """The lift ``Rd, Rd_dot, Rd_ddot`` at every RK stage time ``k dt/2`` on ``[0, t_final]``,
+    from ``homtrack.sphere.horizontal_lift(FigureEight(), (0, t_final), dt=dt/2)`` (not timed)."""
+    lift = hs.horizontal_lift(FigureEight(), (0.0, t_final), dt=DT / 2)
+    K = 2 * int(round(t_final / DT)) + 1
+    times = np.arange(K) * (DT / 2)
+    Rd, Rd_dot, Rd_ddot = (np.ascontiguousarray(np.asarray(x, dtype=np.float64)) for x in lift(times))
+    return dict(times=times, Rd=Rd, Rd_dot=Rd_dot, Rd_ddot=Rd_ddot)
+
+
+def force_numpy(q, qdot, Rd, Rd_dot, Rd_ddot, kp=KP, kd=KD, m=MASS):
+    """Corollary 1 for one state (3-vectors) in plain numpy."""
+    qd = Rd[:, 2]
+    z = Rd @ (Rd_ddot.T @ q + 2.0 * (Rd_dot.T @ qdot))
+    return -kp * ((qd @ q) * q - qd) - kd * (qdot + Rd @ (Rd_dot.T @ q)) + m * ((z @ q) * q - z)
+
+
+def accel_numpy(q, qdot, f, m=MASS):
+    """The plant on S^2: ``qddot = -|qdot|^2 q + (f - (f.q) q) / m`` (one state or (N, 3))."""
+    ft = f - np.sum(f * q, axis=-1, keepdims=True) * q
+    return -np.sum(qdot * qdot, axis=-1, keepdims=True) * q + ft / m
+
+
+def force_numpy_batch(q, qdot, Rd, Rd_dot, Rd_ddot, kp=KP, kd=KD, m=MASS):
+    """Corollary 1 for ``(N, 3)`` states and one lift jet (``x @ A`` is ``A^T x`` row-wise)."""
+    qd = Rd[:, 2]
+    z = (q @ Rd_ddot + 2.0 * (qdot @ Rd_dot)) @ Rd.T
+    pot = (q @ qd)[:, None] * q - qd
+    return -kp * pot - kd * (qdot + (q @ Rd_dot) @ Rd.T) + m * (np.sum(z * q, 1, keepdims=True) * q - z)
+
+
+def _hermite_coefficients(table: dict) -> np.ndarray:
+    """Quintic Hermite coefficients ``(K-1, 6, 9)`` of ``Rd`` on each interval of the stage grid,
+    in the local variable ``s in [0, 1]``, from the tabulated ``Rd, Rd_dot, Rd_ddot``."""
+    h = DT / 2
+    P, D1, D2 = (table[k].reshape(-1, 9) for k in ("Rd", "Rd_dot", "Rd_ddot"))
+    p0, p1, d0, d1, a0, a1 = P[:-1], P[1:], h * D1[:-1], h * D1[1:], h * h * D2[:-1], h * h * D2[1:]
+    c0, c1, c2 = p0, d0, 0.5 * a0
+    c3 = 10 * (p1 - p0) - 6 * d0 - 4 * d1 - 1.5 * a0 + 0.5 * a1
+    c4 = -15 * (p1 - p0) + 8 * d0 + 7 * d1 + 1.5 * a0 - a1
+    c5 = 6 * (p1 - p0) - 3 * d0 - 3 * d1 - 0.5 * a0 + 0.5 * a1
+    return np.stack([c0, c1, c2, c3, c4, c5], axis=1)
+
+
+def baseline_solve_ivp(q0, qdot0, t_final: float, table: dict) -> dict:
+    """scipy ``solve_ivp`` (RK45, rtol 1e-8, atol 1e-10), one call per initial state, with the
+    numpy controller. The adaptive solver needs the lift between the tabulated stage times: it is
+    read from the table by quintic Hermite interpolation (exact to ~1e-13, coefficients
+    precomputed and not timed). Returns wall time and final q of each state."""
+    coef = _hermite_coefficients(table)
+    h, K = DT / 2, coef.shape[0]
+    powers = np.arange(6)
+
+    def jet(t):
+        k = min(max(int(t / h), 0), K - 1)
+        s = t / h - k
+        sp = s ** np.maximum(powers - 2, 0)
+        B = np.array([
+            s ** powers,
+            powers * s ** np.maximum(powers - 1, 0) / h,
+            powers * (powers - 1) * sp / (h * h),
+        ])
+        M = B @ coef[k]
+        return M[0].reshape(3, 3), M[1].reshape(3, 3), M[2].reshape(3, 3)
+
+    def rhs(t, y):
+        q, qdot = y[:3], y[3:]
+        f = force_numpy(q, qdot, *jet(t))
+        return np.concatenate([qdot, accel_numpy(q, qdot, f)])
+
+    finals, nfev = [], 0
+    t = time.perf_counter()
+    for i in range(q0.shape[0]):
+        sol = solve_ivp(rhs, (0.0, t_final), np.concatenate([q0[i], qdot0[i]]), method="RK45",
+                        rtol=1e-8, atol=1e-10)
+        finals.append(sol.y[:3, -1])
+        nfev += sol.nfev
+    wall = time.perf_counter() - t
+    return dict(wall_s=wall, q_final=np.array(finals), nfev=nfev)
+
+
+def rk4_numpy(q, qdot, table: dict, steps: int):
+    """Vectorised numpy RK4 over ``(N, 3)`` arrays with projection onto TS^2 after each step."""
+    Rd, R1, R2 = table["Rd"], table["Rd_dot"], table["Rd_ddot"]
+    q, qdot = q.copy(), qdot.copy()
+
+    def field(j, q, v):
+        return v, accel_numpy(q, v, force_numpy_batch(q, v, Rd[j], R1[j], R2[j]))
+
+    for k in range(steps):
+        j = 2 * k
+        k1q, k1v = field(j, q, qdot)
+        k2q, k2v = field(j + 1, q + 0.5 * DT * k1q, qdot + 0.5 * DT * k1v)
+        k3q, k3v = field(j + 1, q + 0.5 * DT * k2q, qdot + 0.5 * DT * k2v)
+        k4q, k4v = field(j + 2, q + DT * k3q, qdot + DT * k3v)
+        q = q + (DT / 6) * (k1q + 2 * k2q + 2 * k3q + k4q)
+        qdot = qdot + (DT / 6) * (k1v + 2 * k2v + 2 * k3v + k4v)
+        q = q / np.linalg.norm(q, axis=1, keepdims=True)
+        qdot = qdot - np.sum(q * qdot, axis=1, keepdims=True) * q
+    return q, qdot
+
+
+def _make_numba_kernel():
+    """The same RK4 loop hand-fused in numba: one thread-parallel loop over states (``prange``),
+    all steps of a state in registers; the lift is read from the table."""
+    njit = numba.njit
+
+    @njit(inline="always")
+    def accel(q0, q1, q2, v0, v1, v2, R, A, B, kp, kd, m):
+        # a = Rd_dot^T q, b = Rd_dot^T qdot, c = Rd_ddot^T q  (columns dotted with q / qdot)
+        a0 = A[0, 0] * q0 + A[1, 0] * q1 + A[2, 0] * q2
+        a1 = A[0, 1] * q0 + A[1, 1] * q1 + A[2, 1] * q2
+        a2 = A[0, 2] * q0 + A[1, 2] * q1 + A[2, 2] * q2
+        w0 = B[0, 0] * q0 + B[1, 0] * q1 + B[2, 0] * q2 + 2.0 * (A[0, 0] * v0 + A[1, 0] * v1 + A[2, 0] * v2)
+        w1 = B[0, 1] * q0 + B[1, 1] * q1 + B[2, 1] * q2 + 2.0 * (A[0, 1] * v0 + A[1, 1] * v1 + A[2, 1] * v2)
+        w2 = B[0, 2] * q0 + B[1, 2] * q1 + B[2, 2] * q2 + 2.0 * (A[0, 2] * v0 + A[1, 2] * v1 + A[2, 2] * v2)
+        d0 = R[0, 0] * a0 + R[0, 1] * a1 + R[0, 2] * a2
+        d1 = R[1, 0] * a0 + R[1, 1] * a1 + R[1, 2] * a2
+        d2 = R[2, 0] * a0 + R[2, 1] * a1 + R[2, 2] * a2
+        z0 = R[0, 0] * w0 + R[0, 1] * w1 + R[0, 2] * w2
+        z1 = R[1, 0] * w0 + R[1, 1] * w1 + R[1, 2] * w2
+        z2 = R[2, 0] * w0 + R[2, 1] * w1 + R[2, 2] * w2
+        qd0, qd1, qd2 = R[0, 2], R[1, 2], R[2, 2]
+        pq = qd0 * q0 + qd1 * q1 + qd2 * q2
+        zq = z0 * q0 + z1 * q1 + z2 * q2
+        f0 = -kp * (pq * q0 - qd0) - kd * (v0 + d0) + m * (zq * q0 - z0)
+        f1 = -kp * (pq * q1 - qd1) - kd * (v1 + d1) + m * (zq * q1 - z1)
+        f2 = -kp * (pq * q2 - qd2) - kd * (v2 + d2) + m * (zq * q2 - z2)
+        fq = f0 * q0 + f1 * q1 + f2 * q2
+        vv = v0 * v0 + v1 * v1 + v2 * v2
+        return (-vv * q0 + (f0 - fq * q0) / m, -vv * q1 + (f1 - fq * q1) / m, -vv * q2 + (f2 - fq * q2) / m)
+
+    @njit(parallel=True)
+    def kernel(q, v, Rd, R1, R2, steps, dt, kp, kd, m):
+        N = q.shape[0]
+        qo, vo = np.empty_like(q), np.empty_like(v)
+        for i in numba.prange(N):
+            x0, x1, x2, y0, y1, y2 = q[i, 0], q[i, 1], q[i, 2], v[i, 0], v[i, 1], v[i, 2]
+            for k in range(steps):
+                j, hh = 2 * k, 0.5 * dt
+                a0, a1, a2 = accel(x0, x1, x2, y0, y1, y2, Rd[j], R1[j], R2[j], kp, kd, m)
+                b0, b1, b2 = accel(x0 + hh * y0, x1 + hh * y1, x2 + hh * y2,
+                                   y0 + hh * a0, y1 + hh * a1, y2 + hh * a2, Rd[j + 1], R1[j + 1], R2[j + 1], kp, kd, m)
+                c0, c1, c2 = accel(x0 + hh * (y0 + hh * a0), x1 + hh * (y1 + hh * a1), x2 + hh * (y2 + hh * a2),
+                                   y0 + hh * b0, y1 + hh * b1, y2 + hh * b2, Rd[j + 1], R1[j + 1], R2[j + 1], kp, kd, m)
+                # stage velocities: k1q = y, k2q = y + hh a, k3q = y + hh b, k4q = y + dt c
+                d0, d1, d2 = accel(x0 + dt * (y0 + hh * b0), x1 + dt * (y1 + hh * b1), x2 + dt * (y2 + hh * b2),
+                                   y0 + dt * c0, y1 + dt * c1, y2 + dt * c2, Rd[j + 2], R1[j + 2], R2[j + 2], kp, kd, m)
+                s = dt / 6.0
+                x0 = x0 + s * (y0 + 2 * (y0 + hh * a0) + 2 * (y0 + hh * b0) + (y0 + dt * c0))
+                x1 = x1 + s * (y1 + 2 * (y1 + hh * a1) + 2 * (y1 + hh * b1) + (y1 + dt * c1))
+                x2 = x2 + s * (y2 + 2 * (y2 + hh * a2) + 2 * (y2 + hh * b2) + (y2 + dt * c2))
+                y0 = y0 + s * (a0 + 2 * b0 + 2 * c0 + d0)
+                y1 = y1 + s * (a1 + 2 * b1 + 2 * c1 + d1)
+                y2 = y2 + s * (a2 + 2 * b2 + 2 * c2 + d2)
+                nrm = math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
+                x0, x1, x2 = x0 / nrm, x1 / nrm, x2 / nrm
+                p = x0 * y0 + x1 * y1 + x2 * y2
+                y0, y1, y2 = y0 - p * x0, y1 - p * x1, y2 - p * x2
+            qo[i, 0], qo[i, 1], qo[i, 2], vo[i, 0], vo[i, 1], vo[i, 2] = x0, x1, x2, y0, y1, y2
+        return qo, vo
+
+    return kernel
+
+
+def bench_baselines(cfg: dict, cache: dict, sphere_rows: list[dict]) -> dict:
+    """All S^2 baselines, side by side with homtrack runs from the same initial states; each
+    reports its speed, the homtrack/baseline speed ratio and ``max |q - q_homtrack|`` at the end."""
+    by_n = {r["N"]: r for r in sphere_rows}
+    n_ivp, n_rk4 = cfg["ivp_source"], cfg["rk4_source"]
+    steps_ivp, steps_rk4 = cfg["sphere"][n_ivp], cfg["sphere"][n_rk4]
+    table = lift_table(max(steps_ivp, steps_rk4) * DT)
+    out = dict(lift_table_nodes=int(table["Rd"].shape[0]))
+
+    # a. solve_ivp, one state at a time
+    q0, qd0, qh = cache[("sphere", n_ivp, steps_ivp)]
+    m = cfg["ivp_states"]
+    r = baseline_solve_ivp(q0[:m], qd0[:m], steps_ivp * DT, table)
+    ns = r["wall_s"] / (m * steps_ivp) * 1e9
+    ht_ns = 1e9 / by_n[n_ivp]["throughput"]
+    out["solve_ivp"] = dict(
+        method="RK45 (adaptive), rtol=1e-8, atol=1e-10, one solve_ivp call per state; lift by quintic "
+               "Hermite interpolation of the stage-time table",
+        states=m, t_final=steps_ivp * DT, wall_s=r["wall_s"], nfev=r["nfev"],
+        ns_per_state_step=ns, throughput=1e9 / ns,
+        homtrack_ns_per_state_step=ht_ns, homtrack_N=n_ivp,
+        speedup_homtrack=ns / ht_ns,
+        max_q_diff=float(np.abs(r["q_final"] - qh[:m]).max()),
+        max_unit_norm_drift=float(np.abs(np.linalg.norm(r["q_final"], axis=1) - 1).max()),
+    )
+    _progress(f"solve_ivp: {ns:.0f} ns per state-step")
+
+    # b. vectorised numpy RK4
+    q0, qd0, qh = cache[("sphere", n_rk4, steps_rk4)]
+    rr = _timed(lambda: rk4_numpy(q0, qd0, table, steps_rk4), max(1, cfg["repeats"]))
+    thr = n_rk4 * steps_rk4 / rr["median_s"]
+    out["numpy_rk4"] = dict(
+        N=n_rk4, steps=steps_rk4, median_s=rr["median_s"], runs_s=rr["runs_s"], throughput=thr,
+        speedup_homtrack=by_n[n_rk4]["throughput"] / thr,
+        max_q_diff=float(np.abs(rr["result"][0] - qh).max()),
+    )
+    _progress(f"numpy RK4: {thr:.3g} state-steps/s")
+
+    # c. numba
+    if numba is None:
+        out["numba_rk4"] = dict(skipped="numba not installed")
+    else:
+        kernel = _make_numba_kernel()
+        args = (table["Rd"], table["Rd_dot"], table["Rd_ddot"])
+        t = time.perf_counter()
+        kernel(q0[:2], qd0[:2], *args, 1, DT, KP, KD, MASS)
+        compile_s = time.perf_counter() - t
+        rr = _timed(lambda: kernel(q0, qd0, *args, steps_rk4, DT, KP, KD, MASS), max(5, cfg["repeats"]))
+        thr = n_rk4 * steps_rk4 / rr["median_s"]
+        out["numba_rk4"] = dict(
+            N=n_rk4, steps=steps_rk4, median_s=rr["median_s"], runs_s=rr["runs_s"], throughput=thr,
+            compile_s=compile_s, threads=int(numba.get_num_threads()), numba_version=numba.__version__,
+            speedup_homtrack=by_n[n_rk4]["throughput"] / thr,
+            max_q_diff=float(np.abs(rr["result"][0] - qh).max()),
+        )
+        _progress(f"numba RK4: {thr:.3g} state-steps/s")
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# 3. single-call latency
+
+
+def _latency(fn, calls: int) -> dict:
+    """Median / 10th / 90th percentile of ``calls`` single calls of ``fn`` after 20 warm-up calls (us)."""
+    for _ in range(20):
+        fn()
+    ts = np.empty(calls)
+    for i in range(calls):
+        t = time.perf_counter_ns()
+        fn()
+        ts[i] = time.perf_counter_ns() - t
+    return dict(median_us=float(np.median(ts)) / 1e3, p10_us=float(np.percentile(ts, 10)) / 1e3,
+                p90_us=float(np.percentile(ts, 90)) / 1e3, calls=calls)
+
+
+def bench_latency(cfg: dict) -> dict:
+    """One state from Python, numpy in and out: the checked ``homtrack.sphere.tracking_force``
+    versus the plain numpy formula (and the unchecked jitted core, to show the cost of the checks),
+    and ``homtrack.lie.tracking_torque`` on SO(3)."""
+    from homtrack.control import sphere as core
+
+    calls = cfg["latency_calls"]
+    table = lift_table(0.01)
+    Rd, R1, R2 = table["Rd"][7], table["Rd_dot"][7], table["Rd_ddot"][7]
+    q0, qd0 = sphere_states(1)
+    q, qdot = np.asarray(q0[0]), np.asarray(qd0[0])
+    core_jit = jax.jit(core.tracking_force)
+    fns = {
+        "homtrack.sphere.tracking_force": lambda: np.asarray(hs.tracking_force(q, qdot, Rd, R1, R2, kp=KP, kd=KD)),
+        "homtrack core jit (control.sphere.tracking_force, no checks)": lambda: np.asarray(
+            core_jit(q, qdot, Rd, R1, R2, KP, KD, MASS)),
+        "numpy formula": lambda: force_numpy(q, qdot, Rd, R1, R2),
+    }
+    out = {name: _latency(fn, calls) for name, fn in fns.items()}
+    out["force_max_abs_diff"] = float(np.abs(fns["homtrack.sphere.tracking_force"]() - fns["numpy formula"]()).max())
+    out["ratio_homtrack_over_numpy"] = (out["homtrack.sphere.tracking_force"]["median_us"]
+                                        / out["numpy formula"]["median_us"])
+
+    G = lie.SO3()
+    ref = TumblingAttitude()
+    g = np.asarray(G.random(jax.random.key(0)))
+    xi = np.asarray(jax.random.normal(jax.random.key(1), (3,)))
+    gd, xid, xidd = (np.asarray(x) for x in ref(0.3))
+    torque = lambda: np.asarray(lie.tracking_torque(G, g, xi, gd, xid, xidd, **SO3_KW))  # noqa: E731
+    out["homtrack.lie.tracking_torque (SO3)"] = _latency(torque, calls)
+    _progress("latency done")
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# 4. memory and compile time
+
+
+def _child_main(kind: str, N: int, steps: int, repeats: int) -> None:
+    """Entry point of the memory subprocess: one problem at size N, prints a JSON line."""
+    rss_import = _peak_rss_mib()
+    if kind == "sphere":
+        q0, qd0 = sphere_states(N)
+        jax.block_until_ready((q0, qd0))
+        fn = lambda: sphere_run(q0, qd0, steps)  # noqa: E731
+    else:
+        group, ref, g0, xi0, kw = group_problem(kind, N)
+        jax.block_until_ready((g0, xi0))
+        fn = lambda: group_run(group, ref, g0, xi0, kw, steps)  # noqa: E731
+    rss_states = _peak_rss_mib()
+    r = _timed(fn, repeats)
+    r.pop("result")
+    print(json.dumps(dict(kind=kind, N=N, steps=steps, **r, throughput=N * steps / r["median_s"],
+                          rss_after_import_mib=rss_import, rss_after_states_mib=rss_states,
+                          peak_rss_mib=_peak_rss_mib())))
+
+
+def _child(kind: str, N: int, steps: int, repeats: int) -> dict:
+    """Run :func:`_child_main` in a fresh interpreter; add its peak RSS as seen by the parent."""
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--child", kind, str(N), str(steps), str(repeats)]
+    t = time.perf_counter()
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    wall = time.perf_counter() - t
+    if proc.returncode != 0:
+        return dict(error=proc.stderr.strip().splitlines()[-1] if proc.stderr.strip() else f"rc {proc.returncode}")
+    res = json.loads(proc.stdout.strip().splitlines()[-1])
+    # ru_maxrss of children is the max over all waited-for children so far (kB on Linux).
+    res["ru_maxrss_children_mib"] = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024.0
+    res["subprocess_wall_s"] = wall
+    return res
+
+
+def bench_memory(cfg: dict) -> dict:
+    """Peak RSS of a fresh process that runs the N = 1e6 S^2 simulation (two samples saved)."""
+    if not cfg["memory"]:
+        return dict(skipped="quick mode")
+    N = 1_000_000
+    res = _child("sphere", N, cfg["sphere"].get(N, 2), 1)
+    state_bytes = 2 * N * 3 * 8
+    res["state_arrays_mib"] = state_bytes / 2**20
+    _progress(f"memory: peak RSS {res.get('peak_rss_mib', float('nan')):.0f} MiB")
+    return res
+
+
+# --------------------------------------------------------------------------------------------
+# 5. float32
+
+
+def bench_float32(cfg: dict, cache: dict) -> dict:
+    """The S^2 run with float32 initial states.
+
+    (a) the checked API with ``q0, qdot0`` cast to float32 (expected to fail its 1e-8 unit-norm
+    check, which float32 rounding cannot meet); (b) float32 states drawn so that they pass the
+    checks: is the computation float32 or silently float64?; (c) homtrack's unchecked core
+    ``homtrack.simulate.rollout`` on float32 arrays: throughput and error against float64."""
+    N = cfg["float32_source"]
+    steps = cfg["sphere"][N]
+    q0, qd0, q64_final = cache[("sphere", N, steps)]
+    q32, qd32 = q0.astype(np.float32), qd0.astype(np.float32)
+    out: dict = dict(N=N, steps=steps)
+
+    # (a)
+    try:
+        res = sphere_run(q32, qd32, steps)
+        out["checked_api"] = dict(ok=True, output_dtype=str(res.q.dtype),
+                                  max_q_diff_vs_float64=float(np.abs(np.asarray(res.q[-1]) - q64_final).max()))
+    except Exception as err:  # report exactly what happens
+        out["checked_api"] = dict(ok=False, error=f"{type(err).__name__}: {err}")
+
+    # (b) float32 states that happen to pass the 1e-8 checks (drawn from a larger pool)
+    pool_q, pool_v = (np.asarray(x, dtype=np.float32) for x in sphere_states(8 * N))
+    w_q, w_v = pool_q.astype(np.float64), pool_v.astype(np.float64)
+    dev = np.abs(np.linalg.norm(w_q, axis=1) - 1.0)
+    tan = np.abs(np.sum(w_q * w_v, axis=1)) / np.maximum(1.0, np.linalg.norm(w_v, axis=1))
+    keep = np.flatnonzero((dev <= 1e-8) & (tan <= 1e-8))[:N]
+    if keep.size == N:
+        p_q, p_v = pool_q[keep], pool_v[keep]
+        r32 = _timed(lambda: sphere_run(p_q, p_v, steps), cfg["repeats"])
+        r64 = sphere_run(p_q.astype(np.float64), p_v.astype(np.float64), steps)
+        res = r32.pop("result")
+        out["checked_api_passing_states"] = dict(
+            pass_fraction=float(np.mean((dev <= 1e-8) & (tan <= 1e-8))),
+            input_dtype="float32", output_dtype=str(res.q.dtype), median_s=r32["median_s"],
+            throughput=N * steps / r32["median_s"],
+            max_q_diff_vs_same_inputs_in_float64=float(np.abs(np.asarray(res.q[-1]) - np.asarray(r64.q[-1])).max()),
+        )
+
+    # (c) the unchecked core, float32 throughout
+    try:
+        from homtrack import lifts
+        from homtrack.simulate import rollout
+
+        R0 = np.asarray(lifts.default_initial(FigureEight()(0.0)[0]), dtype=np.float32)
+
+        def core32():
+            res = rollout(FigureEight(), jnp.asarray(q32), jnp.asarray(qd32), jnp.asarray(R0), kp=KP, kd=KD,
+                          mass=MASS, t0=0.0, dt=DT, num_steps=steps, save_every=steps)
+            jax.block_until_ready(res.q)
+            return res
+
+        r = _timed(core32, cfg["repeats"])
+        res = r.pop("result")
+        q_end = np.asarray(res.q[-1])
+        thr = N * steps / r["median_s"]
+        f64 = next(x for x in _ROWS["sphere"] if x["N"] == N)["throughput"]
+        out["core_rollout_float32"] = dict(
+            api="homtrack.simulate.rollout (unchecked core)", output_dtype=str(res.q.dtype),
+            first_call_s=r["first_call_s"], median_s=r["median_s"], throughput=thr,
+            speedup_vs_float64=thr / f64,
+            max_q_diff_vs_float64=float(np.abs(q_end.astype(np.float64) - q64_final).max()),
+            max_unit_norm_error=float(np.abs(np.linalg.norm(q_end.astype(np.float64), axis=1) - 1).max()),
+        )
+    except Exception as err:
+        out["core_rollout_float32"] = dict(error=f"{type(err).__name__}: {err}")
+    _progress("float32 done")
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# reporting
+
+_ROWS: dict = {}
+_T0 = time.perf_counter()
+
+
+def _progress(msg: str) -> None:
+    print(f"[{time.perf_counter() - _T0:6.1f} s] {msg}", file=sys.stderr, flush=True)
+
+
+def _fmt_rows(title: str, rows: list[dict]) -> list[str]:
+    lines = [title, f"  {'N':>9} {'steps':>7} {'median s':>9} {'state-steps/s':>14} {'ns/state-step':>14} {'1st call s':>11}"]
+    for r in rows:
+        if "skipped" in r:
+            lines.append(f"  {r['N']:>9} skipped: {r['skipped']}")
+            continue
+        lines.append(f"  {r['N']:>9} {r['steps']:>7} {r['median_s']:>9.3f} {r['throughput']:>14.3e} "
+                     f"{1e9 / r['throughput']:>14.1f} {r['first_call_s']:>11.2f}")
+        if "peak_rss_mib" in r:
+            lines.append(f"  {'':>9} (subprocess, peak RSS {r['peak_rss_mib']:.0f} MiB)")
+    return lines
+
+
+def report(res: dict) -> str:
+    """The results as a readable text table."""
+    m = res["machine"]
+    L = [f"homtrack {m['homtrack']} benchmark ({res['mode']}), os.cpu_count() = {m['cpu_count']}, "
+         f"jax {m['jax']} on {m['jax_backend']}, numpy {m['numpy']}, scipy {m['scipy']}, numba {m['numba']}",
+         f"S^2 FigureEight, kp = kd = {KP}, m = {MASS}, RK4 dt = {DT}; medians of {res['repeats']} timed runs after a warm-up", ""]
+    L += _fmt_rows("homtrack.sphere.simulate (S^2):", res["sphere"])
+    L += _fmt_rows("homtrack.lie.simulate (SO(3), RKMK4):", res["so3"])
+    L += _fmt_rows("homtrack.lie.simulate (R^3 x SO(3), RKMK4):", res["r3xso3"])
+    b = res["baselines"]
+    L += ["", "Baselines on S^2 (same reference, gains, formula; lift read from a stage-time table):",
+          f"  {'baseline':<34} {'ns/state-step':>14} {'homtrack ns':>12} {'homtrack speedup':>17} {'max|dq| vs homtrack':>20}"]
+    s = b["solve_ivp"]
+    L.append(f"  {'solve_ivp RK45 x' + str(s['states']) + ' states, ' + format(s['t_final'], 'g') + ' s':<34} "
+             f"{s['ns_per_state_step']:>14.1f} {s['homtrack_ns_per_state_step']:>12.1f} {s['speedup_homtrack']:>16.2f}x "
+             f"{s['max_q_diff']:>20.2e}")
+    for key, label in (("numpy_rk4", "numpy RK4"), ("numba_rk4", "numba RK4 (prange)")):
+        x = b[key]
+        if "skipped" in x:
+            L.append(f"  {label:<34} skipped: {x['skipped']}")
+            continue
+        ht = 1e9 / (x["throughput"] * x["speedup_homtrack"])
+        L.append(f"  {label + ', N=' + str(x['N']) + ', ' + str(x['steps']) + ' steps':<34} "
+                 f"{1e9 / x['throughput']:>14.1f} {ht:>12.1f} {x['speedup_homtrack']:>16.2f}x {x['max_q_diff']:>20.2e}")
+    L.append("  (speedup > 1: homtrack faster; solve_ivp compared with homtrack's batch run at "
+             f"N = {s['homtrack_N']})")
+    lat = res["latency"]
+    L += ["", "Single-call latency (one state, numpy in / out):"]
+    for k, v in lat.items():
+        if isinstance(v, dict):
+            L.append(f"  {k:<62} median {v['median_us']:9.1f} us  (p10 {v['p10_us']:.1f}, p90 {v['p90_us']:.1f})")
+    L.append(f"  homtrack.sphere.tracking_force / numpy = {lat['ratio_homtrack_over_numpy']:.1f}x; "
+             f"max |f difference| = {lat['force_max_abs_diff']:.1e}")
+    L += ["", "Memory and compile:"]
+    mem = res["memory"]
+    if "skipped" in mem:
+        L.append(f"  memory: skipped ({mem['skipped']})")
+    elif "error" in mem:
+        L.append(f"  memory: subprocess failed: {mem['error']}")
+    else:
+        L.append(f"  S^2 N = {mem['N']}, {mem['steps']} steps in a fresh process: peak RSS {mem['peak_rss_mib']:.0f} MiB "
+                 f"(after imports {mem['rss_after_import_mib']:.0f}, after making states {mem['rss_after_states_mib']:.0f}; "
+                 f"RUSAGE_CHILDREN {mem['ru_maxrss_children_mib']:.0f} MiB; q, qdot themselves {mem['state_arrays_mib']:.0f} MiB)")
+    c = res["compile"]
+    L.append(f"  S^2 first call at N = {c['N']}: {c['first_call_s']:.2f} s, i.e. about {c['compile_s']:.2f} s "
+             "of tracing + compilation beyond one run")
+    f = res["float32"]
+    L += ["", f"float32 (S^2, N = {f['N']}, {f['steps']} steps):"]
+    a = f["checked_api"]
+    L.append("  checked API, float32 q0/qdot0: " + (f"ran, output {a['output_dtype']}" if a["ok"] else a["error"]))
+    if "checked_api_passing_states" in f:
+        p = f["checked_api_passing_states"]
+        L.append(f"  checked API, float32 states that pass the checks ({100 * p['pass_fraction']:.0f}% of draws): "
+                 f"output dtype {p['output_dtype']}, {p['throughput']:.3e} state-steps/s, "
+                 f"max |dq| vs the same inputs in float64 = {p['max_q_diff_vs_same_inputs_in_float64']:.1e}")
+    cr = f["core_rollout_float32"]
+    if "error" in cr:
+        L.append(f"  unchecked core rollout in float32: {cr['error']}")
+    else:
+        L.append(f"  unchecked core rollout in float32: output {cr['output_dtype']}, {cr['throughput']:.3e} state-steps/s "
+                 f"({cr['speedup_vs_float64']:.2f}x float64), max |dq| vs float64 = {cr['max_q_diff_vs_float64']:.1e}, "
+                 f"max ||q|-1| = {cr['max_unit_norm_error']:.1e}")
+    L += ["", f"total wall time {res['total_wall_s']:.1f} s"]
+    return "\n".join(L)
+
+
+def _clean(x):
+    """JSON-safe copy (numpy scalars to Python)."""
+    if isinstance(x, dict):
+        return {str(k): _clean(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_clean(v) for v in x]
+    if isinstance(x, (np.floating, np.integer)):
+        return x.item()
+    return x
+
+
+def main(argv: list[str] | None = None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="tiny sizes, one repeat, no subprocess (smoke test)")
+    parser.add_argument("--out", type=Path, default=HERE / "results.json", help="JSON output path")
+    parser.add_argument("--child", nargs=4, metavar=("KIND", "N", "STEPS", "REPEATS"), help=argparse.SUPPRESS)
+    args = parser.parse_args(argv)
+    if args.child:
+        kind, N, steps, repeats = args.child
+        _child_main(kind, int(N), int(steps), int(repeats))
+        return {}
+
+    cfg = QUICK if args.quick else FULL
+    t_start = time.perf_counter()
+    cache: dict = {}
+    res: dict = dict(
+        mode="quick" if args.quick else "full",
+        repeats=cfg["repeats"],
+        machine=dict(cpu_count=os.cpu_count(), platform=platform.platform(), python=platform.python_version(),
+                     homtrack=homtrack.__version__, jax=jax.__version__, jax_backend=jax.default_backend(),
+                     numpy=np.__version__, scipy=scipy.__version__,
+                     numba=numba.__version__ if numba is not None else "not installed",
+                     x64=bool(jax.config.jax_enable_x64)),
+    )
+    res["sphere"] = _ROWS["sphere"] = bench_sphere(cfg, cache)
+    res["so3"] = bench_group("so3", cfg)
+    res["r3xso3"] = bench_group("r3xso3", cfg)
+    res["so3"].append(group_million("so3", res["so3"], cfg))
+    res["r3xso3"].append(group_million("r3xso3", res["r3xso3"], cfg))
+    res["baselines"] = bench_baselines(cfg, cache, res["sphere"])
+    res["latency"] = bench_latency(cfg)
+    res["memory"] = bench_memory(cfg)
+    n_c = 10_000 if 10_000 in cfg["sphere"] else min(cfg["sphere"])
+    row = next(r for r in res["sphere"] if r["N"] == n_c)
+    res["compile"] = dict(N=n_c, first_call_s=row["first_call_s"], compile_s=row["first_call_s"] - row["median_s"])
+    res["float32"] = bench_float32(cfg, cache)
+    res["total_wall_s"] = time.perf_counter() - t_start
+    print(report(res))
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(_clean(res), indent=2))
+    print(f"wrote {args.out}")
+    return res
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,176 @@
+"""Theorem 1 (eq. ``mechanical_tracking_control``) on a user-defined homogeneous space, the
+general horizontal lift, and Remark 1's feedback transformation (eq. ``feedback_transformation``).
+
+The lift is passed as its 2-jet at the current time: ``g_d (d, d)``, its body velocity
+``Xi = g_d^-1 g_d_dot`` and ``Xi_dot`` (algebra matrices). Any curve with that jet gives the same
+covariant derivatives, so ``g_d(r) = g_d expm((r - t) Xi + (r - t)^2 Xi_dot / 2)`` is used.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+
+from homtrack.general.space import HomogeneousSpace, expm
+from homtrack.typing import Array
+
+Potential = Callable[[Array], Array]
+MetricField = Callable[[Array], Array]
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class TrackingDesign:
+    """Theorem 1's design data: a ``0_Q``-navigation function ``P(q) -> ()`` and a dissipation
+    metric ``nu(q) -> (N, N)`` (by default ``kd`` times the space's metric)."""
+
+    potential: Potential
+    kd: float = 1.0
+    dissipation: MetricField | None = None
+
+    def nu(self, space: HomogeneousSpace, q: Array) -> Array:
+        return self.kd * space.metric(q) if self.dissipation is None else self.dissipation(q)
+
+
+def _lift_curve(g_d: Array, Xi: Array, Xi_dot: Array) -> Callable[[Array], Array]:
+    return lambda r: g_d @ expm(r * Xi + 0.5 * r * r * Xi_dot)
+
+
+def error_state(space: HomogeneousSpace, q, qdot, g_d, Xi, Xi_dot) -> tuple[Array, Array]:
+    """``e = Phi(g_d^-1, q)`` (eq. ``error_curve``) and ``e_dot`` for the moving lift."""
+    gd = _lift_curve(g_d, Xi, Xi_dot)
+    curve = lambda r: space.action(jnp.linalg.inv(gd(r)), q + r * qdot)  # noqa: E731
+    return jax.jvp(curve, (jnp.zeros(()),), (jnp.ones(()),))
+
+
+def tracking_force(space: HomogeneousSpace, design: TrackingDesign, q, qdot, g_d, Xi, Xi_dot) -> Array:
+    """Theorem 1, eq. ``mechanical_tracking_control``, as an ambient covector ``(N,)`` at ``q``:
+
+    ``f = -dPhi*_{g_d^-1}(dP(e) + nu^flat(e_dot) + kappa^flat(nabla_{e^q'}(e^q' + 2 X^qdot)))``
+
+    with ``e^q(r) = Phi(g_d(r)^-1, q)`` and ``X^qdot(r) = dPhi_{g_d(r)^-1}(qdot)``, all derivatives
+    by autodiff and the covariant derivative from the space's Levi-Civita connection. ``f`` is
+    defined up to the annihilator of ``T_q Q``; ``space.sharp(q, f)`` is the acceleration it asks for.
+    """
+    gd = _lift_curve(g_d, Xi, Xi_dot)
+
+    def e_q(r):
+        return space.action(jnp.linalg.inv(gd(r)), q)
+
+    def X(r):
+        return jax.jvp(lambda x: space.action(jnp.linalg.inv(gd(r)), x), (q,), (qdot,))[1]
+
+    def Y(r):
+        return jax.jvp(e_q, (r,), (jnp.ones_like(r),))[1] + 2.0 * X(r)
+
+    r0 = jnp.zeros(())
+    e = e_q(r0)
+    e_dot = jax.jvp(e_q, (r0,), (jnp.ones(()),))[1] + X(r0)
+    cov = space.covariant_derivative(e_q, Y, r0)
+    omega = jax.grad(design.potential)(e) + design.nu(space, e) @ e_dot + space.flat(e, cov)
+    g_inv = jnp.linalg.inv(g_d)
+    J = jax.jacfwd(lambda x: space.action(g_inv, x))(q)
+    return -(J.T @ omega)
+
+
+def error_dynamics(space: HomogeneousSpace, design: TrackingDesign, e: Array, e_dot: Array) -> Array:
+    """``nabla_{e_dot} e_dot = -kappa^sharp(dP(e) + nu^flat(e_dot))`` (eq. ``mechanical_error_dynamics``),
+    returned as the tangent vector."""
+    return -space.sharp(e, jax.grad(design.potential)(e) + design.nu(space, e) @ e_dot)
+
+
+# --- the general horizontal lift (Proposition 2 with a fiber correction, Remark 2) -----------
+def _horizontal_coeffs(space: HomogeneousSpace, g: Array, q_d: Array, qd_dot: Array) -> Array:
+    o = jnp.asarray(space.origin)
+    A = jnp.stack([jax.jvp(lambda h: space.action(h, o), (jnp.eye(space.group_size),), (jnp.asarray(X),))[1]
+                   for X in space.complement], -1)
+    v = jax.jvp(lambda x: space.action(jnp.linalg.inv(g), x), (q_d,), (qd_dot,))[1]
+    return jnp.linalg.lstsq(A, v)[0]
+
+
+def lift_velocity(space: HomogeneousSpace, g: Array, q_d: Array, qd_dot: Array, qd_ddot: Array, g_dot_dir: Array | None = None):
+    """Body velocity ``Xi in q`` of the horizontal lift through ``g`` and its time derivative."""
+    Q = jnp.asarray(space.complement)
+
+    def xi_of(g_, q_, v_):
+        return jnp.einsum("i,ijk->jk", _horizontal_coeffs(space, g_, q_, v_), Q)
+
+    Xi = xi_of(g, q_d, qd_dot)
+    _, Xi_dot = jax.jvp(xi_of, (g, q_d, qd_dot), (g @ Xi, qd_dot, qd_ddot))
+    return Xi, Xi_dot
+
+
+def correct_fiber(space: HomogeneousSpace, g: Array, q_d: Array, iterations: int = 3) -> Array:
+    """Newton steps ``g <- g expm(X)``, ``X in q``, until ``Phi(g, 0_Q) = q_d`` to round-off."""
+    o = jnp.asarray(space.origin)
+    Q = jnp.asarray(space.complement)
+    A = jnp.stack([jax.jvp(lambda h: space.action(h, o), (jnp.eye(space.group_size),), (X,))[1] for X in Q], -1)
+    for _ in range(iterations):
+        p = space.action(jnp.linalg.inv(g), q_d)
+        c = jnp.linalg.lstsq(A, p - o)[0]
+        g = g @ expm(jnp.einsum("i,ijk->jk", c, Q))
+    return g
+
+
+def lift_step(space: HomogeneousSpace, reference, g: Array, t: Array, h: Array) -> Array:
+    """Advance the lift from ``(t, g)`` by ``h``: RK4 in the chart ``u -> g expm(u)`` on
+    ``u_dot = dexp^-1_{-u}(Xi)``, then the fiber correction (so the lift stays exact)."""
+
+    def u_dot(s, u):
+        gu = g @ expm(u)
+        q, v, a = reference(t + s)
+        Xi, _ = lift_velocity(space, gu, q, v, a)
+        c1 = u @ Xi - Xi @ u
+        return Xi + 0.5 * c1 + (u @ c1 - c1 @ u) / 12.0
+
+    u0 = jnp.zeros_like(g)
+    k1 = u_dot(0.0, u0)
+    k2 = u_dot(0.5 * h, u0 + 0.5 * h * k1)
+    k3 = u_dot(0.5 * h, u0 + 0.5 * h * k2)
+    k4 = u_dot(h, u0 + h * k3)
+    g1 = g @ expm(h * (k1 + 2 * k2 + 2 * k3 + k4) / 6.0)
+    return correct_fiber(space, g1, reference(t + h)[0])
+
+
+# --- Remark 1: feedback transformation ----------------------------------------------------------
+@dataclasses.dataclass(frozen=True, eq=False)
+class ActualSystem:
+    """A system on the same Q whose kinetic-energy metric ``metric(q) -> (N, N)`` need not be
+    invariant, with extra forces ``force(q, qdot) -> (N,)`` (a covector, e.g. gravity)."""
+
+    metric: MetricField
+    force: Callable[[Array, Array], Array] | None = None
+
+
+def _with_metric(space: HomogeneousSpace, metric: MetricField) -> HomogeneousSpace:
+    return dataclasses.replace(space, metric=metric, complement=space.complement)
+
+
+def difference_tensor(space: HomogeneousSpace, actual: ActualSystem, q: Array, v: Array) -> Array:
+    """``(nabla~ - nabla)(v, v)`` at ``q``: the two connections applied to one curve through q with
+    velocity v; the curve's tangential acceleration cancels, leaving the tensor."""
+    other = _with_metric(space, actual.metric)
+    a0 = space.acceleration(q, v, jnp.zeros_like(v))  # a geodesic of kappa: nabla_v v = 0
+    return other.project(q, a0 + other.christoffel(q, v, v))
+
+
+def feedback_transformation(space: HomogeneousSpace, actual: ActualSystem, q, qdot, f_virtual) -> Array:
+    """Eq. ``feedback_transformation``: the actual input that makes the actual system obey
+    ``nabla_qdot qdot = kappa^sharp(f_virtual)``:
+
+    ``f = kappa~^flat((nabla~ - nabla)(qdot, qdot) - F + kappa^sharp(f_virtual))`` (the paper writes
+    ``-F`` inside; here F is a force, so it enters through ``kappa~^sharp``)."""
+    other = _with_metric(space, actual.metric)
+    D = difference_tensor(space, actual, q, qdot)
+    F = jnp.zeros_like(q) if actual.force is None else actual.force(q, qdot)
+    target = D + space.sharp(q, f_virtual)
+    return other.flat(q, target) - F
+
+
+def actual_acceleration(space: HomogeneousSpace, actual: ActualSystem, q, qdot, f) -> Array:
+    """Ambient ``q_ddot`` of the actual system ``nabla~_qdot qdot = kappa~^sharp(f + F)``."""
+    other = _with_metric(space, actual.metric)
+    F = jnp.zeros_like(q) if actual.force is None else actual.force(q, qdot)
+    return other.acceleration(q, qdot, other.sharp(q, f + F))

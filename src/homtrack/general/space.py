@@ -1,0 +1,259 @@
+"""A homogeneous Riemannian manifold (Q, Phi, kappa) that a user defines, with its geometry.
+
+Q is embedded in R^N as the zero set of a ``constraint(q) -> (k,)`` (so ``dim Q = N - k``); G is
+a matrix Lie group (``d x d`` matrices) given by a basis of its algebra; ``action(g, q)`` is Phi
+as a JAX function; ``metric(q) -> (N, N)`` is a symmetric positive-definite ambient matrix whose
+restriction to ``T_q Q`` is kappa (only that restriction matters: any smooth extension off Q
+gives the same Levi-Civita connection on Q, by the Gauss formula). Everything geometric is
+computed by automatic differentiation:
+
+* tangent projection: the kappa-orthogonal projector onto ``ker C(q)``, ``C = d constraint``;
+* Levi-Civita connection: ``nabla_X Y = P_kappa(dY[X] + Gamma(X, Y))`` with ``Gamma`` the
+  Christoffel symbols of the ambient metric;
+* the plant ``nabla_qdot qdot = kappa^sharp(f)`` (Definition ``mechanical_system``).
+
+The reductive complement q is the Frobenius-orthogonal complement of the stabilizer algebra
+``f = ker dPhi^{0_Q}`` unless given. :meth:`HomogeneousSpace.validate` checks the definition
+numerically (transitivity near the origin, invariance of the metric, Ad_F-invariance of q) and
+raises ``ValueError`` naming the property that failed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from homtrack.typing import Array
+
+
+def expm(X: Array, squarings: int = 10, order: int = 10) -> Array:
+    """Matrix exponential by scaling and squaring with a fixed Taylor order, ``(*b, d, d)``.
+
+    Branch-free (unlike ``jax.scipy.linalg.expm``), so it compiles in a fraction of the time and
+    differentiates cleanly; the truncation error is below 1e-16 relative for ``|X| < 100``.
+    """
+    Y = X / (2.0**squarings)
+    eye = jnp.broadcast_to(jnp.eye(X.shape[-1], dtype=X.dtype), X.shape)
+    term, out = eye, eye
+    for k in range(1, order + 1):
+        term = term @ Y / k
+        out = out + term
+    for _ in range(squarings):
+        out = out @ out
+    return out
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class HomogeneousSpace:
+    """A user-defined homogeneous Riemannian manifold; hashable by identity (a static jit argument).
+
+    Args:
+        name: for messages.
+        constraint: ``q (N,) -> (k,)``, zero exactly on Q (``k = 0``: Q is all of R^N).
+        basis: ``(m, d, d)`` basis of the Lie algebra of G (matrices).
+        action: ``(g (d, d), q (N,)) -> (N,)``, a left action: ``action(g h, q) = action(g, action(h, q))``.
+        origin: ``0_Q``, ``(N,)``.
+        metric: ``q -> (N, N)`` SPD, the invariant metric kappa in the embedding.
+        complement: optional ``(m_q, d, d)`` basis of the reductive complement q.
+    """
+
+    name: str
+    constraint: Callable[[Array], Array]
+    basis: np.ndarray
+    action: Callable[[Array, Array], Array]
+    origin: np.ndarray
+    metric: Callable[[Array], Array]
+    complement: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        basis = np.asarray(self.basis, dtype=float)
+        if basis.ndim != 3 or basis.shape[1] != basis.shape[2]:
+            raise ValueError(f"{self.name}: basis must have shape (m, d, d), got {basis.shape}")
+        object.__setattr__(self, "basis", basis)
+        object.__setattr__(self, "origin", np.asarray(self.origin, dtype=float))
+        if self.complement is None:
+            object.__setattr__(self, "complement", self._complement())
+        else:
+            object.__setattr__(self, "complement", np.asarray(self.complement, dtype=float))
+
+    # --- sizes -------------------------------------------------------------------------------
+    @property
+    def ambient_dim(self) -> int:
+        return int(self.origin.size)
+
+    @property
+    def codim(self) -> int:
+        return int(np.prod(jax.eval_shape(self.constraint, jax.ShapeDtypeStruct(self.origin.shape, jnp.float64)).shape))
+
+    @property
+    def dim(self) -> int:
+        return self.ambient_dim - self.codim
+
+    @property
+    def group_size(self) -> int:
+        return int(self.basis.shape[1])
+
+    # --- group helpers -----------------------------------------------------------------------
+    def algebra(self, coeffs: Array, basis: np.ndarray | None = None) -> Array:
+        """``sum_i coeffs_i B_i`` for ``coeffs (*b, m)``."""
+        B = jnp.asarray(self.basis if basis is None else basis)
+        return jnp.einsum("...i,ijk->...jk", coeffs, B)
+
+    def group_exp(self, X: Array) -> Array:
+        return expm(X)
+
+    def infinitesimal_action(self, q: Array) -> Array:
+        """``dPhi^q``: the matrix ``(N, m)`` whose column i is ``d/ds Phi(exp(s B_i), q)``."""
+        eye = jnp.eye(self.group_size)
+        cols = [jax.jvp(lambda g: self.action(g, q), (eye,), (jnp.asarray(B),))[1] for B in self.basis]
+        return jnp.stack(cols, -1)
+
+    def _complement(self) -> np.ndarray:
+        A = np.asarray(self.infinitesimal_action(jnp.asarray(self.origin)))
+        _, s, Vt = np.linalg.svd(A)
+        rank = int(np.sum(s > 1e-9 * max(1.0, s.max())))
+        # Rows of Vt beyond the rank span ker dPhi^0 (coefficients of the stabilizer algebra).
+        # The complement is orthogonal to it in the coefficient inner product, which is the
+        # Frobenius one when the basis is orthonormal; validate() checks Ad_F-invariance.
+        return np.einsum("ij,jkl->ikl", Vt[:rank], self.basis)
+
+    # --- geometry ----------------------------------------------------------------------------
+    def constraint_jacobian(self, q: Array) -> Array:
+        if self.codim == 0:
+            return jnp.zeros((0, self.ambient_dim))
+        return jax.jacfwd(self.constraint)(q)
+
+    def project(self, q: Array, v: Array) -> Array:
+        """kappa-orthogonal projection of ``v`` onto ``T_q Q``."""
+        if self.codim == 0:
+            return v
+        C = self.constraint_jacobian(q)
+        Minv_Ct = jnp.linalg.solve(self.metric(q), C.T)
+        lam = jnp.linalg.solve(C @ Minv_Ct, C @ v)
+        return v - Minv_Ct @ lam
+
+    def christoffel(self, q: Array, u: Array, w: Array) -> Array:
+        """Ambient ``Gamma(u, w)^k = M^{kl} (dM[u]_{lj} w^j + dM[w]_{li} u^i - d_l (u^T M w)) / 2``."""
+        M = self.metric(q)
+        dMu = jax.jvp(self.metric, (q,), (u,))[1]
+        dMw = jax.jvp(self.metric, (q,), (w,))[1]
+        grad = jax.grad(lambda x: u @ self.metric(x) @ w)(q)
+        return jnp.linalg.solve(M, 0.5 * (dMu @ w + dMw @ u - grad))
+
+    def covariant_derivative(self, curve: Callable[[Array], Array], field: Callable[[Array], Array], r: Array) -> Array:
+        """``(nabla_{gamma'} Y)(r)`` for a curve ``gamma = curve`` in Q and a field ``Y`` along it."""
+        gamma, gamma_dot = jax.jvp(curve, (r,), (jnp.ones_like(r),))
+        Y, Y_dot = jax.jvp(field, (r,), (jnp.ones_like(r),))
+        return self.project(gamma, Y_dot + self.christoffel(gamma, gamma_dot, Y))
+
+    def flat(self, q: Array, v: Array) -> Array:
+        """``kappa^flat(v)`` as an ambient covector (row), ``M(q) v``."""
+        return self.metric(q) @ v
+
+    def sharp(self, q: Array, f: Array) -> Array:
+        """``kappa^sharp(f)``: the tangent vector ``P_kappa(M^-1 f)`` (annihilator of T_q Q ignored)."""
+        return self.project(q, jnp.linalg.solve(self.metric(q), f))
+
+    def acceleration(self, q: Array, qdot: Array, a: Array) -> Array:
+        """Ambient ``q_ddot`` of the curve with ``nabla_qdot qdot = a`` (a tangent): the covariant
+        equation plus the normal acceleration that keeps the constraint, ``C q_ddot = -dC[qdot] qdot``."""
+        base = a - self.christoffel(q, qdot, qdot)
+        if self.codim == 0:
+            return base
+        C = self.constraint_jacobian(q)
+        dCq = jax.jvp(self.constraint_jacobian, (q,), (qdot,))[1] @ qdot
+        Minv_Ct = jnp.linalg.solve(self.metric(q), C.T)
+        lam = jnp.linalg.solve(C @ Minv_Ct, -dCq - C @ base)
+        return base + Minv_Ct @ lam
+
+    def retract(self, q: Array, iterations: int = 3) -> Array:
+        """Nearest point of Q by Gauss-Newton on the constraint (quadratic convergence)."""
+        if self.codim == 0:
+            return q
+        for _ in range(iterations):
+            C = self.constraint_jacobian(q)
+            q = q - C.T @ jnp.linalg.solve(C @ C.T, self.constraint(q))
+        return q
+
+    def project_state(self, q: Array, qdot: Array) -> tuple[Array, Array]:
+        q = self.retract(q)
+        return q, self.project(q, qdot)
+
+    # --- validation --------------------------------------------------------------------------
+    def random_group(self, key: Array, scale: float = 1.0) -> Array:
+        c = scale * jax.random.normal(key, (self.basis.shape[0],))
+        return self.group_exp(self.algebra(c))
+
+    def random_point(self, key: Array, scale: float = 1.0) -> Array:
+        return self.action(self.random_group(key, scale), jnp.asarray(self.origin))
+
+    def validate(self, *, trials: int = 8, seed: int = 0, tol: float = 1e-8) -> "HomogeneousSpace":
+        """Check the definition numerically; raise ``ValueError`` naming the failed property."""
+        o = jnp.asarray(self.origin)
+        c0 = np.abs(np.asarray(self.constraint(o))).max(initial=0.0)
+        if c0 > tol:
+            raise ValueError(f"{self.name}: the origin does not satisfy the constraint (|c(0_Q)| = {c0:.3g})")
+        A = np.asarray(self.infinitesimal_action(o))
+        C = np.asarray(self.constraint_jacobian(o))
+        if C.size and np.abs(C @ A).max() > tol * max(1.0, np.abs(A).max()):
+            raise ValueError(f"{self.name}: the action does not preserve Q (its generators leave T_0 Q)")
+        rank = np.linalg.matrix_rank(A, tol=1e-9 * max(1.0, np.abs(A).max()))
+        if rank < self.dim:
+            raise ValueError(
+                f"{self.name}: the action is not transitive near the origin: dPhi^0 has rank {rank} < dim Q = {self.dim}"
+            )
+        Aq = np.stack(
+            [np.asarray(jax.jvp(lambda g: self.action(g, o), (jnp.eye(self.group_size),), (jnp.asarray(B),))[1])
+             for B in self.complement], -1) if self.complement.shape[0] else np.zeros((o.size, 0))
+        if np.linalg.matrix_rank(Aq, tol=1e-9) != self.dim or self.complement.shape[0] != self.dim:
+            raise ValueError(f"{self.name}: the complement q does not map isomorphically onto T_0 Q")
+        # Ad_F-invariance of q: [f, q] must lie in q for f in the stabilizer algebra.
+        stab = self._stabilizer_basis(A)
+        Qflat = self.complement.reshape(self.complement.shape[0], -1).T
+        for F in stab:
+            for X in self.complement:
+                br = (F @ X - X @ F).reshape(-1)
+                resid = br - Qflat @ np.linalg.lstsq(Qflat, br, rcond=None)[0]
+                if np.abs(resid).max() > 1e-8 * max(1.0, np.abs(br).max()):
+                    raise ValueError(f"{self.name}: the complement q is not Ad_F-invariant ([f, q] leaves q)")
+        rng = np.random.default_rng(seed)
+        m = self.basis.shape[0]
+        draws = [jnp.asarray(rng.standard_normal((trials, size))) for size in (m, m, m, o.size, o.size)]
+        gaps, lhs, rhs = (np.asarray(x) for x in _invariance_trials(self, *draws))
+        if gaps.max() > 1e-8:
+            raise ValueError(f"{self.name}: action(g h, q) != action(g, action(h, q)): not a left action")
+        bad = np.abs(lhs - rhs) > 1e-8 * np.maximum(1.0, np.abs(lhs))
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise ValueError(
+                f"{self.name}: the metric is not invariant under the action: kappa(v, w) = {lhs[i]:.6g} but "
+                f"kappa(dPhi_g v, dPhi_g w) = {rhs[i]:.6g}"
+            )
+        return self
+
+    def _stabilizer_basis(self, A: np.ndarray) -> np.ndarray:
+        _, s, Vt = np.linalg.svd(A)
+        rank = int(np.sum(s > 1e-9 * max(1.0, s.max())))
+        return np.einsum("ij,jkl->ikl", Vt[rank:], self.basis)
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _invariance_trials(space: HomogeneousSpace, cg, ch, cq, nv, nw):
+    """Random checks of the left-action law and of the metric's invariance (vmapped over trials)."""
+
+    def one(cg, ch, cq, nv, nw):
+        g, h = space.group_exp(space.algebra(cg)), space.group_exp(space.algebra(ch))
+        q = space.action(space.group_exp(space.algebra(cq)), jnp.asarray(space.origin))
+        gap = jnp.abs(space.action(g @ h, q) - space.action(g, space.action(h, q))).max()
+        v, w = space.project(q, nv), space.project(q, nw)
+        dv = jax.jvp(lambda x: space.action(g, x), (q,), (v,))[1]
+        dw = jax.jvp(lambda x: space.action(g, x), (q,), (w,))[1]
+        gq = space.action(g, q)
+        return gap, v @ space.metric(q) @ w, dv @ space.metric(gq) @ dw
+
+    return jax.vmap(one)(cg, ch, cq, nv, nw)

@@ -1,0 +1,195 @@
+"""Homogeneous spaces shipped as :class:`HomogeneousSpace` definitions, with navigation functions.
+
+Each ``*_space`` function returns a validated space; each ``*_navigation`` a potential
+``P(q) -> ()`` with ``0_Q`` as unique local minimiser (checked numerically in the tests).
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import jax.numpy as jnp
+import numpy as np
+
+from homtrack.general.space import HomogeneousSpace
+
+
+def so_basis(n: int) -> np.ndarray:
+    """Frobenius-orthonormal basis ``(E_ij - E_ji) / sqrt 2`` of so(n), ``(n(n-1)/2, n, n)``."""
+    out = []
+    for i, j in itertools.combinations(range(n), 2):
+        B = np.zeros((n, n))
+        B[i, j], B[j, i] = -1 / math.sqrt(2), 1 / math.sqrt(2)
+        out.append(B)
+    return np.array(out)
+
+
+def _blockdiag_basis(*bases: np.ndarray) -> np.ndarray:
+    sizes = [b.shape[1] for b in bases]
+    d = sum(sizes)
+    out, off = [], 0
+    for b, s in zip(bases, sizes):
+        for B in b:
+            M = np.zeros((d, d))
+            M[off : off + s, off : off + s] = B
+            out.append(M)
+        off += s
+    return np.array(out)
+
+
+def sphere_space(n: int, mass: float = 1.0) -> HomogeneousSpace:
+    """(S^n, SO(n+1), m rho) of Example ``example:sphere``, origin ``e_n``."""
+    o = np.zeros(n + 1)
+    o[n] = 1.0
+    return HomogeneousSpace(
+        name=f"S^{n}",
+        constraint=lambda q: jnp.atleast_1d(q @ q - 1.0),
+        basis=so_basis(n + 1),
+        action=lambda g, q: g @ q,
+        origin=o,
+        metric=lambda q: mass * jnp.eye(n + 1),
+    ).validate()
+
+
+def sphere_navigation(n: int, kp: float) -> callable:
+    """Eq. ``sphere_navigation``: ``P(q) = -kP e_n . q`` (plus kP so that ``P(0_Q) = 0``)."""
+    return lambda q: kp * (1.0 - q[n])
+
+
+def so3_metric(inertia):
+    """Ambient metric on R^9 restricting to the left-invariant metric of ``inertia`` on SO(3):
+    ``kappa(R A, R B) = vee(A) . I vee(B)``, plus ``|sym(R^-1 v)|^2`` off the tangent space so that
+    it is positive definite (only its restriction to T SO(3) affects the connection on Q)."""
+    I = jnp.asarray(np.asarray(inertia, dtype=float))
+    basis = np.eye(9).reshape(9, 3, 3)
+
+    def metric(q):
+        A = jnp.einsum("ij,kjl->kil", jnp.linalg.inv(q.reshape(3, 3)), jnp.asarray(basis))
+        W = 0.5 * jnp.stack([A[:, 2, 1] - A[:, 1, 2], A[:, 0, 2] - A[:, 2, 0], A[:, 1, 0] - A[:, 0, 1]], -1)
+        Sym = 0.5 * (A + jnp.swapaxes(A, -1, -2)).reshape(9, 9)
+        return W @ I @ W.T + Sym @ Sym.T
+
+    return metric
+
+
+def so3_space(inertia) -> HomogeneousSpace:
+    """SO(3) acting on itself by left multiplication, in R^9 (row-major ``vec R``), with the
+    left-invariant metric of ``inertia`` (:func:`so3_metric`)."""
+    iu = np.triu_indices(3)
+    return HomogeneousSpace(
+        name="SO(3)",
+        constraint=lambda q: (q.reshape(3, 3).T @ q.reshape(3, 3) - jnp.eye(3))[iu],
+        basis=so_basis(3),
+        action=lambda g, q: (g @ q.reshape(3, 3)).reshape(9),
+        origin=np.eye(3).reshape(9),
+        metric=so3_metric(inertia),
+        complement=so_basis(3),
+    ).validate()
+
+
+def stiefel_space(n: int, k: int, mass: float = 1.0) -> HomogeneousSpace:
+    """The Stiefel manifold V_k(R^n) of orthonormal k-frames (``X^T X = I``, row-major ``vec X``)
+    under SO(n) by left multiplication, origin the first k columns of I, metric ``m |.|_F^2``.
+    It is not a Lie group for ``k < n - 1``; the stabilizer of the origin is SO(n - k)."""
+    if not 1 <= k <= n - 1:
+        raise ValueError(f"k must satisfy 1 <= k <= n - 1, got n = {n}, k = {k}")
+    iu = np.triu_indices(k)
+    E = np.eye(n)[:, :k]
+    return HomogeneousSpace(
+        name=f"V_{k}(R^{n})",
+        constraint=lambda q: (q.reshape(n, k).T @ q.reshape(n, k) - jnp.eye(k))[iu],
+        basis=so_basis(n),
+        action=lambda g, q: (g @ q.reshape(n, k)).reshape(n * k),
+        origin=E.reshape(n * k),
+        metric=lambda q: mass * jnp.eye(n * k),
+    ).validate()
+
+
+def stiefel_navigation(n: int, k: int, weights) -> callable:
+    """``P(X) = sum_i w_i (1 - X_ii)`` = ``tr(W (I - E^T X))`` with distinct weights ``w_1 > ... > w_k > 0``."""
+    w = jnp.asarray(np.asarray(weights, dtype=float))
+    return lambda q: jnp.sum(w * (1.0 - jnp.diagonal(q.reshape(n, k)[:k, :k])))
+
+
+def hyperbolic_plane(mass: float = 1.0) -> HomogeneousSpace:
+    """The hyperbolic plane ``H^2 = {x : x0^2 + x1^2 - x2^2 = -1, x2 > 0}`` = SO+(2,1)/SO(2), a
+    non-compact homogeneous space that is not a Lie group, with the metric induced by the
+    Minkowski form ``eta = diag(1, 1, -1)`` (Riemannian on H^2 though indefinite on R^3)."""
+    eta = np.diag([1.0, 1.0, -1.0])
+    K1 = np.zeros((3, 3))
+    K1[0, 2] = K1[2, 0] = 1.0
+    K2 = np.zeros((3, 3))
+    K2[1, 2] = K2[2, 1] = 1.0
+    L = np.zeros((3, 3))
+    L[0, 1], L[1, 0] = -1.0, 1.0
+    return HomogeneousSpace(
+        name="H^2",
+        constraint=lambda x: jnp.atleast_1d(x @ jnp.asarray(eta) @ x + 1.0),
+        basis=np.array([K1, K2, L]),
+        action=lambda g, x: g @ x,
+        origin=np.array([0.0, 0.0, 1.0]),
+        metric=lambda x: mass * jnp.asarray(eta),
+        complement=np.array([K1, K2]),
+    ).validate()
+
+
+def hyperbolic_navigation(k: float) -> callable:
+    """``P(x) = k (cosh d(x, 0) - 1) = k (x2 - 1)``: proper, with the origin its only critical point."""
+    return lambda x: k * (x[2] - 1.0)
+
+
+def sphere_product_space(m1: float = 1.0, m2: float = 1.0) -> HomogeneousSpace:
+    """S^2 x S^2 under SO(3) x SO(3) (6x6 block-diagonal matrices), metric ``m1 rho + m2 rho``."""
+    o = np.array([0.0, 0.0, 1.0, 0.0, 0.0, 1.0])
+    M = np.diag([m1] * 3 + [m2] * 3)
+    return HomogeneousSpace(
+        name="S^2 x S^2",
+        constraint=lambda q: jnp.stack([q[:3] @ q[:3] - 1.0, q[3:] @ q[3:] - 1.0]),
+        basis=_blockdiag_basis(so_basis(3), so_basis(3)),
+        action=lambda g, q: g @ q,
+        origin=o,
+        metric=lambda q: jnp.asarray(M),
+    ).validate()
+
+
+def sphere_product_navigation(k1: float, k2: float) -> callable:
+    return lambda q: k1 * (1.0 - q[2]) + k2 * (1.0 - q[5])
+
+
+def position_pointing_space(mass: float = 1.0, inertia: float = 1.0) -> HomogeneousSpace:
+    """R^3 x S^2 (a position and a pointing direction: 5-DOF tracking) under R^3 x SO(3), written
+    as 7x7 matrices ``blockdiag([[I, x], [0, 1]], R)``; metric ``m |x_dot|^2 + J |y_dot|^2``."""
+    trans = []
+    for i in range(3):
+        B = np.zeros((4, 4))
+        B[i, 3] = 1.0
+        trans.append(B)
+    basis = _blockdiag_basis(np.array(trans), so_basis(3))
+
+    def action(g, q):
+        return jnp.concatenate([q[:3] + g[:3, 3], g[4:, 4:] @ q[3:]])
+
+    return HomogeneousSpace(
+        name="R^3 x S^2",
+        constraint=lambda q: jnp.atleast_1d(q[3:] @ q[3:] - 1.0),
+        basis=basis,
+        action=action,
+        origin=np.array([0.0, 0.0, 0.0, 0.0, 0.0, 1.0]),
+        metric=lambda q: jnp.diag(jnp.array([mass] * 3 + [inertia] * 3)),
+    ).validate()
+
+
+def position_pointing_navigation(Kx, k: float) -> callable:
+    K = jnp.asarray(np.diag(np.asarray(Kx, dtype=float)))
+    return lambda q: q[:3] @ K @ q[:3] + k * (1.0 - q[5])
+
+
+def spherical_double_pendulum_metric(m1: float, m2: float, l1: float, l2: float) -> callable:
+    """Kinetic energy of two point masses on massless rods, ``p1 = l1 q1``, ``p2 = p1 + l2 q2``:
+    ``T = (m1 |p1'|^2 + m2 |p2'|^2) / 2``. Constant in the embedding, but its restriction to
+    T(S^2 x S^2) couples the factors through ``q1 . q2``-dependent terms: not product-invariant."""
+    a, b, c = (m1 + m2) * l1 * l1, m2 * l1 * l2, m2 * l2 * l2
+    M = np.block([[a * np.eye(3), b * np.eye(3)], [b * np.eye(3), c * np.eye(3)]])
+    return lambda q: jnp.asarray(M)
+

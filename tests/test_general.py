@@ -1,0 +1,187 @@
+"""Theorem 1 on user-defined spaces: agreement with Corollaries 1 and 2, the error-dynamics
+identity on every shipped space, the general lift, Remark 1, and refusals of bad definitions."""
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from conftest import random_rotation
+
+from homtrack.control.sphere import tracking_force as corollary1
+from homtrack.general import control as gc
+from homtrack.general import spaces as S
+from homtrack.general.space import HomogeneousSpace, expm
+from homtrack.groups import skew
+from homtrack.lie import SO3
+from homtrack.lie.control import tracking_torque as corollary2
+from homtrack.navigation import SO3Trace
+
+
+@functools.lru_cache(maxsize=None)
+def space(name):
+    return {
+        "S1": lambda: S.sphere_space(1, mass=0.7),
+        "S2": lambda: S.sphere_space(2, mass=0.7),
+        "S3": lambda: S.sphere_space(3, mass=0.7),
+        "V2R4": lambda: S.stiefel_space(4, 2),
+        "H2": lambda: S.hyperbolic_plane(mass=1.3),
+        "S2xS2": lambda: S.sphere_product_space(1.0, 0.5),
+        "R3xS2": lambda: S.position_pointing_space(2.0, 0.5),
+    }[name]()
+
+
+NAV = {
+    "S1": S.sphere_navigation(1, 2.0),
+    "S2": S.sphere_navigation(2, 2.0),
+    "S3": S.sphere_navigation(3, 2.0),
+    "V2R4": S.stiefel_navigation(4, 2, (2.0, 1.0)),
+    "H2": S.hyperbolic_navigation(1.5),
+    "S2xS2": S.sphere_product_navigation(2.0, 1.0),
+    "R3xS2": S.position_pointing_navigation((1.0, 2.0, 3.0), 1.5),
+}
+
+
+def _random_jet(sp, rng):
+    # Moderate group elements: on H^2 a boost of rapidity a scales coordinates by cosh(a), and
+    # round-off with them; 0.6 keeps every check at the 1e-9 level on every space.
+    m = sp.basis.shape[0]
+    g = np.asarray(expm(sp.algebra(jnp.asarray(0.6 * rng.standard_normal(m)))))
+    Xi = np.asarray(sp.algebra(jnp.asarray(rng.standard_normal(m))))
+    Xi_dot = np.asarray(sp.algebra(jnp.asarray(rng.standard_normal(m))))
+    return g, Xi, Xi_dot
+
+
+def _random_state(sp, rng):
+    q = np.asarray(sp.action(jnp.asarray(_random_jet(sp, rng)[0]), jnp.asarray(sp.origin)))
+    qdot = np.asarray(sp.project(jnp.asarray(q), jnp.asarray(rng.standard_normal(q.size))))
+    return q, qdot
+
+
+@pytest.mark.parametrize("n", [1, 2, 3])
+def test_theorem1_reduces_to_corollary1_on_spheres(rng, n):
+    sp = space(f"S{n}")
+    design = gc.TrackingDesign(S.sphere_navigation(n, 2.0), kd=1.3 / 0.7)  # nu = kD rho = (kD/m) kappa
+    force = jax.jit(functools.partial(gc.tracking_force, sp, design))
+    for _ in range(5):
+        q, qdot = _random_state(sp, rng)
+        Rd = random_rotation(rng, n + 1)
+        k = (n + 1) * n // 2
+        xi, xi_dot = (np.asarray(skew(rng.standard_normal(k), n + 1)) for _ in range(2))
+        general = np.asarray(force(q, qdot, Rd, xi, xi_dot))
+        special = np.asarray(corollary1(q, qdot, Rd, Rd @ xi, Rd @ (xi @ xi + xi_dot), 2.0, 1.3, 0.7))
+        # Covectors agree on T_q S^n (the general one is defined modulo the normal direction).
+        P = np.eye(n + 1) - np.outer(q, q)
+        np.testing.assert_allclose(P @ general, special, atol=1e-9)
+
+
+def test_theorem1_reduces_to_corollary2_on_so3(rng):
+    I = np.array([[1.0, 0.1, 0.0], [0.1, 2.0, 0.2], [0.0, 0.2, 3.0]])
+    D = np.diag([0.5, 0.7, 0.9])
+    sp = S.so3_space(I)
+    K = np.diag([0.5, 1.0, 2.0])
+    design = gc.TrackingDesign(lambda q: jnp.trace(K @ (jnp.eye(3) - q.reshape(3, 3))),
+                               dissipation=S.so3_metric(D))
+    G = SO3()
+    force = jax.jit(functools.partial(gc.tracking_force, sp, design))
+    for _ in range(5):
+        R, Rd = random_rotation(rng, 3), random_rotation(rng, 3)
+        w, wd, wdd = (rng.standard_normal(3) for _ in range(3))
+        Xi, Xi_dot = (np.asarray(G.ad(x)) for x in (wd, wdd))  # hat
+        qdot = (R @ np.asarray(G.ad(w))).reshape(9)
+        f = np.asarray(force(R.reshape(9), qdot, Rd, Xi, Xi_dot))
+        # tau_i = <f, R hat(e_i)>: the left-trivialised force.
+        tau = np.array([f @ (R @ np.asarray(G.ad(e))).reshape(9) for e in np.eye(3)])
+        expected = np.asarray(corollary2(G, R, w, Rd, wd, wdd, jnp.asarray(I), jnp.asarray(D), SO3Trace(np.diag(K))))
+        np.testing.assert_allclose(tau, expected, atol=1e-9)
+
+
+@pytest.mark.parametrize("name", ["S2", "V2R4", "H2", "S2xS2", "R3xS2"])
+def test_error_dynamics_identity_on_every_space(rng, name):
+    sp = space(name)
+    design = gc.TrackingDesign(NAV[name], kd=0.8)
+
+    @jax.jit
+    def gap(q, qdot, g, Xi, Xi_dot):
+        f = gc.tracking_force(sp, design, q, qdot, g, Xi, Xi_dot)
+        qddot = sp.acceleration(q, qdot, sp.sharp(q, f))
+
+        def e_curve(r):
+            gd = g @ expm(r * Xi + 0.5 * r * r * Xi_dot)
+            return sp.action(jnp.linalg.inv(gd), q + r * qdot + 0.5 * r * r * qddot)
+
+        def e_dot_curve(r):
+            return jax.jvp(e_curve, (r,), (jnp.ones_like(r),))[1]
+
+        r0 = jnp.zeros(())
+        lhs = sp.covariant_derivative(e_curve, e_dot_curve, r0)
+        return lhs - gc.error_dynamics(sp, design, e_curve(r0), e_dot_curve(r0))
+
+    for _ in range(4):
+        q, qdot = _random_state(sp, rng)
+        g, Xi, Xi_dot = _random_jet(sp, rng)
+        np.testing.assert_allclose(gap(q, qdot, g, Xi, Xi_dot), 0.0, atol=1e-9)
+
+
+@pytest.mark.parametrize("name", ["S2", "V2R4", "H2"])
+def test_general_lift_is_exact_and_horizontal(rng, name):
+    sp = space(name)
+    # A reference: the orbit of the origin under a fixed one-parameter subgroup, reparametrised.
+    A = sp.algebra(jnp.asarray(rng.standard_normal(sp.basis.shape[0])))
+
+    def pos(t):
+        return sp.action(expm((jnp.sin(t) + 0.3 * t) * A), jnp.asarray(sp.origin))
+
+    def ref(t):
+        (q, v), (_, a) = jax.jvp(lambda s: jax.jvp(pos, (s,), (1.0,)), (t,), (1.0,))
+        return q, v, a
+
+    g = gc.correct_fiber(sp, jnp.eye(sp.group_size), ref(0.0)[0], iterations=8)
+    step = jax.jit(lambda g, t: gc.lift_step(sp, ref, g, t, 0.05))
+    velocity = jax.jit(lambda g, t: gc.lift_velocity(sp, g, *ref(t))[0])
+    position = jax.jit(lambda g, t: (sp.action(g, jnp.asarray(sp.origin)), ref(t)[0]))
+    stab = jnp.asarray(sp._stabilizer_basis(np.asarray(sp.infinitesimal_action(jnp.asarray(sp.origin)))))
+    for k in range(40):
+        t = 0.05 * k
+        # Body velocity in q: orthogonal (Frobenius) to the stabilizer algebra.
+        assert float(jnp.abs(jnp.einsum("ijk,jk->i", stab, velocity(g, t))).max(initial=0.0)) < 1e-10
+        g = step(g, t)
+        lifted, target = position(g, t + 0.05)
+        np.testing.assert_allclose(lifted, target, atol=1e-12)
+
+
+def test_feedback_transformation_makes_the_double_pendulum_the_invariant_system(rng):
+    sp = space("S2xS2")
+    m1, m2, l1, l2, grav = 1.0, 0.5, 1.0, 0.8, 9.81
+    actual = gc.ActualSystem(
+        metric=S.spherical_double_pendulum_metric(m1, m2, l1, l2),
+        force=lambda q, qd: -grav * jnp.concatenate([(m1 + m2) * l1 * jnp.array([0, 0, 1.0]), m2 * l2 * jnp.array([0, 0, 1.0])]),
+    )
+    inv = HomogeneousSpace(name="S2xS2-inv", constraint=sp.constraint, basis=sp.basis, action=sp.action,
+                           origin=sp.origin, metric=lambda q: jnp.diag(jnp.array([(m1 + m2) * l1**2] * 3 + [m2 * l2**2] * 3)),
+                           complement=sp.complement)
+    @jax.jit
+    def both(q, qdot, f_virtual):
+        u = gc.feedback_transformation(inv, actual, q, qdot, f_virtual)
+        return gc.actual_acceleration(inv, actual, q, qdot, u), inv.acceleration(q, qdot, inv.sharp(q, f_virtual))
+
+    for _ in range(5):
+        q, qdot = _random_state(inv, rng)
+        qddot_actual, qddot_target = both(q, qdot, jnp.asarray(rng.standard_normal(6)))
+        np.testing.assert_allclose(qddot_actual, qddot_target, atol=1e-10)
+    # The difference tensor is genuinely nonzero: the coupled metric is not the product one.
+    D = gc.difference_tensor(inv, actual, jnp.asarray(q), jnp.asarray(qdot))
+    assert float(jnp.abs(D).max()) > 1e-3
+
+
+def test_bad_definitions_are_refused_naming_the_property():
+    base = dict(constraint=lambda q: jnp.atleast_1d(q @ q - 1.0), basis=S.so_basis(3), origin=np.array([0, 0, 1.0]))
+    with pytest.raises(ValueError, match="metric is not invariant"):
+        HomogeneousSpace(name="bad-metric", action=lambda g, q: g @ q,
+                         metric=lambda q: jnp.diag(jnp.array([1.0, 2.0, 3.0])), **base).validate()
+    with pytest.raises(ValueError, match="not transitive"):
+        HomogeneousSpace(name="bad-action", action=lambda g, q: q, metric=lambda q: jnp.eye(3), **base).validate()
+    with pytest.raises(ValueError, match="origin does not satisfy"):
+        HomogeneousSpace(name="bad-origin", constraint=base["constraint"], basis=base["basis"],
+                         origin=np.array([0, 0, 2.0]), action=lambda g, q: g @ q, metric=lambda q: jnp.eye(3)).validate()
