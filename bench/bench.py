@@ -61,26 +61,28 @@ KP, KD, MASS, DT = 4.0, 4.0, 1.0, 1e-3
 # Sizes: {N: number of RK steps per timed run}. Steps are chosen so that one timed run takes
 # roughly 0.5-3 s on the 2-core development machine.
 FULL = dict(
-    sphere={100: 10_000, 1_000: 1_000, 10_000: 200, 100_000: 20, 1_000_000: 2},
+    quick=False,
+    sphere={100: 10_000, 1_000: 4_000, 10_000: 200, 100_000: 20, 1_000_000: 2},
     so3={100: 3_000, 1_000: 500, 10_000: 100, 100_000: 10},
     so3_million_steps=1,  # N = 1e6 on SO(3) runs in a subprocess (memory measured there)
     product={100: 1_000, 1_000: 200, 10_000: 20, 100_000: 2},
     repeats=3,
-    ivp_source=1_000,  # solve_ivp starts from the first states of the S^2 run with this N ...
-    ivp_states=5,  # ... this many of them, over that run's horizon
+    ivp=(5, 1_000),  # solve_ivp: (number of states, steps of dt); homtrack runs the same states
+    ivp_batch_N=1_000,  # solve_ivp is also compared with homtrack's batch throughput at this N
     rk4_source=10_000,  # numpy / numba RK4 use all states and the horizon of this S^2 run
     latency_calls=2_000,
     float32_source=10_000,
     memory=True,
 )
 QUICK = dict(
+    quick=True,
     sphere={100: 40},
     so3={100: 20},
     so3_million_steps=None,
     product={100: 20},
     repeats=1,
-    ivp_source=100,
-    ivp_states=5,
+    ivp=(100, 40),  # = the S^2 run above, so no extra compilation
+    ivp_batch_N=100,
     rk4_source=100,
     latency_calls=50,
     float32_source=100,
@@ -323,27 +325,30 @@ def rk4_numpy(q, qdot, table: dict, steps: int):
     return q, qdot
 
 
-def _make_numba_kernel():
-    """The same RK4 loop hand-fused in numba: one thread-parallel loop over states (``prange``),
-    all steps of a state in registers; the lift is read from the table."""
+def _make_numba_kernel(block: int = 64, inline: bool = True):
+    """The same RK4 loop hand-fused in numba. States are split into blocks of ``block``; the
+    blocks run in parallel (``prange``); within a block the loop is steps outer, states inner, so
+    each step's three lift jets are loaded once per block and independent states overlap in the
+    CPU pipeline. The lift is read from the table (flattened to ``(K, 9)``, row-major).
+    ``inline=False`` (used by ``--quick``) compiles in about half the time but runs ~3x slower."""
     njit = numba.njit
 
-    @njit(inline="always")
+    @njit(inline="always" if inline else "never")
     def accel(q0, q1, q2, v0, v1, v2, R, A, B, kp, kd, m):
-        # a = Rd_dot^T q, b = Rd_dot^T qdot, c = Rd_ddot^T q  (columns dotted with q / qdot)
-        a0 = A[0, 0] * q0 + A[1, 0] * q1 + A[2, 0] * q2
-        a1 = A[0, 1] * q0 + A[1, 1] * q1 + A[2, 1] * q2
-        a2 = A[0, 2] * q0 + A[1, 2] * q1 + A[2, 2] * q2
-        w0 = B[0, 0] * q0 + B[1, 0] * q1 + B[2, 0] * q2 + 2.0 * (A[0, 0] * v0 + A[1, 0] * v1 + A[2, 0] * v2)
-        w1 = B[0, 1] * q0 + B[1, 1] * q1 + B[2, 1] * q2 + 2.0 * (A[0, 1] * v0 + A[1, 1] * v1 + A[2, 1] * v2)
-        w2 = B[0, 2] * q0 + B[1, 2] * q1 + B[2, 2] * q2 + 2.0 * (A[0, 2] * v0 + A[1, 2] * v1 + A[2, 2] * v2)
-        d0 = R[0, 0] * a0 + R[0, 1] * a1 + R[0, 2] * a2
-        d1 = R[1, 0] * a0 + R[1, 1] * a1 + R[1, 2] * a2
-        d2 = R[2, 0] * a0 + R[2, 1] * a1 + R[2, 2] * a2
-        z0 = R[0, 0] * w0 + R[0, 1] * w1 + R[0, 2] * w2
-        z1 = R[1, 0] * w0 + R[1, 1] * w1 + R[1, 2] * w2
-        z2 = R[2, 0] * w0 + R[2, 1] * w1 + R[2, 2] * w2
-        qd0, qd1, qd2 = R[0, 2], R[1, 2], R[2, 2]
+        # R = Rd, A = Rd_dot, B = Rd_ddot, each a row-major 3x3 as 9 entries
+        a0 = A[0] * q0 + A[3] * q1 + A[6] * q2  # a = Rd_dot^T q
+        a1 = A[1] * q0 + A[4] * q1 + A[7] * q2
+        a2 = A[2] * q0 + A[5] * q1 + A[8] * q2
+        w0 = B[0] * q0 + B[3] * q1 + B[6] * q2 + 2.0 * (A[0] * v0 + A[3] * v1 + A[6] * v2)  # w = Rd_ddot^T q + 2 Rd_dot^T qdot
+        w1 = B[1] * q0 + B[4] * q1 + B[7] * q2 + 2.0 * (A[1] * v0 + A[4] * v1 + A[7] * v2)
+        w2 = B[2] * q0 + B[5] * q1 + B[8] * q2 + 2.0 * (A[2] * v0 + A[5] * v1 + A[8] * v2)
+        d0 = R[0] * a0 + R[1] * a1 + R[2] * a2  # d = Rd a
+        d1 = R[3] * a0 + R[4] * a1 + R[5] * a2
+        d2 = R[6] * a0 + R[7] * a1 + R[8] * a2
+        z0 = R[0] * w0 + R[1] * w1 + R[2] * w2  # z = Rd w
+        z1 = R[3] * w0 + R[4] * w1 + R[5] * w2
+        z2 = R[6] * w0 + R[7] * w1 + R[8] * w2
+        qd0, qd1, qd2 = R[2], R[5], R[8]  # q_d = Rd e_3
         pq = qd0 * q0 + qd1 * q1 + qd2 * q2
         zq = z0 * q0 + z1 * q1 + z2 * q2
         f0 = -kp * (pq * q0 - qd0) - kd * (v0 + d0) + m * (zq * q0 - z0)
@@ -355,32 +360,46 @@ def _make_numba_kernel():
 
     @njit(parallel=True)
     def kernel(q, v, Rd, R1, R2, steps, dt, kp, kd, m):
-        N = q.shape[0]
+        N, K = q.shape[0], Rd.shape[0]
+        Rf, Af, Bf = Rd.reshape(K, 9), R1.reshape(K, 9), R2.reshape(K, 9)
         qo, vo = np.empty_like(q), np.empty_like(v)
-        for i in numba.prange(N):
-            x0, x1, x2, y0, y1, y2 = q[i, 0], q[i, 1], q[i, 2], v[i, 0], v[i, 1], v[i, 2]
+        hh, s6 = 0.5 * dt, dt / 6.0
+        for blk in numba.prange((N + block - 1) // block):
+            lo = blk * block
+            n = min(N, lo + block) - lo
+            X = np.empty((6, block))  # structure of arrays: q0 q1 q2 v0 v1 v2
+            for i in range(n):
+                for c in range(3):
+                    X[c, i], X[3 + c, i] = q[lo + i, c], v[lo + i, c]
             for k in range(steps):
-                j, hh = 2 * k, 0.5 * dt
-                a0, a1, a2 = accel(x0, x1, x2, y0, y1, y2, Rd[j], R1[j], R2[j], kp, kd, m)
-                b0, b1, b2 = accel(x0 + hh * y0, x1 + hh * y1, x2 + hh * y2,
-                                   y0 + hh * a0, y1 + hh * a1, y2 + hh * a2, Rd[j + 1], R1[j + 1], R2[j + 1], kp, kd, m)
-                c0, c1, c2 = accel(x0 + hh * (y0 + hh * a0), x1 + hh * (y1 + hh * a1), x2 + hh * (y2 + hh * a2),
-                                   y0 + hh * b0, y1 + hh * b1, y2 + hh * b2, Rd[j + 1], R1[j + 1], R2[j + 1], kp, kd, m)
-                # stage velocities: k1q = y, k2q = y + hh a, k3q = y + hh b, k4q = y + dt c
-                d0, d1, d2 = accel(x0 + dt * (y0 + hh * b0), x1 + dt * (y1 + hh * b1), x2 + dt * (y2 + hh * b2),
-                                   y0 + dt * c0, y1 + dt * c1, y2 + dt * c2, Rd[j + 2], R1[j + 2], R2[j + 2], kp, kd, m)
-                s = dt / 6.0
-                x0 = x0 + s * (y0 + 2 * (y0 + hh * a0) + 2 * (y0 + hh * b0) + (y0 + dt * c0))
-                x1 = x1 + s * (y1 + 2 * (y1 + hh * a1) + 2 * (y1 + hh * b1) + (y1 + dt * c1))
-                x2 = x2 + s * (y2 + 2 * (y2 + hh * a2) + 2 * (y2 + hh * b2) + (y2 + dt * c2))
-                y0 = y0 + s * (a0 + 2 * b0 + 2 * c0 + d0)
-                y1 = y1 + s * (a1 + 2 * b1 + 2 * c1 + d1)
-                y2 = y2 + s * (a2 + 2 * b2 + 2 * c2 + d2)
-                nrm = math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
-                x0, x1, x2 = x0 / nrm, x1 / nrm, x2 / nrm
-                p = x0 * y0 + x1 * y1 + x2 * y2
-                y0, y1, y2 = y0 - p * x0, y1 - p * x1, y2 - p * x2
-            qo[i, 0], qo[i, 1], qo[i, 2], vo[i, 0], vo[i, 1], vo[i, 2] = x0, x1, x2, y0, y1, y2
+                j = 2 * k
+                R0, A0, B0 = Rf[j], Af[j], Bf[j]  # stage times t, t + dt/2, t + dt
+                Rh, Ah, Bh = Rf[j + 1], Af[j + 1], Bf[j + 1]
+                R1_, A1, B1 = Rf[j + 2], Af[j + 2], Bf[j + 2]
+                for i in range(n):
+                    x0, x1, x2, y0, y1, y2 = X[0, i], X[1, i], X[2, i], X[3, i], X[4, i], X[5, i]
+                    # stage slopes: k1 = (y, a), k2 = (y + hh a, b), k3 = (y + hh b, c), k4 = (y + dt c, d)
+                    a0, a1, a2 = accel(x0, x1, x2, y0, y1, y2, R0, A0, B0, kp, kd, m)
+                    b0, b1, b2 = accel(x0 + hh * y0, x1 + hh * y1, x2 + hh * y2,
+                                       y0 + hh * a0, y1 + hh * a1, y2 + hh * a2, Rh, Ah, Bh, kp, kd, m)
+                    c0, c1, c2 = accel(x0 + hh * (y0 + hh * a0), x1 + hh * (y1 + hh * a1), x2 + hh * (y2 + hh * a2),
+                                       y0 + hh * b0, y1 + hh * b1, y2 + hh * b2, Rh, Ah, Bh, kp, kd, m)
+                    d0, d1, d2 = accel(x0 + dt * (y0 + hh * b0), x1 + dt * (y1 + hh * b1), x2 + dt * (y2 + hh * b2),
+                                       y0 + dt * c0, y1 + dt * c1, y2 + dt * c2, R1_, A1, B1, kp, kd, m)
+                    x0 = x0 + s6 * (y0 + 2 * (y0 + hh * a0) + 2 * (y0 + hh * b0) + (y0 + dt * c0))
+                    x1 = x1 + s6 * (y1 + 2 * (y1 + hh * a1) + 2 * (y1 + hh * b1) + (y1 + dt * c1))
+                    x2 = x2 + s6 * (y2 + 2 * (y2 + hh * a2) + 2 * (y2 + hh * b2) + (y2 + dt * c2))
+                    y0 = y0 + s6 * (a0 + 2 * b0 + 2 * c0 + d0)
+                    y1 = y1 + s6 * (a1 + 2 * b1 + 2 * c1 + d1)
+                    y2 = y2 + s6 * (a2 + 2 * b2 + 2 * c2 + d2)
+                    nrm = math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)  # project onto TS^2
+                    x0, x1, x2 = x0 / nrm, x1 / nrm, x2 / nrm
+                    p = x0 * y0 + x1 * y1 + x2 * y2
+                    X[0, i], X[1, i], X[2, i] = x0, x1, x2
+                    X[3, i], X[4, i], X[5, i] = y0 - p * x0, y1 - p * x1, y2 - p * x2
+            for i in range(n):
+                for c in range(3):
+                    qo[lo + i, c], vo[lo + i, c] = X[c, i], X[3 + c, i]
         return qo, vo
 
     return kernel
@@ -390,25 +409,35 @@ def bench_baselines(cfg: dict, cache: dict, sphere_rows: list[dict]) -> dict:
     """All S^2 baselines, side by side with homtrack runs from the same initial states; each
     reports its speed, the homtrack/baseline speed ratio and ``max |q - q_homtrack|`` at the end."""
     by_n = {r["N"]: r for r in sphere_rows}
-    n_ivp, n_rk4 = cfg["ivp_source"], cfg["rk4_source"]
-    steps_ivp, steps_rk4 = cfg["sphere"][n_ivp], cfg["sphere"][n_rk4]
-    table = lift_table(max(steps_ivp, steps_rk4) * DT)
+    m, steps_ivp = cfg["ivp"]
+    n_rk4 = cfg["rk4_source"]
+    steps_rk4 = cfg["sphere"][n_rk4]
+    table = cache["lift_table"] = lift_table(max(steps_ivp, steps_rk4) * DT)
     out = dict(lift_table_nodes=int(table["Rd"].shape[0]))
 
-    # a. solve_ivp, one state at a time
-    q0, qd0, qh = cache[("sphere", n_ivp, steps_ivp)]
-    m = cfg["ivp_states"]
-    r = baseline_solve_ivp(q0[:m], qd0[:m], steps_ivp * DT, table)
+    # a. solve_ivp, one state at a time; homtrack on the same m states (a separate run unless
+    # the throughput benchmark already made it)
+    if ("sphere", m, steps_ivp) not in cache:
+        q0, qd0 = sphere_states(m)
+        rh = _timed(lambda: sphere_run(q0, qd0, steps_ivp), cfg["repeats"])
+        cache[("sphere", m, steps_ivp)] = (np.asarray(q0), np.asarray(qd0), np.asarray(rh.pop("result").q[-1]))
+        same_ns = rh["median_s"] / (m * steps_ivp) * 1e9
+    else:
+        same_ns = 1e9 / by_n[m]["throughput"]
+    q0, qd0, qh = cache[("sphere", m, steps_ivp)]
+    r = baseline_solve_ivp(q0, qd0, steps_ivp * DT, table)
     ns = r["wall_s"] / (m * steps_ivp) * 1e9
-    ht_ns = 1e9 / by_n[n_ivp]["throughput"]
+    ht_ns = 1e9 / by_n[cfg["ivp_batch_N"]]["throughput"]
     out["solve_ivp"] = dict(
         method="RK45 (adaptive), rtol=1e-8, atol=1e-10, one solve_ivp call per state; lift by quintic "
                "Hermite interpolation of the stage-time table",
         states=m, t_final=steps_ivp * DT, wall_s=r["wall_s"], nfev=r["nfev"],
         ns_per_state_step=ns, throughput=1e9 / ns,
-        homtrack_ns_per_state_step=ht_ns, homtrack_N=n_ivp,
+        homtrack_same_states_ns_per_state_step=same_ns,
+        speedup_homtrack_same_states=ns / same_ns,
+        homtrack_ns_per_state_step=ht_ns, homtrack_N=cfg["ivp_batch_N"],
         speedup_homtrack=ns / ht_ns,
-        max_q_diff=float(np.abs(r["q_final"] - qh[:m]).max()),
+        max_q_diff=float(np.abs(r["q_final"] - qh).max()),
         max_unit_norm_drift=float(np.abs(np.linalg.norm(r["q_final"], axis=1) - 1).max()),
     )
     _progress(f"solve_ivp: {ns:.0f} ns per state-step")
@@ -428,7 +457,7 @@ def bench_baselines(cfg: dict, cache: dict, sphere_rows: list[dict]) -> dict:
     if numba is None:
         out["numba_rk4"] = dict(skipped="numba not installed")
     else:
-        kernel = _make_numba_kernel()
+        kernel = _make_numba_kernel(inline=not cfg["quick"])
         args = (table["Rd"], table["Rd_dot"], table["Rd_ddot"])
         t = time.perf_counter()
         kernel(q0[:2], qd0[:2], *args, 1, DT, KP, KD, MASS)
@@ -437,7 +466,7 @@ def bench_baselines(cfg: dict, cache: dict, sphere_rows: list[dict]) -> dict:
         thr = n_rk4 * steps_rk4 / rr["median_s"]
         out["numba_rk4"] = dict(
             N=n_rk4, steps=steps_rk4, median_s=rr["median_s"], runs_s=rr["runs_s"], throughput=thr,
-            compile_s=compile_s, threads=int(numba.get_num_threads()), numba_version=numba.__version__,
+            compile_s=compile_s, inlined=not cfg["quick"], threads=int(numba.get_num_threads()), numba_version=numba.__version__,
             speedup_homtrack=by_n[n_rk4]["throughput"] / thr,
             max_q_diff=float(np.abs(rr["result"][0] - qh).max()),
         )
@@ -462,17 +491,18 @@ def _latency(fn, calls: int) -> dict:
                 p90_us=float(np.percentile(ts, 90)) / 1e3, calls=calls)
 
 
-def bench_latency(cfg: dict) -> dict:
+def bench_latency(cfg: dict, cache: dict) -> dict:
     """One state from Python, numpy in and out: the checked ``homtrack.sphere.tracking_force``
     versus the plain numpy formula (and the unchecked jitted core, to show the cost of the checks),
     and ``homtrack.lie.tracking_torque`` on SO(3)."""
     from homtrack.control import sphere as core
 
     calls = cfg["latency_calls"]
-    table = lift_table(0.01)
+    table = cache["lift_table"]  # arrays already made, so nothing new is compiled here but the controllers
     Rd, R1, R2 = table["Rd"][7], table["Rd_dot"][7], table["Rd_ddot"][7]
-    q0, qd0 = sphere_states(1)
-    q, qdot = np.asarray(q0[0]), np.asarray(qd0[0])
+    n0 = min(cfg["sphere"])
+    q0, qd0, _ = cache[("sphere", n0, cfg["sphere"][n0])]
+    q, qdot = q0[0].copy(), qd0[0].copy()
     core_jit = jax.jit(core.tracking_force)
     fns = {
         "homtrack.sphere.tracking_force": lambda: np.asarray(hs.tracking_force(q, qdot, Rd, R1, R2, kp=KP, kd=KD)),
@@ -485,10 +515,8 @@ def bench_latency(cfg: dict) -> dict:
     out["ratio_homtrack_over_numpy"] = (out["homtrack.sphere.tracking_force"]["median_us"]
                                         / out["numpy formula"]["median_us"])
 
-    G = lie.SO3()
-    ref = TumblingAttitude()
-    g = np.asarray(G.random(jax.random.key(0)))
-    xi = np.asarray(jax.random.normal(jax.random.key(1), (3,)))
+    G, ref, g0, xi0, _ = group_problem("so3", min(cfg["so3"]))
+    g, xi = np.asarray(g0[0]), np.asarray(xi0[0])
     gd, xid, xidd = (np.asarray(x) for x in ref(0.3))
     torque = lambda: np.asarray(lie.tracking_torque(G, g, xi, gd, xid, xidd, **SO3_KW))  # noqa: E731
     out["homtrack.lie.tracking_torque (SO3)"] = _latency(torque, calls)
@@ -528,8 +556,11 @@ def _child(kind: str, N: int, steps: int, repeats: int) -> dict:
     if proc.returncode != 0:
         return dict(error=proc.stderr.strip().splitlines()[-1] if proc.stderr.strip() else f"rc {proc.returncode}")
     res = json.loads(proc.stdout.strip().splitlines()[-1])
-    # ru_maxrss of children is the max over all waited-for children so far (kB on Linux).
+    # ru_maxrss of children is the max over all waited-for children so far (kB on Linux). On Linux
+    # it also counts the parent's pages the child held between (v)fork and exec, so it reads at
+    # least the parent's peak RSS: the child's own VmHWM (peak_rss_mib) is the number to use.
     res["ru_maxrss_children_mib"] = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024.0
+    res["parent_peak_rss_mib"] = _peak_rss_mib()
     res["subprocess_wall_s"] = wall
     return res
 
@@ -615,7 +646,8 @@ def bench_float32(cfg: dict, cache: dict) -> dict:
             max_unit_norm_error=float(np.abs(np.linalg.norm(q_end.astype(np.float64), axis=1) - 1).max()),
         )
     except Exception as err:
-        out["core_rollout_float32"] = dict(error=f"{type(err).__name__}: {err}")
+        out["core_rollout_float32"] = dict(api="homtrack.simulate.rollout (unchecked core)",
+                                           error=f"{type(err).__name__}: {err}")
     _progress("float32 done")
     return out
 
@@ -658,8 +690,10 @@ def report(res: dict) -> str:
           f"  {'baseline':<34} {'ns/state-step':>14} {'homtrack ns':>12} {'homtrack speedup':>17} {'max|dq| vs homtrack':>20}"]
     s = b["solve_ivp"]
     L.append(f"  {'solve_ivp RK45 x' + str(s['states']) + ' states, ' + format(s['t_final'], 'g') + ' s':<34} "
-             f"{s['ns_per_state_step']:>14.1f} {s['homtrack_ns_per_state_step']:>12.1f} {s['speedup_homtrack']:>16.2f}x "
-             f"{s['max_q_diff']:>20.2e}")
+             f"{s['ns_per_state_step']:>14.1f} {s['homtrack_same_states_ns_per_state_step']:>12.1f} "
+             f"{s['speedup_homtrack_same_states']:>16.2f}x {s['max_q_diff']:>20.2e}")
+    L.append(f"  {'  same, vs homtrack batch N=' + str(s['homtrack_N']):<34} {'':>14} "
+             f"{s['homtrack_ns_per_state_step']:>12.1f} {s['speedup_homtrack']:>16.2f}x")
     for key, label in (("numpy_rk4", "numpy RK4"), ("numba_rk4", "numba RK4 (prange)")):
         x = b[key]
         if "skipped" in x:
@@ -668,8 +702,7 @@ def report(res: dict) -> str:
         ht = 1e9 / (x["throughput"] * x["speedup_homtrack"])
         L.append(f"  {label + ', N=' + str(x['N']) + ', ' + str(x['steps']) + ' steps':<34} "
                  f"{1e9 / x['throughput']:>14.1f} {ht:>12.1f} {x['speedup_homtrack']:>16.2f}x {x['max_q_diff']:>20.2e}")
-    L.append("  (speedup > 1: homtrack faster; solve_ivp compared with homtrack's batch run at "
-             f"N = {s['homtrack_N']})")
+    L.append("  (homtrack speedup = baseline time / homtrack time per state-step; > 1: homtrack faster)")
     lat = res["latency"]
     L += ["", "Single-call latency (one state, numpy in / out):"]
     for k, v in lat.items():
@@ -686,7 +719,9 @@ def report(res: dict) -> str:
     else:
         L.append(f"  S^2 N = {mem['N']}, {mem['steps']} steps in a fresh process: peak RSS {mem['peak_rss_mib']:.0f} MiB "
                  f"(after imports {mem['rss_after_import_mib']:.0f}, after making states {mem['rss_after_states_mib']:.0f}; "
-                 f"RUSAGE_CHILDREN {mem['ru_maxrss_children_mib']:.0f} MiB; q, qdot themselves {mem['state_arrays_mib']:.0f} MiB)")
+                 f"q, qdot themselves {mem['state_arrays_mib']:.0f} MiB)")
+        L.append(f"  (RUSAGE_CHILDREN ru_maxrss reads {mem['ru_maxrss_children_mib']:.0f} MiB: it includes the parent's "
+                 f"pages at fork, the parent's peak being {mem['parent_peak_rss_mib']:.0f} MiB; VmHWM of the child is used)")
     c = res["compile"]
     L.append(f"  S^2 first call at N = {c['N']}: {c['first_call_s']:.2f} s, i.e. about {c['compile_s']:.2f} s "
              "of tracing + compilation beyond one run")
@@ -701,7 +736,7 @@ def report(res: dict) -> str:
                  f"max |dq| vs the same inputs in float64 = {p['max_q_diff_vs_same_inputs_in_float64']:.1e}")
     cr = f["core_rollout_float32"]
     if "error" in cr:
-        L.append(f"  unchecked core rollout in float32: {cr['error']}")
+        L.append(f"  unchecked core rollout in float32: {cr['error'].strip().splitlines()[0]}")
     else:
         L.append(f"  unchecked core rollout in float32: output {cr['output_dtype']}, {cr['throughput']:.3e} state-steps/s "
                  f"({cr['speedup_vs_float64']:.2f}x float64), max |dq| vs float64 = {cr['max_q_diff_vs_float64']:.1e}, "
@@ -750,7 +785,7 @@ def main(argv: list[str] | None = None) -> dict:
     res["so3"].append(group_million("so3", res["so3"], cfg))
     res["r3xso3"].append(group_million("r3xso3", res["r3xso3"], cfg))
     res["baselines"] = bench_baselines(cfg, cache, res["sphere"])
-    res["latency"] = bench_latency(cfg)
+    res["latency"] = bench_latency(cfg, cache)
     res["memory"] = bench_memory(cfg)
     n_c = 10_000 if 10_000 in cfg["sphere"] else min(cfg["sphere"])
     row = next(r for r in res["sphere"] if r["N"] == n_c)

@@ -17,7 +17,7 @@ def _run(*args, cwd=ROOT):
 
 
 @pytest.mark.parametrize("argv", [["--help"], ["demo", "--help"], ["demo", "sphere", "--help"], ["demo", "aerial", "--help"],
-                                  ["demo", "satellite", "--help"],
+                                  ["demo", "satellite", "--help"], ["demo", "general", "--help"],
                                   ["--version"]])
 def test_every_subcommand_has_help(argv):
     res = _run("-m", "homtrack.cli", *argv)
@@ -73,6 +73,7 @@ def test_cli_reports_bad_arguments_without_a_traceback(tmp_path):
 @pytest.mark.parametrize("script, expect", [
     ("quickstart.py", "100% of 200 rollouts within 1e-6"),
     ("your_own_loop.py", "|q - q_d| after 12 s"),
+    ("define_a_space.py", "|q - q_d| at t = 10 s"),
 ])
 def test_examples_run(script, expect):
     res = _run(str(ROOT / "examples" / script))
@@ -81,3 +82,5 @@ def test_examples_run(script, expect):
     if script == "your_own_loop.py":
         # First-order plant integration at dt = 2e-3 leaves an O(dt) error; it must still track.
         assert float(res.stdout.strip().split()[-1]) < 1e-2
+    if script == "define_a_space.py":
+        assert float(res.stdout.strip().split()[-1]) < 1e-6

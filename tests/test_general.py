@@ -185,3 +185,67 @@ def test_bad_definitions_are_refused_naming_the_property():
     with pytest.raises(ValueError, match="origin does not satisfy"):
         HomogeneousSpace(name="bad-origin", constraint=base["constraint"], basis=base["basis"],
                          origin=np.array([0, 0, 2.0]), action=lambda g, q: g @ q, metric=lambda q: jnp.eye(3)).validate()
+
+
+def test_stiefel_closed_loop_error_matches_an_independent_integration_of_the_error_system():
+    from scipy.integrate import solve_ivp
+
+    from homtrack.demos.general import stiefel_problem
+    from homtrack.general.closed_loop import simulate
+
+    sp, design, ref = stiefel_problem()
+    key = jax.random.key(4)
+    q0 = jax.vmap(lambda k: sp.random_point(k, 2.0))(jax.random.split(key, 3))
+    qd0 = jax.vmap(sp.project)(q0, jax.random.normal(jax.random.key(5), q0.shape))
+    out = simulate(sp, design, ref, q0, qd0, t_final=3.0, dt=2.5e-3, save_every=100)
+
+    @jax.jit
+    def error(q, qdot, g, t):
+        Xi, Xi_dot = gc.lift_velocity(sp, g, *ref(t))
+        return gc.error_state(sp, q, qdot, g, Xi, Xi_dot)
+
+    @jax.jit
+    def rhs(z):
+        e, v = z[:8], z[8:]
+        return jnp.concatenate([v, sp.acceleration(e, v, gc.error_dynamics(sp, design, e, v))])
+
+    t = np.asarray(out.t)
+    for i in range(3):
+        e, edot = zip(*(error(out.q[k, i], out.qdot[k, i], out.g_d[k], out.t[k]) for k in range(t.size)))
+        e, edot = np.asarray(e), np.asarray(edot)
+        sol = solve_ivp(lambda _, z: np.asarray(rhs(jnp.asarray(z))), (0.0, 3.0), np.concatenate([e[0], edot[0]]),
+                        method="DOP853", rtol=1e-11, atol=1e-11, t_eval=t)
+        np.testing.assert_allclose(e, sol.y[:8].T, atol=1e-7)
+        np.testing.assert_allclose(edot, sol.y[8:].T, atol=1e-7)
+    # The lift stays exact and the states on Q.
+    np.testing.assert_allclose(jax.vmap(lambda g: sp.action(g, jnp.asarray(sp.origin)))(out.g_d), out.q_d, atol=1e-12)
+    np.testing.assert_allclose(jax.vmap(jax.vmap(sp.constraint))(out.q), 0.0, atol=1e-12)
+
+
+def test_double_pendulum_under_gravity_converges_through_remark_1():
+    from homtrack.demos.general import GeneralDemoConfig, run
+
+    summary = run(GeneralDemoConfig(num=12, t_final=12.0, out=str(__import__("tempfile").mkdtemp())))
+    assert summary["cases"]["double_pendulum"]["fraction_converged"] == 1.0
+    assert summary["cases"]["double_pendulum"]["worst_final_error"] < 1e-6
+    # The Stiefel case converges exponentially too (slowest mode e^{-2t} with these gains).
+    assert summary["cases"]["stiefel"]["worst_final_error"] < 1e-3
+
+
+def test_stiefel_navigation_has_the_origin_as_its_only_minimum():
+    # Gradient flow from random frames ends at the origin, or at saddles/maxima that a
+    # perturbation leaves; no second local minimum.
+    sp = space("V2R4")
+    P = S.stiefel_navigation(4, 2, (8.0, 4.0))
+
+    @jax.jit
+    def descend(q):
+        def body(q, _):
+            g = sp.project(q, jax.grad(P)(q))
+            return sp.retract(q - 0.05 * g), None
+
+        return jax.lax.scan(body, q, None, length=3000)[0]
+
+    q0 = jax.vmap(lambda k: sp.random_point(k, 3.0))(jax.random.split(jax.random.key(9), 64))
+    ends = jax.vmap(descend)(q0)
+    np.testing.assert_allclose(np.asarray(ends), np.broadcast_to(sp.origin, ends.shape), atol=1e-6)

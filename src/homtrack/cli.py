@@ -37,6 +37,15 @@ def _satellite_demo(args: argparse.Namespace) -> int:
     return 0 if summary["fraction_converged"] == 1.0 else 1
 
 
+def _general_demo(args: argparse.Namespace) -> int:
+    from homtrack.demos.general import GeneralDemoConfig, run
+
+    cfg = GeneralDemoConfig(num=args.n, seed=args.seed, t_final=args.t_final, dt=args.dt,
+                            save_every=args.save_every, tol=args.tol, out=args.out)
+    summary = run(cfg)
+    return 0 if summary["fraction_converged"] == 1.0 else 1
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="homtrack",
@@ -118,6 +127,26 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--tol", type=float, default=c.tol, help="convergence tolerance on |y - y_d| and its rate")
     st.add_argument("--out", default=c.out, help="output folder")
     st.set_defaults(func=_satellite_demo)
+
+    from homtrack.demos.general import GeneralDemoConfig
+
+    gd = GeneralDemoConfig()
+    gp = demos.add_parser(
+        "general",
+        help="Theorem 1 on user-defined spaces: V_2(R^4) and a spherical double pendulum (Remark 1)",
+        description="Track references on the Stiefel manifold V_2(R^4) and with a fully-actuated spherical "
+        "double pendulum under gravity (coupled kinetic energy, Remark 1's feedback transformation), from "
+        "random initial states; write error plots. Exit status 1 if a rollout does not converge.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    gp.add_argument("--n", type=int, default=gd.num, help="number of initial states per space")
+    gp.add_argument("--seed", type=int, default=gd.seed, help="random seed")
+    gp.add_argument("--t-final", type=float, default=gd.t_final, help="horizon (s)")
+    gp.add_argument("--dt", type=float, default=gd.dt, help="integration step (s)")
+    gp.add_argument("--save-every", type=int, default=gd.save_every, help="keep every k-th step")
+    gp.add_argument("--tol", type=float, default=gd.tol, help="convergence tolerance on |q - q_d| and its rate")
+    gp.add_argument("--out", default=gd.out, help="output folder")
+    gp.set_defaults(func=_general_demo)
     return parser
 
 

@@ -10,7 +10,7 @@ from homtrack.general.control import (
     lift_velocity,
     tracking_force,
 )
-from homtrack.general.simulate import GeneralRollout, simulate
+from homtrack.general.closed_loop import GeneralRollout, simulate
 from homtrack.general.space import HomogeneousSpace
 
 __all__ = [

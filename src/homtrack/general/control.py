@@ -3,7 +3,7 @@ general horizontal lift, and Remark 1's feedback transformation (eq. ``feedback_
 
 The lift is passed as its 2-jet at the current time: ``g_d (d, d)``, its body velocity
 ``Xi = g_d^-1 g_d_dot`` and ``Xi_dot`` (algebra matrices). Any curve with that jet gives the same
-covariant derivatives, so ``g_d(r) = g_d expm((r - t) Xi + (r - t)^2 Xi_dot / 2)`` is used.
+covariant derivatives, so the second-order polynomial with that jet is used.
 """
 
 from __future__ import annotations
@@ -34,14 +34,20 @@ class TrackingDesign:
         return self.kd * space.metric(q) if self.dissipation is None else self.dissipation(q)
 
 
-def _lift_curve(g_d: Array, Xi: Array, Xi_dot: Array) -> Callable[[Array], Array]:
-    return lambda r: g_d @ expm(r * Xi + 0.5 * r * r * Xi_dot)
+def _inverse_lift_curve(g_d: Array, Xi: Array, Xi_dot: Array) -> Callable[[Array], Array]:
+    """``r -> g_d(r)^-1`` to second order for the lift with 2-jet ``(g_d, g_d Xi, g_d (Xi^2 + Xi_dot))``:
+    ``(I - r Xi + r^2 (Xi^2 - Xi_dot) / 2) g_d^-1``. Only this jet enters Theorem 1 (the covariant
+    derivative at ``r = 0`` uses two derivatives of ``e^q`` and one of ``X^qdot``), and the
+    polynomial is far cheaper to differentiate than a matrix exponential and an inverse."""
+    g_inv = jnp.linalg.inv(g_d)
+    eye = jnp.eye(g_d.shape[-1], dtype=g_d.dtype)
+    return lambda r: (eye - r * Xi + 0.5 * r * r * (Xi @ Xi - Xi_dot)) @ g_inv
 
 
 def error_state(space: HomogeneousSpace, q, qdot, g_d, Xi, Xi_dot) -> tuple[Array, Array]:
     """``e = Phi(g_d^-1, q)`` (eq. ``error_curve``) and ``e_dot`` for the moving lift."""
-    gd = _lift_curve(g_d, Xi, Xi_dot)
-    curve = lambda r: space.action(jnp.linalg.inv(gd(r)), q + r * qdot)  # noqa: E731
+    gd_inv = _inverse_lift_curve(g_d, Xi, Xi_dot)
+    curve = lambda r: space.action(gd_inv(r), q + r * qdot)  # noqa: E731
     return jax.jvp(curve, (jnp.zeros(()),), (jnp.ones(()),))
 
 
@@ -54,13 +60,13 @@ def tracking_force(space: HomogeneousSpace, design: TrackingDesign, q, qdot, g_d
     by autodiff and the covariant derivative from the space's Levi-Civita connection. ``f`` is
     defined up to the annihilator of ``T_q Q``; ``space.sharp(q, f)`` is the acceleration it asks for.
     """
-    gd = _lift_curve(g_d, Xi, Xi_dot)
+    gd_inv = _inverse_lift_curve(g_d, Xi, Xi_dot)
 
     def e_q(r):
-        return space.action(jnp.linalg.inv(gd(r)), q)
+        return space.action(gd_inv(r), q)
 
     def X(r):
-        return jax.jvp(lambda x: space.action(jnp.linalg.inv(gd(r)), x), (q,), (qdot,))[1]
+        return jax.jvp(lambda x: space.action(gd_inv(r), x), (q,), (qdot,))[1]
 
     def Y(r):
         return jax.jvp(e_q, (r,), (jnp.ones_like(r),))[1] + 2.0 * X(r)
@@ -70,9 +76,9 @@ def tracking_force(space: HomogeneousSpace, design: TrackingDesign, q, qdot, g_d
     e_dot = jax.jvp(e_q, (r0,), (jnp.ones(()),))[1] + X(r0)
     cov = space.covariant_derivative(e_q, Y, r0)
     omega = jax.grad(design.potential)(e) + design.nu(space, e) @ e_dot + space.flat(e, cov)
-    g_inv = jnp.linalg.inv(g_d)
-    J = jax.jacfwd(lambda x: space.action(g_inv, x))(q)
-    return -(J.T @ omega)
+    # -dPhi*_{g_d^-1}(omega) = -omega o dPhi_{g_d^-1}: a vector-Jacobian product.
+    _, vjp = jax.vjp(lambda x: space.action(gd_inv(r0), x), q)
+    return -vjp(omega)[0]
 
 
 def error_dynamics(space: HomogeneousSpace, design: TrackingDesign, e: Array, e_dot: Array) -> Array:

@@ -1,0 +1,60 @@
+"""Smoke test of the benchmark script: ``bench/bench.py --quick`` runs, writes its JSON, and every
+baseline agrees with homtrack (about 45 s on 2 cores, almost all of it JIT compilation)."""
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+BENCH = Path(__file__).resolve().parents[1] / "bench" / "bench.py"
+
+# Final |q - q_homtrack| after the quick horizon (40 steps of 1e-3 s). The fixed-step baselines
+# run the same RK4 at the same dt, so they agree to round-off; solve_ivp is adaptive RK45 at
+# rtol 1e-8 (measured ~6e-11).
+TOL = {"numpy_rk4": 1e-12, "numba_rk4": 1e-12, "solve_ivp": 1e-7}
+
+
+def _positive_finite(x) -> bool:
+    return isinstance(x, (int, float)) and math.isfinite(x) and x > 0
+
+
+def test_bench_quick(tmp_path):
+    out = tmp_path / "results.json"
+    proc = subprocess.run([sys.executable, str(BENCH), "--quick", "--out", str(out)],
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "state-steps/s" in proc.stdout
+    res = json.loads(out.read_text())
+
+    for key in ("mode", "machine", "sphere", "so3", "r3xso3", "baselines", "latency", "memory",
+                "compile", "float32", "total_wall_s"):
+        assert key in res, key
+    assert res["mode"] == "quick"
+    assert res["machine"]["cpu_count"] >= 1
+
+    for problem in ("sphere", "so3", "r3xso3"):
+        measured = [r for r in res[problem] if "skipped" not in r]
+        assert measured, problem
+        for r in measured:
+            assert r["N"] <= 100
+            assert _positive_finite(r["throughput"]), (problem, r)
+            assert _positive_finite(r["median_s"])
+
+    b = res["baselines"]
+    for name, tol in TOL.items():
+        if "skipped" in b[name]:
+            assert name == "numba_rk4" and b[name]["skipped"] == "numba not installed"
+            continue
+        assert _positive_finite(b[name]["throughput"]), name
+        assert _positive_finite(b[name]["speedup_homtrack"]), name
+        assert b[name]["max_q_diff"] <= tol, (name, b[name]["max_q_diff"])
+    assert _positive_finite(b["solve_ivp"]["ns_per_state_step"])
+
+    lat = res["latency"]
+    for name in ("homtrack.sphere.tracking_force", "numpy formula", "homtrack.lie.tracking_torque (SO3)"):
+        assert _positive_finite(lat[name]["median_us"]), name
+    assert lat["force_max_abs_diff"] <= 1e-12
+
+    f32 = res["float32"]
+    assert "checked_api" in f32 and "core_rollout_float32" in f32
