@@ -249,3 +249,11 @@ def test_stiefel_navigation_has_the_origin_as_its_only_minimum():
     q0 = jax.vmap(lambda k: sp.random_point(k, 3.0))(jax.random.split(jax.random.key(9), 64))
     ends = jax.vmap(descend)(q0)
     np.testing.assert_allclose(np.asarray(ends), np.broadcast_to(sp.origin, ends.shape), atol=1e-6)
+
+
+def test_a_potential_with_a_second_local_minimum_is_refused():
+    sp = space("S2")
+    gc.check_navigation(sp, S.sphere_navigation(2, 1.0), num=16)  # a navigation function passes
+    with pytest.raises(ValueError, match="not a navigation function.*another local minimum"):
+        # 1 - (e_n . q)^2 has minima at both poles.
+        gc.check_navigation(sp, lambda q: 1.0 - q[2] ** 2, num=16)

@@ -3,6 +3,7 @@
 from homtrack.general.control import (
     ActualSystem,
     TrackingDesign,
+    check_navigation,
     difference_tensor,
     error_dynamics,
     error_state,
@@ -18,6 +19,7 @@ __all__ = [
     "TrackingDesign",
     "ActualSystem",
     "tracking_force",
+    "check_navigation",
     "error_dynamics",
     "error_state",
     "lift_velocity",

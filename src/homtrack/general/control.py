@@ -13,6 +13,7 @@ from typing import Callable
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from homtrack.general.space import HomogeneousSpace, expm
 from homtrack.typing import Array
@@ -180,3 +181,36 @@ def actual_acceleration(space: HomogeneousSpace, actual: ActualSystem, q, qdot, 
     other = _with_metric(space, actual.metric)
     F = jnp.zeros_like(q) if actual.force is None else actual.force(q, qdot)
     return other.acceleration(q, qdot, other.sharp(q, f + F))
+
+
+def check_navigation(space: HomogeneousSpace, potential: Potential, *, num: int = 64, seed: int = 0,
+                     steps: int = 4000, step_size: float = 0.02) -> None:
+    """Look for a second local minimum of ``potential`` numerically; raise ``ValueError`` if found.
+
+    Projected gradient descent (with retraction onto Q) from ``num`` random points of Q: a
+    navigation function sends almost every start to ``0_Q``, so an end point away from it with
+    vanishing gradient is a second local minimum (saddles attract only a null set of starts).
+    """
+    o = jnp.asarray(space.origin)
+
+    @jax.jit
+    def descend(c):
+        q = space.action(expm(space.algebra(c)), o)
+
+        def body(q, _):
+            return space.retract(q - step_size * space.project(q, jax.grad(potential)(q))), None
+
+        q = jax.lax.scan(body, q, None, length=steps)[0]
+        return q, potential(q), jnp.linalg.norm(space.project(q, jax.grad(potential)(q)))
+
+    coeffs = jnp.asarray(np.random.default_rng(seed).normal(scale=2.0, size=(num, space.basis.shape[0])))
+    ends, values, grads = (np.asarray(x) for x in jax.vmap(descend)(coeffs))
+    p0 = float(potential(o))
+    bad = (np.abs(ends - np.asarray(o)).max(axis=-1) > 1e-4) & (grads < 1e-6)
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise ValueError(
+            f"{space.name}: the potential is not a navigation function: gradient descent from "
+            f"{int(bad.sum())} of {num} random starts stops at another local minimum, e.g. q = "
+            f"{np.round(ends[i], 6).tolist()} with P = {values[i]:.6g} (P(0_Q) = {p0:.6g})"
+        )
