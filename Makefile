@@ -6,7 +6,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.homtrack-installed
 PYTEST_WORKERS ?= 2
 
-.PHONY: install demo test clean
+.PHONY: install demo test bench clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -21,6 +21,11 @@ demo: install
 
 test: install
 	$(PY) -m pytest -n $(PYTEST_WORKERS) --durations=15
+
+# Benchmarks against solve_ivp, numpy RK4 and a numba kernel; writes bench/results.json.
+bench: install
+	$(PY) -m pip install --quiet -e ".[dev,bench]"
+	$(PY) bench/bench.py
 
 clean:
 	rm -rf $(VENV) out .pytest_cache .hypothesis

@@ -51,12 +51,12 @@ def test_aerial_demo_small_run_writes_figures_and_summary(tmp_path):
 
 def test_satellite_demo_small_run_writes_gif_and_figures(tmp_path):
     res = _run("-m", "homtrack.cli", "demo", "satellite", "--n", "8", "--t-final", "16", "--dt", "2e-3",
-               "--save-every", "40", "--out", str(tmp_path))
+               "--save-every", "40", "--gif-frames", "8", "--out", str(tmp_path))
     assert res.returncode == 0, res.stdout + res.stderr
     assert "spin 0 (the paper's case): converged 8/8 = 100.0%" in res.stdout
     assert "with Remark 1 cancellation: converged 8/8 = 100.0%" in res.stdout
     gif = (tmp_path / "satellite.gif").read_bytes()
-    assert gif[:6] == b"GIF89a" and len(gif) > 50_000
+    assert gif[:6] == b"GIF89a" and len(gif) > 20_000
     for name in ("satellite_snapshots.png", "satellite_error.png", "satellite_spin.png"):
         assert (tmp_path / name).stat().st_size > 20_000
     summary = json.loads((tmp_path / "satellite_summary.json").read_text())

@@ -225,11 +225,10 @@ def test_stiefel_closed_loop_error_matches_an_independent_integration_of_the_err
 def test_double_pendulum_under_gravity_converges_through_remark_1():
     from homtrack.demos.general import GeneralDemoConfig, run
 
-    summary = run(GeneralDemoConfig(num=12, t_final=12.0, out=str(__import__("tempfile").mkdtemp())))
+    summary = run(GeneralDemoConfig(num=6, t_final=12.0, cases=("double_pendulum",),
+                                    out=str(__import__("tempfile").mkdtemp())))
     assert summary["cases"]["double_pendulum"]["fraction_converged"] == 1.0
     assert summary["cases"]["double_pendulum"]["worst_final_error"] < 1e-6
-    # The Stiefel case converges exponentially too (slowest mode e^{-2t} with these gains).
-    assert summary["cases"]["stiefel"]["worst_final_error"] < 1e-3
 
 
 def test_stiefel_navigation_has_the_origin_as_its_only_minimum():

@@ -32,7 +32,7 @@ def _satellite_demo(args: argparse.Namespace) -> int:
 
     cfg = SatelliteDemoConfig(num=args.n, seed=args.seed, spin=args.spin, J1=args.J1, J3=args.J3, kp=args.kp,
                               kd=args.kd, t_final=args.t_final, dt=args.dt, save_every=args.save_every,
-                              tol=args.tol, out=args.out)
+                              tol=args.tol, out=args.out, gif_frames=args.gif_frames)
     summary = run(cfg)
     return 0 if summary["fraction_converged"] == 1.0 else 1
 
@@ -126,6 +126,7 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--save-every", type=int, default=c.save_every, help="keep every k-th step")
     st.add_argument("--tol", type=float, default=c.tol, help="convergence tolerance on |y - y_d| and its rate")
     st.add_argument("--out", default=c.out, help="output folder")
+    st.add_argument("--gif-frames", type=int, default=c.gif_frames, help="frames of the animated GIF")
     st.set_defaults(func=_satellite_demo)
 
     from homtrack.demos.general import GeneralDemoConfig

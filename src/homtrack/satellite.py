@@ -245,7 +245,7 @@ def simulate(
         raise ValueError(f"Omega0 must have shape ({R_.shape[0]}, 3) like R0, got {Om.shape}")
     check.sphere_reference(reference, (t0, t0 + t_final), 2)
     num_steps = check.num_steps(t_final, dt, save_every)
-    Rd0 = lifts.default_initial(jnp.asarray(reference(t0)[0]))
+    Rd0 = lifts.default_initial(check.reference_at(reference, jnp.asarray(t0))[0])
     params = tuple(jnp.asarray(x) for x in (J1, J3, kp, kd, dt, t0))
     carry = (jnp.asarray(0, dtype=jnp.int64), Rd0, jnp.asarray(R_), jnp.asarray(Om))
     total = num_steps // save_every

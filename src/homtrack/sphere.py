@@ -148,7 +148,7 @@ def horizontal_lift(
         raise ValueError(f"t_span must satisfy t1 > t0, got ({t0}, {t1})")
     dt = check.positive("dt", dt)
     check.sphere_reference(reference, (t0, t1))
-    q_d0 = np.asarray(reference(t0)[0], dtype=float)
+    q_d0 = np.asarray(check.reference_at(reference, jnp.asarray(t0))[0], dtype=float)
     R_start = _check_initial_lift(R0, q_d0)
     num = max(1, math.ceil((t1 - t0) / dt - 1e-9))
     h = (t1 - t0) / num
@@ -205,7 +205,7 @@ def simulate(
     n = q.shape[1] - 1
     check.sphere_reference(reference, (t0, t0 + t_final), n)
     num_steps = check.num_steps(t_final, dt, save_every)
-    R_start = _check_initial_lift(R0, np.asarray(reference(t0)[0], dtype=float))
+    R_start = _check_initial_lift(R0, np.asarray(check.reference_at(reference, jnp.asarray(t0))[0], dtype=float))
     qj, qdj = project_state(jnp.asarray(q), jnp.asarray(qd))
     return rollout(
         reference, qj, qdj, R_start, kp=kp, kd=kd, mass=mass, t0=t0, dt=dt,

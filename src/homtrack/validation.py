@@ -153,3 +153,10 @@ def sphere_reference(reference: Callable, t_span: tuple[float, float], n: int | 
 @functools.partial(jax.jit, static_argnums=0)
 def _evaluate_reference(reference: Callable, times: jax.Array):
     return jax.vmap(lambda t: tuple(jnp.asarray(x) for x in reference(t)))(times)
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def reference_at(reference: Callable, t: jax.Array):
+    """``reference(t)``, compiled: evaluated eagerly, a reference costs one dispatch (and, the
+    first time, one compilation) per operation."""
+    return reference(t)

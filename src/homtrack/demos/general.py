@@ -35,6 +35,7 @@ class GeneralDemoConfig:
     save_every: int = 20
     tol: float = 1e-6
     out: str = "out/general"
+    cases: tuple[str, ...] = ("stiefel", "double_pendulum")
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -131,10 +132,14 @@ def run(cfg: GeneralDemoConfig) -> dict:
     outdir.mkdir(parents=True, exist_ok=True)
     key = jax.random.key(cfg.seed)
     summary = {"num_states": cfg.num, "tolerance": cfg.tol, "cases": {}, "config": dataclasses.asdict(cfg)}
-    problems = {
-        "stiefel": ("V_2(R^4), Theorem 1 by autodiff", *stiefel_problem(), None),
-        "double_pendulum": ("spherical double pendulum under gravity, Remark 1", *pendulum_problem()),
+    builders = {
+        "stiefel": lambda: ("V_2(R^4), Theorem 1 by autodiff", *stiefel_problem(), None),
+        "double_pendulum": lambda: ("spherical double pendulum under gravity, Remark 1", *pendulum_problem()),
     }
+    unknown = set(cfg.cases) - set(builders)
+    if unknown:
+        raise ValueError(f"cases must be among {sorted(builders)}, got {sorted(unknown)}")
+    problems = {name: builders[name]() for name in cfg.cases}
     print(f"homtrack demo general: {cfg.num} random initial states per space, RK4 dt = {cfg.dt} s, horizon {cfg.t_final} s")
     for name, (label, space, design, ref, actual) in problems.items():
         q0, qd0 = _random_states(space, key, cfg.num, 1.0)

@@ -38,6 +38,7 @@ class SatelliteDemoConfig:
     save_every: int = 20
     tol: float = 1e-6
     out: str = "out/satellite"
+    gif_frames: int = 90
 
 
 REFERENCE = Loxodrome(max_latitude=1.45, bearing=1.35, omega=0.25)
@@ -99,7 +100,7 @@ def run(cfg: SatelliteDemoConfig) -> dict:
     paper = runs["spin 0 (the paper's case)"]
     ref_path = np.asarray(REFERENCE(np.linspace(0.0, 2 * np.pi / REFERENCE.omega, 1200))[0])
     paths = [
-        plot.sphere_animation(paper, outdir / "satellite.gif", reference_path=ref_path, frames=90, t_max=9.0,
+        plot.sphere_animation(paper, outdir / "satellite.gif", reference_path=ref_path, frames=cfg.gif_frames, t_max=9.0,
                               title=f"{cfg.num} satellites, bearing y = R e3"),
         plot.sphere_snapshots(paper, outdir / "satellite_snapshots.png", reference_path=ref_path,
                               fractions=(0.0, 0.04, 0.12, 1.0), view=(1.0, -0.4, 0.25),

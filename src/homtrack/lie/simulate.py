@@ -18,6 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from homtrack import validation as check
 from homtrack.integrators import RK4
 from homtrack.lie.control import errors, tracking_torque
 from homtrack.lie.groups import LieGroup
@@ -150,7 +151,7 @@ def rollout(group, plant, gains, reference, g0, xi0, *, t0: float, dt: float, nu
             jax.block_until_ready(carry)
             bar.update(done)
     t, g, xi, g_d, xi_d = jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs), *pieces)
-    g_d0, xi_d0, _ = reference(jnp.asarray(t0))
+    g_d0, xi_d0, _ = check.reference_at(reference, jnp.asarray(t0))
     cat = lambda first, rest: jnp.concatenate([jnp.asarray(first)[None], rest])  # noqa: E731
     return LieRollout(
         group=group,
