@@ -5,8 +5,8 @@ Importing homtrack enables float64 in JAX (see :mod:`homtrack._config`).
 """
 
 from homtrack import _config  # noqa: F401  (must run before any array is created)
-from homtrack import groups, lifts, references, spaces, sphere
+from homtrack import groups, lie, lifts, navigation, references, spaces, sphere
 
 __version__ = "0.1.0"
 
-__all__ = ["groups", "lifts", "references", "spaces", "sphere", "__version__"]
+__all__ = ["groups", "lie", "lifts", "navigation", "references", "spaces", "sphere", "__version__"]

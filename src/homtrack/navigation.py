@@ -21,6 +21,7 @@ from typing import Any
 import jax.numpy as jnp
 import numpy as np
 
+from homtrack import validation as check
 from homtrack.groups.so import vee
 from homtrack.lie.groups import SE3, SO2, SO3, LieGroup, Product, Rn
 from homtrack.typing import Array
@@ -29,25 +30,8 @@ __all__ = ["NavigationFunction", "SO3Trace", "QuadraticRn", "SO2Cosine", "SE3Nav
 
 
 def _spd(name: str, K: Any, d: int, *, distinct: bool = False) -> tuple[tuple[float, ...], ...]:
-    A = np.asarray(K, dtype=float)
-    if A.ndim == 1 and A.size == d:
-        A = np.diag(A)
-    if A.shape != (d, d):
-        raise ValueError(f"{name} must be a {d}x{d} matrix (or {d} diagonal entries), got shape {A.shape}")
-    if not np.all(np.isfinite(A)):
-        raise ValueError(f"{name} must be finite")
-    if np.abs(A - A.T).max() > 1e-12 * max(1.0, np.abs(A).max()):
-        raise ValueError(f"{name} must be symmetric")
-    eig = np.linalg.eigvalsh(A)
-    if eig.min() <= 0:
-        raise ValueError(f"{name} must be positive definite; its smallest eigenvalue is {eig.min():.3g}")
-    if distinct and np.min(np.diff(eig)) <= 1e-9 * eig.max():
-        raise ValueError(
-            f"{name} must have distinct eigenvalues (got {np.round(eig, 12).tolist()}): with a repeated "
-            "eigenvalue tr(K (I - R)) has a continuum of critical points, so it is not a Morse function "
-            "and not a navigation function"
-        )
-    return tuple(tuple(float(x) for x in row) for row in A)
+    """Validated gains as nested tuples (hashable, so navigation functions can be static)."""
+    return tuple(tuple(float(x) for x in row) for row in check.spd(name, K, d, distinct=distinct))
 
 
 class NavigationFunction(abc.ABC):

@@ -163,23 +163,27 @@ def sphere_animation(
     return path
 
 
-def error_vs_time(rollout, path: str | Path, *, tol: float = 1e-6, title: str | None = None) -> Path:
-    """Log-scale ``|q - q_d|`` and ``|qdot - qd_dot|`` vs time for every rollout, with the median
-    and the worst rollout highlighted and the convergence tolerance drawn. Returns the PNG path."""
-    t = np.asarray(rollout.t)
+def error_panels(
+    t: np.ndarray,
+    panels: Sequence[tuple[np.ndarray, str]],
+    path: str | Path,
+    *,
+    tol: float = 1e-6,
+    title: str | None = None,
+) -> Path:
+    """Log-scale error curves of every rollout, one panel per ``(E (T, N), ylabel)``, with the
+    median and the maximum over rollouts highlighted and the tolerance drawn. Returns the PNG path."""
+    t = np.asarray(t)
     floor = 1e-16
-    errs = [
-        (np.maximum(np.asarray(rollout.position_error), floor), r"$|q - q_d|$"),
-        (np.maximum(np.asarray(rollout.velocity_error), floor), r"$|\dot q - \dot q_d|$ (rad/s)"),
-    ]
-    fig = Figure(figsize=(10, 3.8), dpi=150)
-    for j, (E, label) in enumerate(errs):
-        ax = fig.add_subplot(1, 2, j + 1)
+    fig = Figure(figsize=(5.0 * len(panels), 3.8), dpi=150)
+    for j, (E, label) in enumerate(panels):
+        ax = fig.add_subplot(1, len(panels), j + 1)
+        E = np.maximum(np.asarray(E), floor)
         lines = np.stack([np.broadcast_to(t[:, None], E.shape), E], axis=-1).transpose(1, 0, 2)
-        ax.add_collection(LineCollection(lines, colors="tab:blue", linewidths=0.3, alpha=0.08))
+        alpha = float(np.clip(8.0 / E.shape[1], 0.05, 0.4))
+        ax.add_collection(LineCollection(lines, colors="tab:blue", linewidths=0.3, alpha=alpha))
         ax.semilogy(t, np.median(E, axis=1), color="k", lw=1.5, label="median")
-        worst = int(np.argmax(E[-1]))
-        ax.semilogy(t, E[:, worst], color="tab:red", lw=1.0, label="worst at the end")
+        ax.semilogy(t, E.max(axis=1), color="tab:red", lw=1.0, label="max over rollouts")
         ax.axhline(tol, color="0.3", ls=":", lw=1.0, label=f"tolerance {tol:g}")
         ax.set_xlim(t[0], t[-1])
         ax.set_ylim(max(floor, E.min() * 0.5), E.max() * 2)
@@ -195,3 +199,12 @@ def error_vs_time(rollout, path: str | Path, *, tol: float = 1e-6, title: str | 
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path)
     return path
+
+
+def error_vs_time(rollout, path: str | Path, *, tol: float = 1e-6, title: str | None = None) -> Path:
+    """:func:`error_panels` of ``|q - q_d|`` and ``|qdot - qd_dot|`` for a sphere (or satellite) rollout."""
+    panels = [
+        (np.asarray(rollout.position_error), r"$|q - q_d|$"),
+        (np.asarray(rollout.velocity_error), r"$|\dot q - \dot q_d|$ (rad/s)"),
+    ]
+    return error_panels(np.asarray(rollout.t), panels, path, tol=tol, title=title)

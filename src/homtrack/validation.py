@@ -64,6 +64,28 @@ def num_steps(t_final: float, dt: float, save_every: int) -> int:
     return num
 
 
+def spd(name: str, A: Any, dim: int, *, distinct: bool = False) -> np.ndarray:
+    """``A`` as a symmetric positive-definite ``dim x dim`` matrix (``dim`` entries: a diagonal);
+    with ``distinct``, also with distinct eigenvalues."""
+    M = as_array(name, A)
+    if M.ndim == 1 and M.size == dim:
+        M = np.diag(M)
+    if M.shape != (dim, dim):
+        raise ValueError(f"{name} must be a {dim}x{dim} matrix (or {dim} diagonal entries), got shape {M.shape}")
+    if np.abs(M - M.T).max() > 1e-12 * max(1.0, np.abs(M).max()):
+        raise ValueError(f"{name} must be symmetric")
+    eig = np.linalg.eigvalsh(M)
+    if eig.min() <= 0:
+        raise ValueError(f"{name} must be positive definite; its smallest eigenvalue is {eig.min():.3g}")
+    if distinct and np.min(np.diff(eig)) <= 1e-9 * eig.max():
+        raise ValueError(
+            f"{name} must have distinct eigenvalues (got {np.round(eig, 12).tolist()}): with a repeated "
+            "eigenvalue tr(K (I - R)) has a continuum of critical points, so it is not a Morse function "
+            "and not a navigation function"
+        )
+    return M
+
+
 def unit_vectors(name: str, q: np.ndarray, tol: float = UNIT_TOL) -> None:
     dev = np.abs(np.linalg.norm(q, axis=-1) - 1.0)
     if dev.size and dev.max() > tol:

@@ -16,10 +16,9 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
-from matplotlib.collections import LineCollection
 from matplotlib.figure import Figure
 
-from homtrack import lie
+from homtrack import lie, plot
 from homtrack.aerial import AerialRobot
 from homtrack.lie.references import FlippingHelix
 from homtrack.navigation import ProductSum, QuadraticRn, SO3Trace
@@ -65,28 +64,6 @@ def initial_states(cfg: AerialDemoConfig):
     v0 = cfg.speed_std * jax.random.normal(k[3], (N, 3))
     w0 = ball(k[4], k[5], cfg.max_spin)
     return (x0, R0), jnp.concatenate([v0, w0], -1)
-
-
-def _error_figure(t, pos, att, tol, path):
-    fig = Figure(figsize=(10, 3.8), dpi=150)
-    for j, (E, label) in enumerate([(pos, r"position error $|x - x_d|$ (m)"), (att, r"attitude error $|\log(R_d^T R)|$ (rad)")]):
-        ax = fig.add_subplot(1, 2, j + 1)
-        E = np.maximum(E, 1e-16)
-        lines = np.stack([np.broadcast_to(t[:, None], E.shape), E], -1).transpose(1, 0, 2)
-        ax.add_collection(LineCollection(lines, colors="tab:blue", linewidths=0.3, alpha=0.1))
-        ax.semilogy(t, np.median(E, 1), "k", lw=1.5, label="median")
-        ax.semilogy(t, E.max(1), color="tab:red", lw=1.0, label="max over rollouts")
-        ax.axhline(tol, color="0.3", ls=":", lw=1.0, label=f"tolerance {tol:g}")
-        ax.set_xlim(t[0], t[-1])
-        ax.set_ylim(max(1e-16, E.min() * 0.5), E.max() * 2)
-        ax.set_xlabel("t (s)")
-        ax.set_ylabel(label)
-        ax.grid(alpha=0.3)
-        if j == 0:
-            ax.legend(fontsize=8)
-    fig.suptitle(f"Corollary 2 on R$^3\\times$SO(3), aerial robot with gravity: {pos.shape[1]} rollouts", fontsize=11)
-    fig.tight_layout()
-    fig.savefig(path)
 
 
 def _trajectory_figure(t, x, R, x_d, path, num=6):
@@ -147,7 +124,9 @@ def run(cfg: AerialDemoConfig) -> dict:
     print(f"  wall time {wall:.2f} s including JIT compilation")
     outdir = Path(cfg.out)
     outdir.mkdir(parents=True, exist_ok=True)
-    _error_figure(t, pos, att, cfg.tol, outdir / "aerial_errors.png")
+    plot.error_panels(t, [(pos, r"position error $|x - x_d|$ (m)"), (att, r"attitude error $|\log(R_d^T R)|$ (rad)")],
+                      outdir / "aerial_errors.png", tol=cfg.tol,
+                      title=f"Corollary 2 on R$^3\\times$SO(3), aerial robot with gravity: {cfg.num} rollouts")
     _trajectory_figure(t, np.asarray(out.g[0]), np.asarray(out.g[1]), np.asarray(out.g_d[0]), outdir / "aerial_trajectories.png")
     (outdir / "aerial_summary.json").write_text(json.dumps(summary, indent=2))
     for name in ("aerial_errors.png", "aerial_trajectories.png", "aerial_summary.json"):

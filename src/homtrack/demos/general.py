@@ -17,9 +17,8 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
-from matplotlib.collections import LineCollection
-from matplotlib.figure import Figure
 
+from homtrack import plot
 from homtrack.general import control as gc
 from homtrack.general import spaces as S
 from homtrack.general.closed_loop import simulate
@@ -107,26 +106,6 @@ def _random_states(space: HomogeneousSpace, key, num: int, speed: float):
     return q, jax.vmap(space.project)(q, v)
 
 
-def _plot(t, err, title, path, tol):
-    fig = Figure(figsize=(6.5, 3.8), dpi=150)
-    ax = fig.add_subplot(1, 1, 1)
-    E = np.maximum(err, 1e-16)
-    lines = np.stack([np.broadcast_to(t[:, None], E.shape), E], -1).transpose(1, 0, 2)
-    ax.add_collection(LineCollection(lines, colors="tab:blue", linewidths=0.4, alpha=0.25))
-    ax.semilogy(t, np.median(E, 1), "k", lw=1.5, label="median")
-    ax.semilogy(t, E.max(1), color="tab:red", lw=1.0, label="max over rollouts")
-    ax.axhline(tol, color="0.3", ls=":", lw=1.0, label=f"tolerance {tol:g}")
-    ax.set_xlim(t[0], t[-1])
-    ax.set_ylim(max(1e-16, E.min() * 0.5), E.max() * 2)
-    ax.set_xlabel("t (s)")
-    ax.set_ylabel(r"$|q - q_d|$ (embedding)")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    ax.set_title(title, fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path)
-
-
 def run(cfg: GeneralDemoConfig) -> dict:
     outdir = Path(cfg.out)
     outdir.mkdir(parents=True, exist_ok=True)
@@ -152,7 +131,7 @@ def run(cfg: GeneralDemoConfig) -> dict:
         verr = np.linalg.norm(np.asarray(out.qdot) - np.asarray(out.qd_dot)[:, None], axis=-1)
         converged = (err[-1] < cfg.tol) & (verr[-1] < cfg.tol)
         path = outdir / f"general_{name}.png"
-        _plot(t, err, f"{label}: {cfg.num} rollouts", path, cfg.tol)
+        plot.error_panels(t, [(err, r"$|q - q_d|$ (embedding)")], path, tol=cfg.tol, title=f"{label}: {cfg.num} rollouts")
         summary["cases"][name] = {
             "space": space.name,
             "fraction_converged": float(converged.mean()),

@@ -164,11 +164,16 @@ def difference_tensor(space: HomogeneousSpace, actual: ActualSystem, q: Array, v
 
 
 def feedback_transformation(space: HomogeneousSpace, actual: ActualSystem, q, qdot, f_virtual) -> Array:
-    """Eq. ``feedback_transformation``: the actual input that makes the actual system obey
-    ``nabla_qdot qdot = kappa^sharp(f_virtual)``:
+    """Eq. ``feedback_transformation``: the actual input that makes the actual system obey the
+    invariant form ``nabla_qdot qdot = kappa^sharp(f_virtual)``:
 
-    ``f = kappa~^flat((nabla~ - nabla)(qdot, qdot) - F + kappa^sharp(f_virtual))`` (the paper writes
-    ``-F`` inside; here F is a force, so it enters through ``kappa~^sharp``)."""
+    ``f = kappa~^flat((nabla~ - nabla)(qdot, qdot) + kappa^sharp(f_virtual)) - F``.
+
+    The paper writes ``kappa~^flat((nabla~ - nabla)(qdot, qdot) - F + kappa~^sharp(f'))``; a force F
+    is a covector, so it leaves ``kappa~^flat`` as ``-F``, and the invariant form needs
+    ``kappa^sharp(f')`` (with ``kappa~^sharp`` the result would be ``nabla_qdot qdot = kappa~^sharp(f')``).
+    The tests check that the actual system then follows the invariant dynamics exactly.
+    """
     other = _with_metric(space, actual.metric)
     D = difference_tensor(space, actual, q, qdot)
     F = jnp.zeros_like(q) if actual.force is None else actual.force(q, qdot)

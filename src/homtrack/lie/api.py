@@ -23,21 +23,6 @@ from homtrack.typing import Array
 GroupReference = Callable[[Array], tuple[Any, Array, Array]]
 
 
-def spd_matrix(name: str, A: Any, dim: int) -> np.ndarray:
-    """``A`` as a symmetric positive-definite ``dim x dim`` matrix (``dim`` entries: diagonal)."""
-    M = check.as_array(name, A)
-    if M.ndim == 1 and M.size == dim:
-        M = np.diag(M)
-    if M.shape != (dim, dim):
-        raise ValueError(f"{name} must be a {dim}x{dim} matrix (or {dim} diagonal entries), got shape {M.shape}")
-    if np.abs(M - M.T).max() > 1e-12 * max(1.0, np.abs(M).max()):
-        raise ValueError(f"{name} must be symmetric")
-    eig = np.linalg.eigvalsh(M)
-    if eig.min() <= 0:
-        raise ValueError(f"{name} must be positive definite; its smallest eigenvalue is {eig.min():.3g}")
-    return M
-
-
 def _check_nav(group: LieGroup, nav: Any) -> None:
     if not isinstance(nav, NavigationFunction):
         raise ValueError(f"nav must be a homtrack.navigation.NavigationFunction, got {type(nav).__name__}")
@@ -83,8 +68,8 @@ def tracking_torque(
     """
     if not isinstance(group, LieGroup):
         raise ValueError(f"group must be a homtrack LieGroup, got {type(group).__name__}")
-    I = spd_matrix("inertia", inertia, group.dim)
-    D = spd_matrix("damping", damping, group.dim)
+    I = check.spd("inertia", inertia, group.dim)
+    D = check.spd("damping", damping, group.dim)
     _check_nav(group, nav)
     g_, gd_ = group.check("g", g), group.check("g_d", g_d)
     xi_ = _check_velocity("xi", xi, group)
@@ -164,8 +149,8 @@ def simulate(
     """
     if not isinstance(group, LieGroup):
         raise ValueError(f"group must be a homtrack LieGroup, got {type(group).__name__}")
-    I = spd_matrix("inertia", inertia, group.dim)
-    D = spd_matrix("damping", damping, group.dim)
+    I = check.spd("inertia", inertia, group.dim)
+    D = check.spd("damping", damping, group.dim)
     _check_nav(group, nav)
     dt = check.positive("dt", dt)
     t_final = check.positive("t_final", t_final)
