@@ -16,6 +16,16 @@ from matplotlib.figure import Figure
 
 
 
+def _save(fig: Figure, path: str | Path, title: str | None) -> Path:
+    if title:
+        fig.suptitle(title, fontsize=11)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    return path
+
+
 def _view_basis(view: Sequence[float]) -> np.ndarray:
     """Rows (right, up, toward-viewer) of an orthonormal view frame looking along ``-view``."""
     v = np.asarray(view, dtype=float)
@@ -112,13 +122,7 @@ def sphere_snapshots(
     fig = Figure(figsize=(3.2 * len(idx), 3.5), dpi=150)
     for j, k in enumerate(idx):
         _draw_panel(fig.add_subplot(1, len(idx), j + 1), q, qd, t, k, ref_curve, basis, light, tail)
-    if title:
-        fig.suptitle(title, fontsize=11)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    return path
+    return _save(fig, path, title)
 
 
 def sphere_animation(
@@ -192,13 +196,7 @@ def error_panels(
         ax.grid(True, which="major", alpha=0.3)
         if j == 0:
             ax.legend(loc="upper right", fontsize=8)
-    if title:
-        fig.suptitle(title, fontsize=11)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    return path
+    return _save(fig, path, title)
 
 
 def error_vs_time(rollout, path: str | Path, *, tol: float = 1e-6, title: str | None = None) -> Path:
