@@ -256,3 +256,4 @@ def test_a_potential_with_a_second_local_minimum_is_refused():
     with pytest.raises(ValueError, match="not a navigation function.*another local minimum"):
         # 1 - (e_n . q)^2 has minima at both poles.
         gc.check_navigation(sp, lambda q: 1.0 - q[2] ** 2, num=16)
+

@@ -29,7 +29,7 @@ from homtrack.general.space import HomogeneousSpace, expm
 class GeneralDemoConfig:
     num: int = 64
     seed: int = 0
-    t_final: float = 12.0
+    t_final: float = 16.0
     dt: float = 5e-3
     save_every: int = 20
     tol: float = 1e-6
@@ -97,10 +97,12 @@ def pendulum_problem():
     return invariant, design, PendulumReference(), actual
 
 
-def _random_states(space: HomogeneousSpace, key, num: int, speed: float):
+def random_states(space: HomogeneousSpace, key, num: int, speed: float, spread: float = 3.0):
+    """``num`` states: ``q = Phi(expm(sum c_i B_i), 0_Q)`` with ``c ~ N(0, spread^2)`` (on a compact
+    space this covers it), and ``qdot`` an isotropic Gaussian of std ``speed`` projected onto T_q Q."""
     m = space.basis.shape[0]
     k1, k2 = jax.random.split(key)
-    coeffs = 3.0 * jax.random.normal(k1, (num, m))
+    coeffs = spread * jax.random.normal(k1, (num, m))
     q = jax.vmap(lambda c: space.action(expm(space.algebra(c)), jnp.asarray(space.origin)))(coeffs)
     v = speed * jax.random.normal(k2, q.shape)
     return q, jax.vmap(space.project)(q, v)
@@ -121,7 +123,7 @@ def run(cfg: GeneralDemoConfig) -> dict:
     problems = {name: builders[name]() for name in cfg.cases}
     print(f"homtrack demo general: {cfg.num} random initial states per space, RK4 dt = {cfg.dt} s, horizon {cfg.t_final} s")
     for name, (label, space, design, ref, actual) in problems.items():
-        q0, qd0 = _random_states(space, key, cfg.num, 1.0)
+        q0, qd0 = random_states(space, key, cfg.num, 1.0)
         start = time.perf_counter()
         out = simulate(space, design, ref, q0, qd0, t_final=cfg.t_final, dt=cfg.dt, save_every=cfg.save_every, actual=actual)
         jax.block_until_ready(out.q)
