@@ -46,7 +46,7 @@ from homtrack.control.sphere import tracking_force
 from homtrack.integrators import RK4
 from homtrack.lie.groups import SO3
 from homtrack.lie.plant import rkmk_step
-from homtrack.simulate import _Progress, lift_stage_context
+from homtrack.simulate import lift_stage_context, run_in_chunks
 from homtrack.typing import Array, ArrayLike
 
 Reference = Callable[[Array], tuple[Array, Array, Array]]
@@ -248,21 +248,16 @@ def simulate(
     Rd0 = lifts.default_initial(check.reference_at(reference, jnp.asarray(t0))[0])
     params = tuple(jnp.asarray(x) for x in (J1, J3, kp, kd, dt, t0))
     carry = (jnp.asarray(0, dtype=jnp.int64), Rd0, jnp.asarray(R_), jnp.asarray(Om))
-    total = num_steps // save_every
-    chunk = total if not progress else max(1, -(-total // 20))
-    bar = _Progress(total, "simulating") if progress else None
-    pieces, first, done = [], None, 0
-    while done < total:
-        m = min(chunk, total - done)
-        (carry, samples), start = _run(reference, params, carry, num_samples=m, save_every=save_every,
-                                       spin_compensation=bool(spin_compensation))
-        first = start if first is None else first
-        pieces.append(samples)
-        done += m
-        if bar is not None:
-            jax.block_until_ready(carry)
-            bar.update(done)
-    arrays = [jnp.concatenate([first[i][None]] + [p[i] for p in pieces]) for i in range(7)]
+    starts = []
+
+    def run_chunk(c, m):
+        (c, samples), start = _run(reference, params, c, num_samples=m, save_every=save_every,
+                                   spin_compensation=bool(spin_compensation))
+        starts.append(start)
+        return c, samples
+
+    _, samples = run_in_chunks(run_chunk, carry, num_steps // save_every, progress)
+    arrays = [jnp.concatenate([f[None], x]) for f, x in zip(starts[0], samples)]
     t, R, Omega, yd, yd_dot, Rd, Rd_dot = arrays
     return SatelliteRollout(t=t, R=R, Omega=Omega, y_d=yd, yd_dot=yd_dot, Rd=Rd, Rd_dot=Rd_dot)
 

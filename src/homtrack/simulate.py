@@ -156,6 +156,24 @@ class _Progress:
         sys.stderr.flush()
 
 
+def run_in_chunks(run_chunk, carry, total: int, progress: bool):
+    """Produce ``total`` saved samples with ``run_chunk(carry, m) -> (carry, samples)``: in one
+    call, or in about 20 equal chunks with a progress bar. Returns the last carry and the samples
+    concatenated along the time axis."""
+    chunk = total if not progress else max(1, -(-total // 20))
+    bar = _Progress(total, "simulating") if progress else None
+    pieces, done = [], 0
+    while done < total:
+        m = min(chunk, total - done)
+        carry, samples = run_chunk(carry, m)
+        pieces.append(samples)
+        done += m
+        if bar is not None:
+            jax.block_until_ready(carry)
+            bar.update(done)
+    return carry, jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs), *pieces)
+
+
 def rollout(
     reference: Reference,
     q0: Array,
@@ -176,22 +194,11 @@ def rollout(
     params = tuple(jnp.asarray(x, dtype=dtype) for x in (kp, kd, mass, dt, t0))
     carry = (jnp.asarray(0, dtype=jnp.int64), jnp.asarray(R0, dtype), jnp.asarray(q0), jnp.asarray(qdot0))
     first = _initial_sample(reference, params, carry)
-    total = num_steps // save_every
-    chunk = total if not progress else max(1, -(-total // 20))
-    pieces = [first]
-    bar = _Progress(total, "simulating") if progress else None
-    done = 0
-    while done < total:
-        m = min(chunk, total - done)
-        carry, samples = _run(reference, params, carry, num_samples=m, save_every=save_every)
-        pieces.append(samples)
-        done += m
-        if bar is not None:
-            jax.block_until_ready(carry)
-            bar.update(done)
-    stacked = [
-        jnp.concatenate([pieces[0][i][None]] + [p[i] for p in pieces[1:]]) for i in range(7)
-    ]
+    _, samples = run_in_chunks(
+        lambda c, m: _run(reference, params, c, num_samples=m, save_every=save_every),
+        carry, num_steps // save_every, progress,
+    )
+    stacked = [jnp.concatenate([f[None], x]) for f, x in zip(first, samples)]
     t, q, qdot, qd, qd_dot, Rd, Rd_dot = stacked
     return SphereRollout(t=t, q=q, qdot=qdot, q_d=qd, qd_dot=qd_dot, Rd=Rd, Rd_dot=Rd_dot)
 

@@ -134,23 +134,14 @@ def _run(group, plant, gains, reference, carry, dt, t0, *, num_samples: int, sav
 def rollout(group, plant, gains, reference, g0, xi0, *, t0: float, dt: float, num_steps: int, save_every: int,
             progress: bool = False) -> LieRollout:
     """Unchecked core of :func:`homtrack.lie.simulate` (in 20 chunks when ``progress``)."""
-    from homtrack.simulate import _Progress
+    from homtrack.simulate import run_in_chunks
 
     carry = (jnp.asarray(0, dtype=jnp.int64), g0, jnp.asarray(xi0))
-    total = num_steps // save_every
-    chunk = total if not progress else max(1, -(-total // 20))
-    bar = _Progress(total, "simulating") if progress else None
-    pieces, done = [], 0
-    while done < total:
-        m = min(chunk, total - done)
-        carry, samples = _run(group, plant, gains, reference, carry, jnp.asarray(dt), jnp.asarray(t0),
-                              num_samples=m, save_every=save_every)
-        pieces.append(samples)
-        done += m
-        if bar is not None:
-            jax.block_until_ready(carry)
-            bar.update(done)
-    t, g, xi, g_d, xi_d = jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs), *pieces)
+    _, (t, g, xi, g_d, xi_d) = run_in_chunks(
+        lambda c, m: _run(group, plant, gains, reference, c, jnp.asarray(dt), jnp.asarray(t0),
+                          num_samples=m, save_every=save_every),
+        carry, num_steps // save_every, progress,
+    )
     g_d0, xi_d0, _ = check.reference_at(reference, jnp.asarray(t0))
     cat = lambda first, rest: jnp.concatenate([jnp.asarray(first)[None], rest])  # noqa: E731
     return LieRollout(
