@@ -13,7 +13,7 @@ from homtrack.control.sphere import tracking_force as corollary1
 from homtrack.general import control as gc
 from homtrack.general import spaces as S
 from homtrack.general.space import HomogeneousSpace, expm
-from homtrack.groups import skew
+from homtrack.groups import hat, skew, vee
 from homtrack.lie import SO3
 from homtrack.lie.control import tracking_torque as corollary2
 from homtrack.navigation import SO3Trace
@@ -187,17 +187,21 @@ def test_bad_definitions_are_refused_naming_the_property():
                          origin=np.array([0, 0, 2.0]), action=lambda g, q: g @ q, metric=lambda q: jnp.eye(3)).validate()
 
 
-def test_stiefel_closed_loop_error_matches_an_independent_integration_of_the_error_system():
+@pytest.mark.parametrize("case", ["stiefel", "hyperbolic", "pointing", "double_pendulum", "spherical_pendulum"])
+def test_closed_loop_error_matches_an_independent_integration_of_the_error_system(case):
+    """The strongest test (DESIGN.md): e(t) = Phi(g_d(t)^-1, q(t)) from the simulated closed loop
+    (with Remark 1's transformation where the plant is not invariant) against solve_ivp of the
+    error system alone, which knows nothing of the reference, the lift or the plant."""
     from scipy.integrate import solve_ivp
 
-    from homtrack.demos.general import stiefel_problem
+    from homtrack.demos.general import PROBLEMS, random_states
     from homtrack.general.closed_loop import simulate
 
-    sp, design, ref = stiefel_problem()
-    key = jax.random.key(4)
-    q0 = jax.vmap(lambda k: sp.random_point(k, 2.0))(jax.random.split(key, 3))
-    qd0 = jax.vmap(sp.project)(q0, jax.random.normal(jax.random.key(5), q0.shape))
-    out = simulate(sp, design, ref, q0, qd0, t_final=3.0, dt=2.5e-3, save_every=100)
+    p = PROBLEMS[case]()
+    sp, design, ref = p.space, p.design, p.reference
+    q0, qd0 = random_states(sp, jax.random.key(4), 2, 1.0, p.spread)
+    out = simulate(sp, design, ref, q0, qd0, t_final=3.0, dt=2.5e-3, save_every=100, actual=p.actual)
+    N = sp.ambient_dim
 
     @jax.jit
     def error(q, qdot, g, t):
@@ -206,20 +210,87 @@ def test_stiefel_closed_loop_error_matches_an_independent_integration_of_the_err
 
     @jax.jit
     def rhs(z):
-        e, v = z[:8], z[8:]
+        e, v = z[:N], z[N:]
         return jnp.concatenate([v, sp.acceleration(e, v, gc.error_dynamics(sp, design, e, v))])
 
     t = np.asarray(out.t)
-    for i in range(3):
+    for i in range(2):
         e, edot = zip(*(error(out.q[k, i], out.qdot[k, i], out.g_d[k], out.t[k]) for k in range(t.size)))
         e, edot = np.asarray(e), np.asarray(edot)
         sol = solve_ivp(lambda _, z: np.asarray(rhs(jnp.asarray(z))), (0.0, 3.0), np.concatenate([e[0], edot[0]]),
                         method="DOP853", rtol=1e-11, atol=1e-11, t_eval=t)
-        np.testing.assert_allclose(e, sol.y[:8].T, atol=1e-7)
-        np.testing.assert_allclose(edot, sol.y[8:].T, atol=1e-7)
+        np.testing.assert_allclose(e, sol.y[:N].T, atol=1e-7)
+        np.testing.assert_allclose(edot, sol.y[N:].T, atol=1e-7)
     # The lift stays exact and the states on Q.
     np.testing.assert_allclose(jax.vmap(lambda g: sp.action(g, jnp.asarray(sp.origin)))(out.g_d), out.q_d, atol=1e-12)
     np.testing.assert_allclose(jax.vmap(jax.vmap(sp.constraint))(out.q), 0.0, atol=1e-12)
+
+
+@pytest.mark.parametrize("case", ["spherical_pendulum", "double_pendulum", "heavy_top"])
+def test_error_dynamics_identity_through_remark_1(rng, case):
+    """The actual (non-invariant, forced) plant driven by feedback_transformation(Theorem 1's
+    force) obeys the invariant error dynamics pointwise, at random states and lift jets."""
+    from homtrack.demos.general import PROBLEMS
+
+    p = PROBLEMS[case]()
+    sp, design, actual = p.space, p.design, p.actual
+
+    @jax.jit
+    def gap(q, qdot, g, Xi, Xi_dot):
+        f = gc.tracking_force(sp, design, q, qdot, g, Xi, Xi_dot)
+        qddot = gc.actual_acceleration(sp, actual, q, qdot, gc.feedback_transformation(sp, actual, q, qdot, f))
+
+        def e_curve(r):
+            gd = g @ expm(r * Xi + 0.5 * r * r * Xi_dot)
+            return sp.action(jnp.linalg.inv(gd), q + r * qdot + 0.5 * r * r * qddot)
+
+        def e_dot_curve(r):
+            return jax.jvp(e_curve, (r,), (jnp.ones_like(r),))[1]
+
+        r0 = jnp.zeros(())
+        return sp.covariant_derivative(e_curve, e_dot_curve, r0) - gc.error_dynamics(sp, design, e_curve(r0), e_dot_curve(r0))
+
+    for _ in range(3):
+        q, qdot = _random_state(sp, rng)
+        np.testing.assert_allclose(gap(q, qdot, *_random_jet(sp, rng)), 0.0, atol=1e-9)
+
+
+def test_heavy_top_plant_is_euler_equations_with_gravity(rng):
+    """The general plant of Remark 1's actual system (autodiff Levi-Civita connection of the
+    left-invariant metric J in R^9) against the classical heavy top:
+    J w_dot = J w x w + tau + m g (R^T e3) x c, with tau_i = f . vec(R e_i^)."""
+    J = np.diag([0.3, 0.5, 0.7]) + 0.05 * np.ones((3, 3))
+    m, grav, c = 1.3, 9.81, np.array([0.05, -0.02, 0.2])
+    sp = S.so3_space(np.eye(3))
+    top = S.heavy_top(J, m, c, grav)
+    acc = jax.jit(lambda q, qdot, f: gc.actual_acceleration(sp, top, q, qdot, f))
+    for _ in range(3):
+        R = random_rotation(rng, 3)
+        w = rng.standard_normal(3)
+        f = rng.standard_normal(9)
+        Rddot = np.asarray(acc(R.reshape(9), (R @ hat(w)).reshape(9), f)).reshape(3, 3)
+        w_dot = np.asarray(vee(R.T @ Rddot - hat(w) @ hat(w)))
+        tau = np.array([f @ (R @ hat(e)).reshape(9) for e in np.eye(3)])
+        expected = np.linalg.solve(J, np.cross(J @ w, w) + tau + m * grav * np.cross(R.T @ np.array([0, 0, 1.0]), c))
+        np.testing.assert_allclose(w_dot, expected, atol=1e-9)
+    # Against the bi-invariant design metric the connections differ: a genuine difference tensor.
+    D = gc.difference_tensor(sp, top, jnp.asarray(R.reshape(9)), jnp.asarray((R @ hat(w)).reshape(9)))
+    assert float(jnp.abs(D).max()) > 1e-2
+
+
+def test_spherical_pendulum_plant_is_the_textbook_pendulum(rng):
+    sp = S.sphere_space(2)
+    m, l, grav = 0.8, 1.2, 9.81
+    pend = S.spherical_pendulum(m, l, grav)
+    for _ in range(3):
+        q = rng.standard_normal(3)
+        q /= np.linalg.norm(q)
+        qdot = np.cross(q, rng.standard_normal(3))
+        f = rng.standard_normal(3)
+        a = np.asarray(gc.actual_acceleration(sp, pend, jnp.asarray(q), jnp.asarray(qdot), jnp.asarray(f)))
+        P = np.eye(3) - np.outer(q, q)
+        expected = -(qdot @ qdot) * q + P @ (f / (m * l * l) - grav / l * np.array([0, 0, 1.0]))
+        np.testing.assert_allclose(a, expected, atol=1e-10)
 
 
 def test_double_pendulum_under_gravity_converges_through_remark_1():

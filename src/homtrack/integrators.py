@@ -47,12 +47,20 @@ def rk_step(
     stage_context: Callable[[float], Any],
     y: PyTree,
     h: float | jax.Array,
+    *,
+    unroll: bool = True,
 ) -> PyTree:
     """One explicit RK step ``y -> y + h sum_i b_i k_i``, ``k_i = f(ctx(c_i), y + h sum_j a_ij k_j)``.
 
     ``stage_context(c)`` is called once per distinct node ``c`` (at trace time), e.g.
     ``lambda c: t + c * h`` for an ordinary ODE ``f(t, y)``.
+
+    ``unroll=False`` traces ``vector_field`` once and loops over the stages with ``lax.scan``
+    (same arithmetic): for an expensive field, such as Theorem 1 by autodiff, compilation is
+    then about s times cheaper. The field's output must have the structure of ``y``.
     """
+    if not unroll:
+        return _rk_step_rolled(tableau, vector_field, stage_context, y, h)
     contexts: dict[float, Any] = {}
     ks: list[PyTree] = []
     for row, ci in zip(tableau.a, tableau.c):
@@ -65,6 +73,27 @@ def rk_step(
         ks.append(vector_field(contexts[ci], yi))
     incr = jax.tree_util.tree_map(lambda *k: sum(bi * ki for bi, ki in zip(tableau.b, k)), *ks)
     return jax.tree_util.tree_map(lambda u, d: u + h * d, y, incr)
+
+
+def _rk_step_rolled(tableau, vector_field, stage_context, y, h):
+    s = len(tableau.b)
+    contexts: dict[float, Any] = {}
+    for ci in tableau.c:
+        if ci not in contexts:
+            contexts[ci] = stage_context(ci)
+    stage_ctx = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *(contexts[ci] for ci in tableau.c))
+    A = jnp.asarray([list(row) + [0.0] * (s - len(row)) for row in tableau.a])
+    ks0 = jax.tree_util.tree_map(lambda u: jnp.zeros((s, *jnp.shape(u)), jnp.result_type(u)), y)
+
+    def stage(ks, xs):
+        i, a_row, ctx = xs
+        yi = jax.tree_util.tree_map(lambda u, k: u + h * jnp.tensordot(a_row, k, axes=1), y, ks)
+        k = vector_field(ctx, yi)
+        return jax.tree_util.tree_map(lambda K, ki: K.at[i].set(ki), ks, k), None
+
+    ks, _ = jax.lax.scan(stage, ks0, (jnp.arange(s), A, stage_ctx))
+    b = jnp.asarray(tableau.b)
+    return jax.tree_util.tree_map(lambda u, K: u + h * jnp.tensordot(b, K, axes=1), y, ks)
 
 
 def project_sphere_state(y: tuple[jax.Array, jax.Array]) -> tuple[jax.Array, jax.Array]:

@@ -10,6 +10,7 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import time
 from pathlib import Path
@@ -69,17 +70,33 @@ class PendulumReference:
         return q, v, a
 
 
-def stiefel_problem():
+@dataclasses.dataclass(frozen=True, eq=False)
+class Problem:
+    """One tracking problem: the invariant space and design, a reference, and (Remark 1) the actual
+    system, with the spread of random initial configurations (``random_states``)."""
+
+    label: str
+    space: HomogeneousSpace
+    design: gc.TrackingDesign
+    reference: object
+    actual: gc.ActualSystem | None = None
+    spread: float = 3.0
+
+
+def _orbit(space, coeffs):
+    return OrbitReference(space, np.asarray(space.algebra(jnp.asarray(np.asarray(coeffs, dtype=float)))))
+
+
+def stiefel_problem() -> Problem:
     sp = S.stiefel_space(4, 2)
     design = gc.TrackingDesign(S.stiefel_navigation(4, 2, (8.0, 4.0)), kd=4.0)
-    A = np.asarray(sp.algebra(jnp.asarray(np.array([0.8, -0.5, 0.3, 0.6, -0.4, 0.7]))))
-    return sp, design, OrbitReference(sp, A)
+    return Problem("V_2(R^4), Theorem 1 by autodiff", sp, design, _orbit(sp, [0.8, -0.5, 0.3, 0.6, -0.4, 0.7]))
 
 
 PENDULUM = dict(m1=1.0, m2=0.6, l1=1.0, l2=0.8, gravity=9.81)
 
 
-def pendulum_problem():
+def pendulum_problem() -> Problem:
     m1, m2, l1, l2, g0 = (PENDULUM[k] for k in ("m1", "m2", "l1", "l2", "gravity"))
     base = S.sphere_product_space()
     invariant = HomogeneousSpace(
@@ -94,9 +111,55 @@ def pendulum_problem():
         force=lambda q, qd: -g0 * jnp.concatenate([(m1 + m2) * l1 * up, m2 * l2 * up]),
     )
     design = gc.TrackingDesign(S.sphere_product_navigation(12.0, 4.0), kd=4.0)
-    return invariant, design, PendulumReference(), actual
+    return Problem("spherical double pendulum under gravity, Remark 1", invariant, design, PendulumReference(), actual)
 
 
+def hyperbolic_problem() -> Problem:
+    # An elliptic one-parameter subgroup (rotation part dominates the boost): a bounded orbit.
+    sp = S.hyperbolic_plane(mass=1.0)
+    return Problem("H^2 = SO+(2,1)/SO(2), non-compact", sp, gc.TrackingDesign(S.hyperbolic_navigation(4.0), kd=4.0),
+                   _orbit(sp, [0.5, 0.2, 1.0]), spread=1.0)
+
+
+def pointing_problem() -> Problem:
+    sp = S.position_pointing_space(mass=2.0, inertia=0.5)
+    design = gc.TrackingDesign(S.position_pointing_navigation((4.0, 4.0, 6.0), 4.0), kd=4.0)
+    return Problem("R^3 x S^2, position + pointing (5 DOF)", sp, design, _orbit(sp, [0.3, -0.2, 0.1, 0.7, -0.4, 0.5]))
+
+
+def sphere_pair_problem() -> Problem:
+    sp = S.sphere_product_space(1.0, 0.5)
+    design = gc.TrackingDesign(S.sphere_product_navigation(6.0, 3.0), kd=4.0)
+    return Problem("S^2 x S^2, product metric", sp, design, _orbit(sp, [0.6, -0.3, 0.8, -0.7, 0.5, 0.4]))
+
+
+def spherical_pendulum_problem() -> Problem:
+    sp = S.sphere_space(2, mass=1.0)
+    return Problem("spherical pendulum under gravity, Remark 1", sp,
+                   gc.TrackingDesign(S.sphere_navigation(2, 6.0), kd=4.0), _orbit(sp, [0.9, -0.6, 0.4]),
+                   actual=S.spherical_pendulum(mass=0.8, length=1.2))
+
+
+def heavy_top_problem() -> Problem:
+    sp = S.so3_space(np.eye(3))  # the bi-invariant design metric; the body is not isotropic
+    design = gc.TrackingDesign(S.stiefel_navigation(3, 3, (6.0, 5.0, 4.0)), kd=4.0)
+    actual = S.heavy_top(np.diag([0.3, 0.5, 0.7]), mass=1.0, offset=(0.05, -0.02, 0.2))
+    return Problem("heavy top, J != design metric, gravity, Remark 1", sp, design,
+                   _orbit(sp, [0.7, -0.4, 0.9]), actual=actual)
+
+
+PROBLEMS = {
+    "stiefel": stiefel_problem,
+    "double_pendulum": pendulum_problem,
+    "hyperbolic": hyperbolic_problem,
+    "pointing": pointing_problem,
+    "sphere_pair": sphere_pair_problem,
+    "spherical_pendulum": spherical_pendulum_problem,
+    "heavy_top": heavy_top_problem,
+}
+
+
+@functools.partial(jax.jit, static_argnames=("space", "num"))
 def random_states(space: HomogeneousSpace, key, num: int, speed: float, spread: float = 3.0):
     """``num`` states: ``q = Phi(expm(sum c_i B_i), 0_Q)`` with ``c ~ N(0, spread^2)`` (on a compact
     space this covers it), and ``qdot`` an isotropic Gaussian of std ``speed`` projected onto T_q Q."""
@@ -108,41 +171,46 @@ def random_states(space: HomogeneousSpace, key, num: int, speed: float, spread: 
     return q, jax.vmap(space.project)(q, v)
 
 
+def monte_carlo(problem: Problem, num: int, *, seed: int = 0, t_final: float, dt: float, save_every: int,
+                tol: float, speed: float = 1.0):
+    """Roll out ``num`` random initial states of ``problem``; return ``(t, err, verr, converged)``
+    with ``err, verr (T, num)`` the ambient distances to the reference and ``converged (num,)``
+    meaning both are below ``tol`` at ``t_final``."""
+    q0, qd0 = random_states(problem.space, jax.random.key(seed), num, speed, problem.spread)
+    out = simulate(problem.space, problem.design, problem.reference, q0, qd0, t_final=t_final, dt=dt,
+                   save_every=save_every, actual=problem.actual)
+    err = np.linalg.norm(np.asarray(out.q) - np.asarray(out.q_d)[:, None], axis=-1)
+    verr = np.linalg.norm(np.asarray(out.qdot) - np.asarray(out.qd_dot)[:, None], axis=-1)
+    return np.asarray(out.t), err, verr, (err[-1] < tol) & (verr[-1] < tol)
+
+
 def run(cfg: GeneralDemoConfig) -> dict:
     outdir = Path(cfg.out)
     outdir.mkdir(parents=True, exist_ok=True)
-    key = jax.random.key(cfg.seed)
     summary = {"num_states": cfg.num, "tolerance": cfg.tol, "cases": {}, "config": dataclasses.asdict(cfg)}
-    builders = {
-        "stiefel": lambda: ("V_2(R^4), Theorem 1 by autodiff", *stiefel_problem(), None),
-        "double_pendulum": lambda: ("spherical double pendulum under gravity, Remark 1", *pendulum_problem()),
-    }
-    unknown = set(cfg.cases) - set(builders)
+    unknown = set(cfg.cases) - set(PROBLEMS)
     if unknown:
-        raise ValueError(f"cases must be among {sorted(builders)}, got {sorted(unknown)}")
-    problems = {name: builders[name]() for name in cfg.cases}
+        raise ValueError(f"cases must be among {sorted(PROBLEMS)}, got {sorted(unknown)}")
     print(f"homtrack demo general: {cfg.num} random initial states per space, RK4 dt = {cfg.dt} s, horizon {cfg.t_final} s")
-    for name, (label, space, design, ref, actual) in problems.items():
-        q0, qd0 = random_states(space, key, cfg.num, 1.0)
+    for name in cfg.cases:
+        problem = PROBLEMS[name]()
         start = time.perf_counter()
-        out = simulate(space, design, ref, q0, qd0, t_final=cfg.t_final, dt=cfg.dt, save_every=cfg.save_every, actual=actual)
-        jax.block_until_ready(out.q)
+        t, err, verr, converged = monte_carlo(problem, cfg.num, seed=cfg.seed, t_final=cfg.t_final, dt=cfg.dt,
+                                              save_every=cfg.save_every, tol=cfg.tol)
         wall = time.perf_counter() - start
-        t = np.asarray(out.t)
-        err = np.linalg.norm(np.asarray(out.q) - np.asarray(out.q_d)[:, None], axis=-1)
-        verr = np.linalg.norm(np.asarray(out.qdot) - np.asarray(out.qd_dot)[:, None], axis=-1)
-        converged = (err[-1] < cfg.tol) & (verr[-1] < cfg.tol)
         path = outdir / f"general_{name}.png"
-        plot.error_panels(t, [(err, r"$|q - q_d|$ (embedding)")], path, tol=cfg.tol, title=f"{label}: {cfg.num} rollouts")
+        plot.error_panels(t, [(err, r"$|q - q_d|$ (embedding)")], path, tol=cfg.tol,
+                          title=f"{problem.label}: {cfg.num} rollouts")
         summary["cases"][name] = {
-            "space": space.name,
+            "space": problem.space.name,
+            "label": problem.label,
             "fraction_converged": float(converged.mean()),
             "worst_final_error": float(err[-1].max()),
             "worst_final_velocity_error": float(verr[-1].max()),
             "wall_time_s_including_compile": wall,
         }
-        print(f"  {space.name} ({label}): converged {int(converged.sum())}/{cfg.num} = {100 * converged.mean():.1f}%, "
-              f"worst final |q - q_d| = {err[-1].max():.2e}, wall {wall:.1f} s")
+        print(f"  {problem.space.name} ({problem.label}): converged {int(converged.sum())}/{cfg.num} = "
+              f"{100 * converged.mean():.1f}%, worst final |q - q_d| = {err[-1].max():.2e}, wall {wall:.1f} s")
         print(f"  wrote {path}")
     (outdir / "general_summary.json").write_text(json.dumps(summary, indent=2))
     print(f"  wrote {outdir / 'general_summary.json'}")

@@ -63,7 +63,7 @@ def _run(space, design, actual, reference, carry, dt, t0, *, num_samples, save_e
                 cache[cc] = (gc, Xi, Xi_dot)
             return cache[cc]
 
-        q, qdot = project(*rk_step(RK4, field, context, (q, qdot), dt))
+        q, qdot = project(*rk_step(RK4, field, context, (q, qdot), dt, unroll=False))
         return (k + 1, context(1.0)[0], q, qdot), None
 
     def sample(c):

@@ -193,3 +193,27 @@ def spherical_double_pendulum_metric(m1: float, m2: float, l1: float, l2: float)
     M = np.block([[a * np.eye(3), b * np.eye(3)], [b * np.eye(3), c * np.eye(3)]])
     return lambda q: jnp.asarray(M)
 
+
+
+# --- Remark 1 systems: a non-invariant kinetic energy and/or extra forces on a shipped space --------
+def spherical_pendulum(mass: float, length: float, gravity: float = 9.81):
+    """A point mass ``mass`` (kg) on a massless rod of ``length`` (m) about a fixed pivot, on S^2
+    (``q`` the rod's direction, z up): kinetic energy ``m l^2 |q_dot|^2 / 2`` and gravity's covector
+    ``F = -m g l e_3``. Track it on :func:`sphere_space` (any mass) through Remark 1."""
+    from homtrack.general.control import ActualSystem
+
+    M = mass * length**2 * np.eye(3)
+    weight = -mass * gravity * length * np.array([0.0, 0.0, 1.0])
+    return ActualSystem(metric=lambda q: jnp.asarray(M), force=lambda q, qdot: jnp.asarray(weight))
+
+
+def heavy_top(inertia, mass: float, offset, gravity: float = 9.81):
+    """A fully-actuated heavy top on SO(3) (R^9, row-major ``vec R``): a rigid body pinned at a
+    point, with ``inertia`` (kg m^2, about the pivot, body frame) and centre of mass at body-frame
+    ``offset`` (m). Gravity's potential ``V = m g e_3 . R c`` gives the covector ``-m g vec(e_3 c^T)``.
+    Tracked on :func:`so3_space` with a different (e.g. isotropic, bi-invariant) design inertia, its
+    Levi-Civita connection differs from the design one: the difference tensor is the gyroscopic term."""
+    from homtrack.general.control import ActualSystem
+
+    weight = -mass * gravity * np.outer([0.0, 0.0, 1.0], np.asarray(offset, dtype=float)).reshape(9)
+    return ActualSystem(metric=so3_metric(inertia), force=lambda q, qdot: jnp.asarray(weight))
