@@ -1,4 +1,5 @@
-"""The ``homtrack`` command line: ``homtrack demo {sphere,aerial,satellite,general}``."""
+"""The ``homtrack`` command line: ``homtrack demo {sphere,aerial,satellite,general}`` and
+``homtrack verify`` (Monte-Carlo comparison with the baselines, :mod:`homtrack.verify`)."""
 
 from __future__ import annotations
 
@@ -83,11 +84,57 @@ def build_parser() -> argparse.ArgumentParser:
                              "should converge does not.", formatter_class=argparse.ArgumentDefaultsHelpFormatter)
         for flag, field, typ, text in _COMMON + extra:
             p.add_argument(flag, dest=field, type=typ, default=getattr(defaults, field), help=text)
+    v = sub.add_parser(
+        "verify", help="Monte-Carlo study: the paper's controller and the baselines on the same states",
+        description="Sample N initial states (configurations uniform, velocity components N(0, speed^2)), roll "
+        "out every controller on the same plant and reference, classify each rollout (converged / not converged "
+        "/ diverged / NaN), print the table with Clopper-Pearson intervals and write report.md, report.json, "
+        "figures and replay files of the worst states. Exit status 1 if the paper's controller fails anywhere.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    v.add_argument("--system", default="sphere", help="sphere, so3 or aerial")
+    v.add_argument("--controllers", default=None, help="comma-separated (default: all for the system)")
+    v.add_argument("--n", dest="num", type=int, default=10_000, help="initial states per cell")
+    v.add_argument("--speeds", default="1,10", help="comma-separated velocity scales (std per component)")
+    v.add_argument("--seed", type=int, default=0, help="random seed")
+    v.add_argument("--t-final", dest="t_final", type=float, default=15.0, help="horizon (s)")
+    v.add_argument("--dt", type=float, default=1e-2, help="RK4 step (s)")
+    v.add_argument("--tol", type=float, default=1e-6, help="convergence tolerance on both errors")
+    v.add_argument("--out", default="out/verify", help="output folder")
+    v.add_argument("--replay", default=None, help="re-run the states of a replay_*.json file instead")
     return parser
+
+
+def _verify(args) -> int:
+    from homtrack import verify
+
+    if args.replay:
+        ctrls = tuple(args.controllers.split(",")) if args.controllers else None
+        for c, r in verify.replay(args.replay, ctrls).items():
+            counts = {o: r["outcomes"].count(o) for o in verify.OUTCOMES}
+            print(f"{c}: {counts}; final errors {['%.2e' % e for e in r['final_error']]}")
+        return 0
+    settings = verify.Settings(t_final=args.t_final, dt=args.dt, tol=args.tol)
+    result = verify.study(
+        args.system, controllers=tuple(args.controllers.split(",")) if args.controllers else None,
+        speeds=tuple(float(s) for s in args.speeds.split(",")), num=args.num, seed=args.seed,
+        settings=settings, out=args.out,
+    )
+    print(verify.markdown_table(result))
+    print(f"predicted decay rate (slowest linearised mode) {result['predicted_decay_rate']:.3f} 1/s")
+    print(f"wrote {args.out}/report.md, report.json, figures and replay files")
+    paper = [cell for key, cell in result["cells"].items() if key.startswith("homtrack@")]
+    return 0 if all(cell["fraction_converged"] == 1.0 for cell in paper) else 1
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if args.command == "verify":
+        try:
+            return _verify(args)
+        except ValueError as err:
+            print(f"homtrack: error: {err}", file=sys.stderr)
+            return 2
     config = _config_class(args.demo)
     fields = {f.name for f in dataclasses.fields(config)}
     cfg = config(**{k: v for k, v in vars(args).items() if k in fields})

@@ -206,3 +206,80 @@ def error_vs_time(rollout, path: str | Path, *, tol: float = 1e-6, title: str | 
         (np.asarray(rollout.velocity_error), r"$|\dot q - \dot q_d|$ (rad/s)"),
     ]
     return error_panels(np.asarray(rollout.t), panels, path, tol=tol, title=title)
+
+
+_OUTCOME_COLORS = {"converged": "#2a9d4a", "not_converged": "#e9a23b", "diverged": "#d62828", "nan": "#111111"}
+
+
+def verify_figures(result: dict, raw: dict, outdir: str | Path) -> dict[str, str]:
+    """Figures of a :func:`homtrack.verify.study`: outcome fractions per controller and speed,
+    convergence-time histograms, and (on S^2) where on the sphere the failures start."""
+    outdir = Path(outdir)
+    system, speeds, ctrls = result["system"], result["speeds"], result["controllers"]
+    figs = {}
+
+    # 1. Outcomes per cell; failure fractions are tiny, so the axis is the fraction *not* converged.
+    fig = Figure(figsize=(7.0, 0.45 * len(ctrls) * len(speeds) + 1.4))
+    ax = fig.add_subplot(1, 1, 1)
+    labels, y = [], 0
+    for c in ctrls:
+        for s in speeds:
+            cell = result["cells"][f"{c}@{s:g}"]
+            left = 0.0
+            for name in result["outcomes"][1:]:
+                frac = cell["counts"][name] / cell["n"]
+                ax.barh(y, frac, left=left, color=_OUTCOME_COLORS[name], label=name if y == 0 else None)
+                left += frac
+            lo, hi = cell["ci95"]
+            ax.errorbar(1 - cell["fraction_converged"], y, xerr=[[max(0.0, hi - cell["fraction_converged"])],
+                        [max(0.0, cell["fraction_converged"] - lo)]], fmt="none", ecolor="0.3", capsize=3)
+            ax.text(max(left, 0) + 0.005, y, f"{100 * (1 - cell['fraction_converged']):.2f}% failed", va="center", fontsize=7)
+            labels.append(f"{c}, speed {s:g}")
+            y += 1
+    ax.set_yticks(range(len(labels)), labels, fontsize=8)
+    ax.invert_yaxis()
+    ax.set_xlabel(f"fraction of {result['num']} states not converged (whisker: 95% CI)")
+    ax.set_xlim(0, max(0.05, 1.25 * max(1 - cl["fraction_converged"] for cl in result["cells"].values())))
+    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.2), ncol=3)
+    figs["outcomes"] = str(_save(fig, outdir / f"verify_{system}_outcomes.png", f"{system}: outcomes by controller and speed"))
+
+    # 2. Convergence times of the converged states, at every speed.
+    fig = Figure(figsize=(3.6 * len(speeds), 3.0))
+    for i, s in enumerate(speeds):
+        ax = fig.add_subplot(1, len(speeds), i + 1)
+        for c in ctrls:
+            _, metrics, outcome = raw[f"{c}@{s:g}"]
+            t = metrics["time_to_converge"][outcome == 0]
+            if t.size:
+                ax.hist(t, bins=60, histtype="step", label=c)
+        ax.set_xlabel(f"time to stay below tol (s), speed {s:g}")
+        ax.set_ylabel("states")
+        ax.legend(fontsize=7)
+    figs["convergence_times"] = str(_save(fig, outdir / f"verify_{system}_times.png", f"{system}: convergence times"))
+
+    # 3. On S^2: initial configurations of the failures, front and back hemispheres.
+    if system == "sphere":
+        s = speeds[-1]
+        basis_f, light = _view_and_light((1.0, -0.6, 0.5))
+        views = [basis_f, basis_f * np.array([[-1.0], [1.0], [-1.0]])]  # the far side, seen from behind
+        fig = Figure(figsize=(2.6 * len(ctrls), 5.2))
+        for j, c in enumerate(ctrls):
+            state, _, outcome = raw[f"{c}@{s:g}"]
+            q0 = np.asarray(state[0])
+            for r, basis in enumerate(views):
+                ax = fig.add_subplot(2, len(ctrls), r * len(ctrls) + j + 1)
+                _shaded_disk(ax, basis, light @ basis_f.T @ basis if r else light, res=200)
+                xy, front = _project(q0, basis)
+                ok = front & (outcome == 0)
+                sub = np.flatnonzero(ok)[:4000]
+                ax.scatter(xy[sub, 0], xy[sub, 1], s=0.5, color=_OUTCOME_COLORS["converged"], alpha=0.4)
+                for name in result["outcomes"][1:]:
+                    m = front & (outcome == result["outcomes"].index(name))
+                    ax.scatter(xy[m, 0], xy[m, 1], s=6, color=_OUTCOME_COLORS[name], label=name if m.any() else None)
+                ax.set_aspect("equal")
+                ax.axis("off")
+                if r == 0:
+                    ax.set_title(f"{c}\n{int((outcome != 0).sum())} failed", fontsize=8)
+        figs["basins"] = str(_save(fig, outdir / f"verify_{system}_basins.png",
+                                   f"S^2: initial positions by outcome, speed {s:g} (top: front, bottom: back)"))
+    return figs

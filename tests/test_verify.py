@@ -1,0 +1,232 @@
+"""The verification study: each baseline realises the closed loop its paper claims (checked by
+autodiff along the closed-loop vector field), the Monte-Carlo engine's statistics, and the
+comparison itself: the paper's controller converges from every sampled state (N = 10^4 on S^2,
+SO(3) and the aerial robot) while the documented failures of the baselines are reproduced."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy.stats import binomtest
+
+from homtrack import baselines as B
+from homtrack import verify as V
+from homtrack.groups import hat, vee
+from homtrack.lie.references import TumblingAttitude
+from homtrack.references import FigureEight
+
+KP, KD, M = 8.0, 6.0, 1.3
+
+
+def _sphere_state(rng):
+    q = rng.standard_normal(3)
+    q /= np.linalg.norm(q)
+    return jnp.asarray(q), jnp.asarray(np.cross(q, rng.standard_normal(3)))
+
+
+def _sphere_rate(controller, error, q, qdot, t):
+    """d/dt of ``error(q, qdot, t)`` along the closed loop of ``controller`` on S^2."""
+    ref = FigureEight()
+    f = controller(q, qdot, ref(t), KP, KD, M)
+    qddot = -(qdot @ qdot) * q + (f - (q @ f) * q) / M
+    return jax.jvp(lambda a, b, s: error(a, b, s), (q, qdot, t), (qdot, qddot, jnp.ones(())))
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_bullo_lewis_velocity_error_obeys_its_pd_dynamics(seed):
+    rng = np.random.default_rng(seed)
+    q, qdot = _sphere_state(rng)
+    ref = FigureEight()
+
+    def v_e(a, b, s):
+        q_d, qd_dot, _ = ref(s)
+        return b - B.sphere_transport(a, q_d, qd_dot)
+
+    t = jnp.asarray(rng.uniform(0, 5))
+    ve, ve_dot = _sphere_rate(B.bullo_lewis_sphere, v_e, q, qdot, t)
+    q_d = ref(t)[0]
+    P = jnp.eye(3) - jnp.outer(q, q)
+    # D v_e / dt = -(kp/m) grad Psi - (kd/m) v_e, with grad Psi = -(I - q q^T) q_d.
+    np.testing.assert_allclose(P @ ve_dot, (KP * P @ q_d - KD * ve) / M, atol=1e-10)
+    # The transport is an isometry T_{q_d} -> T_q (compatibility with Psi is what makes it a PD).
+    np.testing.assert_allclose(jnp.linalg.norm(B.sphere_transport(q, q_d, ref(t)[1])), jnp.linalg.norm(ref(t)[1]), rtol=1e-12)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_lee_sphere_angular_velocity_error_obeys_its_pd_dynamics(seed):
+    rng = np.random.default_rng(seed)
+    q, qdot = _sphere_state(rng)
+    ref = FigureEight()
+
+    def e_w(a, b, s):
+        q_d, qd_dot, _ = ref(s)
+        A = hat(a)
+        return jnp.cross(a, b) + A @ A @ jnp.cross(q_d, qd_dot)
+
+    t = jnp.asarray(rng.uniform(0, 5))
+    ew, ew_dot = _sphere_rate(B.lee_sphere, e_w, q, qdot, t)
+    e_q = jnp.cross(ref(t)[0], q)
+    P = jnp.eye(3) - jnp.outer(q, q)
+    np.testing.assert_allclose(P @ ew_dot, -(KP * e_q + KD * ew) / M, atol=1e-10)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_spherical_angles_is_a_linear_pd_in_its_chart(seed):
+    rng = np.random.default_rng(seed)
+    q, qdot = _sphere_state(rng)
+    ref = FigureEight()
+    t = jnp.asarray(rng.uniform(0, 5))
+
+    def coords(a, b, s):
+        (u, u_dot), (ud, ud_dot) = B._spherical_chart(a, b), B._spherical_chart(*ref(s)[:2])
+        return jnp.concatenate([u - ud, u_dot - ud_dot])
+
+    z, z_dot = _sphere_rate(B.spherical_angles, coords, q, qdot, t)
+    du = z[:2].at[1].set(B._wrap(z[1]))
+    np.testing.assert_allclose(z_dot[:2], z[2:], atol=1e-10)
+    np.testing.assert_allclose(z_dot[2:], -(KP * du + KD * z[2:]) / M, atol=1e-8)
+
+
+def _so3_rate(controller, error, R, W, t):
+    ref = TumblingAttitude()
+    J = jnp.asarray(np.diag([0.03, 0.05, 0.04]) + 0.004)
+    tau = controller(R, W, ref(t), J)
+    W_dot = jnp.linalg.solve(J, jnp.cross(J @ W, W) + tau)
+    return J, ref, jax.jvp(error, (R, W, t), (R @ hat(W), W_dot, jnp.ones(())))
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_lee_so3_error_dynamics_are_the_papers_pd(seed):
+    from scipy.spatial.transform import Rotation
+
+    R = jnp.asarray(Rotation.random(random_state=seed).as_matrix())
+    W = jnp.asarray(np.random.default_rng(seed).standard_normal(3))
+    kR, kW = 1.7, 0.4
+
+    def e_W(R_, W_, s):
+        R_d, W_d, _ = TumblingAttitude()(s)
+        return W_ - R_.T @ R_d @ W_d
+
+    J, ref, (eW, eW_dot) = _so3_rate(lambda R_, W_, r, J: B.lee_so3(R_, W_, r, J, kR, kW), e_W, R, W, jnp.asarray(0.7))
+    E = ref(0.7)[0].T @ R
+    np.testing.assert_allclose(J @ eW_dot, -kR * 0.5 * vee(E - E.T) - kW * eW, atol=1e-10)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_maithripala_right_error_dynamics_are_dissipative_pd(seed):
+    from scipy.spatial.transform import Rotation
+
+    R = jnp.asarray(Rotation.random(random_state=seed).as_matrix())
+    W = jnp.asarray(np.random.default_rng(seed).standard_normal(3))
+    K, D = jnp.diag(jnp.array([1.0, 1.5, 2.0])), jnp.diag(jnp.array([0.3, 0.4, 0.5]))
+
+    def eta(R_, W_, s):
+        R_d, W_d, _ = TumblingAttitude()(s)
+        return R_ @ (W_d - W_)
+
+    J, ref, (e, e_dot) = _so3_rate(lambda R_, W_, r, J: B.maithripala_so3(R_, W_, r, J, K, D), eta, R, W, jnp.asarray(1.1))
+    E = ref(1.1)[0] @ R.T
+    np.testing.assert_allclose(e_dot, -2.0 * vee(K @ E) - D @ e, atol=1e-10)
+
+
+def test_clopper_pearson_is_the_exact_interval():
+    for k, n in [(0, 10), (10, 10), (7, 20), (9990, 10000)]:
+        ci = binomtest(k, n).proportion_ci(confidence_level=0.95, method="exact")
+        np.testing.assert_allclose(V.clopper_pearson(k, n), (ci.low, ci.high), rtol=1e-10, atol=1e-14)
+    # All n successes: the lower bound solves p^n = 0.025.
+    np.testing.assert_allclose(V.clopper_pearson(10_000, 10_000)[0], 0.025 ** (1 / 10_000), rtol=1e-12)
+    with pytest.raises(ValueError, match="k <= n"):
+        V.clopper_pearson(11, 10)
+
+
+def test_settings_and_study_refuse_bad_input():
+    with pytest.raises(ValueError, match="t_final must be an integer multiple of dt"):
+        V.Settings(t_final=1.0, dt=0.3)
+    with pytest.raises(ValueError, match="dt must be finite and > 0"):
+        V.Settings(dt=-1.0)
+    with pytest.raises(ValueError, match="system must be one of"):
+        V.study("torus", num=4)
+    with pytest.raises(ValueError, match="controllers must be among"):
+        V.study("sphere", controllers=("pid",), num=4)
+
+
+def _cell(system, controller, state, settings):
+    m = V.run_cell(system, controller, settings, state, progress=False)
+    return m, V.classify(m, settings)
+
+
+def test_s2_paper_converges_from_all_10k_states_and_the_baselines_failures_are_reproduced():
+    system, settings = V.SphereSystem(), V.Settings(t_final=15.0, dt=1e-2)
+    state = system.sample(jax.random.key(3), 10_000, 10.0)
+    m, outcome = _cell(system, "homtrack", state, settings)
+    assert (outcome == 0).all(), V.summarise(m, settings)["counts"]
+    # The decay rate matches the linearised error system (roots of m s^2 + kd s + kp: -2, -4).
+    assert abs(np.nanmedian(V.decay_rate(m, settings)) - 2.0) < 0.05
+    # Bullo-Lewis: passages near the moving antipode, where the transport is singular, blow up.
+    _, bl = _cell(system, "bullo_lewis", state, settings)
+    assert (bl == 3).sum() >= 5
+    # Spherical coordinates: passages near a pole blow up.
+    _, sph = _cell(system, "spherical_angles", state, settings)
+    assert (sph == 3).sum() >= 500
+
+
+def test_s2_antipodal_trajectory_is_invariant_for_every_smooth_controller_and_unstable():
+    """The documented failure of Lee's S^2 controller (its certificate needs Psi(0) < 2): the
+    antipode q = -q_d(t) is an invariant trajectory. It is an (unstable) equilibrium of the paper's
+    error system too - no continuous controller on S^2 avoids one - and both leave it when perturbed."""
+    system, settings = V.SphereSystem(), V.Settings(t_final=30.0, dt=1e-2)
+    q_d, qd_dot, _ = system.reference(jnp.asarray(0.0))
+    exact = (-q_d[None], -qd_dot[None])
+    # Unstable (rate (-kd + sqrt(kd^2 + 4 m kp)) / 2m = 1.12 1/s): round-off grows, so watch 5 s.
+    for c in ("lee", "homtrack"):
+        m, _ = _cell(system, c, exact, V.Settings(t_final=5.0, dt=1e-2))
+        np.testing.assert_allclose(m["final_error"], 2.0, atol=1e-6)  # still at the antipode
+    _, bl = _cell(system, "bullo_lewis", exact, settings)
+    assert (bl == 3).all()  # the transport is undefined there
+    pert = jnp.asarray(np.random.default_rng(0).standard_normal((16, 3)))
+    q0 = -q_d + 1e-4 * (pert - (pert @ q_d)[:, None] * q_d)
+    q0 = q0 / jnp.linalg.norm(q0, axis=-1, keepdims=True)
+    qd0 = -qd_dot - jnp.sum(-qd_dot * q0, -1, keepdims=True) * q0
+    for c in ("lee", "homtrack"):
+        assert (_cell(system, c, (q0, qd0), settings)[1] == 0).all()
+
+
+def test_so3_paper_converges_from_all_10k_states_and_euler_angles_fail_at_gimbal_lock():
+    system, settings = V.GroupSystem(), V.Settings(t_final=12.0, dt=1e-2)
+    state = system.sample(jax.random.key(5), 10_000, 10.0)
+    m, outcome = _cell(system, "homtrack", state, settings)
+    assert (outcome == 0).all(), V.summarise(m, settings)["counts"]
+    predicted = -np.max(system.linearised_eigenvalues().real)
+    assert abs(np.nanmedian(V.decay_rate(m, settings)) - predicted) < 0.15 * predicted
+    small = jax.tree_util.tree_map(lambda a: a[:512], state)
+    _, euler = _cell(system, "euler_angles", small, settings)
+    assert (euler == 3).sum() >= 50
+    for c in ("lee", "maithripala"):  # no failure found: their error systems are dissipative too
+        assert (_cell(system, c, small, settings)[1] == 0).all()
+
+
+def test_aerial_paper_converges_from_all_10k_states():
+    system, settings = V.SYSTEMS["aerial"](), V.Settings(t_final=12.0, dt=1e-2)
+    state = system.sample(jax.random.key(7), 10_000, 3.0)
+    m, outcome = _cell(system, "homtrack", state, settings)
+    assert (outcome == 0).all(), V.summarise(m, settings)["counts"]
+    # Large position offsets and spins: not a local result.
+    assert np.median(m["initial_error"]) > 2.0
+
+
+def test_study_report_and_replay(tmp_path):
+    from homtrack.cli import main
+
+    settings = V.Settings(t_final=12.0, dt=1e-2)
+    result = V.study("so3", controllers=("homtrack", "euler_angles"), speeds=(20.0,), num=64, seed=1,
+                     settings=settings, out=str(tmp_path), progress=False)
+    cell = result["cells"]["euler_angles@20"]
+    assert cell["counts"]["nan"] > 0 and result["cells"]["homtrack@20"]["fraction_converged"] == 1.0
+    report = (tmp_path / "report.md").read_text()
+    assert "| euler_angles | 20 |" in report and "verify_so3_outcomes.png" in report
+    assert (tmp_path / "verify_so3_outcomes.png").stat().st_size > 1000
+    # The saved worst states replay to the same outcome; the paper's controller converges from them.
+    again = V.replay(cell["replay"])
+    assert "converged" not in again["euler_angles"]["outcomes"] and len(cell["worst_indices"]) > 0
+    assert set(again["homtrack"]["outcomes"]) == {"converged"}
+    assert main(["verify", "--replay", cell["replay"]]) == 0
