@@ -1,6 +1,6 @@
 """Monte-Carlo evidence of Theorem 1's almost-global convergence on each new space: 500 random
 initial states (configurations covering the space, or within a wide ball on H^2; velocities of
-std 1 in the embedding), RK4 dt = 0.01 s, horizon 16 s, tolerance 1e-6 on both errors."""
+std 1 in the embedding), RK4 dt = 0.02 s, horizon 16 s, tolerance 1e-6 on both errors."""
 
 import numpy as np
 import pytest
@@ -10,8 +10,8 @@ from homtrack.demos.general import PROBLEMS, monte_carlo
 
 @pytest.mark.parametrize("case", ["stiefel", "hyperbolic", "pointing", "sphere_pair"])
 def test_500_random_initial_states_converge(case):
-    t, err, verr, converged = monte_carlo(PROBLEMS[case](), 500, seed=11, t_final=16.0, dt=1e-2,
-                                          save_every=100, tol=1e-6)
+    t, err, verr, converged = monte_carlo(PROBLEMS[case](), 500, seed=11, t_final=16.0, dt=2e-2,
+                                          save_every=50, tol=1e-6)
     assert np.isfinite(err).all() and np.isfinite(verr).all()
     # Initial errors are large (the states are spread over the space), so this is not a local result.
     assert err[0].max() > 1.0

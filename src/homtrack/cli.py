@@ -48,8 +48,9 @@ _DEMOS = {
         "Theorem 1 on user-defined spaces: V_2(R^4) and a spherical double pendulum (Remark 1)",
         "Track references on the Stiefel manifold V_2(R^4) and with a fully-actuated spherical double "
         "pendulum under gravity (coupled kinetic energy, Remark 1's feedback transformation), from random "
-        "initial states; write error plots.",
-        [],
+        "initial states; write error plots. --cases also takes hyperbolic, pointing (R^3 x S^2), sphere_pair "
+        "(S^2 x S^2), spherical_pendulum and heavy_top (Remark 1).",
+        [("--cases", "cases", lambda text: tuple(text.split(",")), "comma-separated problems")],
     ),
 }
 
