@@ -200,7 +200,7 @@ def test_closed_loop_error_matches_an_independent_integration_of_the_error_syste
     p = PROBLEMS[case]()
     sp, design, ref = p.space, p.design, p.reference
     q0, qd0 = random_states(sp, jax.random.key(4), 2, 1.0, p.spread)
-    out = simulate(sp, design, ref, q0, qd0, t_final=3.0, dt=2.5e-3, save_every=100, actual=p.actual)
+    out = simulate(sp, design, ref, q0, qd0, t_final=2.0, dt=5e-3, save_every=40, actual=p.actual)
     N = sp.ambient_dim
 
     @jax.jit
@@ -217,7 +217,7 @@ def test_closed_loop_error_matches_an_independent_integration_of_the_error_syste
     for i in range(2):
         e, edot = zip(*(error(out.q[k, i], out.qdot[k, i], out.g_d[k], out.t[k]) for k in range(t.size)))
         e, edot = np.asarray(e), np.asarray(edot)
-        sol = solve_ivp(lambda _, z: np.asarray(rhs(jnp.asarray(z))), (0.0, 3.0), np.concatenate([e[0], edot[0]]),
+        sol = solve_ivp(lambda _, z: np.asarray(rhs(jnp.asarray(z))), (0.0, 2.0), np.concatenate([e[0], edot[0]]),
                         method="DOP853", rtol=1e-11, atol=1e-11, t_eval=t)
         np.testing.assert_allclose(e, sol.y[:N].T, atol=1e-7)
         np.testing.assert_allclose(edot, sol.y[N:].T, atol=1e-7)

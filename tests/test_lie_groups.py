@@ -155,3 +155,17 @@ def test_group_checks_refuse_bad_elements():
         Product(Rn(3), SO3()).check("g", np.eye(3))
     with pytest.raises(ValueError, match=r"g\[0\] must be finite"):
         Product(Rn(3), SO3()).check("g", (np.array([np.nan, 0, 0]), np.eye(3)))
+
+
+@pytest.mark.parametrize("name", GROUPS)
+@pytest.mark.parametrize("batch", BATCHES)
+def test_matrix_free_operations_equal_their_matrix_definitions(rng, name, batch):
+    # bracket, ad_star and Ad_inv_apply are overridden factor by factor (no dim x dim matrices):
+    # they must equal ad(x) y, ad(x)^T mu and Ad(g^-1) xi.
+    G = GROUPS[name]
+    x, y, mu = (_xi(rng, G, batch, "uniform") for _ in range(3))
+    g = G.exp(_xi(rng, G, batch, "uniform"))
+    mv = lambda A, v: np.einsum("...ij,...j->...i", A, v)  # noqa: E731
+    np.testing.assert_allclose(G.bracket(x, y), mv(G.ad(x), y), atol=1e-12)
+    np.testing.assert_allclose(G.ad_star(x, mu), mv(np.swapaxes(G.ad(x), -1, -2), mu), atol=1e-12)
+    np.testing.assert_allclose(G.Ad_inv_apply(g, y), mv(G.Ad(G.inverse(g)), y), atol=1e-12)

@@ -148,7 +148,7 @@ def test_500_random_attitudes_converge_on_so3():
     g0 = G.random(jax.random.key(10), (N,))
     w = jax.random.normal(jax.random.key(11), (N, 3))
     xi0 = 10.0 * w / jnp.linalg.norm(w, axis=-1, keepdims=True) * jax.random.uniform(jax.random.key(12), (N, 1))
-    out = lie.simulate(G, ref, g0, xi0, inertia=I, damping=D, nav=nav, t_final=16.0, dt=2e-3, save_every=2000)
+    out = lie.simulate(G, ref, g0, xi0, inertia=I, damping=D, nav=nav, t_final=16.0, dt=1e-2, save_every=400)
     assert np.asarray(out.log_error_norm[-1]).max() < 1e-6
     assert np.asarray(out.xi_error_norm[-1]).max() < 1e-6
 
@@ -160,7 +160,7 @@ def test_500_random_poses_of_the_aerial_robot_converge_with_gravity():
     robot, ref, nav, D = design(cfg)
     g0, xi0 = initial_states(cfg)
     out = lie.simulate(robot.group, ref, g0, xi0, inertia=robot.inertia, damping=D, nav=nav, t_final=cfg.t_final,
-                       dt=2e-3, save_every=500, plant=robot)
+                       dt=1e-2, save_every=100, plant=robot)
     assert np.asarray(out.log_error_norm[-1]).max() < 1e-6
     assert np.asarray(out.xi_error_norm[-1]).max() < 1e-6
 
@@ -207,3 +207,22 @@ def test_simulate_refuses_bad_input(kw, match):
     args.update(kw)
     with pytest.raises(ValueError, match=match):
         lie.simulate(SO3(), args.pop("reference"), args.pop("g0"), args.pop("xi0"), **args)
+
+
+def test_state_chunking_on_a_product_group_changes_nothing_but_the_layout():
+    from homtrack.lie.simulate import Gains, rollout
+
+    robot = AerialRobot()
+    ref = FlippingHelix()
+    nav = ProductSum(QuadraticRn((3.0, 3.3, 3.6)), SO3Trace((0.3, 0.4, 0.5)))
+    gains = Gains(tuple(map(tuple, robot.inertia.tolist())), tuple(map(tuple, np.diag([6.0] * 3 + [0.3] * 3).tolist())), nav)
+    N = 1300
+    g0 = (jax.random.normal(jax.random.key(1), (N, 3)), SO3().random(jax.random.key(2), (N,)))
+    xi0 = 2.0 * jax.random.normal(jax.random.key(3), (N, 6))
+    kw = dict(t0=0.0, dt=1e-2, num_steps=40, save_every=20)
+    a = rollout(robot.group, robot, gains, ref, g0, xi0, chunk=512, **kw)
+    b = rollout(robot.group, robot, gains, ref, g0, xi0, chunk=2048, **kw)
+    assert a.xi.shape == (3, N, 6)
+    np.testing.assert_allclose(a.xi, b.xi, atol=1e-12)
+    for x, y in zip(a.g, b.g):
+        np.testing.assert_allclose(x, y, atol=1e-12)

@@ -127,3 +127,23 @@ def test_the_lift_advanced_alongside_matches_the_standalone_lift():
     Rd, Rd_dot, _ = lift(np.asarray(out.t))
     np.testing.assert_allclose(out.Rd, Rd, atol=1e-10)
     np.testing.assert_allclose(out.Rd_dot, Rd_dot, atol=1e-9)
+
+
+def test_state_chunking_changes_nothing_but_the_layout():
+    # 2500 states in chunks of 1024 (the last one padded) against one batch of all of them.
+    import homtrack.sphere as hs
+    from homtrack import simulate as S
+    from homtrack.references import FigureEight
+
+    ref = FigureEight()
+    q0, qd0 = hs.random_states(jax.random.key(3), 2500, n=2, speed_std=3.0)
+    kw = dict(kp=4.0, kd=4.0, mass=1.0, t0=0.0, dt=1e-2, num_steps=60, save_every=20)
+    from homtrack.lifts import default_initial
+
+    R0 = default_initial(ref(jnp.asarray(0.0))[0])
+    a = S.rollout(ref, q0, qd0, R0, chunk=1024, **kw)
+    b = S.rollout(ref, q0, qd0, R0, chunk=4096, **kw)
+    assert a.q.shape == b.q.shape == (4, 2500, 3)
+    np.testing.assert_allclose(a.q, b.q, atol=1e-13)
+    np.testing.assert_allclose(a.qdot, b.qdot, atol=1e-13)
+    np.testing.assert_array_equal(a.Rd, b.Rd)

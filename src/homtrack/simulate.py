@@ -188,8 +188,20 @@ def rollout(
     num_steps: int,
     save_every: int,
     progress: bool = False,
+    chunk: int = 1024,
 ) -> SphereRollout:
-    """Unchecked core of :func:`homtrack.sphere.simulate` (inputs already validated)."""
+    """Unchecked core of :func:`homtrack.sphere.simulate` (inputs already validated).
+
+    More than ``chunk`` states run ``chunk`` at a time, each chunk over the whole horizon: the
+    working set of a step then stays in cache (XLA on CPU materialises every intermediate of the
+    vmapped step, so one (N, 3) pass per operation is memory-bound for large N), and the per-state
+    cost stays flat in N. The last chunk is padded so that every chunk reuses one compilation.
+    """
+    N = jnp.shape(q0)[0]
+    if N > chunk:
+        return _chunked(lambda q, qd: rollout(reference, q, qd, R0, kp=kp, kd=kd, mass=mass, t0=t0, dt=dt,
+                                              num_steps=num_steps, save_every=save_every, chunk=chunk),
+                        (q0, qdot0), chunk, progress, shared=("t", "q_d", "qd_dot", "Rd", "Rd_dot"), batched=("q", "qdot"))
     dtype = jnp.asarray(q0).dtype
     params = tuple(jnp.asarray(x, dtype=dtype) for x in (kp, kd, mass, dt, t0))
     carry = (jnp.asarray(0, dtype=jnp.int64), jnp.asarray(R0, dtype), jnp.asarray(q0), jnp.asarray(qdot0))
@@ -201,6 +213,31 @@ def rollout(
     stacked = [jnp.concatenate([f[None], x]) for f, x in zip(first, samples)]
     t, q, qdot, qd, qd_dot, Rd, Rd_dot = stacked
     return SphereRollout(t=t, q=q, qdot=qdot, q_d=qd, qd_dot=qd_dot, Rd=Rd, Rd_dot=Rd_dot)
+
+
+def _chunked(run, states, chunk: int, progress: bool, *, shared: tuple[str, ...], batched: tuple[str, ...]):
+    """Run ``run(*states_chunk)`` on consecutive chunks of ``chunk`` states (leading axis of every
+    leaf of ``states``) and join the rollouts: ``batched`` fields along their state axis (1),
+    ``shared`` fields (the reference, the same for every chunk) from the first chunk."""
+    leaves = jax.tree_util.tree_leaves(states)
+    N = leaves[0].shape[0]
+    bar = _Progress(N, "simulating") if progress else None
+    outs = []
+    for start in range(0, N, chunk):
+        m = min(chunk, N - start)
+        piece = jax.tree_util.tree_map(lambda a: a[start:start + m], states)
+        if m < chunk:  # pad with copies of the first state: one compiled shape for every chunk
+            piece = jax.tree_util.tree_map(lambda a: jnp.concatenate([a, jnp.repeat(a[:1], chunk - m, 0)]), piece)
+        out = run(*piece)
+        outs.append((out, m))
+        if bar is not None:
+            jax.block_until_ready(jax.tree_util.tree_leaves(getattr(out, batched[0])))
+            bar.update(start + m)
+    first = outs[0][0]
+    joined = {name: jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs, axis=1),
+                                           *[jax.tree_util.tree_map(lambda a, m=m: a[:, :m], getattr(o, name)) for o, m in outs])
+              for name in batched}
+    return dataclasses.replace(first, **joined)
 
 
 def as_numpy(r: SphereRollout) -> dict[str, np.ndarray]:

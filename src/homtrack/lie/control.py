@@ -19,7 +19,7 @@ def _mv(A: Array, x: Array) -> Array:
 def errors(group: LieGroup, g: Any, xi: Array, g_d: Any, xi_d: Array) -> tuple[Any, Array]:
     """``e = g_d^-1 g`` (eq. ``lie_group_error_map``) and ``xi_e = xi - Ad_{e^-1} xi_d``."""
     e = group.between(g_d, g)
-    return e, xi - _mv(group.Ad_inv(e), xi_d)
+    return e, xi - group.Ad_inv_apply(e, xi_d)
 
 
 def tracking_torque(
@@ -40,7 +40,7 @@ def tracking_torque(
     ``tau`` is the left-trivialised force ``dL_g^* f`` (body torque/force), ``(*batch, dim)``.
     """
     e, xi_e = errors(group, g, xi, g_d, xi_d)
-    feedforward = _mv(group.Ad_inv(e), xi_d_dot) + group.bracket(xi, xi_e)
+    feedforward = group.Ad_inv_apply(e, xi_d_dot) + group.bracket(xi, xi_e)
     return (
         -nav.zeta(e)
         - _mv(damping, xi_e)

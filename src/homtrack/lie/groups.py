@@ -86,6 +86,10 @@ class LieGroup(abc.ABC):
     def Ad_inv(self, g: Element) -> Array:
         return self.Ad(self.inverse(g))
 
+    def Ad_inv_apply(self, g: Element, xi: Array) -> Array:
+        """``Ad_{g^-1} xi`` (``(*b, dim)``) without forming the matrix where a group can."""
+        return jnp.einsum("...ij,...j->...i", self.Ad_inv(g), xi)
+
     def between(self, a: Element, b: Element) -> Element:
         """``a^-1 b``: the right group error (eq. ``lie_group_error_map`` with ``a = g_d``)."""
         return self.compose(self.inverse(a), b)
@@ -151,6 +155,15 @@ class SO3(LieGroup):
 
     def ad(self, xi):
         return hat(xi)
+
+    def bracket(self, x, y):
+        return jnp.cross(x, y)
+
+    def ad_star(self, x, mu):
+        return jnp.cross(mu, x)  # ad_x^T mu = -hat(x) mu = mu x x
+
+    def Ad_inv_apply(self, g, xi):
+        return jnp.einsum("...ji,...j->...i", g, xi)  # R^T xi
 
     def body_velocity(self, g, g_dot):
         return vee(jnp.swapaxes(g, -1, -2) @ g_dot)
@@ -243,6 +256,15 @@ class Rn(LieGroup):
 
     def ad(self, xi):
         return jnp.zeros(jnp.shape(xi)[:-1] + (self.n, self.n))
+
+    def bracket(self, x, y):  # abelian
+        return jnp.zeros(jnp.broadcast_shapes(jnp.shape(x), jnp.shape(y)))
+
+    def ad_star(self, x, mu):
+        return jnp.zeros(jnp.broadcast_shapes(jnp.shape(x), jnp.shape(mu)))
+
+    def Ad_inv_apply(self, g, xi):
+        return jnp.broadcast_to(xi, jnp.broadcast_shapes(jnp.shape(g), jnp.shape(xi)))
 
     def body_velocity(self, g, g_dot):
         return jnp.asarray(g_dot)
@@ -500,6 +522,17 @@ class Product(LieGroup):
 
     def ad(self, xi):
         return self._blockdiag([f.ad(x) for f, x in zip(self.factors, self._split(xi))])
+
+    # Factor by factor: the block-diagonal (dim x dim) matrices of Ad and ad are never formed on
+    # the hot path (for R^3 x SO(3) they are 6x6, three quarters zeros, per state and stage).
+    def bracket(self, x, y):
+        return jnp.concatenate([f.bracket(a, b) for f, a, b in zip(self.factors, self._split(x), self._split(y))], -1)
+
+    def ad_star(self, x, mu):
+        return jnp.concatenate([f.ad_star(a, m) for f, a, m in zip(self.factors, self._split(x), self._split(mu))], -1)
+
+    def Ad_inv_apply(self, g, xi):
+        return jnp.concatenate([f.Ad_inv_apply(h, a) for f, h, a in zip(self.factors, g, self._split(xi))], -1)
 
     def body_velocity(self, g, g_dot):
         return jnp.concatenate([f.body_velocity(x, y) for f, x, y in zip(self.factors, g, g_dot)], -1)

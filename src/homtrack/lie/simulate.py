@@ -132,9 +132,16 @@ def _run(group, plant, gains, reference, carry, dt, t0, *, num_samples: int, sav
 
 
 def rollout(group, plant, gains, reference, g0, xi0, *, t0: float, dt: float, num_steps: int, save_every: int,
-            progress: bool = False) -> LieRollout:
-    """Unchecked core of :func:`homtrack.lie.simulate` (in 20 chunks when ``progress``)."""
-    from homtrack.simulate import run_in_chunks
+            progress: bool = False, chunk: int = 1024) -> LieRollout:
+    """Unchecked core of :func:`homtrack.lie.simulate` (in 20 chunks when ``progress``); more than
+    ``chunk`` states run ``chunk`` at a time (cache-sized working set, see
+    :func:`homtrack.simulate.rollout`)."""
+    from homtrack.simulate import _chunked, run_in_chunks
+
+    if jnp.shape(xi0)[0] > chunk:
+        return _chunked(lambda g, xi: rollout(group, plant, gains, reference, g, xi, t0=t0, dt=dt, num_steps=num_steps,
+                                              save_every=save_every, chunk=chunk),
+                        (g0, xi0), chunk, progress, shared=("t", "g_d", "xi_d"), batched=("g", "xi"))
 
     carry = (jnp.asarray(0, dtype=jnp.int64), g0, jnp.asarray(xi0))
     _, (t, g, xi, g_d, xi_d) = run_in_chunks(
