@@ -227,7 +227,7 @@ def test_study_report_and_replay(tmp_path):
     assert "| spherical_angles | 20 |" in report and "verify_sphere_basins.png" in report
     assert (tmp_path / "verify_sphere_outcomes.png").stat().st_size > 1000
     # The saved worst states replay to the same outcome; the paper's controller converges from them.
-    again = V.replay(cell["replay"])
+    again = V.replay(str(tmp_path / cell["replay"]))
     assert "converged" not in again["spherical_angles"]["outcomes"] and len(cell["worst_indices"]) > 0
     assert set(again["homtrack"]["outcomes"]) == {"converged"}
-    assert main(["verify", "--replay", cell["replay"]]) == 0
+    assert main(["verify", "--replay", str(tmp_path / cell["replay"])]) == 0

@@ -274,12 +274,14 @@ def verify_figures(result: dict, raw: dict, outdir: str | Path) -> dict[str, str
                 sub = np.flatnonzero(ok)[:4000]
                 ax.scatter(xy[sub, 0], xy[sub, 1], s=0.5, color=_OUTCOME_COLORS["converged"], alpha=0.4)
                 for name in result["outcomes"][1:]:
-                    m = front & (outcome == result["outcomes"].index(name))
-                    ax.scatter(xy[m, 0], xy[m, 1], s=6, color=_OUTCOME_COLORS[name], label=name if m.any() else None)
+                    m = np.flatnonzero(front & (outcome == result["outcomes"].index(name)))
+                    # Few failures: large dots; many: a subsample of small ones, so density shows.
+                    size = 6 if m.size < 500 else 1.0
+                    ax.scatter(xy[m[:3000], 0], xy[m[:3000], 1], s=size, color=_OUTCOME_COLORS[name])
                 ax.set_aspect("equal")
                 ax.axis("off")
                 if r == 0:
                     ax.set_title(f"{c}\n{int((outcome != 0).sum())} failed", fontsize=8)
         figs["basins"] = str(_save(fig, outdir / f"verify_{system}_basins.png",
-                                   f"S^2: initial positions by outcome, speed {s:g} (top: front, bottom: back)"))
+                                   f"S^2: initial positions, speed {s:g}: green converged, black NaN, red diverged, orange not converged (top: front, bottom: back)"))
     return figs

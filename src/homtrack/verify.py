@@ -505,7 +505,7 @@ def study(system_name: str, *, controllers: tuple[str, ...] | None = None, speed
                     "system": system_name, "controller": c, "speed": speed, "seed": seed, "indices": worst.tolist(),
                     "settings": dataclasses.asdict(settings), "states": _state_to_json(state, worst),
                 }))
-                cell["replay"] = str(replay_file)
+                cell["replay"] = replay_file.name  # next to report.json
     if outdir is not None:
         from homtrack import plot
 
