@@ -1,6 +1,11 @@
 """State chunking of the S^2 simulator: chunks of 1024 states against one batch of N, side by side
 (RK4, dt = 1e-3, medians of 3 runs after a warm-up). Run: .venv/bin/python bench/chunking.py"""
-import time, statistics, jax, jax.numpy as jnp
+import statistics
+import time
+
+import jax
+import jax.numpy as jnp
+
 import homtrack.sphere as hs
 from homtrack.references import FigureEight
 from homtrack import simulate as S
