@@ -200,10 +200,13 @@ def test_so3_paper_converges_from_all_10k_states_and_euler_angles_fail_at_gimbal
     assert (outcome == 0).all(), V.summarise(m, settings)["counts"]
     predicted = -np.max(system.linearised_eigenvalues().real)
     assert abs(np.nanmedian(V.decay_rate(m, settings)) - predicted) < 0.15 * predicted
-    # Euler angles blow up at gimbal lock from the same states (Lee-Leok-McClamroch and Maithripala
-    # converge from them: their closed loops are checked above and in the README's study).
-    _, euler = _cell(system, "euler_angles", jax.tree_util.tree_map(lambda a: a[:512], state), settings)
+    # On the first 512 of the same states Euler angles blow up at gimbal lock; Lee-Leok-McClamroch
+    # and the Maithripala-style design converge (no failure of theirs found in 10^5 either).
+    small = jax.tree_util.tree_map(lambda a: a[:512], state)
+    _, euler = _cell(system, "euler_angles", small, settings)
     assert (euler == 3).sum() >= 50
+    for c in ("lee", "maithripala"):
+        assert (_cell(system, c, small, settings)[1] == 0).all()
 
 
 def test_aerial_paper_converges_from_all_10k_states():
@@ -213,6 +216,9 @@ def test_aerial_paper_converges_from_all_10k_states():
     assert (outcome == 0).all(), V.summarise(m, settings)["counts"]
     # Large position offsets and spins: not a local result.
     assert np.median(m["initial_error"]) > 2.0
+    small = jax.tree_util.tree_map(lambda a: a[:256], state)
+    for c in ("lee", "maithripala"):  # same position part, the baselines' attitude parts
+        assert (_cell(system, c, small, settings)[1] == 0).all()
 
 
 def test_study_report_and_replay(tmp_path):
