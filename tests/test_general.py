@@ -97,6 +97,21 @@ def test_theorem1_reduces_to_corollary2_on_so3(rng):
         np.testing.assert_allclose(tau, expected, atol=1e-9)
 
 
+def _identity_gap(sp, design, q, qdot, qddot, g, Xi, Xi_dot):
+    """``nabla_{e_dot} e_dot`` of the error curve of a state with acceleration ``qddot`` under the
+    lift jet ``(g, Xi, Xi_dot)``, minus the invariant error dynamics: zero under Theorem 1."""
+
+    def e_curve(r):
+        gd = g @ expm(r * Xi + 0.5 * r * r * Xi_dot)
+        return sp.action(jnp.linalg.inv(gd), q + r * qdot + 0.5 * r * r * qddot)
+
+    def e_dot_curve(r):
+        return jax.jvp(e_curve, (r,), (jnp.ones_like(r),))[1]
+
+    r0 = jnp.zeros(())
+    return sp.covariant_derivative(e_curve, e_dot_curve, r0) - gc.error_dynamics(sp, design, e_curve(r0), e_dot_curve(r0))
+
+
 @pytest.mark.parametrize("name", ["S2", "V2R4", "H2", "S2xS2", "R3xS2"])
 def test_error_dynamics_identity_on_every_space(rng, name):
     sp = space(name)
@@ -105,18 +120,7 @@ def test_error_dynamics_identity_on_every_space(rng, name):
     @jax.jit
     def gap(q, qdot, g, Xi, Xi_dot):
         f = gc.tracking_force(sp, design, q, qdot, g, Xi, Xi_dot)
-        qddot = sp.acceleration(q, qdot, sp.sharp(q, f))
-
-        def e_curve(r):
-            gd = g @ expm(r * Xi + 0.5 * r * r * Xi_dot)
-            return sp.action(jnp.linalg.inv(gd), q + r * qdot + 0.5 * r * r * qddot)
-
-        def e_dot_curve(r):
-            return jax.jvp(e_curve, (r,), (jnp.ones_like(r),))[1]
-
-        r0 = jnp.zeros(())
-        lhs = sp.covariant_derivative(e_curve, e_dot_curve, r0)
-        return lhs - gc.error_dynamics(sp, design, e_curve(r0), e_dot_curve(r0))
+        return _identity_gap(sp, design, q, qdot, sp.acceleration(q, qdot, sp.sharp(q, f)), g, Xi, Xi_dot)
 
     for _ in range(4):
         q, qdot = _random_state(sp, rng)
@@ -239,16 +243,7 @@ def test_error_dynamics_identity_through_remark_1(rng, case):
     def gap(q, qdot, g, Xi, Xi_dot):
         f = gc.tracking_force(sp, design, q, qdot, g, Xi, Xi_dot)
         qddot = gc.actual_acceleration(sp, actual, q, qdot, gc.feedback_transformation(sp, actual, q, qdot, f))
-
-        def e_curve(r):
-            gd = g @ expm(r * Xi + 0.5 * r * r * Xi_dot)
-            return sp.action(jnp.linalg.inv(gd), q + r * qdot + 0.5 * r * r * qddot)
-
-        def e_dot_curve(r):
-            return jax.jvp(e_curve, (r,), (jnp.ones_like(r),))[1]
-
-        r0 = jnp.zeros(())
-        return sp.covariant_derivative(e_curve, e_dot_curve, r0) - gc.error_dynamics(sp, design, e_curve(r0), e_dot_curve(r0))
+        return _identity_gap(sp, design, q, qdot, qddot, g, Xi, Xi_dot)
 
     for _ in range(3):
         q, qdot = _random_state(sp, rng)

@@ -28,6 +28,7 @@ import dataclasses
 import functools
 import json
 import math
+from pathlib import Path
 from typing import Any, Callable
 
 import jax
@@ -48,6 +49,7 @@ from homtrack.navigation import ProductSum, QuadraticRn, SO3Trace
 from homtrack.plants.sphere import acceleration as sphere_acceleration
 from homtrack.references import FigureEight
 from homtrack.simulate import _Progress, lift_stage_context
+from homtrack.spaces.sphere import random_states
 from homtrack.typing import Array
 
 OUTCOMES = ("converged", "not_converged", "diverged", "nan")
@@ -125,6 +127,17 @@ def _track(carry_metrics, t, err, verr, effort, settings: Settings):
     return last_bad, peak, t_hi, t_lo
 
 
+def _scan_with_metrics(step, state, errors, settings: Settings):
+    """Run ``step((*state, metrics), k)`` for every step from ``state = (.., config, velocity)``,
+    the metrics starting from the errors at t = 0; return the per-state metrics at the horizon."""
+    err0, verr0 = errors(0.0, *state[-2:])
+    zeros = jnp.zeros_like(err0)
+    metrics = _track((zeros, zeros, zeros, zeros), 0.0, err0, verr0, zeros, settings)
+    final, _ = jax.lax.scan(step, (*state, metrics), jnp.arange(settings.num_steps))
+    err, verr = errors(settings.num_steps * settings.dt, *final[-3:-1])
+    return _metrics_out(final[-1], err, verr) | {"initial_error": err0}
+
+
 def _metrics_out(metrics, err, verr):
     last_bad, peak, t_hi, t_lo = metrics
     return {"final_error": err, "final_velocity_error": verr, "time_to_converge": last_bad,
@@ -156,11 +169,7 @@ class SphereSystem(System):
         return SPHERE_CONTROLLERS
 
     def sample(self, key, num, speed):
-        kq, kv = jax.random.split(key)
-        q = jax.random.normal(kq, (num, 3))
-        q = q / jnp.linalg.norm(q, axis=-1, keepdims=True)
-        v = speed * jax.random.normal(kv, (num, 3))
-        return q, v - jnp.sum(v * q, -1, keepdims=True) * q
+        return random_states(key, num, 2, speed_std=speed)
 
     def linearised_eigenvalues(self):
         return np.roots([self.mass, self.kd, self.kp])
@@ -180,7 +189,7 @@ class SphereSystem(System):
 
 @functools.partial(jax.jit, static_argnames=("system", "controller", "settings"))
 def _sphere_run(system: SphereSystem, controller, settings: Settings, R0, q0, qdot0):
-    ref, m, n_steps, dt = system.reference, system.mass, settings.num_steps, settings.dt
+    ref, m, dt = system.reference, system.mass, settings.dt
     force = jax.vmap(system._force(controller), in_axes=(0, 0, None, None))
 
     def field(ctx, y):
@@ -202,12 +211,7 @@ def _sphere_run(system: SphereSystem, controller, settings: Settings, R0, q0, qd
         metrics = _track(metrics, t + dt, err, verr, effort, settings)
         return (lift_ctx(1.0)[0], q, qdot, metrics), None
 
-    n = q0.shape[0]
-    err0, verr0 = errors(0.0, q0, qdot0)
-    metrics = _track((jnp.zeros(n), jnp.zeros(n), jnp.zeros(n), jnp.zeros(n)), 0.0, err0, verr0,
-                     jnp.zeros(n), settings)
-    (_, q, qdot, metrics), _ = jax.lax.scan(step, (R0, q0, qdot0, metrics), jnp.arange(n_steps))
-    return _metrics_out(metrics, *errors(n_steps * dt, q, qdot)) | {"initial_error": err0}
+    return _scan_with_metrics(step, (R0, q0, qdot0), errors, settings)
 
 
 # --- Lie groups: SO(3) and the aerial robot --------------------------------------------------------
@@ -326,7 +330,7 @@ class GroupSystem(System):
 @functools.partial(jax.jit, static_argnames=("system", "controller", "settings"))
 def _group_run(system: GroupSystem, controller, settings: Settings, g0, xi0):
     group, ref, plant = system.group, system.reference, system.plant
-    n_steps, dt = settings.num_steps, settings.dt
+    dt = settings.dt
     torque = jax.vmap(system._torque(controller), in_axes=(0, 0, None))
 
     def field(ctx, g, xi):
@@ -348,12 +352,7 @@ def _group_run(system: GroupSystem, controller, settings: Settings, g0, xi0):
         metrics = _track(metrics, t + dt, err, verr, effort, settings)
         return (g, xi, metrics), None
 
-    n = xi0.shape[0]
-    err0, verr0 = errors(0.0, g0, xi0)
-    metrics = _track((jnp.zeros(n), jnp.zeros(n), jnp.zeros(n), jnp.zeros(n)), 0.0, err0, verr0,
-                     jnp.zeros(n), settings)
-    (g, xi, metrics), _ = jax.lax.scan(step, (g0, xi0, metrics), jnp.arange(n_steps))
-    return _metrics_out(metrics, *errors(n_steps * dt, g, xi)) | {"initial_error": err0}
+    return _scan_with_metrics(step, (g0, xi0), errors, settings)
 
 
 SYSTEMS: dict[str, Callable[[], System]] = {
@@ -482,8 +481,6 @@ def study(system_name: str, *, controllers: tuple[str, ...] | None = None, speed
     raw = {}
     outdir = None
     if out is not None:
-        from pathlib import Path
-
         outdir = Path(out)
         outdir.mkdir(parents=True, exist_ok=True)
     for si, speed in enumerate(speeds):
@@ -558,14 +555,8 @@ def markdown_report(result: dict) -> str:
         "",
     ]
     for title, path in result.get("figures", {}).items():
-        parts += [f"![{title}]({_basename(path)})", ""]
+        parts += [f"![{title}]({Path(path).name})", ""]
     return "\n".join(parts)
-
-
-def _basename(path: str) -> str:
-    import os
-
-    return os.path.basename(path)
 
 
 def replay(path: str, controllers: tuple[str, ...] | None = None, progress: bool = False) -> dict:
