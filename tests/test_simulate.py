@@ -129,21 +129,80 @@ def test_the_lift_advanced_alongside_matches_the_standalone_lift():
     np.testing.assert_allclose(out.Rd_dot, Rd_dot, atol=1e-9)
 
 
-def test_state_chunking_changes_nothing_but_the_layout():
-    # 2500 states in chunks of 1024 (the last one padded) against one batch of all of them.
-    import homtrack.sphere as hs
+def _direct_rollout(ref, q0, qd0, R0, *, kp, kd, mass, dt, num_steps, save_every):
+    """The closed loop written the plain way: all states as one (N, n+1) batch, the lift advanced
+    per step by lift_stage_context, one jitted RK4 step called from a Python loop."""
     from homtrack import simulate as S
-    from homtrack.references import FigureEight
+    from homtrack.integrators import project_sphere_state
 
-    ref = FigureEight()
-    q0, qd0 = hs.random_states(jax.random.key(3), 2500, n=2, speed_std=3.0)
-    kw = dict(kp=4.0, kd=4.0, mass=1.0, t0=0.0, dt=1e-2, num_steps=60, save_every=20)
+    @jax.jit
+    def step(t, Rd, q, qd):
+        ctx = S.lift_stage_context(ref, Rd, t, dt)
+        field = jax.vmap(lambda c, y: S._closed_loop_field(c, y, kp, kd, mass), in_axes=(None, 0))
+        q, qd = project_sphere_state(rk_step(RK4, field, ctx, (q, qd), dt))
+        return ctx(1.0)[0], q, qd
+
+    Rd, q, qd, saved = R0, q0, qd0, [q0]
+    for k in range(num_steps):
+        Rd, q, qd = step(k * dt, Rd, q, qd)
+        if (k + 1) % save_every == 0:
+            saved.append(q)
+    return jnp.stack(saved), Rd
+
+
+@pytest.mark.parametrize("chunk, workers, block", [(1024, 1, 1024), (16, 1, 7), (16, 2, 7), (5, 2, 1024), (16, 3, 12)])
+def test_chunks_threads_and_time_blocks_change_nothing_but_the_layout(monkeypatch, chunk, workers, block):
+    # 37 states: the last chunk is padded; block 7 with save_every 4 gives one sample per block,
+    # block 12 three samples per block and a shorter remainder block (10 samples in all).
+    from homtrack import simulate as S
     from homtrack.lifts import default_initial
 
+    monkeypatch.setattr(S, "BLOCK_STEPS", block)
+    ref = FigureEight()
+    q0, qd0 = hs.random_states(jax.random.key(3), 37, n=2, speed_std=3.0)
+    kw = dict(kp=4.0, kd=3.0, mass=1.3, dt=1e-2, num_steps=40, save_every=4)
     R0 = default_initial(ref(jnp.asarray(0.0))[0])
-    a = S.rollout(ref, q0, qd0, R0, chunk=1024, **kw)
-    b = S.rollout(ref, q0, qd0, R0, chunk=4096, **kw)
-    assert a.q.shape == b.q.shape == (4, 2500, 3)
-    np.testing.assert_allclose(a.q, b.q, atol=1e-13)
-    np.testing.assert_allclose(a.qdot, b.qdot, atol=1e-13)
-    np.testing.assert_array_equal(a.Rd, b.Rd)
+    out = S.rollout(ref, q0, qd0, R0, t0=0.0, chunk=chunk, workers=workers, **kw)
+    q_direct, Rd_end = _direct_rollout(ref, q0, qd0, R0, **kw)
+    assert out.q.shape == (11, 37, 3) and out.t.shape == (11,)
+    np.testing.assert_allclose(out.q, q_direct, atol=1e-13)
+    np.testing.assert_allclose(out.Rd[-1], Rd_end, atol=1e-14)
+    np.testing.assert_allclose(out.t, 0.04 * np.arange(11), atol=1e-14)
+    np.testing.assert_allclose(out.q_d, ref(out.t)[0], atol=1e-14)
+
+
+def test_lift_table_holds_the_stage_contexts_of_the_stepwise_lift():
+    from homtrack import simulate as S
+    from homtrack.lifts import default_initial
+
+    ref = PoleToPole(omega=1.1)  # crosses both chart singularities' hemispheres
+    R0 = default_initial(ref(jnp.asarray(0.0))[0])
+    dt, steps = 0.05, 40
+    table, R_end = S.lift_table(ref, R0, jnp.asarray(0.0), jnp.asarray(dt), steps)
+    Rd = R0
+    for k in range(steps):
+        ctx = S.lift_stage_context(ref, Rd, jnp.asarray(k * dt), jnp.asarray(dt))
+        for i, c in enumerate((0.0, 0.5, 1.0)):
+            for got, want in zip(table, ctx(c)):
+                np.testing.assert_allclose(got[k, i], want, atol=1e-13)
+        Rd = ctx(1.0)[0]
+    np.testing.assert_allclose(R_end, Rd, atol=1e-13)
+
+
+def test_float32_states_run_the_loop_in_float32_at_float32_accuracy():
+    # The arithmetic follows the states' dtype; the lift is computed in float64 and rounded once.
+    ref = FigureEight()
+    q0, qd0 = hs.random_states(jax.random.key(4), 300, n=2, speed_std=2.0)
+    kw = dict(kp=4.0, kd=4.0, t_final=10.0, dt=1e-2, save_every=100)
+    f64 = hs.simulate(ref, q0, qd0, **kw)
+    f32 = hs.simulate(ref, q0, qd0, dtype="float32", **kw)
+    assert f32.q.dtype == f32.qdot.dtype == jnp.float32 and f64.q.dtype == jnp.float64
+    q32 = np.asarray(f32.q, dtype=np.float64)
+    assert np.abs(np.linalg.norm(q32, axis=-1) - 1).max() < 1e-6
+    assert np.abs(np.sum(q32 * np.asarray(f32.qdot, dtype=np.float64), axis=-1)).max() < 1e-5
+    gap = np.abs(q32 - np.asarray(f64.q)).max()
+    assert 1e-8 < gap < 1e-5  # float32 rounding, visibly (measured 1.3e-6 over 10 s), but no more
+    # The tracking error decays the same way in both (float64 reaches 1.1e-4 at 10 s here).
+    e32, e64 = (np.asarray(r.position_error) for r in (f32, f64))
+    assert np.abs(e32 - e64).max() < 1e-5
+    assert e64[0].max() > 1.0 and e32[-1].max() < 2e-4

@@ -51,6 +51,8 @@ def _sim(**kw):
         (dict(reference=lambda t: (np.cos(float(t)),)), r"must be a jax.numpy function"),
         (dict(R0=np.eye(3)), r"R0 must lift the reference's start"),
         (dict(R0=2 * np.eye(3)), r"R0 must be orthogonal"),
+        (dict(dtype="float16"), r"dtype must be 'float32' or 'float64'"),
+        (dict(dtype="int"), r"dtype must be 'float32' or 'float64'"),
     ],
 )
 def test_simulate_refuses_bad_input(kw, match):

@@ -56,23 +56,41 @@ def advance(reference: Reference, Rd0: Array, t0: Array, h: Array) -> Array:
     (which returns ``Rd0`` up to round-off). Returns ``R_d(t0 + h)`` with
     ``R_d e_n = q_d(t0 + h)`` to round-off. Remark 2, eqs. ``fiber_IVP``, ``lift_reconstruction``.
     """
-    n = Rd0.shape[-1] - 1
-    chart = _step_chart(reference, t0, h)
+    return apply_step(Rd0, magnus_step(reference, t0, h))
+
+
+def magnus_step(reference: Reference, t0: Array, h: Array) -> tuple[Array, Array, Array]:
+    """The part of :func:`advance` that depends on the reference only, not on ``Rd0``:
+    ``(sigma_j(q_d(t0)), exp(Omega), sigma_j(q_d(t0 + h)))`` for the step's chart ``j``, shapes
+    ``(n+1, n+1), (n, n), (n+1, n+1)``. It can be evaluated for many steps at once (``vmap``),
+    leaving only :func:`apply_step` sequential."""
     q0 = reference(t0)[0]
-    # Re-embedding drops the O(eps) off-block part, so R_d e_n never drifts from q_d.
-    F0 = (sphere.section(q0, chart).T @ Rd0)[:n, :n]
+    n = q0.shape[-1] - 1
+    chart = _step_chart(reference, t0, h)
     if n == 1:
-        F = F0
+        E = jnp.eye(1, dtype=q0.dtype)
     else:
         A1 = _fiber_generator(reference, t0 + _GAUSS[0] * h, chart)
         A2 = _fiber_generator(reference, t0 + _GAUSS[1] * h, chart)
         Om = 0.5 * h * (A1 + A2) + (math.sqrt(3.0) / 12.0) * h * h * (A2 @ A1 - A1 @ A2)
-        F = expm_skew(Om) @ F0
+        E = expm_skew(Om)
+    return sphere.section(q0, chart), E, sphere.section(reference(t0 + h)[0], chart)
+
+
+def apply_step(Rd0: Array, step: tuple[Array, Array, Array]) -> Array:
+    """``R_d(t0 + h)`` from ``R_d(t0)`` and a :func:`magnus_step` (the sequential part)."""
+    sigma0, E, sigma1 = step
+    n = Rd0.shape[-1] - 1
+    # Re-embedding drops the O(eps) off-block part, so R_d e_n never drifts from q_d.
+    F0 = (sigma0.T @ Rd0)[:n, :n]
+    if n == 1:
+        F = F0
+    else:
+        F = E @ F0
         # One Newton-Schulz polar step: removes the O(eps) loss of orthogonality of this step, so
         # that it does not accumulate over 1e5 steps (cost: two n x n products).
         F = 0.5 * F @ (3.0 * jnp.eye(n, dtype=F.dtype) - F.T @ F)
-    q1 = reference(t0 + h)[0]
-    return sphere.section(q1, chart) @ sphere.embed_fiber(F)
+    return sigma1 @ sphere.embed_fiber(F)
 
 
 def derivatives(Rd: Array, qd_dot: Array, qd_ddot: Array) -> tuple[Array, Array]:

@@ -14,8 +14,10 @@ outer scan, so memory is O(N) plus the saved samples.
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
 import functools
+import os
 import sys
 import time
 from typing import Callable
@@ -103,40 +105,77 @@ def lift_stage_context(reference, Rd: Array, t: Array, dt: Array) -> Callable[[f
     return context
 
 
-def _step(reference, params, carry):
-    kp, kd, mass, dt, t0 = params
-    k, Rd, q, qdot = carry
-    t = t0 + k * dt
-    context = lift_stage_context(reference, Rd, t, dt)
-    field = jax.vmap(lambda ctx, y: _closed_loop_field(ctx, y, kp, kd, mass), in_axes=(None, 0))
-    q, qdot = project_sphere_state(rk_step(RK4, field, context, (q, qdot), dt))
-    return k + 1, context(1.0)[0], q, qdot
+def lift_table(reference: Reference, R0: Array, t0: Array, dt: Array, num_steps: int,
+               nodes: tuple[float, ...] = (0.0, 0.5, 1.0)):
+    """The lift data at the RK stage times of ``num_steps`` steps from ``(t0, R0)``, shared by
+    every state: ``(Rd, Rd_dot, Rd_ddot)`` each ``(num_steps, len(nodes), n+1, n+1)`` at
+    ``t0 + (k + c) dt``, and the lift at the end, ``(n+1, n+1)``.
+
+    The same Magnus steps as :func:`lift_stage_context`, arranged so that only the chain
+    ``R_{k+1} = apply_step(R_k, .)`` is sequential: the reference, the Magnus exponentials and the
+    derivatives are evaluated for all steps at once (``vmap`` over time).
+    """
+    times = t0 + dt * jnp.arange(num_steps, dtype=dt.dtype)
+    full = jax.vmap(lambda t: lifts.magnus_step(reference, t, dt))(times)
+
+    def chain(R, step):
+        R1 = lifts.apply_step(R, step)
+        return R1, R
+
+    R_end, R_start = jax.lax.scan(chain, R0, full)
+    per_node = []
+    for c in nodes:
+        if c == 0.0:
+            Rc = R_start
+        elif c == 1.0:
+            Rc = jnp.concatenate([R_start[1:], R_end[None]])
+        else:
+            Rc = jax.vmap(lambda R, t: lifts.advance(reference, R, t, c * dt))(R_start, times)
+        per_node.append(jax.vmap(lambda R, t: _lift_data(reference, R, t))(Rc, times + c * dt))
+    table = tuple(jnp.stack(x, axis=1) for x in zip(*per_node))
+    return table, R_end
 
 
-def _sample(reference, params, carry):
-    kp, kd, mass, dt, t0 = params
-    k, Rd, q, qdot = carry
-    t = t0 + k * dt
-    qd, qd_dot, qd_ddot = reference(t)
-    Rd_dot, _ = lifts.derivatives(Rd, qd_dot, qd_ddot)
-    return t, q, qdot, qd, qd_dot, Rd, Rd_dot
+def _state_step(params, nodes, ctx, y):
+    """One RK4 step of one state ``y = (q, qdot)``, ``(n+1,)`` each, with the stage lift data
+    ``ctx`` (each ``(len(nodes), n+1, n+1)``), then the projection onto TS^n."""
+    kp, kd, mass, dt = params
+    index = {c: i for i, c in enumerate(nodes)}
+    context = lambda c: tuple(x[index[c]] for x in ctx)  # noqa: E731
+    field = lambda cx, yy: _closed_loop_field(cx, yy, kp, kd, mass)  # noqa: E731
+    return project_sphere_state(rk_step(RK4, field, context, y, dt))
 
 
-@functools.partial(jax.jit, static_argnames=("reference", "num_samples", "save_every"))
-def _run(reference, params, carry, *, num_samples: int, save_every: int):
-    def inner(c, _):
-        return _step(reference, params, c), None
+@functools.partial(jax.jit, static_argnames=("save_every",))
+def _run_chunk(params, table, q, qdot, *, save_every: int):
+    """Advance one chunk of states, stored structure-of-arrays ``(n+1, C)``, through a block of
+    the lift table (``(m save_every, nodes, n+1, n+1)`` leaves); returns the final states and the
+    ``m`` saved samples ``(m, n+1, C)`` (one every ``save_every`` steps)."""
+    nodes = tuple(sorted(set(RK4.c)))
+    # The state axis is last: each component is a contiguous (C,) vector, so the vmapped stage
+    # arithmetic runs on full SIMD lanes and a chunk's working set stays in cache.
+    step = jax.vmap(lambda ctx, y: _state_step(params, nodes, ctx, y), in_axes=(None, -1), out_axes=-1)
+    blocks = jax.tree_util.tree_map(lambda x: x.reshape((-1, save_every) + x.shape[1:]), table)
 
-    def outer(c, _):
-        c, _ = jax.lax.scan(inner, c, None, length=save_every)
-        return c, _sample(reference, params, c)
+    def inner(y, ctx):
+        return step(ctx, y), None
 
-    return jax.lax.scan(outer, carry, None, length=num_samples)
+    def outer(y, ctx_block):
+        y, _ = jax.lax.scan(inner, y, ctx_block)
+        return y, y
+
+    return jax.lax.scan(outer, (q, qdot), blocks)
 
 
-@functools.partial(jax.jit, static_argnames=("reference",))
-def _initial_sample(reference, params, carry):
-    return _sample(reference, params, carry)
+@functools.partial(jax.jit, static_argnames=("reference", "num_steps", "save_every"))
+def _table_block(reference, R0, t0, dt, *, num_steps: int, save_every: int):
+    """The lift table of one time block and the reference sampled at its save times."""
+    table, R_end = lift_table(reference, R0, t0, dt, num_steps, tuple(sorted(set(RK4.c))))
+    t_s = t0 + dt * save_every * jnp.arange(1, num_steps // save_every + 1, dtype=dt.dtype)
+    Rd_s = jnp.concatenate([table[0][save_every::save_every, 0], R_end[None]])
+    qd, qd_dot, qd_ddot = jax.vmap(reference)(t_s)
+    Rd_dot_s, _ = lifts.derivatives(Rd_s, qd_dot, qd_ddot)
+    return table, R_end, (t_s, qd, qd_dot, Rd_s, Rd_dot_s)
 
 
 class _Progress:
@@ -174,6 +213,19 @@ def run_in_chunks(run_chunk, carry, total: int, progress: bool):
     return carry, jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs), *pieces)
 
 
+@functools.partial(jax.jit, static_argnames=("reference",))
+def _reference_sample(reference, Rd, t):
+    qd, qd_dot, qd_ddot = reference(t)
+    Rd_dot, _ = lifts.derivatives(Rd, qd_dot, qd_ddot)
+    return t, qd, qd_dot, Rd, Rd_dot
+
+
+# Steps per time block: the lift table of a block (3 stage nodes x 27 numbers per step) is
+# shared by all chunks and stays small (~0.7 MB), while each chunk call does enough work
+# (block x chunk state-steps) to hide its dispatch.
+BLOCK_STEPS = 1024
+
+
 def rollout(
     reference: Reference,
     q0: Array,
@@ -189,30 +241,73 @@ def rollout(
     save_every: int,
     progress: bool = False,
     chunk: int = 1024,
+    workers: int | None = None,
 ) -> SphereRollout:
     """Unchecked core of :func:`homtrack.sphere.simulate` (inputs already validated).
 
-    More than ``chunk`` states run ``chunk`` at a time, each chunk over the whole horizon: the
-    working set of a step then stays in cache (XLA on CPU materialises every intermediate of the
-    vmapped step, so one (N, 3) pass per operation is memory-bound for large N), and the per-state
-    cost stays flat in N. The last chunk is padded so that every chunk reuses one compilation.
+    Layout, not mathematics, is decided here: the formulas are written for one state and
+    ``vmap``-ed. Time runs in blocks of about :data:`BLOCK_STEPS` steps; for each block the lift
+    is tabulated once at the RK stage times (:func:`lift_table`, shared by every state), then the
+    states advance through it in chunks of ``chunk`` stored structure-of-arrays ``(n+1, chunk)``
+    (a chunk's working set stays in cache: XLA on CPU materialises each intermediate of the
+    vmapped step), on ``workers`` threads at once (default: one per CPU; XLA runs each call on
+    the calling thread). The last chunk is padded so that all chunks share one compilation.
+
+    The states' dtype sets the arithmetic: float32 states run the loop in float32, with the lift
+    computed in float64 and rounded once into the table.
     """
-    N = jnp.shape(q0)[0]
-    if N > chunk:
-        return _chunked(lambda q, qd: rollout(reference, q, qd, R0, kp=kp, kd=kd, mass=mass, t0=t0, dt=dt,
-                                              num_steps=num_steps, save_every=save_every, chunk=chunk),
-                        (q0, qdot0), chunk, progress, shared=("t", "q_d", "qd_dot", "Rd", "Rd_dot"), batched=("q", "qdot"))
-    dtype = jnp.asarray(q0).dtype
-    params = tuple(jnp.asarray(x, dtype=dtype) for x in (kp, kd, mass, dt, t0))
-    carry = (jnp.asarray(0, dtype=jnp.int64), jnp.asarray(R0, dtype), jnp.asarray(q0), jnp.asarray(qdot0))
-    first = _initial_sample(reference, params, carry)
-    _, samples = run_in_chunks(
-        lambda c, m: _run(reference, params, c, num_samples=m, save_every=save_every),
-        carry, num_steps // save_every, progress,
-    )
-    stacked = [jnp.concatenate([f[None], x]) for f, x in zip(first, samples)]
-    t, q, qdot, qd, qd_dot, Rd, Rd_dot = stacked
-    return SphereRollout(t=t, q=q, qdot=qdot, q_d=qd, qd_dot=qd_dot, Rd=Rd, Rd_dot=Rd_dot)
+    q0, qdot0 = jnp.asarray(q0), jnp.asarray(qdot0)
+    N, d = q0.shape
+    dtype = q0.dtype
+    workers = workers or os.cpu_count() or 1
+    # Enough chunks to keep every worker busy, but not so small that dispatch dominates.
+    chunk = min(chunk, N, max(128, -(-N // workers)))
+    num_chunks = -(-N // chunk)
+    # Chunks stored (n+1, chunk); the last one padded with copies of state 0 (finite, discarded).
+    pad = num_chunks * chunk - N
+    qs = jnp.concatenate([q0, jnp.repeat(q0[:1], pad, 0)]).reshape(num_chunks, chunk, d).transpose(0, 2, 1)
+    vs = jnp.concatenate([qdot0, jnp.repeat(qdot0[:1], pad, 0)]).reshape(num_chunks, chunk, d).transpose(0, 2, 1)
+    states = [(qs[i], vs[i]) for i in range(num_chunks)]
+    params = tuple(jnp.asarray(x, dtype=dtype) for x in (kp, kd, mass, dt))
+    R = jnp.asarray(R0, dtype=jnp.float64)
+    t_start, h = jnp.asarray(t0, dtype=jnp.float64), jnp.asarray(dt, dtype=jnp.float64)
+    first = _reference_sample(reference, R, t_start)
+
+    num_samples = num_steps // save_every
+    per_block = max(1, BLOCK_STEPS // save_every)
+    bar = _Progress(num_samples, "simulating") if progress else None
+    pool = concurrent.futures.ThreadPoolExecutor(min(workers, num_chunks)) if workers > 1 and num_chunks > 1 else None
+    ref_pieces, state_pieces, done = [], [], 0
+    try:
+        while done < num_samples:
+            m = min(per_block, num_samples - done)
+            t_b = t_start + h * (done * save_every)
+            table, R, ref_samples = _table_block(reference, R, t_b, h, num_steps=m * save_every, save_every=save_every)
+            table = jax.tree_util.tree_map(lambda x: x.astype(dtype), table)
+            run = functools.partial(_run_chunk, params, table, save_every=save_every)
+            if pool is None:
+                outs = [run(*y) for y in states]
+            else:
+                outs = list(pool.map(lambda y: jax.block_until_ready(run(*y)), states))
+            states = [o[0] for o in outs]
+            ref_pieces.append(ref_samples)
+            state_pieces.append([o[1] for o in outs])
+            done += m
+            if bar is not None:
+                jax.block_until_ready(states)
+                bar.update(done)
+    finally:
+        if pool is not None:
+            pool.shutdown()
+
+    def assemble(k, x0):  # (T, N, n+1) from per-block, per-chunk samples (m, n+1, chunk)
+        blocks = [jnp.concatenate([c[k] for c in chunks], axis=-1) for chunks in state_pieces]
+        xs = jnp.concatenate(blocks).transpose(0, 2, 1)[:, :N]
+        return jnp.concatenate([x0[None], xs])
+
+    t, qd, qd_dot, Rd, Rd_dot = (
+        jnp.concatenate([f[None], *[p[i] for p in ref_pieces]]) for i, f in enumerate(first))
+    return SphereRollout(t=t, q=assemble(0, q0), qdot=assemble(1, qdot0), q_d=qd, qd_dot=qd_dot, Rd=Rd, Rd_dot=Rd_dot)
 
 
 def _chunked(run, states, chunk: int, progress: bool, *, shared: tuple[str, ...], batched: tuple[str, ...]):

@@ -169,6 +169,7 @@ def simulate(
     t0: float = 0.0,
     R0: ArrayLike | None = None,
     progress: bool = False,
+    dtype: str | np.dtype = "float64",
 ) -> SphereRollout:
     """Closed-loop rollouts of N initial states under Corollary 1 (RK4 + projection, fixed step).
 
@@ -182,6 +183,10 @@ def simulate(
         save_every: keep every ``save_every``-th step (it must divide ``t_final / dt``).
         t0: start time (s); R0: the lift at ``t0`` (default: the section at ``q_d(t0)``).
         progress: print a progress bar on stderr.
+        dtype: ``"float64"`` (default) or ``"float32"``, the arithmetic of the state loop. In
+            float32 the lift is still computed in float64 and rounded once; the states stay on
+            TS^n to ~1e-7 and differ from float64 by ~1e-5 (``bench/bench.py`` measures it).
+            Inputs are checked in float64 either way.
 
     Returns:
         :class:`SphereRollout` with ``T = t_final / (dt save_every) + 1`` samples, the first
@@ -206,7 +211,8 @@ def simulate(
     check.sphere_reference(reference, (t0, t0 + t_final), n)
     num_steps = check.num_steps(t_final, dt, save_every)
     R_start = _check_initial_lift(R0, np.asarray(check.reference_at(reference, jnp.asarray(t0))[0], dtype=float))
-    qj, qdj = project_state(jnp.asarray(q), jnp.asarray(qd))
+    dtype = check.float_dtype("dtype", dtype)
+    qj, qdj = (x.astype(dtype) for x in project_state(jnp.asarray(q), jnp.asarray(qd)))
     return rollout(
         reference, qj, qdj, R_start, kp=kp, kd=kd, mass=mass, t0=t0, dt=dt,
         num_steps=num_steps, save_every=save_every, progress=progress,

@@ -51,6 +51,17 @@ def positive_int(name: str, value: Any) -> int:
     return int(value)
 
 
+def float_dtype(name: str, value: Any) -> np.dtype:
+    """``float32`` or ``float64`` from a name or dtype-like; anything else is a ValueError."""
+    try:
+        dt = np.dtype(value)
+    except TypeError:
+        dt = None
+    if dt not in (np.dtype(np.float32), np.dtype(np.float64)):
+        raise ValueError(f"{name} must be 'float32' or 'float64', got {value!r}")
+    return dt
+
+
 def num_steps(t_final: float, dt: float, save_every: int) -> int:
     """``t_final / dt`` as an integer that ``save_every`` divides, or a ValueError."""
     ratio = t_final / dt
