@@ -17,7 +17,8 @@ What is measured (all float64, RK4 with fixed dt = 1e-3 unless stated):
 3. single-call latency of ``homtrack.sphere.tracking_force`` and ``homtrack.lie.tracking_torque``
    with numpy inputs, against the plain numpy formula;
 4. peak RSS of an N = 1e6 S^2 run in a subprocess (and of SO(3) at N = 1e6), compile time;
-5. what happens with float32 initial states.
+5. the float32 mode against float64 (speed and accuracy);
+6. XLA's FLOP count per state-step and the machine's dgemm rate (the FLOP floor).
 
 numba is optional: without it the numba baseline is recorded as skipped.
 """
@@ -47,6 +48,7 @@ import homtrack
 import homtrack.lie as lie
 import homtrack.navigation as navigation
 import homtrack.sphere as hs
+from homtrack.integrators import RK4
 from homtrack.lie.references import FlippingHelix, TumblingAttitude
 from homtrack.references import FigureEight
 
@@ -62,10 +64,10 @@ KP, KD, MASS, DT = 4.0, 4.0, 1.0, 1e-3
 # roughly 0.5-3 s on the 2-core development machine.
 FULL = dict(
     quick=False,
-    sphere={100: 10_000, 1_000: 4_000, 10_000: 200, 100_000: 20, 1_000_000: 2},
-    so3={100: 3_000, 1_000: 500, 10_000: 100, 100_000: 10},
-    so3_million_steps=1,  # N = 1e6 on SO(3) runs in a subprocess (memory measured there)
-    product={100: 1_000, 1_000: 200, 10_000: 20, 100_000: 2},
+    sphere={100: 4_000, 1_000: 4_000, 10_000: 500, 100_000: 100, 1_000_000: 20},
+    so3={100: 3_000, 1_000: 1_000, 10_000: 200, 100_000: 20},
+    so3_million_steps=2,  # N = 1e6 on SO(3) runs in a subprocess (memory measured there)
+    product={100: 1_000, 1_000: 500, 10_000: 50, 100_000: 5},
     repeats=3,
     ivp=(5, 1_000),  # solve_ivp: (number of states, steps of dt); homtrack runs the same states
     ivp_batch_N=1_000,  # solve_ivp is also compared with homtrack's batch throughput at this N
@@ -510,6 +512,10 @@ def bench_latency(cfg: dict, cache: dict) -> dict:
             core_jit(q, qdot, Rd, R1, R2, KP, KD, MASS)),
         "numpy formula": lambda: force_numpy(q, qdot, Rd, R1, R2),
     }
+    # The floor of any jitted call from numpy: one array in, x + 1, one array out.
+    z = np.concatenate([q, qdot, Rd.ravel(), R1.ravel(), R2.ravel()])
+    trivial = jax.jit(lambda x: x + 1.0)
+    fns["jax.jit round trip floor (x + 1, one numpy array in and out)"] = lambda: np.asarray(trivial(z))
     out = {name: _latency(fn, calls) for name, fn in fns.items()}
     out["force_max_abs_diff"] = float(np.abs(fns["homtrack.sphere.tracking_force"]() - fns["numpy formula"]()).max())
     out["ratio_homtrack_over_numpy"] = (out["homtrack.sphere.tracking_force"]["median_us"]
@@ -582,74 +588,82 @@ def bench_memory(cfg: dict) -> dict:
 
 
 def bench_float32(cfg: dict, cache: dict) -> dict:
-    """The S^2 run with float32 initial states.
-
-    (a) the checked API with ``q0, qdot0`` cast to float32 (expected to fail its 1e-8 unit-norm
-    check, which float32 rounding cannot meet); (b) float32 states drawn so that they pass the
-    checks: is the computation float32 or silently float64?; (c) homtrack's unchecked core
-    ``homtrack.simulate.rollout`` on float32 arrays: throughput and error against float64."""
+    """The S^2 run in float32 (``simulate(..., dtype="float32")``) from the same float64 states,
+    side by side with float64: throughput ratio and the accuracy cost (max |q32 - q64| at the
+    end, max ||q| - 1|, and the final tracking error of both); and what the checked API says to
+    float32 *inputs* (their rounding, ~6e-8, is above its 1e-8 unit-norm tolerance)."""
     N = cfg["float32_source"]
     steps = cfg["sphere"][N]
     q0, qd0, q64_final = cache[("sphere", N, steps)]
-    q32, qd32 = q0.astype(np.float32), qd0.astype(np.float32)
     out: dict = dict(N=N, steps=steps)
 
-    # (a)
+    def run32():
+        res = hs.simulate(FigureEight(), q0, qd0, kp=KP, kd=KD, t_final=steps * DT, dt=DT, save_every=steps,
+                          dtype="float32")
+        jax.block_until_ready(res.q)
+        return res
+
+    r32 = _timed(run32, cfg["repeats"])
+    r64 = _timed(lambda: sphere_run(q0, qd0, steps), cfg["repeats"])
+    res = r32.pop("result")
+    q_end = np.asarray(res.q[-1], dtype=np.float64)
+    out["float32"] = dict(
+        output_dtype=str(res.q.dtype), first_call_s=r32["first_call_s"], median_s=r32["median_s"],
+        throughput=N * steps / r32["median_s"], float64_median_s=r64["median_s"],
+        speedup_vs_float64=r64["median_s"] / r32["median_s"],
+        max_q_diff_vs_float64=float(np.abs(q_end - q64_final).max()),
+        max_unit_norm_error=float(np.abs(np.linalg.norm(q_end, axis=1) - 1).max()),
+    )
+    # A longer horizon at dt = 1e-2 (1000 states, 15 s): does the float32 loop still converge,
+    # and how far does it end from float64?
+    qa, qda = q0[:1000], qd0[:1000]
+    long = {dt_: hs.simulate(FigureEight(), qa, qda, kp=KP, kd=KD, t_final=15.0, dt=1e-2, save_every=1500, dtype=dt_)
+            for dt_ in ("float32", "float64")}
+    e32, e64 = (np.asarray(long[k].position_error[-1]) for k in ("float32", "float64"))
+    out["float32_15s"] = dict(states=int(qa.shape[0]), dt=1e-2, t_final=15.0,
+                              max_final_error_float32=float(e32.max()), max_final_error_float64=float(e64.max()),
+                              max_q_diff=float(np.abs(np.asarray(long["float32"].q[-1], dtype=np.float64)
+                                                      - np.asarray(long["float64"].q[-1])).max()))
     try:
-        res = sphere_run(q32, qd32, steps)
-        out["checked_api"] = dict(ok=True, output_dtype=str(res.q.dtype),
-                                  max_q_diff_vs_float64=float(np.abs(np.asarray(res.q[-1]) - q64_final).max()))
-    except Exception as err:  # report exactly what happens
-        out["checked_api"] = dict(ok=False, error=f"{type(err).__name__}: {err}")
-
-    # (b) float32 states that happen to pass the 1e-8 checks (drawn from a larger pool)
-    pool_q, pool_v = (np.asarray(x, dtype=np.float32) for x in sphere_states(8 * N))
-    w_q, w_v = pool_q.astype(np.float64), pool_v.astype(np.float64)
-    dev = np.abs(np.linalg.norm(w_q, axis=1) - 1.0)
-    tan = np.abs(np.sum(w_q * w_v, axis=1)) / np.maximum(1.0, np.linalg.norm(w_v, axis=1))
-    keep = np.flatnonzero((dev <= 1e-8) & (tan <= 1e-8))[:N]
-    if keep.size == N:
-        p_q, p_v = pool_q[keep], pool_v[keep]
-        r32 = _timed(lambda: sphere_run(p_q, p_v, steps), cfg["repeats"])
-        r64 = sphere_run(p_q.astype(np.float64), p_v.astype(np.float64), steps)
-        res = r32.pop("result")
-        out["checked_api_passing_states"] = dict(
-            pass_fraction=float(np.mean((dev <= 1e-8) & (tan <= 1e-8))),
-            input_dtype="float32", output_dtype=str(res.q.dtype), median_s=r32["median_s"],
-            throughput=N * steps / r32["median_s"],
-            max_q_diff_vs_same_inputs_in_float64=float(np.abs(np.asarray(res.q[-1]) - np.asarray(r64.q[-1])).max()),
-        )
-
-    # (c) the unchecked core, float32 throughout
-    try:
-        from homtrack import lifts
-        from homtrack.simulate import rollout
-
-        R0 = np.asarray(lifts.default_initial(FigureEight()(0.0)[0]), dtype=np.float32)
-
-        def core32():
-            res = rollout(FigureEight(), jnp.asarray(q32), jnp.asarray(qd32), jnp.asarray(R0), kp=KP, kd=KD,
-                          mass=MASS, t0=0.0, dt=DT, num_steps=steps, save_every=steps)
-            jax.block_until_ready(res.q)
-            return res
-
-        r = _timed(core32, cfg["repeats"])
-        res = r.pop("result")
-        q_end = np.asarray(res.q[-1])
-        thr = N * steps / r["median_s"]
-        f64 = next(x for x in _ROWS["sphere"] if x["N"] == N)["throughput"]
-        out["core_rollout_float32"] = dict(
-            api="homtrack.simulate.rollout (unchecked core)", output_dtype=str(res.q.dtype),
-            first_call_s=r["first_call_s"], median_s=r["median_s"], throughput=thr,
-            speedup_vs_float64=thr / f64,
-            max_q_diff_vs_float64=float(np.abs(q_end.astype(np.float64) - q64_final).max()),
-            max_unit_norm_error=float(np.abs(np.linalg.norm(q_end.astype(np.float64), axis=1) - 1).max()),
-        )
-    except Exception as err:
-        out["core_rollout_float32"] = dict(api="homtrack.simulate.rollout (unchecked core)",
-                                           error=f"{type(err).__name__}: {err}")
+        sphere_run(q0.astype(np.float32), qd0.astype(np.float32), steps)
+        out["float32_inputs"] = dict(ok=True)
+    except ValueError as err:
+        out["float32_inputs"] = dict(ok=False, error=str(err))
     _progress("float32 done")
     return out
+
+
+# --------------------------------------------------------------------------------------------
+# 6. FLOPs per state-step and the machine's FLOP floor
+
+
+def bench_flops(cfg: dict) -> dict:
+    """XLA's own FLOP count of one chunk of the S^2 loop (``cost_analysis`` of the compiled
+    chunk, per state-step), and the machine's float64 matrix-multiply rate (numpy dgemm on all
+    cores, median of 3): their ratio is the time per state-step at dgemm peak."""
+    from homtrack import lifts
+    from homtrack import simulate as S
+
+    C = 1024
+    ref = FigureEight()
+    R0 = lifts.default_initial(ref(jnp.asarray(0.0))[0])
+    table, _, _ = S._table_block(ref, R0, jnp.asarray(0.0), jnp.asarray(DT), num_steps=1, save_every=1)
+    ctx = tuple(x[0] for x in table)
+    params = tuple(jnp.asarray(x) for x in (KP, KD, MASS, DT))
+    nodes = tuple(sorted(set(RK4.c)))
+    # One RK4 step of C states exactly as the chunk loop runs it (no loop: XLA counts a while
+    # body once, not per trip).
+    step = jax.jit(jax.vmap(lambda c, y: S._state_step(params, nodes, c, y), in_axes=(None, -1), out_axes=-1))
+    q = jnp.zeros((3, C)).at[2].set(1.0)
+    cost = step.lower(ctx, (q, q)).compile().cost_analysis()
+    cost = cost[0] if isinstance(cost, (list, tuple)) else cost
+    flops = float(cost.get("flops", float("nan"))) / C
+    n = 1024 if cfg["quick"] else 2048
+    a = np.random.default_rng(0).standard_normal((n, n))
+    r = _timed(lambda: a @ a, 3)
+    gflops = 2 * n**3 / r["median_s"] / 1e9
+    return dict(flops_per_state_step_xla=flops, dgemm_n=n, dgemm_gflops=gflops,
+                floor_ns_per_state_step=flops / gflops)
 
 
 # --------------------------------------------------------------------------------------------
@@ -726,21 +740,19 @@ def report(res: dict) -> str:
     L.append(f"  S^2 first call at N = {c['N']}: {c['first_call_s']:.2f} s, i.e. about {c['compile_s']:.2f} s "
              "of tracing + compilation beyond one run")
     f = res["float32"]
-    L += ["", f"float32 (S^2, N = {f['N']}, {f['steps']} steps):"]
-    a = f["checked_api"]
-    L.append("  checked API, float32 q0/qdot0: " + (f"ran, output {a['output_dtype']}" if a["ok"] else a["error"]))
-    if "checked_api_passing_states" in f:
-        p = f["checked_api_passing_states"]
-        L.append(f"  checked API, float32 states that pass the checks ({100 * p['pass_fraction']:.0f}% of draws): "
-                 f"output dtype {p['output_dtype']}, {p['throughput']:.3e} state-steps/s, "
-                 f"max |dq| vs the same inputs in float64 = {p['max_q_diff_vs_same_inputs_in_float64']:.1e}")
-    cr = f["core_rollout_float32"]
-    if "error" in cr:
-        L.append(f"  unchecked core rollout in float32: {cr['error'].strip().splitlines()[0]}")
-    else:
-        L.append(f"  unchecked core rollout in float32: output {cr['output_dtype']}, {cr['throughput']:.3e} state-steps/s "
-                 f"({cr['speedup_vs_float64']:.2f}x float64), max |dq| vs float64 = {cr['max_q_diff_vs_float64']:.1e}, "
-                 f"max ||q|-1| = {cr['max_unit_norm_error']:.1e}")
+    a = f["float32"]
+    L += ["", f"float32 (S^2, N = {f['N']}, {f['steps']} steps, simulate(..., dtype='float32') from the float64 states):",
+          f"  output {a['output_dtype']}, {a['throughput']:.3e} state-steps/s = {a['speedup_vs_float64']:.2f}x float64 "
+          f"(side by side); max |q32 - q64| = {a['max_q_diff_vs_float64']:.1e}, max ||q| - 1| = {a['max_unit_norm_error']:.1e}"]
+    g = f["float32_15s"]
+    L.append(f"  {g['states']} states, 15 s at dt = 1e-2: final max |q - q_d| float32 {g['max_final_error_float32']:.1e}, "
+             f"float64 {g['max_final_error_float64']:.1e}; max |q32 - q64| {g['max_q_diff']:.1e}")
+    L.append("  float32 inputs to the checked API: " + ("accepted" if f["float32_inputs"]["ok"] else f["float32_inputs"]["error"]))
+    fl = res["flops"]
+    s_ns = 1e9 / next(r for r in res["sphere"] if r["N"] == max(x["N"] for x in res["sphere"] if x["N"] <= 10_000))["throughput"]
+    L += ["", f"FLOP floor: XLA counts {fl['flops_per_state_step_xla']:.0f} FLOPs per S^2 state-step; numpy dgemm "
+              f"runs at {fl['dgemm_gflops']:.1f} GFLOP/s here, so the floor is {fl['floor_ns_per_state_step']:.1f} ns per "
+              f"state-step; homtrack at N = 1e4 reaches {100 * fl['floor_ns_per_state_step'] / s_ns:.0f}% of it"]
     L += ["", f"total wall time {res['total_wall_s']:.1f} s"]
     return "\n".join(L)
 
@@ -791,6 +803,7 @@ def main(argv: list[str] | None = None) -> dict:
     row = next(r for r in res["sphere"] if r["N"] == n_c)
     res["compile"] = dict(N=n_c, first_call_s=row["first_call_s"], compile_s=row["first_call_s"] - row["median_s"])
     res["float32"] = bench_float32(cfg, cache)
+    res["flops"] = bench_flops(cfg)
     res["total_wall_s"] = time.perf_counter() - t_start
     print(report(res))
     args.out.parent.mkdir(parents=True, exist_ok=True)

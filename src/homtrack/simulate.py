@@ -310,27 +310,42 @@ def rollout(
     return SphereRollout(t=t, q=assemble(0, q0), qdot=assemble(1, qdot0), q_d=qd, qd_dot=qd_dot, Rd=Rd, Rd_dot=Rd_dot)
 
 
-def _chunked(run, states, chunk: int, progress: bool, *, shared: tuple[str, ...], batched: tuple[str, ...]):
+def _chunked(run, states, chunk: int, progress: bool, *, shared: tuple[str, ...], batched: tuple[str, ...],
+             workers: int = 1):
     """Run ``run(*states_chunk)`` on consecutive chunks of ``chunk`` states (leading axis of every
-    leaf of ``states``) and join the rollouts: ``batched`` fields along their state axis (1),
-    ``shared`` fields (the reference, the same for every chunk) from the first chunk."""
+    leaf of ``states``), ``workers`` chunks at a time on threads, and join the rollouts:
+    ``batched`` fields along their state axis (1), ``shared`` fields (the reference, the same for
+    every chunk) from the first chunk."""
     leaves = jax.tree_util.tree_leaves(states)
     N = leaves[0].shape[0]
     bar = _Progress(N, "simulating") if progress else None
-    outs = []
+    pieces = []
     for start in range(0, N, chunk):
         m = min(chunk, N - start)
         piece = jax.tree_util.tree_map(lambda a: a[start:start + m], states)
         if m < chunk:  # pad with copies of the first state: one compiled shape for every chunk
             piece = jax.tree_util.tree_map(lambda a: jnp.concatenate([a, jnp.repeat(a[:1], chunk - m, 0)]), piece)
+        pieces.append((piece, m))
+
+    def one(piece):
         out = run(*piece)
-        outs.append((out, m))
-        if bar is not None:
-            jax.block_until_ready(jax.tree_util.tree_leaves(getattr(out, batched[0])))
-            bar.update(start + m)
-    first = outs[0][0]
+        jax.block_until_ready(jax.tree_util.tree_leaves(getattr(out, batched[0])))
+        return out
+
+    outs = [one(pieces[0][0])]  # the first chunk compiles; the others reuse it
+    done = pieces[0][1]
+    if bar is not None:
+        bar.update(done)
+    with concurrent.futures.ThreadPoolExecutor(max(1, workers)) as pool:
+        for out, (_, m) in zip(pool.map(one, [p for p, _ in pieces[1:]]), pieces[1:]):
+            outs.append(out)
+            done += m
+            if bar is not None:
+                bar.update(done)
+    first = outs[0]
     joined = {name: jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs, axis=1),
-                                           *[jax.tree_util.tree_map(lambda a, m=m: a[:, :m], getattr(o, name)) for o, m in outs])
+                                           *[jax.tree_util.tree_map(lambda a, m=m: a[:, :m], getattr(o, name))
+                                             for o, (_, m) in zip(outs, pieces)])
               for name in batched}
     return dataclasses.replace(first, **joined)
 

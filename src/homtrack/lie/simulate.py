@@ -12,6 +12,7 @@ from __future__ import annotations
 import abc
 import dataclasses
 import functools
+import os
 from typing import Any, Callable
 
 import jax
@@ -132,16 +133,19 @@ def _run(group, plant, gains, reference, carry, dt, t0, *, num_samples: int, sav
 
 
 def rollout(group, plant, gains, reference, g0, xi0, *, t0: float, dt: float, num_steps: int, save_every: int,
-            progress: bool = False, chunk: int = 1024) -> LieRollout:
+            progress: bool = False, chunk: int = 1024, workers: int | None = None) -> LieRollout:
     """Unchecked core of :func:`homtrack.lie.simulate` (in 20 chunks when ``progress``); more than
     ``chunk`` states run ``chunk`` at a time (cache-sized working set, see
-    :func:`homtrack.simulate.rollout`)."""
+    :func:`homtrack.simulate.rollout`), on ``workers`` threads (default: one per CPU)."""
     from homtrack.simulate import _chunked, run_in_chunks
 
-    if jnp.shape(xi0)[0] > chunk:
+    N = jnp.shape(xi0)[0]
+    workers = workers or os.cpu_count() or 1
+    chunk = min(chunk, max(128, -(-N // workers)))  # enough chunks for every worker
+    if N > chunk:
         return _chunked(lambda g, xi: rollout(group, plant, gains, reference, g, xi, t0=t0, dt=dt, num_steps=num_steps,
-                                              save_every=save_every, chunk=chunk),
-                        (g0, xi0), chunk, progress, shared=("t", "g_d", "xi_d"), batched=("g", "xi"))
+                                              save_every=save_every, chunk=chunk, workers=1),
+                        (g0, xi0), chunk, progress, shared=("t", "g_d", "xi_d"), batched=("g", "xi"), workers=workers)
 
     carry = (jnp.asarray(0, dtype=jnp.int64), g0, jnp.asarray(xi0))
     _, (t, g, xi, g_d, xi_d) = run_in_chunks(
