@@ -209,20 +209,39 @@ def test_simulate_refuses_bad_input(kw, match):
         lie.simulate(SO3(), args.pop("reference"), args.pop("g0"), args.pop("xi0"), **args)
 
 
-def test_state_chunking_on_a_product_group_changes_nothing_but_the_layout():
-    from homtrack.lie.simulate import Gains, rollout
+@pytest.mark.parametrize("chunk, workers, block", [(1024, 1, 1024), (128, 2, 30), (200, 3, 45)])
+def test_chunks_threads_and_time_blocks_change_nothing_but_the_layout(monkeypatch, chunk, workers, block):
+    # The aerial robot on R^3 x SO(3) (a tuple-valued group element): the table-driven, chunked,
+    # threaded rollout against the plain loop (one (N, ...) batch, the reference evaluated at
+    # every stage, a jitted RKMK4 step called from Python). 300 states: padded last chunks;
+    # blocks of 30 / 45 steps with save_every 10 give 3 / 4 samples per block and a remainder.
+    from homtrack import simulate as S
+    from homtrack.lie.plant import rkmk_step
+    from homtrack.lie.simulate import Gains, _closed_loop_field, rollout
 
+    monkeypatch.setattr(S, "BLOCK_STEPS", block)
     robot = AerialRobot()
     ref = FlippingHelix()
     nav = ProductSum(QuadraticRn((3.0, 3.3, 3.6)), SO3Trace((0.3, 0.4, 0.5)))
     gains = Gains(tuple(map(tuple, robot.inertia.tolist())), tuple(map(tuple, np.diag([6.0] * 3 + [0.3] * 3).tolist())), nav)
-    N = 1300
+    N, dt, steps = 300, 1e-2, 60
     g0 = (jax.random.normal(jax.random.key(1), (N, 3)), SO3().random(jax.random.key(2), (N,)))
     xi0 = 2.0 * jax.random.normal(jax.random.key(3), (N, 6))
-    kw = dict(t0=0.0, dt=1e-2, num_steps=40, save_every=20)
-    a = rollout(robot.group, robot, gains, ref, g0, xi0, chunk=512, **kw)
-    b = rollout(robot.group, robot, gains, ref, g0, xi0, chunk=2048, **kw)
-    assert a.xi.shape == (3, N, 6)
-    np.testing.assert_allclose(a.xi, b.xi, atol=1e-12)
-    for x, y in zip(a.g, b.g):
-        np.testing.assert_allclose(x, y, atol=1e-12)
+    out = rollout(robot.group, robot, gains, ref, g0, xi0, t0=0.0, dt=dt, num_steps=steps, save_every=10,
+                  chunk=chunk, workers=workers)
+    field = jax.vmap(_closed_loop_field(robot.group, robot, gains), in_axes=(None, 0, 0))
+
+    @jax.jit
+    def step(t, g, xi):
+        return rkmk_step(RK4, robot.group, field, lambda c: ref(t + c * dt), g, xi, dt)
+
+    g, xi, xis = g0, xi0, [xi0]
+    for k in range(steps):
+        g, xi = step(k * dt, g, xi)
+        if (k + 1) % 10 == 0:
+            xis.append(xi)
+    assert out.xi.shape == (7, N, 6) and out.t.shape == (7,)
+    np.testing.assert_allclose(out.xi, jnp.stack(xis), atol=1e-12)
+    for x, y in zip(out.g, g):
+        np.testing.assert_allclose(x[-1], y, atol=1e-12)
+    np.testing.assert_allclose(out.t, 0.1 * np.arange(7), atol=1e-14)

@@ -257,57 +257,85 @@ def rollout(
     computed in float64 and rounded once into the table.
     """
     q0, qdot0 = jnp.asarray(q0), jnp.asarray(qdot0)
-    N, d = q0.shape
     dtype = q0.dtype
+    params = tuple(jnp.asarray(x, dtype=dtype) for x in (kp, kd, mass, dt))
+    t_start, h = jnp.asarray(t0, dtype=jnp.float64), jnp.asarray(dt, dtype=jnp.float64)
+    R = jnp.asarray(R0, dtype=jnp.float64)
+    first = _reference_sample(reference, R, t_start)
+
+    def block(done: int, m: int):
+        nonlocal R
+        table, R, ref_samples = _table_block(reference, R, t_start + h * (done * save_every), h,
+                                             num_steps=m * save_every, save_every=save_every)
+        table = jax.tree_util.tree_map(lambda x: x.astype(dtype), table)
+        return (lambda y: _run_chunk(params, table, *y, save_every=save_every)), ref_samples
+
+    (q, qdot), ref = run_blocks(block, (q0, qdot0), num_samples=num_steps // save_every, save_every=save_every,
+                                chunk=chunk, workers=workers, progress=progress)
+    t, qd, qd_dot, Rd, Rd_dot = (jnp.concatenate([f[None], x]) for f, x in zip(first, ref))
+    return SphereRollout(t=t, q=q, qdot=qdot, q_d=qd, qd_dot=qd_dot, Rd=Rd, Rd_dot=Rd_dot)
+
+
+def run_blocks(block, states, *, num_samples: int, save_every: int, chunk: int, workers: int | None,
+               progress: bool):
+    """The simulation layer's driver: time in blocks, states in chunks on threads.
+
+    ``states``: a pytree whose leaves have a leading state axis ``N``. They are cut into chunks
+    of at most ``chunk`` states (the last padded with copies of state 0, so that one compilation
+    serves all), stored structure-of-arrays (the state axis moved last). For each time block of
+    ``m`` samples (about :data:`BLOCK_STEPS` steps), ``block(done, m)`` returns
+    ``(advance, shared)``: ``advance(chunk_states) -> (chunk_states, samples)`` with samples'
+    leaves ``(m, ..., chunk)``, and ``shared``, the block's reference samples (leaves ``(m, ...)``).
+    The chunks of a block run ``workers`` at a time on threads (default: one per CPU).
+
+    Returns the samples with leaves ``(T, N, ...)`` (the initial states first) and the shared
+    samples concatenated over blocks (``(T - 1, ...)``).
+    """
+    leaves, treedef = jax.tree_util.tree_flatten(states)
+    N = leaves[0].shape[0]
     workers = workers or os.cpu_count() or 1
     # Enough chunks to keep every worker busy, but not so small that dispatch dominates.
     chunk = min(chunk, N, max(128, -(-N // workers)))
     num_chunks = -(-N // chunk)
-    # Chunks stored (n+1, chunk); the last one padded with copies of state 0 (finite, discarded).
     pad = num_chunks * chunk - N
-    qs = jnp.concatenate([q0, jnp.repeat(q0[:1], pad, 0)]).reshape(num_chunks, chunk, d).transpose(0, 2, 1)
-    vs = jnp.concatenate([qdot0, jnp.repeat(qdot0[:1], pad, 0)]).reshape(num_chunks, chunk, d).transpose(0, 2, 1)
-    states = [(qs[i], vs[i]) for i in range(num_chunks)]
-    params = tuple(jnp.asarray(x, dtype=dtype) for x in (kp, kd, mass, dt))
-    R = jnp.asarray(R0, dtype=jnp.float64)
-    t_start, h = jnp.asarray(t0, dtype=jnp.float64), jnp.asarray(dt, dtype=jnp.float64)
-    first = _reference_sample(reference, R, t_start)
 
-    num_samples = num_steps // save_every
+    def soa(x):  # (N, *s) -> (num_chunks, *s, chunk)
+        x = jnp.concatenate([x, jnp.repeat(x[:1], pad, 0)]).reshape((num_chunks, chunk) + x.shape[1:])
+        return jnp.moveaxis(x, 1, -1)
+
+    cut = [soa(x) for x in leaves]
+    chunks = [jax.tree_util.tree_unflatten(treedef, [x[i] for x in cut]) for i in range(num_chunks)]
     per_block = max(1, BLOCK_STEPS // save_every)
     bar = _Progress(num_samples, "simulating") if progress else None
     pool = concurrent.futures.ThreadPoolExecutor(min(workers, num_chunks)) if workers > 1 and num_chunks > 1 else None
-    ref_pieces, state_pieces, done = [], [], 0
+    shared, saved, done = [], [], 0
     try:
         while done < num_samples:
             m = min(per_block, num_samples - done)
-            t_b = t_start + h * (done * save_every)
-            table, R, ref_samples = _table_block(reference, R, t_b, h, num_steps=m * save_every, save_every=save_every)
-            table = jax.tree_util.tree_map(lambda x: x.astype(dtype), table)
-            run = functools.partial(_run_chunk, params, table, save_every=save_every)
+            advance, ref_samples = block(done, m)
             if pool is None:
-                outs = [run(*y) for y in states]
+                outs = [advance(y) for y in chunks]
             else:
-                outs = list(pool.map(lambda y: jax.block_until_ready(run(*y)), states))
-            states = [o[0] for o in outs]
-            ref_pieces.append(ref_samples)
-            state_pieces.append([o[1] for o in outs])
+                outs = list(pool.map(lambda y: jax.block_until_ready(advance(y)), chunks))
+            chunks = [o[0] for o in outs]
+            shared.append(ref_samples)
+            saved.append([jax.tree_util.tree_leaves(o[1]) for o in outs])
             done += m
             if bar is not None:
-                jax.block_until_ready(states)
+                jax.block_until_ready(chunks)
                 bar.update(done)
     finally:
         if pool is not None:
             pool.shutdown()
 
-    def assemble(k, x0):  # (T, N, n+1) from per-block, per-chunk samples (m, n+1, chunk)
-        blocks = [jnp.concatenate([c[k] for c in chunks], axis=-1) for chunks in state_pieces]
-        xs = jnp.concatenate(blocks).transpose(0, 2, 1)[:, :N]
+    def assemble(k, x0):  # (T, N, *s) from per-block, per-chunk samples (m, *s, chunk)
+        per_block_k = [jnp.concatenate([c[k] for c in per_chunk], axis=-1) for per_chunk in saved]
+        xs = jnp.moveaxis(jnp.concatenate(per_block_k), -1, 1)[:, :N]
         return jnp.concatenate([x0[None], xs])
 
-    t, qd, qd_dot, Rd, Rd_dot = (
-        jnp.concatenate([f[None], *[p[i] for p in ref_pieces]]) for i, f in enumerate(first))
-    return SphereRollout(t=t, q=assemble(0, q0), qdot=assemble(1, qdot0), q_d=qd, qd_dot=qd_dot, Rd=Rd, Rd_dot=Rd_dot)
+    samples = jax.tree_util.tree_unflatten(treedef, [assemble(k, x0) for k, x0 in enumerate(leaves)])
+    shared = jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs), *shared)
+    return samples, shared
 
 
 def _chunked(run, states, chunk: int, progress: bool, *, shared: tuple[str, ...], batched: tuple[str, ...],

@@ -101,7 +101,8 @@ class Gains:
     nav: NavigationFunction
 
 
-def _field(group: LieGroup, plant: Plant, gains: Gains):
+def _closed_loop_field(group: LieGroup, plant: Plant, gains: Gains):
+    """``xi_dot`` of one state ``(g, xi)`` under Corollary 2, given the reference ``ctx``."""
     inertia, damping = jnp.asarray(gains.inertia), jnp.asarray(gains.damping)
 
     def one(ctx, g, xi):
@@ -109,57 +110,64 @@ def _field(group: LieGroup, plant: Plant, gains: Gains):
         tau = tracking_torque(group, g, xi, g_d, xi_d, xi_d_dot, inertia, damping, gains.nav)
         return plant.acceleration(g, xi, tau)
 
-    return jax.vmap(one, in_axes=(None, 0, 0))
+    return one
 
 
-@functools.partial(jax.jit, static_argnames=("group", "plant", "gains", "reference", "num_samples", "save_every"))
-def _run(group, plant, gains, reference, carry, dt, t0, *, num_samples: int, save_every: int):
-    field = _field(group, plant, gains)
+_NODES = tuple(sorted(set(RK4.c)))
 
-    def step(c, _):
-        k, g, xi = c
-        t = t0 + k * dt
-        g, xi = rkmk_step(RK4, group, field, lambda cc: reference(t + cc * dt), g, xi, dt)
-        return (k + 1, g, xi), None
 
-    def outer(c, _):
-        c, _ = jax.lax.scan(step, c, None, length=save_every)
-        k, g, xi = c
-        t = t0 + k * dt
-        g_d, xi_d, _ = reference(t)
-        return c, (t, g, xi, g_d, xi_d)
+@functools.partial(jax.jit, static_argnames=("reference", "num_steps", "save_every"))
+def _reference_table(reference, t0, dt, *, num_steps: int, save_every: int):
+    """The reference at the RK stage times of ``num_steps`` steps from ``t0`` (leaves
+    ``(num_steps, nodes, ...)``, shared by every state), and at the block's save times."""
+    times = t0 + dt * (jnp.arange(num_steps, dtype=dt.dtype)[:, None] + jnp.asarray(_NODES, dtype=dt.dtype))
+    table = jax.vmap(jax.vmap(reference))(times)
+    t_s = t0 + dt * save_every * jnp.arange(1, num_steps // save_every + 1, dtype=dt.dtype)
+    g_d, xi_d, _ = jax.vmap(reference)(t_s)
+    return table, (t_s, g_d, xi_d)
 
-    return jax.lax.scan(outer, carry, None, length=num_samples)
+
+@functools.partial(jax.jit, static_argnames=("group", "plant", "gains", "save_every"))
+def _run_chunk(group, plant, gains, table, dt, g, xi, *, save_every: int):
+    """One chunk of states, structure-of-arrays (state axis last), through a block of the
+    reference table; returns the final states and the samples every ``save_every`` steps."""
+    field = _closed_loop_field(group, plant, gains)
+    index = {c: i for i, c in enumerate(_NODES)}
+
+    def one(ctx, g, xi):
+        context = lambda c: jax.tree_util.tree_map(lambda x: x[index[c]], ctx)  # noqa: E731
+        return rkmk_step(RK4, group, field, context, g, xi, dt)
+
+    step = jax.vmap(one, in_axes=(None, -1, -1), out_axes=-1)
+    blocks = jax.tree_util.tree_map(lambda x: x.reshape((-1, save_every) + x.shape[1:]), table)
+
+    def inner(y, ctx):
+        return step(ctx, *y), None
+
+    def outer(y, ctx_block):
+        y, _ = jax.lax.scan(inner, y, ctx_block)
+        return y, y
+
+    return jax.lax.scan(outer, (g, xi), blocks)
 
 
 def rollout(group, plant, gains, reference, g0, xi0, *, t0: float, dt: float, num_steps: int, save_every: int,
             progress: bool = False, chunk: int = 1024, workers: int | None = None) -> LieRollout:
-    """Unchecked core of :func:`homtrack.lie.simulate` (in 20 chunks when ``progress``); more than
-    ``chunk`` states run ``chunk`` at a time (cache-sized working set, see
-    :func:`homtrack.simulate.rollout`), on ``workers`` threads (default: one per CPU)."""
-    from homtrack.simulate import _chunked, run_in_chunks
+    """Unchecked core of :func:`homtrack.lie.simulate`: the reference tabulated once per time
+    block at the RK stage times, the states in chunks stored structure-of-arrays on ``workers``
+    threads (the layout of :func:`homtrack.simulate.run_blocks`)."""
+    from homtrack.simulate import run_blocks
 
-    N = jnp.shape(xi0)[0]
-    workers = workers or os.cpu_count() or 1
-    chunk = min(chunk, max(128, -(-N // workers)))  # enough chunks for every worker
-    if N > chunk:
-        return _chunked(lambda g, xi: rollout(group, plant, gains, reference, g, xi, t0=t0, dt=dt, num_steps=num_steps,
-                                              save_every=save_every, chunk=chunk, workers=1),
-                        (g0, xi0), chunk, progress, shared=("t", "g_d", "xi_d"), batched=("g", "xi"), workers=workers)
+    t_start, h = jnp.asarray(t0, dtype=jnp.float64), jnp.asarray(dt, dtype=jnp.float64)
 
-    carry = (jnp.asarray(0, dtype=jnp.int64), g0, jnp.asarray(xi0))
-    _, (t, g, xi, g_d, xi_d) = run_in_chunks(
-        lambda c, m: _run(group, plant, gains, reference, c, jnp.asarray(dt), jnp.asarray(t0),
-                          num_samples=m, save_every=save_every),
-        carry, num_steps // save_every, progress,
-    )
+    def block(done: int, m: int):
+        table, ref_samples = _reference_table(reference, t_start + h * (done * save_every), h,
+                                              num_steps=m * save_every, save_every=save_every)
+        return (lambda y: _run_chunk(group, plant, gains, table, h, *y, save_every=save_every)), ref_samples
+
+    (g, xi), (t, g_d, xi_d) = run_blocks(block, (g0, jnp.asarray(xi0)), num_samples=num_steps // save_every,
+                                         save_every=save_every, chunk=chunk, workers=workers, progress=progress)
     g_d0, xi_d0, _ = check.reference_at(reference, jnp.asarray(t0))
     cat = lambda first, rest: jnp.concatenate([jnp.asarray(first)[None], rest])  # noqa: E731
-    return LieRollout(
-        group=group,
-        t=cat(t0, t),
-        g=jax.tree_util.tree_map(cat, g0, g),
-        xi=cat(xi0, xi),
-        g_d=jax.tree_util.tree_map(cat, g_d0, g_d),
-        xi_d=cat(xi_d0, xi_d),
-    )
+    return LieRollout(group=group, t=cat(t0, t), g=g, xi=xi, g_d=jax.tree_util.tree_map(cat, g_d0, g_d),
+                      xi_d=cat(xi_d0, xi_d))
