@@ -24,10 +24,12 @@ Errors: on S^2 ``|q - q_d|`` and ``|q_dot - q_d_dot|``; on groups ``|log(g_d^-1 
 from __future__ import annotations
 
 import abc
+import concurrent.futures
 import dataclasses
 import functools
 import json
 import math
+import os
 from pathlib import Path
 from typing import Any, Callable
 
@@ -48,7 +50,7 @@ from homtrack.lie.simulate import EulerPoincare, Plant
 from homtrack.navigation import ProductSum, QuadraticRn, SO3Trace
 from homtrack.plants.sphere import acceleration as sphere_acceleration
 from homtrack.references import FigureEight
-from homtrack.simulate import _Progress, lift_stage_context
+from homtrack.simulate import _Progress, lift_table
 from homtrack.spaces.sphere import random_states
 from homtrack.typing import Array
 
@@ -127,13 +129,14 @@ def _track(carry_metrics, t, err, verr, effort, settings: Settings):
     return last_bad, peak, t_hi, t_lo
 
 
-def _scan_with_metrics(step, state, errors, settings: Settings):
-    """Run ``step((*state, metrics), k)`` for every step from ``state = (.., config, velocity)``,
-    the metrics starting from the errors at t = 0; return the per-state metrics at the horizon."""
+def _scan_with_metrics(step, state, errors, settings: Settings, xs=None):
+    """Run ``step((*state, metrics), x)`` over ``xs`` (default: the step indices) from
+    ``state = (.., config, velocity)``, the metrics starting from the errors at t = 0; return
+    the per-state metrics at the horizon."""
     err0, verr0 = errors(0.0, *state[-2:])
     zeros = jnp.zeros_like(err0)
     metrics = _track((zeros, zeros, zeros, zeros), 0.0, err0, verr0, zeros, settings)
-    final, _ = jax.lax.scan(step, (*state, metrics), jnp.arange(settings.num_steps))
+    final, _ = jax.lax.scan(step, (*state, metrics), jnp.arange(settings.num_steps) if xs is None else xs)
     err, verr = errors(settings.num_steps * settings.dt, *final[-3:-1])
     return _metrics_out(final[-1], err, verr) | {"initial_error": err0}
 
@@ -187,10 +190,40 @@ class SphereSystem(System):
         return _sphere_run(self, controller, settings, R0, *state)
 
 
+_NODES = tuple(sorted(set(RK4.c)))
+_INDEX = {c: i for i, c in enumerate(_NODES)}
+
+
+def _stage_times(settings: Settings) -> Array:
+    """``(num_steps, nodes)`` RK stage times ``(k + c) dt``."""
+    k = jnp.arange(settings.num_steps, dtype=jnp.float64)[:, None]
+    return settings.dt * (k + jnp.asarray(_NODES))
+
+
+def _per_state_scan(step_one, table, state, errors_one, settings: Settings):
+    """:func:`_scan_with_metrics` for a step written for one state, ``step_one(ctx, t, y, metrics)``
+    with ``ctx`` the table's row for the step (shared); states are stored with the state axis
+    last inside the scan (structure-of-arrays: the vmapped arithmetic runs on contiguous lanes)."""
+    step = jax.vmap(step_one, in_axes=(None, None, -1, 0), out_axes=(-1, 0))
+    errors = jax.vmap(errors_one, in_axes=(None, -1, -1))
+
+    def body(c, xs):
+        k, ctx = xs
+        y, metrics = step(ctx, k * settings.dt, c[:-1], c[-1])
+        return (*y, metrics), None
+
+    soa = jax.tree_util.tree_map(lambda a: jnp.moveaxis(a, 0, -1), state)
+    ks = jnp.arange(settings.num_steps)
+    return _scan_with_metrics(body, soa, errors, settings, xs=(ks, table))
+
+
 @functools.partial(jax.jit, static_argnames=("system", "controller", "settings"))
 def _sphere_run(system: SphereSystem, controller, settings: Settings, R0, q0, qdot0):
     ref, m, dt = system.reference, system.mass, settings.dt
-    force = jax.vmap(system._force(controller), in_axes=(0, 0, None, None))
+    force = system._force(controller)
+    # The lift and the reference at every stage time, once per chunk: ~5 us per step.
+    lift, _ = lift_table(ref, R0, jnp.asarray(0.0), jnp.asarray(dt), settings.num_steps, _NODES)
+    table = (lift, jax.vmap(jax.vmap(ref))(_stage_times(settings)))
 
     def field(ctx, y):
         q, qdot = y
@@ -200,18 +233,15 @@ def _sphere_run(system: SphereSystem, controller, settings: Settings, R0, q0, qd
         q_d, qd_dot, _ = ref(t)
         return jnp.linalg.norm(q - q_d, axis=-1), jnp.linalg.norm(qdot - qd_dot, axis=-1)
 
-    def step(c, k):
-        Rd, q, qdot, metrics = c
-        t = k * dt
-        lift_ctx = lift_stage_context(ref, Rd, t, dt)
-        context = lambda cc: (lift_ctx(cc), ref(t + cc * dt))  # noqa: E731
-        effort = jnp.linalg.norm(force(q, qdot, *context(0.0)), axis=-1)
-        q, qdot = project_sphere_state(rk_step(RK4, field, context, (q, qdot), dt))
-        err, verr = errors(t + dt, q, qdot)
-        metrics = _track(metrics, t + dt, err, verr, effort, settings)
-        return (lift_ctx(1.0)[0], q, qdot, metrics), None
+    def step_one(ctx, t, y, metrics):
+        context = lambda c: jax.tree_util.tree_map(lambda x: x[_INDEX[c]], ctx)  # noqa: E731
+        effort = jnp.linalg.norm(force(*y, *context(0.0)), axis=-1)
+        q, qdot = project_sphere_state(rk_step(RK4, field, context, y, dt))
+        _, (q_d, qd_dot, _) = context(1.0)
+        err, verr = jnp.linalg.norm(q - q_d, axis=-1), jnp.linalg.norm(qdot - qd_dot, axis=-1)
+        return (q, qdot), _track(metrics, t + dt, err, verr, effort, settings)
 
-    return _scan_with_metrics(step, (R0, q0, qdot0), errors, settings)
+    return _per_state_scan(step_one, table, (q0, qdot0), errors, settings)
 
 
 # --- Lie groups: SO(3) and the aerial robot --------------------------------------------------------
@@ -331,28 +361,31 @@ class GroupSystem(System):
 def _group_run(system: GroupSystem, controller, settings: Settings, g0, xi0):
     group, ref, plant = system.group, system.reference, system.plant
     dt = settings.dt
-    torque = jax.vmap(system._torque(controller), in_axes=(0, 0, None))
+    torque = system._torque(controller)
+    table = jax.vmap(jax.vmap(ref))(_stage_times(settings))
 
     def field(ctx, g, xi):
         return plant.acceleration(g, xi, torque(g, xi, ctx))
 
-    def errors(t, g, xi):
-        g_d, xi_d, _ = ref(t)
+    def errors_at(ref_t, g, xi):
+        g_d, xi_d, _ = ref_t
         e, xi_e = group_errors(group, g, xi, g_d, xi_d)
         return jnp.linalg.norm(group.log(e), axis=-1), jnp.linalg.norm(xi_e, axis=-1)
 
-    def step(c, k):
-        g, xi, metrics = c
-        t = k * dt
-        effort = jnp.linalg.norm(torque(g, xi, ref(t)), axis=-1)
-        g, xi = rkmk_step(RK4, group, field, lambda cc: ref(t + cc * dt), g, xi, dt)
-        err, verr = errors(t + dt, g, xi)
+    def step_one(ctx, t, y, metrics):
+        context = lambda c: jax.tree_util.tree_map(lambda x: x[_INDEX[c]], ctx)  # noqa: E731
+        g, xi = y
+        effort = jnp.linalg.norm(torque(g, xi, context(0.0)), axis=-1)
+        g, xi = rkmk_step(RK4, group, field, context, g, xi, dt)
+        err, verr = errors_at(context(1.0), g, xi)
         if system.aerial:  # off to infinity in R^3 counts as divergence, like a runaway speed
             verr = jnp.maximum(verr, jnp.where(err > settings.diverge, err, 0.0))
-        metrics = _track(metrics, t + dt, err, verr, effort, settings)
-        return (g, xi, metrics), None
+        return (g, xi), _track(metrics, t + dt, err, verr, effort, settings)
 
-    return _scan_with_metrics(step, (g0, xi0), errors, settings)
+    def errors(t, g, xi):
+        return errors_at(ref(t), g, xi)
+
+    return _per_state_scan(step_one, table, (g0, xi0), errors, settings)
 
 
 SYSTEMS: dict[str, Callable[[], System]] = {
@@ -400,8 +433,8 @@ def run_cell(system: System, controller: str, settings: Settings, state, *, prog
     """All metrics for ``state`` (N states) under ``controller``, in chunks of ``settings.chunk``."""
     g, xi = state
     n = xi.shape[0]
-    pieces = []
     bar = _Progress(n, label or controller) if progress and n > settings.chunk else None
+    chunks = []
     for start in range(0, n, settings.chunk):
         sl = slice(start, min(n, start + settings.chunk))
         chunk_state = (jax.tree_util.tree_map(lambda a: a[sl], g), xi[sl])
@@ -410,11 +443,20 @@ def run_cell(system: System, controller: str, settings: Settings, state, *, prog
         if 0 < m < settings.chunk and n > settings.chunk:
             pad = lambda a: jnp.concatenate([a, jnp.repeat(a[:1], settings.chunk - m, 0)])  # noqa: E731
             chunk_state = jax.tree_util.tree_map(pad, chunk_state)
-        out = system.run(controller, settings, chunk_state)
-        pieces.append({k: v[:m] for k, v in out.items()})
-        if bar is not None:
-            bar.update(sl.stop)
-    return {k: np.concatenate([p[k] for p in pieces]) for k in pieces[0]}
+        chunks.append((chunk_state, m))
+    # The first chunk compiles; the rest run on one thread per CPU (XLA runs each call on its
+    # calling thread), in order.
+    pieces = [system.run(controller, settings, chunks[0][0])]
+    if bar is not None:
+        bar.update(chunks[0][1])
+    with concurrent.futures.ThreadPoolExecutor(os.cpu_count() or 1) as pool:
+        done = chunks[0][1]
+        for out, (_, m) in zip(pool.map(lambda c: system.run(controller, settings, c[0]), chunks[1:]), chunks[1:]):
+            pieces.append(out)
+            done += m
+            if bar is not None:
+                bar.update(done)
+    return {k: np.concatenate([p[k][:m] for p, (_, m) in zip(pieces, chunks)]) for k in pieces[0]}
 
 
 def summarise(metrics: dict[str, np.ndarray], settings: Settings) -> dict:
