@@ -614,13 +614,15 @@ def bench_float32(cfg: dict, cache: dict) -> dict:
         max_q_diff_vs_float64=float(np.abs(q_end - q64_final).max()),
         max_unit_norm_error=float(np.abs(np.linalg.norm(q_end, axis=1) - 1).max()),
     )
-    # A longer horizon at dt = 1e-2 (1000 states, 15 s): does the float32 loop still converge,
-    # and how far does it end from float64?
+    # A longer horizon at dt = 1e-2 (1000 states, 15 s; 3 s in --quick): does the float32 loop
+    # still converge, and how far does it end from float64?
     qa, qda = q0[:1000], qd0[:1000]
-    long = {dt_: hs.simulate(FigureEight(), qa, qda, kp=KP, kd=KD, t_final=15.0, dt=1e-2, save_every=1500, dtype=dt_)
+    t_long = 3.0 if cfg["quick"] else 15.0
+    long = {dt_: hs.simulate(FigureEight(), qa, qda, kp=KP, kd=KD, t_final=t_long, dt=1e-2,
+                             save_every=int(round(t_long / 1e-2)), dtype=dt_)
             for dt_ in ("float32", "float64")}
     e32, e64 = (np.asarray(long[k].position_error[-1]) for k in ("float32", "float64"))
-    out["float32_15s"] = dict(states=int(qa.shape[0]), dt=1e-2, t_final=15.0,
+    out["float32_15s"] = dict(states=int(qa.shape[0]), dt=1e-2, t_final=t_long,
                               max_final_error_float32=float(e32.max()), max_final_error_float64=float(e64.max()),
                               max_q_diff=float(np.abs(np.asarray(long["float32"].q[-1], dtype=np.float64)
                                                       - np.asarray(long["float64"].q[-1])).max()))
@@ -745,7 +747,7 @@ def report(res: dict) -> str:
           f"  output {a['output_dtype']}, {a['throughput']:.3e} state-steps/s = {a['speedup_vs_float64']:.2f}x float64 "
           f"(side by side); max |q32 - q64| = {a['max_q_diff_vs_float64']:.1e}, max ||q| - 1| = {a['max_unit_norm_error']:.1e}"]
     g = f["float32_15s"]
-    L.append(f"  {g['states']} states, 15 s at dt = 1e-2: final max |q - q_d| float32 {g['max_final_error_float32']:.1e}, "
+    L.append(f"  {g['states']} states, {g['t_final']:g} s at dt = 1e-2: final max |q - q_d| float32 {g['max_final_error_float32']:.1e}, "
              f"float64 {g['max_final_error_float64']:.1e}; max |q32 - q64| {g['max_q_diff']:.1e}")
     L.append("  float32 inputs to the checked API: " + ("accepted" if f["float32_inputs"]["ok"] else f["float32_inputs"]["error"]))
     fl = res["flops"]

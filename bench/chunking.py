@@ -1,5 +1,6 @@
-"""State chunking of the S^2 simulator: chunks of 1024 states against one batch of N, side by side
-(RK4, dt = 1e-3, medians of 3 runs after a warm-up). Run: .venv/bin/python bench/chunking.py"""
+"""The simulation layer's layout choices, side by side in one process (S^2, RK4, dt = 1e-3,
+medians of 3 runs after a warm-up): chunk size (states per compiled call, structure-of-arrays)
+and worker threads. Run: .venv/bin/python bench/chunking.py"""
 import statistics
 import time
 
@@ -7,18 +8,27 @@ import jax
 import jax.numpy as jnp
 
 import homtrack.sphere as hs
-from homtrack.references import FigureEight
 from homtrack import simulate as S
 from homtrack.lifts import default_initial
-ref = FigureEight(); R0 = default_initial(ref(jnp.asarray(0.0))[0])
-for N in (1000, 10000, 100000):
+from homtrack.references import FigureEight
+
+ref = FigureEight()
+R0 = default_initial(ref(jnp.asarray(0.0))[0])
+for N in (10_000, 100_000):
     q0, qd0 = hs.random_states(jax.random.key(1), N, n=2, speed_std=2.0)
-    steps = max(20, 2_000_000 // N)
-    res = {}
-    for ch in (1024, 10**9):
-        f = lambda: jax.block_until_ready(S.rollout(ref, q0, qd0, R0, kp=4., kd=4., mass=1., t0=0., dt=1e-3, num_steps=steps, save_every=steps, chunk=ch).q)
-        f(); ts = []
+    steps = max(20, 5_000_000 // N)
+    row = []
+    for chunk, workers in ((1024, None), (1024, 1), (256, None), (4096, None), (N, 1)):
+        def run():
+            out = S.rollout(ref, q0, qd0, R0, kp=4.0, kd=4.0, mass=1.0, t0=0.0, dt=1e-3, num_steps=steps,
+                            save_every=steps, chunk=chunk, workers=workers)
+            return jax.block_until_ready(out.q)
+        run()
+        ts = []
         for _ in range(3):
-            t = time.perf_counter(); f(); ts.append(time.perf_counter() - t)
-        res[ch] = statistics.median(ts) / N / steps * 1e9
-    print(f"N={N}: chunk 1024 {res[1024]:.0f} ns/state-step, one batch {res[10**9]:.0f} ns/state-step, ratio {res[10**9]/res[1024]:.2f}", flush=True)
+            t = time.perf_counter()
+            run()
+            ts.append(time.perf_counter() - t)
+        label = f"chunk {'N' if chunk == N else chunk}, {'1 thread' if workers == 1 else 'all CPUs'}"
+        row.append(f"{label}: {statistics.median(ts) / N / steps * 1e9:.0f}")
+    print(f"N = {N}, ns per state-step: " + "; ".join(row), flush=True)

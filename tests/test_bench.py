@@ -59,6 +59,6 @@ def test_bench_quick(tmp_path):
     f32 = res["float32"]
     assert f32["float32"]["output_dtype"] == "float32"
     assert 0 < f32["float32"]["max_q_diff_vs_float64"] < 1e-4
-    assert f32["float32_15s"]["max_final_error_float32"] < 1e-3
+    assert abs(f32["float32_15s"]["max_final_error_float32"] - f32["float32_15s"]["max_final_error_float64"]) < 1e-4
     assert _positive_finite(res["flops"]["flops_per_state_step_xla"])
     assert _positive_finite(res["flops"]["floor_ns_per_state_step"])

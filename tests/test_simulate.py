@@ -179,13 +179,19 @@ def test_lift_table_holds_the_stage_contexts_of_the_stepwise_lift():
     R0 = default_initial(ref(jnp.asarray(0.0))[0])
     dt, steps = 0.05, 40
     table, R_end = S.lift_table(ref, R0, jnp.asarray(0.0), jnp.asarray(dt), steps)
+
+    @jax.jit
+    def stepwise(Rd, t):
+        ctx = S.lift_stage_context(ref, Rd, t, jnp.asarray(dt))
+        return [ctx(c) for c in (0.0, 0.5, 1.0)]
+
     Rd = R0
     for k in range(steps):
-        ctx = S.lift_stage_context(ref, Rd, jnp.asarray(k * dt), jnp.asarray(dt))
-        for i, c in enumerate((0.0, 0.5, 1.0)):
-            for got, want in zip(table, ctx(c)):
+        ctxs = stepwise(Rd, jnp.asarray(k * dt))
+        for i, ctx in enumerate(ctxs):
+            for got, want in zip(table, ctx):
                 np.testing.assert_allclose(got[k, i], want, atol=1e-13)
-        Rd = ctx(1.0)[0]
+        Rd = ctxs[2][0]
     np.testing.assert_allclose(R_end, Rd, atol=1e-13)
 
 
