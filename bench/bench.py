@@ -579,6 +579,12 @@ def bench_memory(cfg: dict) -> dict:
     res = _child("sphere", N, cfg["sphere"].get(N, 2), 1)
     state_bytes = 2 * N * 3 * 8
     res["state_arrays_mib"] = state_bytes / 2**20
+    # O(N), not O(N T): the same N over 10x the horizon (two samples saved either way), also
+    # the per-state cost once dispatch and assembly are amortised over more steps.
+    longer = _child("sphere", N, 10 * res["steps"], 1) if "error" not in res else dict(error="skipped")
+    if "error" not in longer:
+        res["longer_horizon"] = dict(steps=longer["steps"], peak_rss_mib=longer["peak_rss_mib"],
+                                     median_s=longer["median_s"], ns_per_state_step=1e9 / longer["throughput"])
     _progress(f"memory: peak RSS {res.get('peak_rss_mib', float('nan')):.0f} MiB")
     return res
 
@@ -736,6 +742,10 @@ def report(res: dict) -> str:
         L.append(f"  S^2 N = {mem['N']}, {mem['steps']} steps in a fresh process: peak RSS {mem['peak_rss_mib']:.0f} MiB "
                  f"(after imports {mem['rss_after_import_mib']:.0f}, after making states {mem['rss_after_states_mib']:.0f}; "
                  f"q, qdot themselves {mem['state_arrays_mib']:.0f} MiB)")
+        if "longer_horizon" in mem:
+            lh = mem["longer_horizon"]
+            L.append(f"  same N over {lh['steps']} steps: peak RSS {lh['peak_rss_mib']:.0f} MiB (memory O(N), not O(N T)); "
+                     f"{lh['ns_per_state_step']:.1f} ns per state-step there")
         L.append(f"  (RUSAGE_CHILDREN ru_maxrss reads {mem['ru_maxrss_children_mib']:.0f} MiB: it includes the parent's "
                  f"pages at fork, the parent's peak being {mem['parent_peak_rss_mib']:.0f} MiB; VmHWM of the child is used)")
     c = res["compile"]

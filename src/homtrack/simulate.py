@@ -1,15 +1,18 @@
-"""Batch closed-loop simulation on S^n: N rollouts at once, the lift advanced alongside.
+"""Batch closed-loop simulation on S^n: N rollouts at once, sharing one tabulated lift.
 
-One step of the loop, for all N states together:
+One step of the loop, for every state:
 
-1. the lifted reference is advanced once (it is shared by every rollout) to each RK stage
-   time by one Magnus step of the fiber IVP (:func:`homtrack.lifts.advance`);
-2. each state takes an RK4 step of ``qddot = -|qdot|^2 q + f/m`` under Corollary 1's force;
+1. the lifted reference at the step's RK stage times is read from a table, computed once per
+   block of steps for all states by Magnus steps of the fiber IVP (:func:`lift_table`,
+   :func:`homtrack.lifts.advance`);
+2. the state takes an RK4 step of ``qddot = -|qdot|^2 q + f/m`` under Corollary 1's force;
 3. ``(q, qdot)`` is projected back onto TS^n, so ``|q| = 1`` and ``q . qdot = 0`` hold to
    round-off at every step.
 
-Time is ``lax.scan``; the N states are ``vmap``-ed; saving every ``save_every`` steps is an
-outer scan, so memory is O(N) plus the saved samples.
+The formulas are written for one state; this module decides the layout (:func:`run_blocks`):
+time is ``lax.scan`` within blocks of :data:`BLOCK_STEPS` steps, states are ``vmap``-ed in
+chunks stored structure-of-arrays and run on one thread per CPU; saving every ``save_every``
+steps is an outer scan, so memory is O(N) plus the saved samples.
 """
 
 from __future__ import annotations

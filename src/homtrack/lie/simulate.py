@@ -3,8 +3,9 @@
 A :class:`Plant` maps the controller's left-trivialised output ``tau`` to the acceleration
 ``xi_dot`` of the body velocity; :class:`EulerPoincare` is the abstract mechanical system of the
 paper, and :class:`homtrack.aerial.AerialRobot` the physical robot with gravity and actuator
-wrench. One simulation step, for all N states together: the reference is evaluated once per RK
-stage (shared), every state takes an RKMK4 step (``vmap``), time is a ``lax.scan``.
+wrench. One simulation step: the reference at the RK stage times is read from a table computed
+once per block of steps for all states, every state takes an RKMK4 step (``vmap``), time is a
+``lax.scan``; the layout (chunks, threads) is :func:`homtrack.simulate.run_blocks`'.
 """
 
 from __future__ import annotations
