@@ -46,7 +46,7 @@ from homtrack.control.sphere import tracking_force
 from homtrack.integrators import RK4
 from homtrack.lie.groups import SO3
 from homtrack.lie.plant import rkmk_step
-from homtrack.simulate import lift_stage_context, run_in_chunks
+from homtrack.simulate import _reference_sample, _table_block, run_blocks
 from homtrack.typing import Array, ArrayLike
 
 Reference = Callable[[Array], tuple[Array, Array, Array]]
@@ -178,35 +178,36 @@ class SatelliteRollout:
         return self.y_d
 
 
-@functools.partial(jax.jit, static_argnames=("reference", "num_samples", "save_every", "spin_compensation"))
-def _run(reference, params, carry, *, num_samples: int, save_every: int, spin_compensation: bool):
-    J1, J3, kp, kd, dt, t0 = params
-    G = SO3()
+_NODES = tuple(sorted(set(RK4.c)))
 
-    def one(ctx, R, Om):
+
+@functools.partial(jax.jit, static_argnames=("save_every", "spin_compensation"))
+def _run_chunk(params, table, R, Om, *, save_every: int, spin_compensation: bool):
+    """One chunk of satellites, structure-of-arrays (``R (3, 3, C)``, ``Om (3, C)``), through a
+    block of the lift table; returns the final states and the samples every ``save_every`` steps."""
+    J1, J3, kp, kd, dt = params
+    G = SO3()
+    index = {c: i for i, c in enumerate(_NODES)}
+
+    def field(ctx, R, Om):
         t12 = transverse_torque(R, Om, *ctx, J1, J3, kp, kd, spin_compensation)
         return acceleration(Om, t12, J1, J3)
 
-    field = jax.vmap(one, in_axes=(None, 0, 0))
+    def one(ctx, R, Om):
+        context = lambda c: tuple(x[index[c]] for x in ctx)  # noqa: E731
+        return rkmk_step(RK4, G, field, context, R, Om, dt)
 
-    def step(c, _):
-        k, Rd, R, Om = c
-        t = t0 + k * dt
-        context = lift_stage_context(reference, Rd, t, dt)
-        R, Om = rkmk_step(RK4, G, field, context, R, Om, dt)
-        return (k + 1, context(1.0)[0], R, Om), None
+    step = jax.vmap(one, in_axes=(None, -1, -1), out_axes=-1)
+    blocks = jax.tree_util.tree_map(lambda x: x.reshape((-1, save_every) + x.shape[1:]), table)
 
-    def sample(c):
-        k, Rd, R, Om = c
-        t = t0 + k * dt
-        yd, yd_dot, yd_ddot = reference(t)
-        return t, R, Om, yd, yd_dot, Rd, lifts.derivatives(Rd, yd_dot, yd_ddot)[0]
+    def inner(y, ctx):
+        return step(ctx, *y), None
 
-    def outer(c, _):
-        c, _ = jax.lax.scan(step, c, None, length=save_every)
-        return c, sample(c)
+    def outer(y, ctx_block):
+        y, _ = jax.lax.scan(inner, y, ctx_block)
+        return y, y
 
-    return jax.lax.scan(outer, carry, None, length=num_samples), sample(carry)
+    return jax.lax.scan(outer, (R, Om), blocks)
 
 
 def simulate(
@@ -245,21 +246,32 @@ def simulate(
         raise ValueError(f"Omega0 must have shape ({R_.shape[0]}, 3) like R0, got {Om.shape}")
     check.sphere_reference(reference, (t0, t0 + t_final), 2)
     num_steps = check.num_steps(t_final, dt, save_every)
-    Rd0 = lifts.default_initial(check.reference_at(reference, jnp.asarray(t0))[0])
-    params = tuple(jnp.asarray(x) for x in (J1, J3, kp, kd, dt, t0))
-    carry = (jnp.asarray(0, dtype=jnp.int64), Rd0, jnp.asarray(R_), jnp.asarray(Om))
-    starts = []
+    R_start = lifts.default_initial(check.reference_at(reference, jnp.asarray(t0))[0])
+    params = tuple(jnp.asarray(x) for x in (J1, J3, kp, kd, dt))
+    return _rollout(reference, jnp.asarray(R_), jnp.asarray(Om), R_start, params, t0=t0, dt=dt, num_steps=num_steps,
+                    save_every=save_every, spin_compensation=bool(spin_compensation), progress=progress)
 
-    def run_chunk(c, m):
-        (c, samples), start = _run(reference, params, c, num_samples=m, save_every=save_every,
-                                   spin_compensation=bool(spin_compensation))
-        starts.append(start)
-        return c, samples
 
-    _, samples = run_in_chunks(run_chunk, carry, num_steps // save_every, progress)
-    arrays = [jnp.concatenate([f[None], x]) for f, x in zip(starts[0], samples)]
-    t, R, Omega, yd, yd_dot, Rd, Rd_dot = arrays
-    return SatelliteRollout(t=t, R=R, Omega=Omega, y_d=yd, yd_dot=yd_dot, Rd=Rd, Rd_dot=Rd_dot)
+def _rollout(reference, R0, Omega0, Rd0, params, *, t0, dt, num_steps, save_every, spin_compensation, progress,
+             chunk: int = 1024, workers: int | None = None) -> SatelliteRollout:
+    """Unchecked core of :func:`simulate`: the lift tabulated per time block and shared by every
+    satellite, the satellites in chunks on threads (:func:`homtrack.simulate.run_blocks`)."""
+    t_start, h = jnp.asarray(t0, dtype=jnp.float64), jnp.asarray(dt, dtype=jnp.float64)
+    Rd = Rd0
+    first = _reference_sample(reference, Rd0, t_start)
+
+    def block(done: int, m: int):
+        nonlocal Rd
+        table, Rd, ref_samples = _table_block(reference, Rd, t_start + h * (done * save_every), h,
+                                              num_steps=m * save_every, save_every=save_every)
+        advance = lambda y: _run_chunk(params, table, *y, save_every=save_every,  # noqa: E731
+                                       spin_compensation=spin_compensation)
+        return advance, ref_samples
+
+    (R, Omega), ref = run_blocks(block, (R0, Omega0), num_samples=num_steps // save_every, save_every=save_every,
+                                 chunk=chunk, workers=workers, progress=progress)
+    t, yd, yd_dot, Rd_s, Rd_dot = (jnp.concatenate([f[None], x]) for f, x in zip(first, ref))
+    return SatelliteRollout(t=t, R=R, Omega=Omega, y_d=yd, yd_dot=yd_dot, Rd=Rd_s, Rd_dot=Rd_dot)
 
 
 def random_states(key: Array, num: int, *, rate_std: float = 1.0, spin: float = 0.0) -> tuple[Array, Array]:

@@ -28,7 +28,7 @@ def as_array(name: str, x: Any, *, ndim: int | None = None, last: int | None = N
         raise ValueError(f"{name} must have {ndim} dimensions, got shape {arr.shape}")
     if last is not None and (arr.ndim == 0 or arr.shape[-1] != last):
         raise ValueError(f"{name} must have last axis of length {last}, got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():  # ndarray methods: a single-state call checks 3-vectors,
         bad = int(np.size(arr) - np.count_nonzero(np.isfinite(arr)))
         raise ValueError(f"{name} must be finite, but {bad} entries are NaN or infinite")
     return arr
@@ -98,7 +98,9 @@ def spd(name: str, A: Any, dim: int, *, distinct: bool = False) -> np.ndarray:
 
 
 def unit_vectors(name: str, q: np.ndarray, tol: float = UNIT_TOL) -> None:
-    dev = np.abs(np.linalg.norm(q, axis=-1) - 1.0)
+    # Plain ndarray arithmetic rather than np.linalg.norm: the checks of one state dominate
+    # the latency of a single controller call (see bench/bench.py, latency).
+    dev = np.abs(np.sqrt((q * q).sum(axis=-1)) - 1.0)
     if dev.size and dev.max() > tol:
         i = np.unravel_index(int(np.argmax(dev)), dev.shape)
         raise ValueError(
@@ -108,7 +110,7 @@ def unit_vectors(name: str, q: np.ndarray, tol: float = UNIT_TOL) -> None:
 
 
 def tangent_vectors(name: str, q: np.ndarray, v: np.ndarray, qname: str, tol: float = TANGENT_TOL) -> None:
-    dots = np.abs(np.sum(q * v, axis=-1)) / np.maximum(1.0, np.linalg.norm(v, axis=-1))
+    dots = np.abs((q * v).sum(axis=-1)) / np.maximum(1.0, np.sqrt((v * v).sum(axis=-1)))
     if dots.size and dots.max() > tol:
         raise ValueError(
             f"{name} must be tangent to the sphere at {qname} ({qname} . {name} = 0), but "
@@ -116,15 +118,22 @@ def tangent_vectors(name: str, q: np.ndarray, v: np.ndarray, qname: str, tol: fl
         )
 
 
+@functools.lru_cache(maxsize=16)
+def _eye(d: int) -> np.ndarray:
+    eye = np.eye(d)
+    eye.flags.writeable = False
+    return eye
+
+
 def rotation(name: str, R: np.ndarray, tol: float = ROTATION_TOL) -> None:
     d = R.shape[-1]
     if R.ndim < 2 or R.shape[-2] != d:
         raise ValueError(f"{name} must be a square matrix (or a batch of them), got shape {R.shape}")
-    err = np.abs(np.swapaxes(R, -1, -2) @ R - np.eye(d)).max()
+    err = np.abs(np.swapaxes(R, -1, -2) @ R - _eye(d)).max()
     if err > tol:
         raise ValueError(f"{name} must be orthogonal: max |{name}^T {name} - I| = {err:.3g} > {tol:g}")
     det = np.linalg.det(R)
-    if np.any(det < 0):
+    if (det < 0).any():
         raise ValueError(f"{name} must have determinant +1 (a rotation), got det = {det.min():.3g}")
 
 
