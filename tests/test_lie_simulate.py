@@ -209,13 +209,13 @@ def test_simulate_refuses_bad_input(kw, match):
         lie.simulate(SO3(), args.pop("reference"), args.pop("g0"), args.pop("xi0"), **args)
 
 
-@pytest.mark.parametrize("chunk, workers, block", [(200, 3, 45)])
+@pytest.mark.parametrize("chunk, workers, block", [(200, 3, 30)])
 def test_chunks_threads_and_time_blocks_change_nothing_but_the_layout(monkeypatch, chunk, workers, block):
     # The aerial robot on R^3 x SO(3) (a tuple-valued group element): the table-driven, chunked,
     # threaded rollout against the plain loop (one (N, ...) batch, the reference evaluated at
     # every stage, a jitted RKMK4 step called from Python). 300 states in chunks of 200 on 3
-    # threads: a padded last chunk; blocks of 45 steps with save_every 10: 4 samples per block
-    # and a remainder block (one chunk, one block, one thread is what the other tests run).
+    # threads: a padded last chunk; two blocks of 30 steps, 3 samples each (one chunk, one block,
+    # one thread is what the other tests run; the S^n test covers a shorter remainder block).
     from homtrack import simulate as S
     from homtrack.lie.plant import rkmk_step
     from homtrack.lie.simulate import Gains, _closed_loop_field, rollout

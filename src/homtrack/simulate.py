@@ -198,24 +198,6 @@ class _Progress:
         sys.stderr.flush()
 
 
-def run_in_chunks(run_chunk, carry, total: int, progress: bool):
-    """Produce ``total`` saved samples with ``run_chunk(carry, m) -> (carry, samples)``: in one
-    call, or in about 20 equal chunks with a progress bar. Returns the last carry and the samples
-    concatenated along the time axis."""
-    chunk = total if not progress else max(1, -(-total // 20))
-    bar = _Progress(total, "simulating") if progress else None
-    pieces, done = [], 0
-    while done < total:
-        m = min(chunk, total - done)
-        carry, samples = run_chunk(carry, m)
-        pieces.append(samples)
-        done += m
-        if bar is not None:
-            jax.block_until_ready(carry)
-            bar.update(done)
-    return carry, jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs), *pieces)
-
-
 @functools.partial(jax.jit, static_argnames=("reference",))
 def _reference_sample(reference, Rd, t):
     qd, qd_dot, qd_ddot = reference(t)
@@ -339,46 +321,6 @@ def run_blocks(block, states, *, num_samples: int, save_every: int, chunk: int, 
     samples = jax.tree_util.tree_unflatten(treedef, [assemble(k, x0) for k, x0 in enumerate(leaves)])
     shared = jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs), *shared)
     return samples, shared
-
-
-def _chunked(run, states, chunk: int, progress: bool, *, shared: tuple[str, ...], batched: tuple[str, ...],
-             workers: int = 1):
-    """Run ``run(*states_chunk)`` on consecutive chunks of ``chunk`` states (leading axis of every
-    leaf of ``states``), ``workers`` chunks at a time on threads, and join the rollouts:
-    ``batched`` fields along their state axis (1), ``shared`` fields (the reference, the same for
-    every chunk) from the first chunk."""
-    leaves = jax.tree_util.tree_leaves(states)
-    N = leaves[0].shape[0]
-    bar = _Progress(N, "simulating") if progress else None
-    pieces = []
-    for start in range(0, N, chunk):
-        m = min(chunk, N - start)
-        piece = jax.tree_util.tree_map(lambda a: a[start:start + m], states)
-        if m < chunk:  # pad with copies of the first state: one compiled shape for every chunk
-            piece = jax.tree_util.tree_map(lambda a: jnp.concatenate([a, jnp.repeat(a[:1], chunk - m, 0)]), piece)
-        pieces.append((piece, m))
-
-    def one(piece):
-        out = run(*piece)
-        jax.block_until_ready(jax.tree_util.tree_leaves(getattr(out, batched[0])))
-        return out
-
-    outs = [one(pieces[0][0])]  # the first chunk compiles; the others reuse it
-    done = pieces[0][1]
-    if bar is not None:
-        bar.update(done)
-    with concurrent.futures.ThreadPoolExecutor(max(1, workers)) as pool:
-        for out, (_, m) in zip(pool.map(one, [p for p, _ in pieces[1:]]), pieces[1:]):
-            outs.append(out)
-            done += m
-            if bar is not None:
-                bar.update(done)
-    first = outs[0]
-    joined = {name: jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs, axis=1),
-                                           *[jax.tree_util.tree_map(lambda a, m=m: a[:, :m], getattr(o, name))
-                                             for o, (_, m) in zip(outs, pieces)])
-              for name in batched}
-    return dataclasses.replace(first, **joined)
 
 
 def as_numpy(r: SphereRollout) -> dict[str, np.ndarray]:
