@@ -48,7 +48,6 @@ import homtrack
 import homtrack.lie as lie
 import homtrack.navigation as navigation
 import homtrack.sphere as hs
-from homtrack.integrators import RK4
 from homtrack.lie.references import FlippingHelix, TumblingAttitude
 from homtrack.references import FigureEight
 
@@ -658,10 +657,9 @@ def bench_flops(cfg: dict) -> dict:
     table, _, _ = S._table_block(ref, R0, jnp.asarray(0.0), jnp.asarray(DT), num_steps=1, save_every=1)
     ctx = tuple(x[0] for x in table)
     params = tuple(jnp.asarray(x) for x in (KP, KD, MASS, DT))
-    nodes = tuple(sorted(set(RK4.c)))
     # One RK4 step of C states exactly as the chunk loop runs it (no loop: XLA counts a while
     # body once, not per trip).
-    step = jax.jit(jax.vmap(lambda c, y: S._state_step(params, nodes, c, y), in_axes=(None, -1), out_axes=-1))
+    step = jax.jit(jax.vmap(lambda c, y: S._state_step(params, c, y), in_axes=(None, -1), out_axes=-1))
     q = jnp.zeros((3, C)).at[2].set(1.0)
     cost = step.lower(ctx, (q, q)).compile().cost_analysis()
     cost = cost[0] if isinstance(cost, (list, tuple)) else cost

@@ -46,7 +46,7 @@ from homtrack.control.sphere import tracking_force
 from homtrack.integrators import RK4
 from homtrack.lie.groups import SO3
 from homtrack.lie.plant import rkmk_step
-from homtrack.simulate import _reference_sample, _table_block, run_blocks
+from homtrack.simulate import _reference_sample, _table_block, run_blocks, scan_table, stage_row
 from homtrack.typing import Array, ArrayLike
 
 Reference = Callable[[Array], tuple[Array, Array, Array]]
@@ -178,36 +178,22 @@ class SatelliteRollout:
         return self.y_d
 
 
-_NODES = tuple(sorted(set(RK4.c)))
-
-
 @functools.partial(jax.jit, static_argnames=("save_every", "spin_compensation"))
 def _run_chunk(params, table, R, Om, *, save_every: int, spin_compensation: bool):
     """One chunk of satellites, structure-of-arrays (``R (3, 3, C)``, ``Om (3, C)``), through a
     block of the lift table; returns the final states and the samples every ``save_every`` steps."""
     J1, J3, kp, kd, dt = params
     G = SO3()
-    index = {c: i for i, c in enumerate(_NODES)}
 
     def field(ctx, R, Om):
         t12 = transverse_torque(R, Om, *ctx, J1, J3, kp, kd, spin_compensation)
         return acceleration(Om, t12, J1, J3)
 
-    def one(ctx, R, Om):
-        context = lambda c: tuple(x[index[c]] for x in ctx)  # noqa: E731
-        return rkmk_step(RK4, G, field, context, R, Om, dt)
+    def one(ctx, y):
+        return rkmk_step(RK4, G, field, functools.partial(stage_row, ctx), *y, dt)
 
-    step = jax.vmap(one, in_axes=(None, -1, -1), out_axes=-1)
-    blocks = jax.tree_util.tree_map(lambda x: x.reshape((-1, save_every) + x.shape[1:]), table)
-
-    def inner(y, ctx):
-        return step(ctx, *y), None
-
-    def outer(y, ctx_block):
-        y, _ = jax.lax.scan(inner, y, ctx_block)
-        return y, y
-
-    return jax.lax.scan(outer, (R, Om), blocks)
+    step = jax.vmap(one, in_axes=(None, -1), out_axes=-1)
+    return scan_table(step, (R, Om), table, save_every)
 
 
 def simulate(

@@ -108,8 +108,41 @@ def lift_stage_context(reference, Rd: Array, t: Array, dt: Array) -> Callable[[f
     return context
 
 
+NODES: tuple[float, ...] = tuple(sorted(set(RK4.c)))
+"""The distinct RK4 stage nodes ``c``: a table row holds the reference data at ``t + c dt``."""
+
+
+def stage_times(t0: Array, dt: Array, num_steps: int) -> Array:
+    """``(num_steps, len(NODES))`` RK stage times ``t0 + (k + c) dt``."""
+    k = jnp.arange(num_steps, dtype=dt.dtype)[:, None]
+    return t0 + dt * (k + jnp.asarray(NODES, dtype=dt.dtype))
+
+
+def stage_row(ctx, c: float):
+    """The entry for node ``c`` of one step's table row ``ctx`` (leaves ``(len(NODES), ...)``):
+    the stage context that :func:`homtrack.integrators.rk_step` asks for."""
+    i = NODES.index(c)
+    return jax.tree_util.tree_map(lambda x: x[i], ctx)
+
+
+def scan_table(step, y, table, save_every: int):
+    """Advance ``y`` through a table block with ``step(ctx, y) -> y`` (``ctx`` one step's row);
+    the block's leaves are ``(m save_every, len(NODES), ...)``. Returns the final ``y`` and
+    ``m`` samples of it, one every ``save_every`` steps."""
+    blocks = jax.tree_util.tree_map(lambda x: x.reshape((-1, save_every) + x.shape[1:]), table)
+
+    def inner(y, ctx):
+        return step(ctx, y), None
+
+    def outer(y, ctx_block):
+        y, _ = jax.lax.scan(inner, y, ctx_block)
+        return y, y
+
+    return jax.lax.scan(outer, y, blocks)
+
+
 def lift_table(reference: Reference, R0: Array, t0: Array, dt: Array, num_steps: int,
-               nodes: tuple[float, ...] = (0.0, 0.5, 1.0)):
+               nodes: tuple[float, ...] = NODES):
     """The lift data at the RK stage times of ``num_steps`` steps from ``(t0, R0)``, shared by
     every state: ``(Rd, Rd_dot, Rd_ddot)`` each ``(num_steps, len(nodes), n+1, n+1)`` at
     ``t0 + (k + c) dt``, and the lift at the end, ``(n+1, n+1)``.
@@ -139,14 +172,12 @@ def lift_table(reference: Reference, R0: Array, t0: Array, dt: Array, num_steps:
     return table, R_end
 
 
-def _state_step(params, nodes, ctx, y):
+def _state_step(params, ctx, y):
     """One RK4 step of one state ``y = (q, qdot)``, ``(n+1,)`` each, with the stage lift data
-    ``ctx`` (each ``(len(nodes), n+1, n+1)``), then the projection onto TS^n."""
+    ``ctx`` (each ``(len(NODES), n+1, n+1)``), then the projection onto TS^n."""
     kp, kd, mass, dt = params
-    index = {c: i for i, c in enumerate(nodes)}
-    context = lambda c: tuple(x[index[c]] for x in ctx)  # noqa: E731
     field = lambda cx, yy: _closed_loop_field(cx, yy, kp, kd, mass)  # noqa: E731
-    return project_sphere_state(rk_step(RK4, field, context, y, dt))
+    return project_sphere_state(rk_step(RK4, field, functools.partial(stage_row, ctx), y, dt))
 
 
 @functools.partial(jax.jit, static_argnames=("save_every",))
@@ -154,26 +185,16 @@ def _run_chunk(params, table, q, qdot, *, save_every: int):
     """Advance one chunk of states, stored structure-of-arrays ``(n+1, C)``, through a block of
     the lift table (``(m save_every, nodes, n+1, n+1)`` leaves); returns the final states and the
     ``m`` saved samples ``(m, n+1, C)`` (one every ``save_every`` steps)."""
-    nodes = tuple(sorted(set(RK4.c)))
     # The state axis is last: each component is a contiguous (C,) vector, so the vmapped stage
     # arithmetic runs on full SIMD lanes and a chunk's working set stays in cache.
-    step = jax.vmap(lambda ctx, y: _state_step(params, nodes, ctx, y), in_axes=(None, -1), out_axes=-1)
-    blocks = jax.tree_util.tree_map(lambda x: x.reshape((-1, save_every) + x.shape[1:]), table)
-
-    def inner(y, ctx):
-        return step(ctx, y), None
-
-    def outer(y, ctx_block):
-        y, _ = jax.lax.scan(inner, y, ctx_block)
-        return y, y
-
-    return jax.lax.scan(outer, (q, qdot), blocks)
+    step = jax.vmap(functools.partial(_state_step, params), in_axes=(None, -1), out_axes=-1)
+    return scan_table(step, (q, qdot), table, save_every)
 
 
 @functools.partial(jax.jit, static_argnames=("reference", "num_steps", "save_every"))
 def _table_block(reference, R0, t0, dt, *, num_steps: int, save_every: int):
     """The lift table of one time block and the reference sampled at its save times."""
-    table, R_end = lift_table(reference, R0, t0, dt, num_steps, tuple(sorted(set(RK4.c))))
+    table, R_end = lift_table(reference, R0, t0, dt, num_steps)
     t_s = t0 + dt * save_every * jnp.arange(1, num_steps // save_every + 1, dtype=dt.dtype)
     Rd_s = jnp.concatenate([table[0][save_every::save_every, 0], R_end[None]])
     qd, qd_dot, qd_ddot = jax.vmap(reference)(t_s)

@@ -50,7 +50,7 @@ from homtrack.lie.simulate import EulerPoincare, Plant
 from homtrack.navigation import ProductSum, QuadraticRn, SO3Trace
 from homtrack.plants.sphere import acceleration as sphere_acceleration
 from homtrack.references import FigureEight
-from homtrack.simulate import _Progress, lift_table
+from homtrack.simulate import _Progress, lift_table, stage_row, stage_times
 from homtrack.spaces.sphere import random_states
 from homtrack.typing import Array
 
@@ -129,14 +129,14 @@ def _track(carry_metrics, t, err, verr, effort, settings: Settings):
     return last_bad, peak, t_hi, t_lo
 
 
-def _scan_with_metrics(step, state, errors, settings: Settings, xs=None):
-    """Run ``step((*state, metrics), x)`` over ``xs`` (default: the step indices) from
+def _scan_with_metrics(step, state, errors, settings: Settings, xs):
+    """Run ``step((*state, metrics), x)`` over ``xs`` (one entry per step) from
     ``state = (.., config, velocity)``, the metrics starting from the errors at t = 0; return
     the per-state metrics at the horizon."""
     err0, verr0 = errors(0.0, *state[-2:])
     zeros = jnp.zeros_like(err0)
     metrics = _track((zeros, zeros, zeros, zeros), 0.0, err0, verr0, zeros, settings)
-    final, _ = jax.lax.scan(step, (*state, metrics), jnp.arange(settings.num_steps) if xs is None else xs)
+    final, _ = jax.lax.scan(step, (*state, metrics), xs)
     err, verr = errors(settings.num_steps * settings.dt, *final[-3:-1])
     return _metrics_out(final[-1], err, verr) | {"initial_error": err0}
 
@@ -190,16 +190,6 @@ class SphereSystem(System):
         return _sphere_run(self, controller, settings, R0, *state)
 
 
-_NODES = tuple(sorted(set(RK4.c)))
-_INDEX = {c: i for i, c in enumerate(_NODES)}
-
-
-def _stage_times(settings: Settings) -> Array:
-    """``(num_steps, nodes)`` RK stage times ``(k + c) dt``."""
-    k = jnp.arange(settings.num_steps, dtype=jnp.float64)[:, None]
-    return settings.dt * (k + jnp.asarray(_NODES))
-
-
 def _per_state_scan(step_one, table, state, errors_one, settings: Settings):
     """:func:`_scan_with_metrics` for a step written for one state, ``step_one(ctx, t, y, metrics)``
     with ``ctx`` the table's row for the step (shared); states are stored with the state axis
@@ -222,8 +212,8 @@ def _sphere_run(system: SphereSystem, controller, settings: Settings, R0, q0, qd
     ref, m, dt = system.reference, system.mass, settings.dt
     force = system._force(controller)
     # The lift and the reference at every stage time, once per chunk: ~5 us per step.
-    lift, _ = lift_table(ref, R0, jnp.asarray(0.0), jnp.asarray(dt), settings.num_steps, _NODES)
-    table = (lift, jax.vmap(jax.vmap(ref))(_stage_times(settings)))
+    lift, _ = lift_table(ref, R0, jnp.asarray(0.0), jnp.asarray(dt), settings.num_steps)
+    table = (lift, jax.vmap(jax.vmap(ref))(stage_times(jnp.asarray(0.0), jnp.asarray(dt), settings.num_steps)))
 
     def field(ctx, y):
         q, qdot = y
@@ -234,7 +224,7 @@ def _sphere_run(system: SphereSystem, controller, settings: Settings, R0, q0, qd
         return jnp.linalg.norm(q - q_d, axis=-1), jnp.linalg.norm(qdot - qd_dot, axis=-1)
 
     def step_one(ctx, t, y, metrics):
-        context = lambda c: jax.tree_util.tree_map(lambda x: x[_INDEX[c]], ctx)  # noqa: E731
+        context = functools.partial(stage_row, ctx)
         effort = jnp.linalg.norm(force(*y, *context(0.0)), axis=-1)
         q, qdot = project_sphere_state(rk_step(RK4, field, context, y, dt))
         _, (q_d, qd_dot, _) = context(1.0)
@@ -362,7 +352,7 @@ def _group_run(system: GroupSystem, controller, settings: Settings, g0, xi0):
     group, ref, plant = system.group, system.reference, system.plant
     dt = settings.dt
     torque = system._torque(controller)
-    table = jax.vmap(jax.vmap(ref))(_stage_times(settings))
+    table = jax.vmap(jax.vmap(ref))(stage_times(jnp.asarray(0.0), jnp.asarray(dt), settings.num_steps))
 
     def field(ctx, g, xi):
         return plant.acceleration(g, xi, torque(g, xi, ctx))
@@ -373,7 +363,7 @@ def _group_run(system: GroupSystem, controller, settings: Settings, g0, xi0):
         return jnp.linalg.norm(group.log(e), axis=-1), jnp.linalg.norm(xi_e, axis=-1)
 
     def step_one(ctx, t, y, metrics):
-        context = lambda c: jax.tree_util.tree_map(lambda x: x[_INDEX[c]], ctx)  # noqa: E731
+        context = functools.partial(stage_row, ctx)
         g, xi = y
         effort = jnp.linalg.norm(torque(g, xi, context(0.0)), axis=-1)
         g, xi = rkmk_step(RK4, group, field, context, g, xi, dt)

@@ -5,7 +5,7 @@ A :class:`Plant` maps the controller's left-trivialised output ``tau`` to the ac
 paper, and :class:`homtrack.aerial.AerialRobot` the physical robot with gravity and actuator
 wrench. One simulation step: the reference at the RK stage times is read from a table computed
 once per block of steps for all states, every state takes an RKMK4 step (``vmap``), time is a
-``lax.scan``; the layout (chunks, threads) is :func:`homtrack.simulate.run_blocks`'.
+``lax.scan``; the layout (chunks, threads) is :func:`homtrack.simulate.run_blocks`.
 """
 
 from __future__ import annotations
@@ -13,7 +13,6 @@ from __future__ import annotations
 import abc
 import dataclasses
 import functools
-import os
 from typing import Any, Callable
 
 import jax
@@ -26,6 +25,7 @@ from homtrack.lie.control import errors, tracking_torque
 from homtrack.lie.groups import LieGroup
 from homtrack.lie.plant import acceleration, rkmk_step
 from homtrack.navigation import NavigationFunction
+from homtrack.simulate import run_blocks, scan_table, stage_row, stage_times
 from homtrack.typing import Array
 
 GroupReference = Callable[[Array], tuple[Any, Array, Array]]
@@ -114,15 +114,11 @@ def _closed_loop_field(group: LieGroup, plant: Plant, gains: Gains):
     return one
 
 
-_NODES = tuple(sorted(set(RK4.c)))
-
-
 @functools.partial(jax.jit, static_argnames=("reference", "num_steps", "save_every"))
 def _reference_table(reference, t0, dt, *, num_steps: int, save_every: int):
     """The reference at the RK stage times of ``num_steps`` steps from ``t0`` (leaves
     ``(num_steps, nodes, ...)``, shared by every state), and at the block's save times."""
-    times = t0 + dt * (jnp.arange(num_steps, dtype=dt.dtype)[:, None] + jnp.asarray(_NODES, dtype=dt.dtype))
-    table = jax.vmap(jax.vmap(reference))(times)
+    table = jax.vmap(jax.vmap(reference))(stage_times(t0, dt, num_steps))
     t_s = t0 + dt * save_every * jnp.arange(1, num_steps // save_every + 1, dtype=dt.dtype)
     g_d, xi_d, _ = jax.vmap(reference)(t_s)
     return table, (t_s, g_d, xi_d)
@@ -133,23 +129,12 @@ def _run_chunk(group, plant, gains, table, dt, g, xi, *, save_every: int):
     """One chunk of states, structure-of-arrays (state axis last), through a block of the
     reference table; returns the final states and the samples every ``save_every`` steps."""
     field = _closed_loop_field(group, plant, gains)
-    index = {c: i for i, c in enumerate(_NODES)}
 
-    def one(ctx, g, xi):
-        context = lambda c: jax.tree_util.tree_map(lambda x: x[index[c]], ctx)  # noqa: E731
-        return rkmk_step(RK4, group, field, context, g, xi, dt)
+    def one(ctx, y):
+        return rkmk_step(RK4, group, field, functools.partial(stage_row, ctx), *y, dt)
 
-    step = jax.vmap(one, in_axes=(None, -1, -1), out_axes=-1)
-    blocks = jax.tree_util.tree_map(lambda x: x.reshape((-1, save_every) + x.shape[1:]), table)
-
-    def inner(y, ctx):
-        return step(ctx, *y), None
-
-    def outer(y, ctx_block):
-        y, _ = jax.lax.scan(inner, y, ctx_block)
-        return y, y
-
-    return jax.lax.scan(outer, (g, xi), blocks)
+    step = jax.vmap(one, in_axes=(None, -1), out_axes=-1)
+    return scan_table(step, (g, xi), table, save_every)
 
 
 def rollout(group, plant, gains, reference, g0, xi0, *, t0: float, dt: float, num_steps: int, save_every: int,
@@ -157,8 +142,6 @@ def rollout(group, plant, gains, reference, g0, xi0, *, t0: float, dt: float, nu
     """Unchecked core of :func:`homtrack.lie.simulate`: the reference tabulated once per time
     block at the RK stage times, the states in chunks stored structure-of-arrays on ``workers``
     threads (the layout of :func:`homtrack.simulate.run_blocks`)."""
-    from homtrack.simulate import run_blocks
-
     t_start, h = jnp.asarray(t0, dtype=jnp.float64), jnp.asarray(dt, dtype=jnp.float64)
 
     def block(done: int, m: int):
