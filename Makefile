@@ -1,17 +1,19 @@
 # Two commands for a newcomer: `make demo` and `make test`. Both create .venv if it is absent
-# and install homtrack into it (editable, with the dev extra); nothing needs installing by hand.
+# and install homtrack into it (editable, with the extras their work needs); nothing needs
+# installing by hand.
 PYTHON ?= python3
 VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.homtrack-installed
 PYTEST_WORKERS ?= 2
 
-.PHONY: install demo test bench clean
+.PHONY: install demo test test-fast docs bench clean
 
+# The test suite builds the docs site, so the docs extra is part of every install.
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e ".[dev]"
+	$(PY) -m pip install --quiet -e ".[dev,docs]"
 	touch $(STAMP)
 
 install: $(STAMP)
@@ -19,8 +21,17 @@ install: $(STAMP)
 demo: install
 	$(VENV)/bin/homtrack demo sphere
 
+# The whole suite (what CI runs): run it before you push.
 test: install
 	$(PY) -m pytest -n $(PYTEST_WORKERS) --durations=15
+
+# The inner loop: every module exercised, the Monte-Carlo and benchmark-smoke tests left out.
+test-fast: install
+	$(PY) -m pytest -n $(PYTEST_WORKERS) -m "not slow" --durations=10
+
+# The documentation site, built strictly (a broken cross-reference fails) into site/.
+docs: install
+	$(VENV)/bin/mkdocs build --strict
 
 # Benchmarks against solve_ivp, numpy RK4 and a numba kernel; writes bench/results.json.
 bench: install
@@ -28,4 +39,4 @@ bench: install
 	$(PY) bench/bench.py
 
 clean:
-	rm -rf $(VENV) out .pytest_cache .hypothesis
+	rm -rf $(VENV) out site .cache .pytest_cache .hypothesis

@@ -37,10 +37,9 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 import jax
 import jax.numpy as jnp
+import numpy as np
 import scipy
 from scipy.integrate import solve_ivp
 
@@ -49,7 +48,7 @@ import homtrack.lie as lie
 import homtrack.navigation as navigation
 import homtrack.sphere as hs
 from homtrack.lie.references import FlippingHelix, TumblingAttitude
-from homtrack.references import FigureEight
+from homtrack.sphere.references import FigureEight
 
 try:  # optional baseline
     import numba
@@ -496,7 +495,7 @@ def bench_latency(cfg: dict, cache: dict) -> dict:
     """One state from Python, numpy in and out: the checked ``homtrack.sphere.tracking_force``
     versus the plain numpy formula (and the unchecked jitted core, to show the cost of the checks),
     and ``homtrack.lie.tracking_torque`` on SO(3)."""
-    from homtrack.control import sphere as core
+    from homtrack.sphere import control as core
 
     calls = cfg["latency_calls"]
     table = cache["lift_table"]  # arrays already made, so nothing new is compiled here but the controllers
@@ -648,8 +647,8 @@ def bench_flops(cfg: dict) -> dict:
     """XLA's own FLOP count of one chunk of the S^2 loop (``cost_analysis`` of the compiled
     chunk, per state-step), and the machine's float64 matrix-multiply rate (numpy dgemm on all
     cores, median of 3): their ratio is the time per state-step at dgemm peak."""
-    from homtrack import lifts
-    from homtrack import simulate as S
+    from homtrack.sphere import lift as lifts
+    from homtrack.sphere import closed_loop as S
 
     C = 1024
     ref = FigureEight()

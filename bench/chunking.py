@@ -8,9 +8,9 @@ import jax
 import jax.numpy as jnp
 
 import homtrack.sphere as hs
-from homtrack import simulate as S
-from homtrack.lifts import default_initial
-from homtrack.references import FigureEight
+from homtrack.sphere import closed_loop as S
+from homtrack.sphere.lift import default_initial
+from homtrack.sphere.references import FigureEight
 
 ref = FigureEight()
 R0 = default_initial(ref(jnp.asarray(0.0))[0])

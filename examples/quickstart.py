@@ -7,7 +7,7 @@ import jax
 import numpy as np
 
 import homtrack.sphere as hs
-from homtrack.references import Loxodrome
+from homtrack.sphere.references import Loxodrome
 
 reference = Loxodrome()  # reference(t) -> (q_d, q_d_dot, q_d_ddot)
 q0, qdot0 = hs.random_states(jax.random.key(0), 200, n=2, speed_std=2.0)

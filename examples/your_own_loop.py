@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import homtrack.sphere as hs
-from homtrack.references import CurveFromPosition
+from homtrack.sphere.references import CurveFromPosition
 
 
 def position(t):

@@ -1,8 +1,18 @@
 """Shared test set-up: float64 everywhere, seeded randomness, hypothesis profile."""
 
 import os
+from pathlib import Path
 
-import jax
+# One on-disk XLA cache for the whole run: the two xdist workers and every subprocess the tests
+# start (demos, examples, doc snippets, the benchmark smoke) compile many of the same programs,
+# eager primitives included; the second to need a program loads it instead of compiling it. The
+# cache is keyed by the program, compiler options, JAX version and device, so it cannot serve
+# a stale result; set JAX_COMPILATION_CACHE_DIR="" to measure without it.
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(Path(__file__).resolve().parents[1] / ".cache" / "jax"))
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
+
+import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 

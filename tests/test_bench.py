@@ -7,6 +7,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 BENCH = Path(__file__).resolve().parents[1] / "bench" / "bench.py"
 
 # Final |q - q_homtrack| after the quick horizon (40 steps of 1e-3 s). The fixed-step baselines
@@ -19,6 +21,7 @@ def _positive_finite(x) -> bool:
     return isinstance(x, (int, float)) and math.isfinite(x) and x > 0
 
 
+@pytest.mark.slow
 def test_bench_quick(tmp_path):
     out = tmp_path / "results.json"
     proc = subprocess.run([sys.executable, str(BENCH), "--quick", "--out", str(out)],

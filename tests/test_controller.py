@@ -8,9 +8,9 @@ import pytest
 from conftest import random_rotation
 
 import homtrack.sphere as hs
-from homtrack.control.sphere import error_dynamics, tracking_force
-from homtrack.groups import expm_skew, skew
-from homtrack.plants.sphere import acceleration
+from homtrack.core.so import expm_skew, skew
+from homtrack.sphere.control import error_dynamics, tracking_force
+from homtrack.sphere.plant import acceleration
 
 DIMS = [1, 2, 3, 5]
 BATCHES = [(), (7,), (2, 3)]

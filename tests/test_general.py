@@ -9,14 +9,14 @@ import numpy as np
 import pytest
 from conftest import random_rotation
 
-from homtrack.control.sphere import tracking_force as corollary1
+from homtrack.core.so import hat, skew, vee
 from homtrack.general import control as gc
 from homtrack.general import spaces as S
 from homtrack.general.space import HomogeneousSpace, expm
-from homtrack.groups import hat, skew, vee
 from homtrack.lie import SO3
 from homtrack.lie.control import tracking_torque as corollary2
-from homtrack.navigation import SO3Trace
+from homtrack.lie.navigation import SO3Trace
+from homtrack.sphere.control import tracking_force as corollary1
 
 
 @functools.lru_cache(maxsize=None)

@@ -7,6 +7,8 @@ import pytest
 
 from homtrack.demos.general import PROBLEMS, monte_carlo
 
+pytestmark = pytest.mark.slow
+
 
 @pytest.mark.parametrize("case", ["stiefel", "hyperbolic", "pointing", "sphere_pair"])
 def test_500_random_initial_states_converge(case):

@@ -6,11 +6,17 @@ import numpy as np
 import pytest
 
 from homtrack import lie
-from homtrack.aerial import AerialRobot
-from homtrack.lie import SE2, SE3, SO2, SO3, Product, Rn
+from homtrack.lie import SE3, SO2, SO3, Product, Rn
+from homtrack.lie.aerial import AerialRobot
 from homtrack.lie.control import errors, tracking_torque
+from homtrack.lie.navigation import (
+    ProductSum,
+    QuadraticRn,
+    SE3Navigation,
+    SO2Cosine,
+    SO3Trace,
+)
 from homtrack.lie.plant import acceleration
-from homtrack.navigation import ProductSum, QuadraticRn, SE3Navigation, SO2Cosine, SO3Trace
 
 CASES = {
     "SO3": (SO3(), SO3Trace((0.5, 1.0, 2.0))),

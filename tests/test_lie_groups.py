@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 from scipy.spatial.transform import Rotation
 
-from homtrack.groups import hat, vee
+from homtrack.core.so import hat, vee
 from homtrack.lie import SE2, SE3, SO2, SO3, Product, Rn, matrix_to_quat, quat_to_matrix
 
 MATRIX_GROUPS = {"SO2": SO2(), "SO3": SO3(), "SE2": SE2(), "SE3": SE3()}

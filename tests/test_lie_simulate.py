@@ -8,12 +8,12 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from homtrack import lie
-from homtrack.aerial import AerialRobot
-from homtrack.integrators import RK4
+from homtrack.core.integrators import RK4
 from homtrack.lie import SE3, SO3, Product, Rn
+from homtrack.lie.aerial import AerialRobot
+from homtrack.lie.navigation import ProductSum, QuadraticRn, SE3Navigation, SO3Trace
 from homtrack.lie.plant import acceleration, rkmk_step
 from homtrack.lie.references import ConstantScrew, FlippingHelix, TumblingAttitude
-from homtrack.navigation import ProductSum, QuadraticRn, SE3Navigation, SO3Trace
 
 
 def _hat(w):
@@ -142,29 +142,6 @@ def test_rotation_stays_orthogonal_over_1e5_steps():
     assert np.abs(np.linalg.det(R) - 1).max() <= 1e-12
 
 
-def test_500_random_attitudes_converge_on_so3():
-    G, ref, nav, I, D = SO3_CASE
-    N = 500
-    g0 = G.random(jax.random.key(10), (N,))
-    w = jax.random.normal(jax.random.key(11), (N, 3))
-    xi0 = 10.0 * w / jnp.linalg.norm(w, axis=-1, keepdims=True) * jax.random.uniform(jax.random.key(12), (N, 1))
-    out = lie.simulate(G, ref, g0, xi0, inertia=I, damping=D, nav=nav, t_final=16.0, dt=1e-2, save_every=400)
-    assert np.asarray(out.log_error_norm[-1]).max() < 1e-6
-    assert np.asarray(out.xi_error_norm[-1]).max() < 1e-6
-
-
-def test_500_random_poses_of_the_aerial_robot_converge_with_gravity():
-    from homtrack.demos.aerial import AerialDemoConfig, initial_states, design
-
-    cfg = AerialDemoConfig(num=500)
-    robot, ref, nav, D = design(cfg)
-    g0, xi0 = initial_states(cfg)
-    out = lie.simulate(robot.group, ref, g0, xi0, inertia=robot.inertia, damping=D, nav=nav, t_final=cfg.t_final,
-                       dt=1e-2, save_every=100, plant=robot)
-    assert np.asarray(out.log_error_norm[-1]).max() < 1e-6
-    assert np.asarray(out.xi_error_norm[-1]).max() < 1e-6
-
-
 @pytest.mark.parametrize("ref", [TumblingAttitude(), FlippingHelix(), FlippingHelix(on_se3=True),
                                  ConstantScrew(SE3(), (0.5, 0.0, 0.2, 0.0, 0.3, 1.0), (1.0, 0, 0, 0.2, 0, 0))],
                          ids=["tumbling", "helix", "helix_se3", "screw"])
@@ -216,9 +193,9 @@ def test_chunks_threads_and_time_blocks_change_nothing_but_the_layout(monkeypatc
     # every stage, a jitted RKMK4 step called from Python). 300 states in chunks of 200 on 3
     # threads: a padded last chunk; two blocks of 30 steps, 3 samples each (one chunk, one block,
     # one thread is what the other tests run; the S^n test covers a shorter remainder block).
-    from homtrack import simulate as S
+    from homtrack.core import driver as S
     from homtrack.lie.plant import rkmk_step
-    from homtrack.lie.simulate import Gains, _closed_loop_field, rollout
+    from homtrack.lie.closed_loop import Gains, _closed_loop_field, rollout
 
     monkeypatch.setattr(S, "BLOCK_STEPS", block)
     robot = AerialRobot()

@@ -1,4 +1,4 @@
-"""The horizontal lift (Proposition 2, Remark 2): exact, horizontal, consistent derivatives."""
+"""The horizontal lift (Proposition 2, Remark 3): exact, horizontal, consistent derivatives."""
 
 import jax.numpy as jnp
 import numpy as np
@@ -6,8 +6,14 @@ import pytest
 from conftest import random_rotation
 
 import homtrack.sphere as hs
-from homtrack.references import CurveFromPosition, FigureEight, Loxodrome, PoleToPole, SphereSweep
-from homtrack.spaces import sphere
+from homtrack.sphere import space as sphere
+from homtrack.sphere.references import (
+    CurveFromPosition,
+    FigureEight,
+    Loxodrome,
+    PoleToPole,
+    SphereSweep,
+)
 
 CASES = {
     "S1": SphereSweep(n=1, omega=1.1),

@@ -6,7 +6,13 @@ import numpy as np
 import pytest
 
 from homtrack.lie import SO3
-from homtrack.navigation import ProductSum, QuadraticRn, SE3Navigation, SO2Cosine, SO3Trace
+from homtrack.lie.navigation import (
+    ProductSum,
+    QuadraticRn,
+    SE3Navigation,
+    SO2Cosine,
+    SO3Trace,
+)
 
 NAVS = {
     "SO3": SO3Trace((0.5, 1.0, 2.0)),

@@ -4,8 +4,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from homtrack import validation
-from homtrack.references import (
+from homtrack.core import validation
+from homtrack.sphere.references import (
     CurveFromPosition,
     FigureEight,
     GreatCircle,

@@ -8,8 +8,8 @@ from scipy.integrate import solve_ivp
 
 import homtrack.satellite as sat
 import homtrack.sphere as hs
-from homtrack.groups import hat
-from homtrack.references import FigureEight, Loxodrome, PoleToPole
+from homtrack.core.so import hat
+from homtrack.sphere.references import FigureEight, Loxodrome, PoleToPole
 
 J1, J3 = 1.3, 0.7
 
@@ -89,6 +89,7 @@ def test_the_lift_is_the_attitude_of_a_spin_free_satellite_on_the_reference():
     np.testing.assert_allclose(out.R[:, 0], lift(np.asarray(out.t))[0], atol=1e-9)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("spin", [0.0, 2.0])
 def test_500_random_satellites_converge(spin):
     R0, Om0 = sat.random_states(jax.random.key(11), 500, rate_std=1.0, spin=spin)

@@ -8,8 +8,8 @@ import pytest
 from scipy.integrate import solve_ivp
 
 import homtrack.sphere as hs
-from homtrack.integrators import EULER, MIDPOINT, RK4, rk_step
-from homtrack.references import FigureEight, Loxodrome, PoleToPole, SphereSweep
+from homtrack.core.integrators import EULER, MIDPOINT, RK4, rk_step
+from homtrack.sphere.references import FigureEight, Loxodrome, PoleToPole, SphereSweep
 
 
 def _error_system(kp, kd, m):
@@ -63,8 +63,11 @@ def test_invariants_hold_to_round_off_over_1e5_steps():
     assert np.abs(Rd[..., :, -1] - np.asarray(out.q_d)).max() <= 1e-12
 
 
-@pytest.mark.parametrize("n, ref", [(2, FigureEight()), (3, SphereSweep(n=3, omega=0.6))], ids=["S2", "S3"])
-def test_1000_random_initial_states_converge(n, ref):
+@pytest.mark.slow
+def test_1000_random_initial_states_converge_on_s3():
+    # On S^2 the same claim is made by test_verify's 10^4-state study (the same Corollary 1 and
+    # plant cores; this loop's layout is checked against the plain loop below).
+    n, ref = 3, SphereSweep(n=3, omega=0.6)
     q0, qd0 = hs.random_states(jax.random.key(100 + n), 1000, n, speed_std=2.0)
     out = hs.simulate(ref, q0, qd0, kp=4.0, kd=4.0, t_final=20.0, dt=2e-3, save_every=500)
     assert np.asarray(out.position_error[-1]).max() < 1e-6
@@ -132,14 +135,14 @@ def test_the_lift_advanced_alongside_matches_the_standalone_lift():
 def _direct_rollout(ref, q0, qd0, R0, *, kp, kd, mass, dt, num_steps, save_every):
     """The closed loop written the plain way: all states as one (N, n+1) batch, the lift advanced
     per step by lift_stage_context, one jitted RK4 step called from a Python loop."""
-    from homtrack import simulate as S
-    from homtrack.integrators import project_sphere_state
+    from homtrack.sphere import closed_loop as S
+    from homtrack.sphere.space import project_state
 
     @jax.jit
     def step(t, Rd, q, qd):
         ctx = S.lift_stage_context(ref, Rd, t, dt)
         field = jax.vmap(lambda c, y: S._closed_loop_field(c, y, kp, kd, mass), in_axes=(None, 0))
-        q, qd = project_sphere_state(rk_step(RK4, field, ctx, (q, qd), dt))
+        q, qd = project_state(*rk_step(RK4, field, ctx, (q, qd), dt))
         return ctx(1.0)[0], q, qd
 
     Rd, q, qd, saved = R0, q0, qd0, [q0]
@@ -150,20 +153,30 @@ def _direct_rollout(ref, q0, qd0, R0, *, kp, kd, mass, dt, num_steps, save_every
     return jnp.stack(saved), Rd
 
 
-@pytest.mark.parametrize("chunk, workers, block", [(1024, 1, 1024), (16, 1, 7), (16, 2, 7), (5, 2, 1024), (16, 3, 12)])
-def test_chunks_threads_and_time_blocks_change_nothing_but_the_layout(monkeypatch, chunk, workers, block):
-    # 37 states: the last chunk is padded; block 7 with save_every 4 gives one sample per block,
-    # block 12 three samples per block and a shorter remainder block (10 samples in all).
-    from homtrack import simulate as S
-    from homtrack.lifts import default_initial
+LAYOUT_KW = dict(kp=4.0, kd=3.0, mass=1.3, dt=1e-2, num_steps=40, save_every=4)
 
-    monkeypatch.setattr(S, "BLOCK_STEPS", block)
+
+@pytest.fixture(scope="module")
+def plain_loop():
+    """37 states on S^2 and the plain loop's rollout of them (shared by every layout case)."""
+    from homtrack.sphere.lift import default_initial
+
     ref = FigureEight()
     q0, qd0 = hs.random_states(jax.random.key(3), 37, n=2, speed_std=3.0)
-    kw = dict(kp=4.0, kd=3.0, mass=1.3, dt=1e-2, num_steps=40, save_every=4)
     R0 = default_initial(ref(jnp.asarray(0.0))[0])
-    out = S.rollout(ref, q0, qd0, R0, t0=0.0, chunk=chunk, workers=workers, **kw)
-    q_direct, Rd_end = _direct_rollout(ref, q0, qd0, R0, **kw)
+    return ref, q0, qd0, R0, _direct_rollout(ref, q0, qd0, R0, **LAYOUT_KW)
+
+
+@pytest.mark.parametrize("chunk, workers, block", [(1024, 1, 1024), (16, 1, 7), (16, 2, 7), (5, 2, 1024), (16, 3, 12)])
+def test_chunks_threads_and_time_blocks_change_nothing_but_the_layout(monkeypatch, plain_loop, chunk, workers, block):
+    # 37 states: the last chunk is padded; block 7 with save_every 4 gives one sample per block,
+    # block 12 three samples per block and a shorter remainder block (10 samples in all).
+    from homtrack.core import driver
+    from homtrack.sphere import closed_loop as S
+
+    monkeypatch.setattr(driver, "BLOCK_STEPS", block)
+    ref, q0, qd0, R0, (q_direct, Rd_end) = plain_loop
+    out = S.rollout(ref, q0, qd0, R0, t0=0.0, chunk=chunk, workers=workers, **LAYOUT_KW)
     assert out.q.shape == (11, 37, 3) and out.t.shape == (11,)
     np.testing.assert_allclose(out.q, q_direct, atol=1e-13)
     np.testing.assert_allclose(out.Rd[-1], Rd_end, atol=1e-14)
@@ -172,8 +185,8 @@ def test_chunks_threads_and_time_blocks_change_nothing_but_the_layout(monkeypatc
 
 
 def test_lift_table_holds_the_stage_contexts_of_the_stepwise_lift():
-    from homtrack import simulate as S
-    from homtrack.lifts import default_initial
+    from homtrack.sphere import closed_loop as S
+    from homtrack.sphere.lift import default_initial
 
     ref = PoleToPole(omega=1.1)  # crosses both chart singularities' hemispheres
     R0 = default_initial(ref(jnp.asarray(0.0))[0])

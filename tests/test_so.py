@@ -10,7 +10,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from homtrack.groups import expm_skew, hat, skew, so3_exp, so3_log, unskew, vee
+from homtrack.core.so import expm_skew, hat, skew, so3_exp, so3_log, unskew, vee
 
 # XLA on CPU flushes subnormals to zero, so they are excluded from the strategies.
 finite = st.floats(-10.0, 10.0, allow_nan=False, allow_infinity=False, allow_subnormal=False)

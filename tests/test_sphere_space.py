@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 from conftest import random_rotation
 
-from homtrack.groups import skew
-from homtrack.spaces import sphere
+from homtrack.core.so import skew
+from homtrack.sphere import space as sphere
 
 DIMS = [1, 2, 3, 5]
 

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 import homtrack.sphere as hs
-from homtrack.references import CurveFromPosition, FigureEight
+from homtrack.sphere.references import CurveFromPosition, FigureEight
 
 REF = FigureEight()
 Q0 = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])

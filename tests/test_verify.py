@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 from scipy.stats import binomtest
 
-from homtrack import baselines as B
-from homtrack import verify as V
-from homtrack.groups import hat, vee
+from homtrack import study as V
+from homtrack.core.so import hat, vee
 from homtrack.lie.references import TumblingAttitude
-from homtrack.references import FigureEight
+from homtrack.sphere.references import FigureEight
+from homtrack.study import baselines as B
 
 KP, KD, M = 8.0, 6.0, 1.3
 
@@ -155,6 +155,7 @@ def _cell(system, controller, state, settings):
     return m, V.classify(m, settings)
 
 
+@pytest.mark.slow
 def test_s2_paper_converges_from_all_10k_states_and_the_baselines_failures_are_reproduced():
     system, settings = V.SphereSystem(), V.Settings(t_final=15.0, dt=1e-2)
     state = system.sample(jax.random.key(3), 10_000, 10.0)
@@ -193,6 +194,7 @@ def test_s2_antipodal_trajectory_is_invariant_for_every_smooth_controller_and_un
         assert (_cell(system, c, (q0, qd0), settings)[1] == 0).all()
 
 
+@pytest.mark.slow
 def test_so3_paper_converges_from_all_10k_states_and_euler_angles_fail_at_gimbal_lock():
     system, settings = V.GroupSystem(), V.Settings(t_final=12.0, dt=1e-2)
     state = system.sample(jax.random.key(5), 10_000, 10.0)
@@ -209,6 +211,7 @@ def test_so3_paper_converges_from_all_10k_states_and_euler_angles_fail_at_gimbal
         assert (_cell(system, c, small, settings)[1] == 0).all()
 
 
+@pytest.mark.slow
 def test_aerial_paper_converges_from_all_10k_states():
     system, settings = V.SYSTEMS["aerial"](), V.Settings(t_final=12.0, dt=1e-2)
     state = system.sample(jax.random.key(7), 10_000, 3.0)
@@ -221,6 +224,7 @@ def test_aerial_paper_converges_from_all_10k_states():
         assert (_cell(system, c, small, settings)[1] == 0).all()
 
 
+@pytest.mark.slow
 def test_study_report_and_replay(tmp_path):
     from homtrack.cli import main
 

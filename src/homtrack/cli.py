@@ -1,5 +1,5 @@
 """The ``homtrack`` command line: ``homtrack demo {sphere,aerial,satellite,general}`` and
-``homtrack verify`` (Monte-Carlo comparison with the baselines, :mod:`homtrack.verify`)."""
+``homtrack verify`` (Monte-Carlo comparison with the baselines, :mod:`homtrack.study`)."""
 
 from __future__ import annotations
 
@@ -33,7 +33,7 @@ _DEMOS = {
     ),
     "satellite": (
         "satellite", "SatelliteDemoConfig",
-        "the axisymmetric satellite of Example 1: bearing tracking through reduction to S^2, with spin",
+        "the axisymmetric satellite of Example 3: bearing tracking through reduction to S^2, with spin",
         "Full SO(3) rigid bodies with torque about e1, e2 only; the bearing y = R e3 tracks a loxodrome "
         "sweeping the sphere. Runs spin 0 (the paper's case) and spin --spin with and without the Remark 1 "
         "cancellation; writes an animated GIF, snapshots, error and spin figures.",
@@ -107,7 +107,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _verify(args) -> int:
-    from homtrack import verify
+    from homtrack import study as verify
 
     if args.replay:
         ctrls = tuple(args.controllers.split(",")) if args.controllers else None

@@ -15,7 +15,6 @@ from matplotlib.collections import LineCollection
 from matplotlib.figure import Figure
 
 
-
 def _save(fig: Figure, path: str | Path, title: str | None) -> Path:
     if title:
         fig.suptitle(title, fontsize=11)
@@ -110,7 +109,7 @@ def sphere_snapshots(
     horizon (by default early frames, where the motion is, and the converged end).
 
     ``rollout`` has ``q (T, N, 3)``, ``q_d (T, 3)`` and ``t (T,)`` (a
-    :class:`~homtrack.simulate.SphereRollout`, or a satellite rollout, whose ``q`` is the bearing). Each panel shows the shaded sphere, the
+    :class:`~homtrack.sphere.SphereRollout`, or a satellite rollout, whose ``q`` is the bearing). Each panel shows the shaded sphere, the
     reference curve (``reference_path``, ``(K, 3)``; by default the reference samples), the
     current reference point (star) and every rollout's current position with a tail of its
     ``tail`` previous samples. Points on the far side are drawn faded. Returns the PNG path.
@@ -212,7 +211,7 @@ _OUTCOME_COLORS = {"converged": "#2a9d4a", "not_converged": "#e9a23b", "diverged
 
 
 def verify_figures(result: dict, raw: dict, outdir: str | Path) -> dict[str, str]:
-    """Figures of a :func:`homtrack.verify.study`: outcome fractions per controller and speed,
+    """Figures of a :func:`homtrack.study.study`: outcome fractions per controller and speed,
     convergence-time histograms, and (on S^2) where on the sphere the failures start."""
     outdir = Path(outdir)
     system, speeds, ctrls = result["system"], result["speeds"], result["controllers"]

@@ -40,14 +40,15 @@ from typing import Callable
 import jax
 import jax.numpy as jnp
 
-from homtrack import lifts
-from homtrack import validation as check
-from homtrack.control.sphere import tracking_force
-from homtrack.integrators import RK4
+from homtrack.core import validation as check
+from homtrack.core.driver import run_blocks, scan_table, stage_row
+from homtrack.core.integrators import RK4
+from homtrack.core.shapes import Array, ArrayLike
 from homtrack.lie.groups import SO3
 from homtrack.lie.plant import rkmk_step
-from homtrack.simulate import _reference_sample, _table_block, run_blocks, scan_table, stage_row
-from homtrack.typing import Array, ArrayLike
+from homtrack.sphere import lift as lifts
+from homtrack.sphere.control import tracking_force
+from homtrack.sphere.closed_loop import _reference_sample, _table_block
 
 Reference = Callable[[Array], tuple[Array, Array, Array]]
 
@@ -241,7 +242,7 @@ def simulate(
 def _rollout(reference, R0, Omega0, Rd0, params, *, t0, dt, num_steps, save_every, spin_compensation, progress,
              chunk: int = 1024, workers: int | None = None) -> SatelliteRollout:
     """Unchecked core of :func:`simulate`: the lift tabulated per time block and shared by every
-    satellite, the satellites in chunks on threads (:func:`homtrack.simulate.run_blocks`)."""
+    satellite, the satellites in chunks on threads (:func:`homtrack.core.driver.run_blocks`)."""
     t_start, h = jnp.asarray(t0, dtype=jnp.float64), jnp.asarray(dt, dtype=jnp.float64)
     Rd = Rd0
     first = _reference_sample(reference, Rd0, t_start)

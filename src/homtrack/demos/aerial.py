@@ -19,9 +19,9 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from homtrack import lie, plot
-from homtrack.aerial import AerialRobot
+from homtrack.lie.aerial import AerialRobot
+from homtrack.lie.navigation import ProductSum, QuadraticRn, SO3Trace
 from homtrack.lie.references import FlippingHelix
-from homtrack.navigation import ProductSum, QuadraticRn, SO3Trace
 
 
 @dataclasses.dataclass(frozen=True)

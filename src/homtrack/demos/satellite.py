@@ -1,4 +1,4 @@
-"""``homtrack demo satellite``: the axisymmetric satellite of Example 1 (the paper's Fig. 1).
+"""``homtrack demo satellite``: the axisymmetric satellite of Example 3 (the paper's Fig. 1).
 
 N random attitudes and transverse rates; the antenna bearing ``y = R e3`` tracks a loxodrome that
 sweeps the sphere from latitude -83 to +83 degrees through every longitude. The plant is the full
@@ -20,7 +20,7 @@ from matplotlib.figure import Figure
 
 import homtrack.satellite as sat
 from homtrack import plot
-from homtrack.references import Loxodrome
+from homtrack.sphere.references import Loxodrome
 
 
 @dataclasses.dataclass(frozen=True)

@@ -17,7 +17,7 @@ import numpy as np
 
 import homtrack.sphere as hs
 from homtrack import plot
-from homtrack.references import FigureEight
+from homtrack.sphere.references import FigureEight
 
 
 @dataclasses.dataclass(frozen=True)

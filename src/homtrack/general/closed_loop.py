@@ -14,10 +14,10 @@ import functools
 import jax
 import jax.numpy as jnp
 
+from homtrack.core.integrators import RK4, rk_step
+from homtrack.core.shapes import Array
 from homtrack.general import control
 from homtrack.general.space import HomogeneousSpace
-from homtrack.integrators import RK4, rk_step
-from homtrack.typing import Array
 
 
 @dataclasses.dataclass(frozen=True)
@@ -86,7 +86,7 @@ def simulate(space: HomogeneousSpace, design: control.TrackingDesign, reference,
 
     ``q0, qdot0 (N, ambient)`` are projected onto TQ first; ``g0`` is the lift at ``t0``
     (default: the identity corrected onto the fiber over ``q_d(t0)``)."""
-    from homtrack import validation as check
+    from homtrack.core import validation as check
 
     dt = check.positive("dt", dt)
     t_final = check.positive("t_final", t_final)

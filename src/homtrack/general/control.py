@@ -15,8 +15,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from homtrack.core.shapes import Array
 from homtrack.general.space import HomogeneousSpace, expm
-from homtrack.typing import Array
 
 Potential = Callable[[Array], Array]
 MetricField = Callable[[Array], Array]
@@ -88,7 +88,7 @@ def error_dynamics(space: HomogeneousSpace, design: TrackingDesign, e: Array, e_
     return -space.sharp(e, jax.grad(design.potential)(e) + design.nu(space, e) @ e_dot)
 
 
-# --- the general horizontal lift (Proposition 2 with a fiber correction, Remark 2) -----------
+# --- the general horizontal lift (Proposition 2 with a fiber correction, Remark 3) -----------
 def _horizontal_coeffs(space: HomogeneousSpace, g: Array, q_d: Array, qd_dot: Array) -> Array:
     o = jnp.asarray(space.origin)
     A = jnp.stack([jax.jvp(lambda h: space.action(h, o), (jnp.eye(space.group_size),), (jnp.asarray(X),))[1]

@@ -28,7 +28,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from homtrack.typing import Array
+from homtrack.core.shapes import Array
 
 
 def expm(X: Array, squarings: int = 10, order: int = 10) -> Array:

@@ -5,20 +5,19 @@ Inputs are validated once, in numpy, and bad input raises ``ValueError`` naming 
 
 from __future__ import annotations
 
-from typing import Any, Callable
-
 import functools
+from typing import Any, Callable
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from homtrack import validation as check
+from homtrack.core import validation as check
+from homtrack.core.shapes import Array
 from homtrack.lie import control
 from homtrack.lie.groups import LieGroup
-from homtrack.lie.simulate import EulerPoincare, Gains, LieRollout, Plant, rollout
-from homtrack.navigation import NavigationFunction
-from homtrack.typing import Array
+from homtrack.lie.navigation import NavigationFunction
+from homtrack.lie.closed_loop import EulerPoincare, Gains, LieRollout, Plant, rollout
 
 GroupReference = Callable[[Array], tuple[Any, Array, Array]]
 
@@ -144,7 +143,7 @@ def simulate(
         progress: print a progress bar on stderr.
 
     Returns:
-        :class:`~homtrack.lie.simulate.LieRollout` with ``t_final / (dt save_every) + 1`` samples,
+        :class:`~homtrack.lie.closed_loop.LieRollout` with ``t_final / (dt save_every) + 1`` samples,
         the first being the initial state.
     """
     if not isinstance(group, LieGroup):

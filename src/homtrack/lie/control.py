@@ -7,9 +7,9 @@ from typing import Any
 
 import jax.numpy as jnp
 
+from homtrack.core.shapes import Array
 from homtrack.lie.groups import LieGroup
-from homtrack.navigation import NavigationFunction
-from homtrack.typing import Array
+from homtrack.lie.navigation import NavigationFunction
 
 
 def _mv(A: Array, x: Array) -> Array:

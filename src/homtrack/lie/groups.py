@@ -28,8 +28,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from homtrack.groups.so import _SMALL_ANGLE, hat, so3_exp, so3_log, vee
-from homtrack.typing import Array
+from homtrack.core.shapes import Array
+
+from homtrack.core.so import (
+    _SMALL_ANGLE,
+    hat,
+    quat_to_matrix,
+    so3_exp,
+    so3_log,
+    vee,
+)
 
 Element = Any  # an array for a single group, a tuple of arrays for a Product
 
@@ -111,7 +119,7 @@ def _batch_shape(group: LieGroup, g: Element) -> tuple[int, ...]:
 
 
 def _check_matrix(name: str, g: Any, d: int) -> np.ndarray:
-    from homtrack import validation as check
+    from homtrack.core import validation as check
 
     arr = check.as_array(name, g)
     if arr.ndim < 2 or arr.shape[-2:] != (d, d):
@@ -120,7 +128,7 @@ def _check_matrix(name: str, g: Any, d: int) -> np.ndarray:
 
 
 def _check_rotation(name: str, R: np.ndarray) -> None:
-    from homtrack import validation as check
+    from homtrack.core import validation as check
 
     check.rotation(name, R)
 
@@ -273,7 +281,7 @@ class Rn(LieGroup):
         return scale * jax.random.normal(key, shape + (self.n,))
 
     def check(self, name, g):
-        from homtrack import validation as check
+        from homtrack.core import validation as check
 
         return check.as_array(name, g, last=self.n)
 
@@ -548,45 +556,3 @@ class Product(LieGroup):
 
     def __repr__(self) -> str:
         return " x ".join(repr(f) for f in self.factors)
-
-
-def quat_to_matrix(quat: Array) -> Array:
-    """Unit quaternion ``(x, y, z, w)`` (scalar last, as ``scipy.spatial.transform.Rotation``)
-    to a rotation matrix: ``(*b, 4) -> (*b, 3, 3)``. The input is normalised first."""
-    quat = jnp.asarray(quat)
-    quat = quat / jnp.linalg.norm(quat, axis=-1, keepdims=True)
-    x, y, z, w = (quat[..., i] for i in range(4))
-    return jnp.stack(
-        [
-            jnp.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
-            jnp.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
-            jnp.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
-        ],
-        -2,
-    )
-
-
-def matrix_to_quat(R: Array) -> Array:
-    """Rotation matrix to the unit quaternion ``(x, y, z, w)`` (scalar last) with ``w >= 0``.
-
-    Shepperd's method: of the four algebraically equal formulas, the one with the largest
-    pivot is used, so the result is accurate for every rotation.
-    """
-    R = jnp.asarray(R)
-    tr = jnp.trace(R, axis1=-2, axis2=-1)
-    d = jnp.diagonal(R, axis1=-2, axis2=-1)
-    pivots = jnp.stack([d[..., 0], d[..., 1], d[..., 2], tr], -1)
-    k = jnp.argmax(pivots, axis=-1)
-    r = lambda i, j: R[..., i, j]  # noqa: E731
-    cands = jnp.stack(
-        [
-            jnp.stack([1 + 2 * d[..., 0] - tr, r(0, 1) + r(1, 0), r(0, 2) + r(2, 0), r(2, 1) - r(1, 2)], -1),
-            jnp.stack([r(0, 1) + r(1, 0), 1 + 2 * d[..., 1] - tr, r(1, 2) + r(2, 1), r(0, 2) - r(2, 0)], -1),
-            jnp.stack([r(0, 2) + r(2, 0), r(1, 2) + r(2, 1), 1 + 2 * d[..., 2] - tr, r(1, 0) - r(0, 1)], -1),
-            jnp.stack([r(2, 1) - r(1, 2), r(0, 2) - r(2, 0), r(1, 0) - r(0, 1), 1 + tr], -1),
-        ],
-        -2,
-    )
-    q = jnp.take_along_axis(cands, k[..., None, None], axis=-2)[..., 0, :]
-    q = q / jnp.linalg.norm(q, axis=-1, keepdims=True)
-    return jnp.where(q[..., 3:4] < 0, -q, q)

@@ -10,9 +10,9 @@ from typing import Any, Callable
 
 import jax.numpy as jnp
 
-from homtrack.integrators import ButcherTableau, rk_step
+from homtrack.core.integrators import ButcherTableau, rk_step
+from homtrack.core.shapes import Array
 from homtrack.lie.groups import LieGroup
-from homtrack.typing import Array
 
 
 def acceleration(group: LieGroup, xi: Array, tau: Array, inertia: Array, inertia_inv: Array | None = None) -> Array:

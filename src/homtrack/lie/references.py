@@ -10,14 +10,13 @@ from __future__ import annotations
 
 import abc
 import dataclasses
-import math
 from typing import Any, Callable
 
 import jax
 import jax.numpy as jnp
 
+from homtrack.core.shapes import Array, ArrayLike
 from homtrack.lie.groups import SE3, SO3, LieGroup, Product, Rn
-from homtrack.typing import Array, ArrayLike
 
 __all__ = ["GroupCurve", "GroupCurveFromPosition", "ConstantScrew", "TumblingAttitude", "FlippingHelix"]
 

@@ -1,4 +1,4 @@
-"""The fully-actuated mechanical system on (S^n, m rho): Definition 1,
+"""The fully-actuated mechanical system on (S^n, m rho): Definition 3,
 eq. ``mechanical_system_dynamics``, ``nabla_qdot qdot = kappa^sharp(f)``.
 
 In the embedding, ``m qddot = -m |qdot|^2 q + (I - q q^T) f``: the normal part of an applied
@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from homtrack.typing import Array
+from homtrack.core.shapes import Array
 
 
 def acceleration(q: Array, qdot: Array, f: Array, mass: float | Array = 1.0) -> Array:

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from homtrack.typing import Array
+from homtrack.core.shapes import Array
 
 
 def _times_qqT_minus_I(w: Array, q: Array) -> Array:

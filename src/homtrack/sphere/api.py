@@ -1,16 +1,16 @@
 """Tracking on the n-sphere: the public, checked entry points (Corollary 1 end to end).
 
 >>> import homtrack.sphere as hs
->>> from homtrack.references import FigureEight
+>>> from homtrack.sphere.references import FigureEight
 >>> ref = FigureEight()
 >>> q0, qdot0 = hs.random_states(jax.random.key(0), 100, n=2, speed_std=2.0)  # doctest: +SKIP
 >>> out = hs.simulate(ref, q0, qdot0, kp=4.0, kd=4.0, t_final=10.0, dt=1e-3)  # doctest: +SKIP
 >>> out.position_error[-1].max()  # doctest: +SKIP
 
 Every function here validates its input once, in numpy, and raises ``ValueError`` naming the
-argument and the broken condition; the jitted cores in :mod:`homtrack.control.sphere`,
-:mod:`homtrack.lifts` and :mod:`homtrack.simulate` do not check anything.
-Shapes follow :mod:`homtrack.typing`.
+argument and the broken condition; the jitted cores in :mod:`homtrack.sphere.control`,
+:mod:`homtrack.sphere.lift` and :mod:`homtrack.sphere.closed_loop` do not check anything.
+Shapes follow :mod:`homtrack.core.shapes`.
 """
 
 from __future__ import annotations
@@ -22,13 +22,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from homtrack import lifts
-from homtrack import validation as check
-from homtrack.control import sphere as _control
-from homtrack.control.sphere import error_dynamics
-from homtrack.plants.sphere import acceleration
-from homtrack.simulate import SphereRollout, rollout
-from homtrack.spaces.sphere import (
+from homtrack.core import validation as check
+from homtrack.core.shapes import Array, ArrayLike
+from homtrack.sphere import control as _control
+from homtrack.sphere import lift as lifts
+from homtrack.sphere.control import error_dynamics
+from homtrack.sphere.plant import acceleration
+from homtrack.sphere.closed_loop import SphereRollout, rollout
+from homtrack.sphere.space import (
     action,
     origin,
     project_state,
@@ -36,7 +37,6 @@ from homtrack.spaces.sphere import (
     random_states,
     section,
 )
-from homtrack.typing import Array, ArrayLike
 
 __all__ = [
     "tracking_force",
@@ -127,7 +127,7 @@ def horizontal_lift(
     R0: ArrayLike | None = None,
     dt: float = 1e-3,
 ) -> lifts.SphereLift:
-    """The horizontal lift of ``reference`` through ``R0`` (Proposition 2, Remark 2).
+    """The horizontal lift of ``reference`` through ``R0`` (Proposition 2, Remark 3).
 
     Integrates the fiber IVP (eq. ``fiber_IVP``) on a grid of step ``dt`` (s) over ``t_span`` by
     fourth-order Magnus steps in the two charts of :func:`section`, switching charts as the

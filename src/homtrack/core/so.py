@@ -1,4 +1,5 @@
-"""The rotation groups SO(n): skew <-> vector maps, exponential, logarithm.
+"""The rotation groups SO(n), the one home of their helpers: skew <-> vector maps,
+exponential, logarithm, quaternions.
 
 Conventions (``DESIGN.md``):
 
@@ -9,7 +10,7 @@ Conventions (``DESIGN.md``):
 
 All maps broadcast over leading axes and are safe to differentiate at the identity and, for
 ``so3_log``, at rotation angle pi (Taylor branches and the double-``where`` trick keep both
-values and gradients finite).
+values and gradients finite). Quaternions are scipy's scalar-last ``(x, y, z, w)``.
 """
 
 from __future__ import annotations
@@ -19,11 +20,13 @@ import math
 import jax.numpy as jnp
 import jax.scipy.linalg
 
-from homtrack.typing import Array, ArrayLike
+from homtrack.core.shapes import Array, ArrayLike
 
 # Below this angle (rad) the Taylor branches are used; their truncation error is O(theta^6),
 # i.e. below 1e-18 here, while the closed forms lose digits to cancellation.
 _SMALL_ANGLE = 1e-3
+
+__all__ = ["hat", "vee", "skew", "unskew", "so3_exp", "so3_log", "expm_skew", "quat_to_matrix", "matrix_to_quat"]
 
 
 def hat(w: ArrayLike) -> Array:
@@ -170,3 +173,45 @@ def expm_skew(W: ArrayLike) -> Array:
     flat = W.reshape((-1, n, n))
     out = jax.vmap(jax.scipy.linalg.expm)(flat)
     return out.reshape(batch + (n, n))
+
+
+def quat_to_matrix(quat: Array) -> Array:
+    """Unit quaternion ``(x, y, z, w)`` (scalar last, as ``scipy.spatial.transform.Rotation``)
+    to a rotation matrix: ``(*b, 4) -> (*b, 3, 3)``. The input is normalised first."""
+    quat = jnp.asarray(quat)
+    quat = quat / jnp.linalg.norm(quat, axis=-1, keepdims=True)
+    x, y, z, w = (quat[..., i] for i in range(4))
+    return jnp.stack(
+        [
+            jnp.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
+            jnp.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
+            jnp.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        -2,
+    )
+
+
+def matrix_to_quat(R: Array) -> Array:
+    """Rotation matrix to the unit quaternion ``(x, y, z, w)`` (scalar last) with ``w >= 0``.
+
+    Shepperd's method: of the four algebraically equal formulas, the one with the largest
+    pivot is used, so the result is accurate for every rotation.
+    """
+    R = jnp.asarray(R)
+    tr = jnp.trace(R, axis1=-2, axis2=-1)
+    d = jnp.diagonal(R, axis1=-2, axis2=-1)
+    pivots = jnp.stack([d[..., 0], d[..., 1], d[..., 2], tr], -1)
+    k = jnp.argmax(pivots, axis=-1)
+    r = lambda i, j: R[..., i, j]  # noqa: E731
+    cands = jnp.stack(
+        [
+            jnp.stack([1 + 2 * d[..., 0] - tr, r(0, 1) + r(1, 0), r(0, 2) + r(2, 0), r(2, 1) - r(1, 2)], -1),
+            jnp.stack([r(0, 1) + r(1, 0), 1 + 2 * d[..., 1] - tr, r(1, 2) + r(2, 1), r(0, 2) - r(2, 0)], -1),
+            jnp.stack([r(0, 2) + r(2, 0), r(1, 2) + r(2, 1), 1 + 2 * d[..., 2] - tr, r(1, 0) - r(0, 1)], -1),
+            jnp.stack([r(2, 1) - r(1, 2), r(0, 2) - r(2, 0), r(1, 0) - r(0, 1), 1 + tr], -1),
+        ],
+        -2,
+    )
+    q = jnp.take_along_axis(cands, k[..., None, None], axis=-2)[..., 0, :]
+    q = q / jnp.linalg.norm(q, axis=-1, keepdims=True)
+    return jnp.where(q[..., 3:4] < 0, -q, q)

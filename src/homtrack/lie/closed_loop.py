@@ -2,10 +2,10 @@
 
 A :class:`Plant` maps the controller's left-trivialised output ``tau`` to the acceleration
 ``xi_dot`` of the body velocity; :class:`EulerPoincare` is the abstract mechanical system of the
-paper, and :class:`homtrack.aerial.AerialRobot` the physical robot with gravity and actuator
+paper, and :class:`homtrack.lie.aerial.AerialRobot` the physical robot with gravity and actuator
 wrench. One simulation step: the reference at the RK stage times is read from a table computed
 once per block of steps for all states, every state takes an RKMK4 step (``vmap``), time is a
-``lax.scan``; the layout (chunks, threads) is :func:`homtrack.simulate.run_blocks`.
+``lax.scan``; the layout (chunks, threads) is :func:`homtrack.core.driver.run_blocks`.
 """
 
 from __future__ import annotations
@@ -19,14 +19,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from homtrack import validation as check
-from homtrack.integrators import RK4
+from homtrack.core import validation as check
+from homtrack.core.integrators import RK4
+from homtrack.core.shapes import Array
 from homtrack.lie.control import errors, tracking_torque
 from homtrack.lie.groups import LieGroup
+from homtrack.lie.navigation import NavigationFunction
 from homtrack.lie.plant import acceleration, rkmk_step
-from homtrack.navigation import NavigationFunction
-from homtrack.simulate import run_blocks, scan_table, stage_row, stage_times
-from homtrack.typing import Array
+from homtrack.core.driver import run_blocks, scan_table, stage_row, stage_times
 
 GroupReference = Callable[[Array], tuple[Any, Array, Array]]
 
@@ -141,7 +141,7 @@ def rollout(group, plant, gains, reference, g0, xi0, *, t0: float, dt: float, nu
             progress: bool = False, chunk: int = 1024, workers: int | None = None) -> LieRollout:
     """Unchecked core of :func:`homtrack.lie.simulate`: the reference tabulated once per time
     block at the RK stage times, the states in chunks stored structure-of-arrays on ``workers``
-    threads (the layout of :func:`homtrack.simulate.run_blocks`)."""
+    threads (the layout of :func:`homtrack.core.driver.run_blocks`)."""
     t_start, h = jnp.asarray(t0, dtype=jnp.float64), jnp.asarray(dt, dtype=jnp.float64)
 
     def block(done: int, m: int):

@@ -9,7 +9,7 @@ the origin is ``0_{S^n} = e_n``, the last basis vector; the metric is ``m`` time
 
 The principal bundle ``pi: SO(n+1) -> S^n, R -> R e_n`` is trivialised over two charts by the
 sections of :func:`section`: chart 0 is singular only at ``-e_n``, chart 1 only at ``+e_n``.
-Shapes follow :mod:`homtrack.typing`.
+Shapes follow :mod:`homtrack.core.shapes`.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from homtrack.typing import Array, ArrayLike
+from homtrack.core.shapes import Array, ArrayLike
 
 
 def origin(n: int) -> Array:

@@ -1,4 +1,4 @@
-"""The omnidirectional aerial robot (Brescianini & D'Andrea 2016; the paper's second example).
+"""The omnidirectional aerial robot (Brescianini & D'Andrea 2016; the paper's Example 4).
 
 A rigid body of mass ``m`` (kg) and body inertia ``J`` (kg m^2) under gravity ``g0`` (m/s^2,
 along ``-e3``), whose actuators produce an arbitrary body-frame wrench ``(f_b, tau_b)``:
@@ -19,10 +19,10 @@ import dataclasses
 import jax.numpy as jnp
 import numpy as np
 
-from homtrack.groups.so import hat
+from homtrack.core.shapes import Array
+from homtrack.core.so import hat
 from homtrack.lie.groups import SO3, LieGroup, Product, Rn
-from homtrack.lie.simulate import Plant
-from homtrack.typing import Array
+from homtrack.lie.closed_loop import Plant
 
 GROUP = Product(Rn(3), SO3())
 

@@ -1,7 +1,7 @@
 """The literature's tracking controllers, on the same plants as the paper's, for comparison.
 
 Each controller is written for one state (``vmap`` batches it) with the same signature as the
-paper's in :mod:`homtrack.verify`, and each says which result it follows. They share the plant,
+paper's in :mod:`homtrack.study`, and each says which result it follows. They share the plant,
 the gains' meaning (potential ``kp``, damping ``kd``; the same ``P`` and ``D`` on groups where the
 method allows) and the reference; they differ in the configuration error and the feedforward.
 
@@ -29,8 +29,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from homtrack.groups.so import hat, vee
-from homtrack.typing import Array
+from homtrack.core.shapes import Array
+from homtrack.core.so import hat, vee
 
 # --- S^2 ----------------------------------------------------------------------------------------
 

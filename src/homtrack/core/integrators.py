@@ -1,4 +1,4 @@
-"""Explicit Runge-Kutta methods as Butcher tableaux, with an optional projection step.
+"""Explicit Runge-Kutta methods as Butcher tableaux.
 
 A method is its tableau; :func:`rk_step` is the whole algorithm. The vector field takes a
 *stage context* rather than a time, so a caller can attach data shared by all states at a
@@ -94,11 +94,3 @@ def _rk_step_rolled(tableau, vector_field, stage_context, y, h):
     ks, _ = jax.lax.scan(stage, ks0, (jnp.arange(s), A, stage_ctx))
     b = jnp.asarray(tableau.b)
     return jax.tree_util.tree_map(lambda u, K: u + h * jnp.tensordot(b, K, axes=1), y, ks)
-
-
-def project_sphere_state(y: tuple[jax.Array, jax.Array]) -> tuple[jax.Array, jax.Array]:
-    """Projection of ``(q, qdot)`` onto TS^n after a step: keeps ``|q| = 1`` and ``q . qdot = 0``
-    to round-off at every step, without lowering the method's order."""
-    q, qdot = y
-    q = q / jnp.linalg.norm(q, axis=-1, keepdims=True)
-    return q, qdot - jnp.sum(q * qdot, axis=-1, keepdims=True) * q

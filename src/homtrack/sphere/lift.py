@@ -1,7 +1,7 @@
-"""Horizontal lifts of reference curves on S^n to SO(n+1) (Proposition 2, Remark 2).
+"""Horizontal lifts of reference curves on S^n to SO(n+1) (Proposition 2, Remark 3).
 
 The lift is written ``R_d(t) = sigma_j(q_d(t)) blockdiag(F(t), 1)`` in the local trivialisation of
-chart ``j`` (:func:`homtrack.spaces.sphere.section`). With ``Omega = sigma_j^T d/dt sigma_j`` and
+chart ``j`` (:func:`homtrack.sphere.space.section`). With ``Omega = sigma_j^T d/dt sigma_j`` and
 ``Omega_f`` its f-block (top-left n x n), horizontality ``R_d^T R_d_dot in q`` is the fiber IVP
 (eq. ``fiber_IVP``) ``F_dot = -Omega_f F`` on SO(n). Only this ODE is integrated, by the
 fourth-order Magnus method (two Gauss points, one matrix exponential per step), so
@@ -26,9 +26,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from homtrack.groups.so import expm_skew
-from homtrack.spaces import sphere
-from homtrack.typing import Array, ArrayLike
+from homtrack.core.shapes import Array, ArrayLike
+from homtrack.core.so import expm_skew
+from homtrack.sphere import space as sphere
 
 Reference = Callable[[Array], tuple[Array, Array, Array]]
 
@@ -54,7 +54,7 @@ def advance(reference: Reference, Rd0: Array, t0: Array, h: Array) -> Array:
 
     ``Rd0``: ``(n+1, n+1)`` with ``Rd0 e_n = q_d(t0)``; ``h`` (s) may be any real, including 0
     (which returns ``Rd0`` up to round-off). Returns ``R_d(t0 + h)`` with
-    ``R_d e_n = q_d(t0 + h)`` to round-off. Remark 2, eqs. ``fiber_IVP``, ``lift_reconstruction``.
+    ``R_d e_n = q_d(t0 + h)`` to round-off. Remark 3, eqs. ``fiber_IVP``, ``lift_reconstruction``.
     """
     return apply_step(Rd0, magnus_step(reference, t0, h))
 

@@ -4,7 +4,7 @@ One step of the loop, for every state:
 
 1. the lifted reference at the step's RK stage times is read from a table, computed once per
    block of steps for all states by Magnus steps of the fiber IVP (:func:`lift_table`,
-   :func:`homtrack.lifts.advance`);
+   :func:`homtrack.sphere.lift.advance`);
 2. the state takes an RK4 step of ``qddot = -|qdot|^2 q + f/m`` under Corollary 1's force;
 3. ``(q, qdot)`` is projected back onto TS^n, so ``|q| = 1`` and ``q . qdot = 0`` hold to
    round-off at every step.
@@ -17,23 +17,21 @@ steps is an outer scan, so memory is O(N) plus the saved samples.
 
 from __future__ import annotations
 
-import concurrent.futures
 import dataclasses
 import functools
-import os
-import sys
-import time
 from typing import Callable
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from homtrack import lifts
-from homtrack.control.sphere import tracking_force
-from homtrack.integrators import RK4, project_sphere_state, rk_step
-from homtrack.plants.sphere import acceleration
-from homtrack.typing import Array
+from homtrack.core.driver import NODES, run_blocks, scan_table, stage_row
+from homtrack.core.integrators import RK4, rk_step
+from homtrack.core.shapes import Array
+from homtrack.sphere import lift as lifts
+from homtrack.sphere.control import tracking_force
+from homtrack.sphere.plant import acceleration
+from homtrack.sphere.space import project_state
 
 Reference = Callable[[Array], tuple[Array, Array, Array]]
 
@@ -108,39 +106,6 @@ def lift_stage_context(reference, Rd: Array, t: Array, dt: Array) -> Callable[[f
     return context
 
 
-NODES: tuple[float, ...] = tuple(sorted(set(RK4.c)))
-"""The distinct RK4 stage nodes ``c``: a table row holds the reference data at ``t + c dt``."""
-
-
-def stage_times(t0: Array, dt: Array, num_steps: int) -> Array:
-    """``(num_steps, len(NODES))`` RK stage times ``t0 + (k + c) dt``."""
-    k = jnp.arange(num_steps, dtype=dt.dtype)[:, None]
-    return t0 + dt * (k + jnp.asarray(NODES, dtype=dt.dtype))
-
-
-def stage_row(ctx, c: float):
-    """The entry for node ``c`` of one step's table row ``ctx`` (leaves ``(len(NODES), ...)``):
-    the stage context that :func:`homtrack.integrators.rk_step` asks for."""
-    i = NODES.index(c)
-    return jax.tree_util.tree_map(lambda x: x[i], ctx)
-
-
-def scan_table(step, y, table, save_every: int):
-    """Advance ``y`` through a table block with ``step(ctx, y) -> y`` (``ctx`` one step's row);
-    the block's leaves are ``(m save_every, len(NODES), ...)``. Returns the final ``y`` and
-    ``m`` samples of it, one every ``save_every`` steps."""
-    blocks = jax.tree_util.tree_map(lambda x: x.reshape((-1, save_every) + x.shape[1:]), table)
-
-    def inner(y, ctx):
-        return step(ctx, y), None
-
-    def outer(y, ctx_block):
-        y, _ = jax.lax.scan(inner, y, ctx_block)
-        return y, y
-
-    return jax.lax.scan(outer, y, blocks)
-
-
 def lift_table(reference: Reference, R0: Array, t0: Array, dt: Array, num_steps: int,
                nodes: tuple[float, ...] = NODES):
     """The lift data at the RK stage times of ``num_steps`` steps from ``(t0, R0)``, shared by
@@ -177,7 +142,7 @@ def _state_step(params, ctx, y):
     ``ctx`` (each ``(len(NODES), n+1, n+1)``), then the projection onto TS^n."""
     kp, kd, mass, dt = params
     field = lambda cx, yy: _closed_loop_field(cx, yy, kp, kd, mass)  # noqa: E731
-    return project_sphere_state(rk_step(RK4, field, functools.partial(stage_row, ctx), y, dt))
+    return project_state(*rk_step(RK4, field, functools.partial(stage_row, ctx), y, dt))
 
 
 @functools.partial(jax.jit, static_argnames=("save_every",))
@@ -202,34 +167,11 @@ def _table_block(reference, R0, t0, dt, *, num_steps: int, save_every: int):
     return table, R_end, (t_s, qd, qd_dot, Rd_s, Rd_dot_s)
 
 
-class _Progress:
-    """A minimal stderr progress bar (no dependency), shown for runs of more than a few chunks."""
-
-    def __init__(self, total: int, label: str) -> None:
-        self.total, self.label, self.start = total, label, time.perf_counter()
-
-    def update(self, done: int) -> None:
-        frac = done / self.total
-        el = time.perf_counter() - self.start
-        eta = el / frac - el if frac > 0 else float("nan")
-        bar = "#" * int(30 * frac)
-        sys.stderr.write(f"\r{self.label} {100 * frac:5.1f}% |{bar:<30}| {el:6.1f} s, eta {eta:5.1f} s")
-        if done >= self.total:
-            sys.stderr.write("\n")
-        sys.stderr.flush()
-
-
 @functools.partial(jax.jit, static_argnames=("reference",))
 def _reference_sample(reference, Rd, t):
     qd, qd_dot, qd_ddot = reference(t)
     Rd_dot, _ = lifts.derivatives(Rd, qd_dot, qd_ddot)
     return t, qd, qd_dot, Rd, Rd_dot
-
-
-# Steps per time block: the lift table of a block (3 stage nodes x 27 numbers per step) is
-# shared by all chunks and stays small (~0.7 MB), while each chunk call does enough work
-# (block x chunk state-steps) to hide its dispatch.
-BLOCK_STEPS = 1024
 
 
 def rollout(
@@ -280,68 +222,6 @@ def rollout(
                                 chunk=chunk, workers=workers, progress=progress)
     t, qd, qd_dot, Rd, Rd_dot = (jnp.concatenate([f[None], x]) for f, x in zip(first, ref))
     return SphereRollout(t=t, q=q, qdot=qdot, q_d=qd, qd_dot=qd_dot, Rd=Rd, Rd_dot=Rd_dot)
-
-
-def run_blocks(block, states, *, num_samples: int, save_every: int, chunk: int, workers: int | None,
-               progress: bool):
-    """The simulation layer's driver: time in blocks, states in chunks on threads.
-
-    ``states``: a pytree whose leaves have a leading state axis ``N``. They are cut into chunks
-    of at most ``chunk`` states (the last padded with copies of state 0, so that one compilation
-    serves all), stored structure-of-arrays (the state axis moved last). For each time block of
-    ``m`` samples (about :data:`BLOCK_STEPS` steps), ``block(done, m)`` returns
-    ``(advance, shared)``: ``advance(chunk_states) -> (chunk_states, samples)`` with samples'
-    leaves ``(m, ..., chunk)``, and ``shared``, the block's reference samples (leaves ``(m, ...)``).
-    The chunks of a block run ``workers`` at a time on threads (default: one per CPU).
-
-    Returns the samples with leaves ``(T, N, ...)`` (the initial states first) and the shared
-    samples concatenated over blocks (``(T - 1, ...)``).
-    """
-    leaves, treedef = jax.tree_util.tree_flatten(states)
-    N = leaves[0].shape[0]
-    workers = workers or os.cpu_count() or 1
-    # Enough chunks to keep every worker busy, but not so small that dispatch dominates.
-    chunk = min(chunk, N, max(128, -(-N // workers)))
-    num_chunks = -(-N // chunk)
-    pad = num_chunks * chunk - N
-
-    def soa(x):  # (N, *s) -> (num_chunks, *s, chunk)
-        x = jnp.concatenate([x, jnp.repeat(x[:1], pad, 0)]).reshape((num_chunks, chunk) + x.shape[1:])
-        return jnp.moveaxis(x, 1, -1)
-
-    cut = [soa(x) for x in leaves]
-    chunks = [jax.tree_util.tree_unflatten(treedef, [x[i] for x in cut]) for i in range(num_chunks)]
-    per_block = max(1, BLOCK_STEPS // save_every)
-    bar = _Progress(num_samples, "simulating") if progress else None
-    pool = concurrent.futures.ThreadPoolExecutor(min(workers, num_chunks)) if workers > 1 and num_chunks > 1 else None
-    shared, saved, done = [], [], 0
-    try:
-        while done < num_samples:
-            m = min(per_block, num_samples - done)
-            advance, ref_samples = block(done, m)
-            if pool is None:
-                outs = [advance(y) for y in chunks]
-            else:
-                outs = list(pool.map(lambda y: jax.block_until_ready(advance(y)), chunks))
-            chunks = [o[0] for o in outs]
-            shared.append(ref_samples)
-            saved.append([jax.tree_util.tree_leaves(o[1]) for o in outs])
-            done += m
-            if bar is not None:
-                jax.block_until_ready(chunks)
-                bar.update(done)
-    finally:
-        if pool is not None:
-            pool.shutdown()
-
-    def assemble(k, x0):  # (T, N, *s) from per-block, per-chunk samples (m, *s, chunk)
-        per_block_k = [jnp.concatenate([c[k] for c in per_chunk], axis=-1) for per_chunk in saved]
-        xs = jnp.moveaxis(jnp.concatenate(per_block_k), -1, 1)[:, :N]
-        return jnp.concatenate([x0[None], xs])
-
-    samples = jax.tree_util.tree_unflatten(treedef, [assemble(k, x0) for k, x0 in enumerate(leaves)])
-    shared = jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs), *shared)
-    return samples, shared
 
 
 def as_numpy(r: SphereRollout) -> dict[str, np.ndarray]:

@@ -1,1 +1,0 @@
-"""Tracking controllers: Corollary 1 (S^n)."""

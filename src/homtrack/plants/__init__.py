@@ -1,1 +1,0 @@
-"""The mechanical systems being controlled."""

@@ -1,0 +1,147 @@
+"""The study engine: sample seeded states, run every controller on them in chunks, reduce.
+
+A *study* (:func:`study`) samples N initial states on TQ (configurations uniform for the
+invariant measure, velocities Gaussian with a chosen speed scale), rolls every controller of a
+system (:mod:`homtrack.study.systems`) out on the same states, classifies each rollout
+(:mod:`homtrack.study.metrics`) and writes the report (:mod:`homtrack.study.report`) and the
+replay files of the worst states (:func:`replay`). States are processed in cache-sized chunks,
+on one thread per CPU, with a progress bar.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import dataclasses
+import json
+import math
+import os
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from homtrack.core.driver import Progress
+from homtrack.study.metrics import OUTCOMES, Settings, classify, summarise
+from homtrack.study.report import markdown_report
+from homtrack.study.systems import SYSTEMS, GroupSystem, System
+
+
+def run_cell(system: System, controller: str, settings: Settings, state, *, progress: bool = True,
+             label: str = "") -> dict[str, np.ndarray]:
+    """All metrics for ``state`` (N states) under ``controller``, in chunks of ``settings.chunk``."""
+    g, xi = state
+    n = xi.shape[0]
+    bar = Progress(n, label or controller) if progress and n > settings.chunk else None
+    chunks = []
+    for start in range(0, n, settings.chunk):
+        sl = slice(start, min(n, start + settings.chunk))
+        chunk_state = (jax.tree_util.tree_map(lambda a: a[sl], g), xi[sl])
+        # A fixed chunk shape compiles once: pad the last chunk by repeating its first state.
+        m = sl.stop - sl.start
+        if 0 < m < settings.chunk and n > settings.chunk:
+            pad = lambda a: jnp.concatenate([a, jnp.repeat(a[:1], settings.chunk - m, 0)])  # noqa: E731
+            chunk_state = jax.tree_util.tree_map(pad, chunk_state)
+        chunks.append((chunk_state, m))
+    # The first chunk compiles; the rest run on one thread per CPU (XLA runs each call on its
+    # calling thread), in order.
+    pieces = [system.run(controller, settings, chunks[0][0])]
+    if bar is not None:
+        bar.update(chunks[0][1])
+    with concurrent.futures.ThreadPoolExecutor(os.cpu_count() or 1) as pool:
+        done = chunks[0][1]
+        for out, (_, m) in zip(pool.map(lambda c: system.run(controller, settings, c[0]), chunks[1:]), chunks[1:]):
+            pieces.append(out)
+            done += m
+            if bar is not None:
+                bar.update(done)
+    return {k: np.concatenate([p[k][:m] for p, (_, m) in zip(pieces, chunks)]) for k in pieces[0]}
+
+
+def _state_to_json(state, idx) -> dict:
+    g, xi = state
+    return {"g": jax.tree_util.tree_map(lambda a: np.asarray(a)[idx].tolist(), g), "xi": np.asarray(xi)[idx].tolist()}
+
+
+def _state_from_json(d: dict, system: System):
+    g = d["g"]
+    g = tuple(jnp.asarray(x) for x in g) if isinstance(system, GroupSystem) and system.aerial else jnp.asarray(g)
+    return g, jnp.asarray(d["xi"])
+
+
+def study(system_name: str, *, controllers: tuple[str, ...] | None = None, speeds: tuple[float, ...] = (1.0, 10.0),
+          num: int = 10_000, seed: int = 0, settings: Settings = Settings(), out: str | None = None,
+          progress: bool = True, keep_worst: int = 8) -> dict:
+    """Run every controller at every speed scale on the same seeded states; return the summary.
+
+    With ``out``, writes ``report.json`` (every number), ``report.md`` (the table and figures),
+    figures, and ``replay_<controller>_v<speed>.json`` holding the worst initial states (those that
+    failed, else the slowest to converge) for :func:`replay`.
+    """
+    if system_name not in SYSTEMS:
+        raise ValueError(f"system must be one of {sorted(SYSTEMS)}, got {system_name!r}")
+    system = SYSTEMS[system_name]()
+    controllers = tuple(controllers or system.controllers)
+    unknown = [c for c in controllers if c not in system.controllers]
+    if unknown:
+        raise ValueError(f"controllers must be among {sorted(system.controllers)} for {system_name}, got {unknown}")
+    if num < 1:
+        raise ValueError(f"num must be >= 1, got {num}")
+    if not speeds or any(not (math.isfinite(s) and s >= 0) for s in speeds):
+        raise ValueError(f"speeds must be finite and >= 0, got {speeds}")
+    eig = system.linearised_eigenvalues()
+    result = {
+        "system": system_name, "num": num, "seed": seed, "speeds": list(speeds), "controllers": list(controllers),
+        "descriptions": {c: system.controllers[c] for c in controllers},
+        "settings": dataclasses.asdict(settings), "outcomes": list(OUTCOMES),
+        "linearised_eigenvalues": [[float(z.real), float(z.imag)] for z in eig],
+        "predicted_decay_rate": float(-np.max(eig.real)), "cells": {},
+    }
+    raw = {}
+    outdir = None
+    if out is not None:
+        outdir = Path(out)
+        outdir.mkdir(parents=True, exist_ok=True)
+    for si, speed in enumerate(speeds):
+        state = system.sample(jax.random.fold_in(jax.random.key(seed), si), num, speed)
+        for c in controllers:
+            metrics = run_cell(system, c, settings, state, progress=progress, label=f"{system_name} {c} v={speed:g}")
+            cell = summarise(metrics, settings)
+            outcome = classify(metrics, settings)
+            failed = np.flatnonzero(outcome != 0)
+            order = failed if failed.size else np.argsort(-metrics["time_to_converge"])
+            worst = np.asarray(order[:keep_worst])
+            cell["worst_indices"] = worst.tolist()
+            key = f"{c}@{speed:g}"
+            result["cells"][key] = cell
+            raw[key] = (state, metrics, outcome)
+            if outdir is not None:
+                replay_file = outdir / f"replay_{c}_v{speed:g}.json"
+                replay_file.write_text(json.dumps({
+                    "system": system_name, "controller": c, "speed": speed, "seed": seed, "indices": worst.tolist(),
+                    "settings": dataclasses.asdict(settings), "states": _state_to_json(state, worst),
+                }))
+                cell["replay"] = replay_file.name  # next to report.json
+    if outdir is not None:
+        from homtrack import plot
+
+        figures = plot.verify_figures(result, raw, outdir)
+        result["figures"] = figures
+        (outdir / "report.json").write_text(json.dumps(result, indent=2))
+        (outdir / "report.md").write_text(markdown_report(result))
+    return result
+
+
+def replay(path: str, controllers: tuple[str, ...] | None = None, progress: bool = False) -> dict:
+    """Re-run the states saved by :func:`study` under ``controllers`` (default: the one that
+    produced the file, and the paper's); return ``{controller: {"outcomes": [...], ...}}``."""
+    d = json.loads(open(path).read())
+    system = SYSTEMS[d["system"]]()
+    settings = Settings(**d["settings"])
+    state = _state_from_json(d["states"], system)
+    out = {}
+    for c in controllers or tuple(dict.fromkeys((d["controller"], "homtrack"))):
+        m = run_cell(system, c, settings, state, progress=progress)
+        out[c] = {"outcomes": [OUTCOMES[i] for i in classify(m, settings)],
+                  "final_error": m["final_error"].tolist(), "time_to_converge": m["time_to_converge"].tolist()}
+    return out

@@ -1,0 +1,139 @@
+"""Per-state metrics of a study and their exact reductions.
+
+Nothing is saved along time (memory O(N)): each rollout carries its last time outside the
+tolerance (its convergence time), its peak control effort, and the times its error fell through
+:data:`RATE_BAND`, from which a decay rate is estimated and compared with the eigenvalues of the
+linearised error system at ``0_TQ``. At the horizon each rollout is classified into
+:data:`OUTCOMES`:
+
+* ``converged``: configuration and velocity errors both below ``tol`` at ``t_final``;
+* ``not_converged``: finite, but not within ``tol`` by the horizon;
+* ``diverged``: finite with a velocity error above ``diverge`` (the controller drove the state off);
+* ``nan``: the state became non-finite (a controller singularity, e.g. a chart's pole).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+OUTCOMES = ("converged", "not_converged", "diverged", "nan")
+
+
+@dataclasses.dataclass(frozen=True)
+class Settings:
+    """Horizon ``t_final`` (s), RK4 step ``dt`` (s), tolerance ``tol`` on both errors, the
+    divergence threshold ``diverge``, and the number of states per compiled chunk."""
+
+    t_final: float = 15.0
+    dt: float = 1e-2
+    tol: float = 1e-6
+    diverge: float = 1e4
+    chunk: int = 1024
+
+    def __post_init__(self) -> None:
+        for name in ("t_final", "dt", "tol", "diverge"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be finite and > 0, got {v}")
+        steps = self.t_final / self.dt
+        if abs(steps - round(steps)) > 1e-9 * steps:
+            raise ValueError(f"t_final must be an integer multiple of dt, got t_final / dt = {steps}")
+        if self.chunk < 1:
+            raise ValueError(f"chunk must be >= 1, got {self.chunk}")
+
+    @property
+    def num_steps(self) -> int:
+        return int(round(self.t_final / self.dt))
+
+
+RATE_BAND = (1e-2, 1e-5)  # the decay rate is measured while hypot(err, verr) falls through this band
+
+
+def track(carry_metrics, t, err, verr, effort, settings: Settings):
+    """Update the per-state metrics with the errors at time ``t``."""
+    last_bad, peak, t_hi, t_lo = carry_metrics
+    bad = ~((err < settings.tol) & (verr < settings.tol))
+    last_bad = jnp.where(bad, t, last_bad)
+    peak = jnp.maximum(peak, jnp.where(jnp.isfinite(effort), effort, jnp.inf))
+    z = jnp.hypot(err, verr)
+    z = jnp.where(jnp.isfinite(z), z, jnp.inf)
+    t_hi = jnp.where(z > RATE_BAND[0], t, t_hi)
+    t_lo = jnp.where(z > RATE_BAND[1], t, t_lo)
+    return last_bad, peak, t_hi, t_lo
+
+
+def scan_with_metrics(step, state, errors, settings: Settings, xs):
+    """Run ``step((*state, metrics), x)`` over ``xs`` (one entry per step) from
+    ``state = (.., config, velocity)``, the metrics starting from the errors at t = 0; return
+    the per-state metrics at the horizon."""
+    err0, verr0 = errors(0.0, *state[-2:])
+    zeros = jnp.zeros_like(err0)
+    metrics = track((zeros, zeros, zeros, zeros), 0.0, err0, verr0, zeros, settings)
+    final, _ = jax.lax.scan(step, (*state, metrics), xs)
+    err, verr = errors(settings.num_steps * settings.dt, *final[-3:-1])
+    return metrics_out(final[-1], err, verr) | {"initial_error": err0}
+
+
+def metrics_out(metrics, err, verr):
+    last_bad, peak, t_hi, t_lo = metrics
+    return {"final_error": err, "final_velocity_error": verr, "time_to_converge": last_bad,
+            "peak_effort": peak, "t_band_enter": t_hi, "t_band_exit": t_lo}
+
+
+def clopper_pearson(k: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
+    """Exact two-sided binomial confidence interval for ``k`` successes in ``n`` trials."""
+    from scipy.stats import beta
+
+    if not 0 <= k <= n or n < 1:
+        raise ValueError(f"need 0 <= k <= n and n >= 1, got k={k}, n={n}")
+    a = 1.0 - confidence
+    lo = 0.0 if k == 0 else float(beta.ppf(a / 2, k, n - k + 1))
+    hi = 1.0 if k == n else float(beta.ppf(1 - a / 2, k + 1, n - k))
+    return lo, hi
+
+
+def classify(metrics: dict[str, np.ndarray], settings: Settings) -> np.ndarray:
+    """Outcome index into :data:`OUTCOMES` for each state."""
+    err, verr = metrics["final_error"], metrics["final_velocity_error"]
+    finite = np.isfinite(err) & np.isfinite(verr) & np.isfinite(metrics["peak_effort"])
+    conv = finite & (err < settings.tol) & (verr < settings.tol)
+    div = finite & ~conv & (verr > settings.diverge)
+    return np.where(~finite, 3, np.where(conv, 0, np.where(div, 2, 1)))
+
+
+def decay_rate(metrics: dict[str, np.ndarray], settings: Settings) -> np.ndarray:
+    """Per-state exponential decay rate of ``z = hypot(err, verr)``: ``log(hi / lo) / (t_lo - t_hi)``
+    with ``t_hi, t_lo`` the last times ``z`` exceeded :data:`RATE_BAND` ``(hi, lo)`` (an envelope
+    estimate, insensitive to oscillation); NaN where ``z`` did not fall through the band."""
+    t_hi, t_lo = metrics["t_band_enter"], metrics["t_band_exit"]
+    ok = (t_lo > t_hi) & (t_lo < settings.t_final - settings.dt / 2)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rate = math.log(RATE_BAND[0] / RATE_BAND[1]) / (t_lo - t_hi)
+    return np.where(ok, rate, np.nan)
+
+
+def summarise(metrics: dict[str, np.ndarray], settings: Settings) -> dict:
+    outcome = classify(metrics, settings)
+    n = outcome.size
+    k = int((outcome == 0).sum())
+    lo, hi = clopper_pearson(k, n)
+    conv_t = metrics["time_to_converge"][outcome == 0]
+    rate = decay_rate(metrics, settings)
+    q = lambda x, p: float(np.quantile(x, p)) if x.size else float("nan")  # noqa: E731
+    return {
+        "n": n,
+        "counts": {name: int((outcome == i).sum()) for i, name in enumerate(OUTCOMES)},
+        "fraction_converged": k / n,
+        "ci95": [lo, hi],
+        "time_to_converge_s": {"median": q(conv_t, 0.5), "p95": q(conv_t, 0.95), "max": q(conv_t, 1.0)},
+        "peak_effort": {"median": q(metrics["peak_effort"][np.isfinite(metrics["peak_effort"])], 0.5),
+                        "max": float(np.nanmax(np.where(np.isfinite(metrics["peak_effort"]), metrics["peak_effort"], np.nan)))
+                        if np.isfinite(metrics["peak_effort"]).any() else float("nan")},
+        "decay_rate_median": float(np.nanmedian(rate)) if np.isfinite(rate).any() else float("nan"),
+        "decay_rate_states": int(np.isfinite(rate).sum()),
+    }

@@ -1,0 +1,310 @@
+"""The systems a study runs: a plant, a reference, gains, and the controllers that may drive it.
+
+* :class:`SphereSystem`: a point mass on S^2 tracking the figure-eight; Corollary 1 against
+  Bullo & Lewis, Lee and spherical angles;
+* :class:`GroupSystem`: a rigid body on SO(3), or the omnidirectional aerial robot under gravity
+  on R^3 x SO(3); Corollary 2 against Lee-Leok-McClamroch, Maithripala and Euler angles.
+
+Every controller of a system shares its plant, reference, integrator and gains' linearisation;
+the errors are the same measure for all: on S^2 ``|q - q_d|`` and ``|q_dot - q_d_dot|``, on groups
+``|log(g_d^-1 g)|`` and ``|xi - Ad_{e^-1} xi_d|``.
+"""
+
+from __future__ import annotations
+
+import abc
+import dataclasses
+import functools
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from homtrack.core.driver import stage_row, stage_times
+from homtrack.core.integrators import RK4, rk_step
+from homtrack.core.shapes import Array
+from homtrack.lie.aerial import AerialRobot
+from homtrack.lie.control import errors as group_errors
+from homtrack.lie.control import tracking_torque as corollary2
+from homtrack.lie.groups import SO3, LieGroup
+from homtrack.lie.navigation import ProductSum, QuadraticRn, SO3Trace
+from homtrack.lie.plant import rkmk_step
+from homtrack.lie.references import FlippingHelix, TumblingAttitude
+from homtrack.lie.closed_loop import EulerPoincare, Plant
+from homtrack.sphere.control import tracking_force as corollary1
+from homtrack.sphere.plant import acceleration as sphere_acceleration
+from homtrack.sphere.references import FigureEight
+from homtrack.sphere.closed_loop import lift_table
+from homtrack.sphere.space import project_state, random_states
+from homtrack.sphere import lift as lifts
+from homtrack.study import baselines
+
+from homtrack.study.metrics import Settings, scan_with_metrics, track
+
+
+class System(abc.ABC):
+    """A plant, a reference, gains, and the controllers that may drive it."""
+
+    name: str
+
+    @property
+    @abc.abstractmethod
+    def controllers(self) -> dict[str, str]:
+        """Controller name -> one-line description with its citation."""
+
+    @abc.abstractmethod
+    def sample(self, key: Array, num: int, speed: float) -> tuple[Any, Array]:
+        """``num`` initial states: configurations uniform (invariant measure), velocities with
+        i.i.d. N(0, speed^2) components (rad/s, m/s) in the tangent space."""
+
+    @abc.abstractmethod
+    def linearised_eigenvalues(self) -> np.ndarray:
+        """Eigenvalues of the paper's error system linearised at ``0_TQ``."""
+
+    @abc.abstractmethod
+    def _run(self, controller: str, settings: Settings, state: tuple[Any, Array]) -> dict[str, Array]:
+        """Jitted rollout of one chunk; returns per-state metrics (see :func:`_metrics_scan`)."""
+
+    def run(self, controller: str, settings: Settings, state: tuple[Any, Array]) -> dict[str, np.ndarray]:
+        if controller not in self.controllers:
+            raise ValueError(f"controller must be one of {sorted(self.controllers)} for {self.name}, got {controller!r}")
+        return {k: np.asarray(v) for k, v in self._run(controller, settings, state).items()}
+
+
+# --- S^2 -------------------------------------------------------------------------------------------
+SPHERE_CONTROLLERS = {
+    "homtrack": "Corollary 1 (Welde & Kumar 2024), horizontal lift",
+    "bullo_lewis": "PD + feedforward, transport by minimal rotation (Bullo & Lewis 2004, Thm. 11.29)",
+    "lee": "e_q = q_d x q, e_w = w + q^2 w_d (Bullo & Murray 1999; Lee 2016 Sec. III)",
+    "spherical_angles": "PD + feedforward in (theta, phi) by computed torque (local coordinates)",
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class SphereSystem(System):
+    """A point mass ``mass`` on the unit S^2 tracking a :class:`FigureEight` (all four controllers
+    use ``kp``, ``kd``, ``mass`` with the same linearisation ``m x'' + kd x' + kp x = 0``)."""
+
+    kp: float = 8.0
+    kd: float = 6.0
+    mass: float = 1.0
+    reference: Any = FigureEight()
+    name: str = "sphere"
+
+    @property
+    def controllers(self):
+        return SPHERE_CONTROLLERS
+
+    def sample(self, key, num, speed):
+        return random_states(key, num, 2, speed_std=speed)
+
+    def linearised_eigenvalues(self):
+        return np.roots([self.mass, self.kd, self.kp])
+
+    def _force(self, controller):
+        kp, kd, m = self.kp, self.kd, self.mass
+        if controller == "homtrack":
+            return lambda q, qdot, lift, ref: corollary1(q, qdot, *lift, kp, kd, m)
+        fn = {"bullo_lewis": baselines.bullo_lewis_sphere, "lee": baselines.lee_sphere,
+              "spherical_angles": baselines.spherical_angles}[controller]
+        return lambda q, qdot, lift, ref: fn(q, qdot, ref, kp, kd, m)
+
+    def _run(self, controller, settings, state):
+        R0 = lifts.default_initial(self.reference(jnp.asarray(0.0))[0])
+        return _sphere_run(self, controller, settings, R0, *state)
+
+
+def _per_state_scan(step_one, table, state, errors_one, settings: Settings):
+    """:func:`_scan_with_metrics` for a step written for one state, ``step_one(ctx, t, y, metrics)``
+    with ``ctx`` the table's row for the step (shared); states are stored with the state axis
+    last inside the scan (structure-of-arrays: the vmapped arithmetic runs on contiguous lanes)."""
+    step = jax.vmap(step_one, in_axes=(None, None, -1, 0), out_axes=(-1, 0))
+    errors = jax.vmap(errors_one, in_axes=(None, -1, -1))
+
+    def body(c, xs):
+        k, ctx = xs
+        y, metrics = step(ctx, k * settings.dt, c[:-1], c[-1])
+        return (*y, metrics), None
+
+    soa = jax.tree_util.tree_map(lambda a: jnp.moveaxis(a, 0, -1), state)
+    ks = jnp.arange(settings.num_steps)
+    return scan_with_metrics(body, soa, errors, settings, xs=(ks, table))
+
+
+@functools.partial(jax.jit, static_argnames=("system", "controller", "settings"))
+def _sphere_run(system: SphereSystem, controller, settings: Settings, R0, q0, qdot0):
+    ref, m, dt = system.reference, system.mass, settings.dt
+    force = system._force(controller)
+    # The lift and the reference at every stage time, once per chunk: ~5 us per step.
+    lift, _ = lift_table(ref, R0, jnp.asarray(0.0), jnp.asarray(dt), settings.num_steps)
+    table = (lift, jax.vmap(jax.vmap(ref))(stage_times(jnp.asarray(0.0), jnp.asarray(dt), settings.num_steps)))
+
+    def field(ctx, y):
+        q, qdot = y
+        return qdot, sphere_acceleration(q, qdot, force(q, qdot, *ctx), m)
+
+    def errors(t, q, qdot):
+        q_d, qd_dot, _ = ref(t)
+        return jnp.linalg.norm(q - q_d, axis=-1), jnp.linalg.norm(qdot - qd_dot, axis=-1)
+
+    def step_one(ctx, t, y, metrics):
+        context = functools.partial(stage_row, ctx)
+        effort = jnp.linalg.norm(force(*y, *context(0.0)), axis=-1)
+        q, qdot = project_state(*rk_step(RK4, field, context, y, dt))
+        _, (q_d, qd_dot, _) = context(1.0)
+        err, verr = jnp.linalg.norm(q - q_d, axis=-1), jnp.linalg.norm(qdot - qd_dot, axis=-1)
+        return (q, qdot), track(metrics, t + dt, err, verr, effort, settings)
+
+    return _per_state_scan(step_one, table, (q0, qdot0), errors, settings)
+
+
+# --- Lie groups: SO(3) and the aerial robot --------------------------------------------------------
+GROUP_CONTROLLERS = {
+    "homtrack": "Corollary 2 (Welde & Kumar 2024)",
+    "lee": "geometric SO(3) tracking (Lee, Leok & McClamroch 2010)",
+    "maithripala": "right error E = R_d R^T, dissipative PD + feedforward (Maithripala et al. 2006)",
+    "euler_angles": "ZYX Euler angles PD + feedforward by computed torque (local coordinates)",
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class GroupSystem(System):
+    """A rigid body on SO(3) (``aerial=False``: Euler-Poincare, :class:`TumblingAttitude`) or the
+    omnidirectional aerial robot under gravity on R^3 x SO(3) (:class:`FlippingHelix`).
+
+    The paper's controller uses ``P`` (``SO3Trace(K)`` [+ ``QuadraticRn(Kx)``]), damping ``D`` and
+    the body inertia. The baselines replace the attitude part with the same linearisation:
+    Lee's scalar ``kR`` is the mean stiffness eigenvalue of ``P`` and ``kW`` the mean of ``D``;
+    Maithripala's unit-metric error system is scaled by the mean inertia; the Euler-angle PD uses
+    ``J^-1`` times the stiffness and damping. The position part (aerial) is the same for all.
+    """
+
+    aerial: bool = False
+    J: tuple[float, float, float] = (0.03, 0.05, 0.04)
+    K: tuple[float, float, float] = (0.5, 0.8, 1.1)
+    D: tuple[float, float, float] = (0.2, 0.3, 0.25)
+    mass: float = 1.5
+    Kx: tuple[float, float, float] = (3.0, 3.3, 3.6)
+    Dx: tuple[float, float, float] = (6.0, 6.3, 6.6)
+    position_spread: float = 2.0
+
+    @property
+    def name(self) -> str:
+        return "aerial" if self.aerial else "so3"
+
+    @property
+    def controllers(self):
+        return GROUP_CONTROLLERS
+
+    @property
+    def reference(self):
+        return FlippingHelix() if self.aerial else TumblingAttitude()
+
+    @property
+    def group(self) -> LieGroup:
+        return self.reference.group
+
+    @property
+    def plant(self) -> Plant:
+        if self.aerial:
+            return AerialRobot(mass=self.mass, J=self.J)
+        return EulerPoincare(SO3(), tuple(map(tuple, np.diag(self.J).tolist())))
+
+    @property
+    def nav(self):
+        att = SO3Trace(self.K)
+        return ProductSum(QuadraticRn(self.Kx), att) if self.aerial else att
+
+    @property
+    def inertia(self) -> np.ndarray:
+        return np.diag(([self.mass] * 3 if self.aerial else []) + list(self.J))
+
+    @property
+    def damping(self) -> np.ndarray:
+        return np.diag((list(self.Dx) if self.aerial else []) + list(self.D))
+
+    def sample(self, key, num, speed):
+        kg, kv, kx = jax.random.split(key, 3)
+        R = SO3().random(kg, (num,))
+        xi = speed * jax.random.normal(kv, (num, self.group.dim))
+        if not self.aerial:
+            return R, xi
+        x0 = self.reference(jnp.asarray(0.0))[0][0]
+        return (x0 + self.position_spread * jax.random.normal(kx, (num, 3)), R), xi
+
+    def linearised_eigenvalues(self):
+        Minv = np.linalg.inv(self.inertia)
+        H = np.asarray(self.nav.stiffness())
+        d = H.shape[0]
+        A = np.block([[np.zeros((d, d)), np.eye(d)], [-Minv @ H, -Minv @ self.damping]])
+        return np.linalg.eigvals(A)
+
+    def _torque(self, controller):
+        group, nav = self.group, self.nav
+        I, D = jnp.asarray(self.inertia), jnp.asarray(self.damping)
+        J = jnp.diag(jnp.asarray(self.J))
+        H = np.sum(self.K) * np.eye(3) - np.diag(self.K)  # SO3Trace(K).stiffness(), in numpy
+        K, Da = jnp.asarray(np.diag(self.K)), jnp.asarray(np.diag(self.D))
+
+        def paper(g, xi, ref):
+            return corollary2(group, g, xi, *ref, I, D, nav)
+
+        if controller == "homtrack":
+            return paper
+        attitude = {
+            "lee": lambda R, W, r: baselines.lee_so3(R, W, r, J, float(np.mean(np.linalg.eigvalsh(H))), float(np.mean(self.D))),
+            "maithripala": lambda R, W, r: baselines.maithripala_so3(R, W, r, J, K / np.mean(self.J), Da / np.mean(self.J)),
+            "euler_angles": lambda R, W, r: baselines.euler_angles_so3(
+                R, W, r, J, jnp.asarray(np.linalg.solve(np.diag(self.J), H)), jnp.asarray(np.diag(np.asarray(self.D) / np.asarray(self.J)))),
+        }[controller]
+        if not self.aerial:
+            return attitude
+
+        def combined(g, xi, ref):
+            g_d, xi_d, xi_d_dot = ref
+            att_ref = (g_d[1], xi_d[3:], xi_d_dot[3:])
+            return jnp.concatenate([paper(g, xi, ref)[:3], attitude(g[1], xi[3:], att_ref)])
+
+        return combined
+
+    def _run(self, controller, settings, state):
+        return _group_run(self, controller, settings, *state)
+
+
+@functools.partial(jax.jit, static_argnames=("system", "controller", "settings"))
+def _group_run(system: GroupSystem, controller, settings: Settings, g0, xi0):
+    group, ref, plant = system.group, system.reference, system.plant
+    dt = settings.dt
+    torque = system._torque(controller)
+    table = jax.vmap(jax.vmap(ref))(stage_times(jnp.asarray(0.0), jnp.asarray(dt), settings.num_steps))
+
+    def field(ctx, g, xi):
+        return plant.acceleration(g, xi, torque(g, xi, ctx))
+
+    def errors_at(ref_t, g, xi):
+        g_d, xi_d, _ = ref_t
+        e, xi_e = group_errors(group, g, xi, g_d, xi_d)
+        return jnp.linalg.norm(group.log(e), axis=-1), jnp.linalg.norm(xi_e, axis=-1)
+
+    def step_one(ctx, t, y, metrics):
+        context = functools.partial(stage_row, ctx)
+        g, xi = y
+        effort = jnp.linalg.norm(torque(g, xi, context(0.0)), axis=-1)
+        g, xi = rkmk_step(RK4, group, field, context, g, xi, dt)
+        err, verr = errors_at(context(1.0), g, xi)
+        if system.aerial:  # off to infinity in R^3 counts as divergence, like a runaway speed
+            verr = jnp.maximum(verr, jnp.where(err > settings.diverge, err, 0.0))
+        return (g, xi), track(metrics, t + dt, err, verr, effort, settings)
+
+    def errors(t, g, xi):
+        return errors_at(ref(t), g, xi)
+
+    return _per_state_scan(step_one, table, (g0, xi0), errors, settings)
+
+
+SYSTEMS: dict[str, Callable[[], System]] = {
+    "sphere": SphereSystem,
+    "so3": GroupSystem,
+    "aerial": functools.partial(GroupSystem, aerial=True),
+}

@@ -1,0 +1,170 @@
+"""The documentation: the site builds strictly, and every ``python`` block of every page runs.
+
+* :func:`test_site_builds_strictly` runs ``mkdocs build --strict`` (a broken link, a missing
+  page or a docstring mkdocstrings cannot render fails it) and checks that the key pages exist,
+  that the API reference is generated from the docstrings, and that every image a page shows is
+  in the site.
+* :func:`test_python_blocks_run` concatenates the fenced ``python`` blocks of README.md and of
+  each page under docs/ in order and runs them in one fresh interpreter, so a page's blocks may
+  build on each other and end with an ``assert`` on the result. Snippets are kept cheap (tens
+  of states, coarse steps): each page takes seconds, most of it JIT compilation.
+"""
+
+from __future__ import annotations
+
+import html.parser
+import importlib.util
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+from urllib.parse import unquote, urlparse
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+DOCS = ROOT / "docs"
+
+FENCE = re.compile(r"^(?P<indent>[ \t]*)(?P<fence>`{3,}|~{3,})[ \t]*(?P<info>[^\n`]*)$")
+
+
+def python_blocks(text: str) -> list[str]:
+    """The bodies of the fenced code blocks whose info string starts with ``python`` or ``py``,
+    in order, each dedented by its fence's indentation (blocks inside lists or admonitions)."""
+    blocks, lines, i = [], text.splitlines(), 0
+    while i < len(lines):
+        m = FENCE.match(lines[i])
+        if not m:
+            i += 1
+            continue
+        indent, fence, info = m["indent"], m["fence"], m["info"].strip()
+        closing = re.compile(rf"^[ \t]*{re.escape(fence[0])}{{{len(fence)},}}[ \t]*$")
+        body, i = [], i + 1
+        while i < len(lines) and not closing.match(lines[i]):
+            line = lines[i]
+            body.append(line[len(indent):] if line.startswith(indent) else line.lstrip())
+            i += 1
+        i += 1  # the closing fence
+        lang = info.split()[0].lstrip(".{").rstrip("}") if info else ""
+        if lang in ("python", "py"):
+            blocks.append("\n".join(body))
+    return blocks
+
+
+def test_python_blocks_parser():
+    text = "\n".join([
+        "```python", "a = 1", "```",
+        "```", "not python", "```",
+        "- item", "", "    ```py", "    b = a + 1", "    ```",
+        "````python", "```", "c = 3", "````",
+        "```pycon", ">>> d", "```",
+    ])
+    assert python_blocks(text) == ["a = 1", "b = a + 1", "```\nc = 3"]
+
+
+def _pages() -> list[Path]:
+    pages = [ROOT / "README.md"]
+    for path in sorted(DOCS.rglob("*.md")):
+        # The generated verification reports carry no code; any other page without a python
+        # block has nothing to run either.
+        if python_blocks(path.read_text(encoding="utf-8")):
+            pages.append(path)
+    return pages
+
+
+@pytest.mark.parametrize("page", _pages(), ids=lambda p: str(p.relative_to(ROOT)))
+def test_python_blocks_run(page: Path, tmp_path: Path):
+    if not page.exists():
+        pytest.skip(f"{page.name} does not exist")
+    blocks = python_blocks(page.read_text(encoding="utf-8"))
+    if not blocks:
+        pytest.skip(f"{page.relative_to(ROOT)} has no python blocks")
+    code = "\n\n".join(blocks)
+    env = dict(os.environ, MPLBACKEND="Agg")
+    proc = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=env, capture_output=True,
+                          text=True, timeout=600)
+    numbered = "\n".join(f"{k + 1:4d}  {line}" for k, line in enumerate(code.splitlines()))
+    assert proc.returncode == 0, (
+        f"the python blocks of {page.relative_to(ROOT)} failed (exit {proc.returncode}):\n"
+        f"{proc.stderr[-4000:]}\n--- the code, as run ---\n{numbered}"
+    )
+
+
+class _Images(html.parser.HTMLParser):
+    def __init__(self) -> None:
+        super().__init__()
+        self.sources: list[str] = []
+
+    def handle_starttag(self, tag, attrs):
+        if tag == "img":
+            self.sources += [v for k, v in attrs if k == "src" and v]
+
+
+KEY_PAGES = {
+    "index.html": ["homtrack", "make demo", 'class="arithmatex"'],
+    "sphere/index.html": ["Corollary 1", 'class="arithmatex"', "horizontal_lift"],
+    "lie/index.html": ["Corollary 2", "AerialRobot"],
+    "satellite/index.html": ["gyroscopic"],
+    "tutorial_new_space/index.html": ["HomogeneousSpace"],
+    "verification/index.html": ["Clopper-Pearson", "What this shows, honestly", "bullo_lewis"],
+    "verification/sphere/report/index.html": ["Verification study"],
+    "verification/so3/report/index.html": ["Verification study"],
+    "verification/aerial/report/index.html": ["Verification study"],
+    "performance/index.html": ["ns per state-step"],
+    "math_code/index.html": [],
+    "examples/quickstart/index.html": ["random_states"],
+    "api/index.html": [],
+    # Headings that mkdocstrings renders from the code, and text only the docstrings hold.
+    "api/sphere/index.html": ['id="homtrack.sphere.api.tracking_force"', 'id="homtrack.sphere.lift.SphereLift"',
+                              "Corollary 1, eq.", "Closed-loop rollouts of N initial states"],
+    "api/lie/index.html": ['id="homtrack.lie.api.tracking_torque"', 'id="homtrack.lie.aerial.AerialRobot"',
+                           'id="homtrack.lie.navigation.SO3Trace"'],
+    "api/satellite/index.html": ['id="homtrack.satellite.simulate"', 'id="homtrack.satellite.torque"'],
+    "api/general/index.html": ['id="homtrack.general.space.HomogeneousSpace"', 'id="homtrack.general.closed_loop.simulate"'],
+    "api/study/index.html": ['id="homtrack.study.engine.study"', 'id="homtrack.study.metrics.clopper_pearson"'],
+    "api/core/index.html": ['id="homtrack.core.driver.run_blocks"', 'id="homtrack.core.so.so3_exp"',
+                            'id="homtrack.core.integrators"'],
+    "api/tools/index.html": ['id="homtrack.cli"', 'id="homtrack.plot"'],
+}
+
+
+def test_site_builds_strictly(tmp_path: Path):
+    site = tmp_path / "site"
+    env = dict(os.environ, NO_MKDOCS_2_WARNING="1")
+    proc = subprocess.run([sys.executable, "-m", "mkdocs", "build", "--strict", "--site-dir", str(site)],
+                          cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, f"mkdocs build --strict failed:\n{proc.stdout[-3000:]}\n{proc.stderr[-6000:]}"
+
+    for rel, needles in KEY_PAGES.items():
+        page = site / rel
+        assert page.is_file(), f"the site has no {rel}"
+        text = page.read_text(encoding="utf-8")
+        for needle in needles:
+            assert needle in text, f"{rel} does not contain {needle!r}"
+        if rel.startswith("api/"):
+            # The Sphinx roles of the docstrings are dropped by docs/hooks.py.
+            assert ":func:" not in text and ":mod:" not in text, f"{rel} shows a raw Sphinx role"
+
+    # Every image a page shows is in the site (the figures and the verification plots).
+    shown = 0
+    for page in site.rglob("*.html"):
+        parser = _Images()
+        parser.feed(page.read_text(encoding="utf-8"))
+        for src in parser.sources:
+            url = urlparse(src)
+            if url.scheme or url.netloc or src.startswith("data:"):
+                continue
+            target = (page.parent / unquote(url.path)).resolve()
+            assert target.is_file(), f"{page.relative_to(site)} shows {src}, which is not in the site"
+            shown += 1
+    assert shown >= 15, f"only {shown} images in the whole site"
+
+    # Formulas typeset offline when MathJax is installed (django-static-mathjax); otherwise the
+    # pages load it from a CDN.
+    scripts = (site / "sphere" / "index.html").read_text(encoding="utf-8")
+    if importlib.util.find_spec("mathjax") is not None:
+        assert (site / "javascripts" / "mathjax" / "tex-svg.js").is_file()
+        assert "javascripts/mathjax/tex-svg.js" in scripts
+    else:
+        assert "mathjax" in scripts
