@@ -23,15 +23,15 @@ demo: install
 
 # The whole suite (what CI runs): run it before you push.
 test: install
-	$(PY) -m pytest -n $(PYTEST_WORKERS) --durations=15
+	$(PY) -m pytest -n $(PYTEST_WORKERS) --dist worksteal --durations=15
 
 # The inner loop: every module exercised, the Monte-Carlo and benchmark-smoke tests left out.
 test-fast: install
-	$(PY) -m pytest -n $(PYTEST_WORKERS) -m "not slow" --durations=10
+	$(PY) -m pytest -n $(PYTEST_WORKERS) --dist worksteal -m "not slow" --durations=10
 
 # The documentation site, built strictly (a broken cross-reference fails) into site/.
 docs: install
-	$(VENV)/bin/mkdocs build --strict
+	NO_MKDOCS_2_WARNING=1 $(VENV)/bin/mkdocs build --strict
 
 # Benchmarks against solve_ivp, numpy RK4 and a numba kernel; writes bench/results.json.
 bench: install

@@ -38,6 +38,7 @@ def test_sphere_demo_small_run_writes_figures_and_summary(tmp_path):
     assert summary["worst_final_position_error"] < 1e-6
 
 
+@pytest.mark.slow
 def test_aerial_demo_small_run_writes_figures_and_summary(tmp_path):
     res = _run("-m", "homtrack.cli", "demo", "aerial", "--n", "12", "--t-final", "14", "--dt", "2e-3",
                "--save-every", "50", "--out", str(tmp_path))
@@ -49,6 +50,7 @@ def test_aerial_demo_small_run_writes_figures_and_summary(tmp_path):
     assert summary["worst_final_log_error"] < 1e-6 and summary["worst_final_xi_error"] < 1e-6
 
 
+@pytest.mark.slow
 def test_satellite_demo_small_run_writes_gif_and_figures(tmp_path):
     res = _run("-m", "homtrack.cli", "demo", "satellite", "--n", "8", "--t-final", "16", "--dt", "2e-3",
                "--save-every", "40", "--gif-frames", "8", "--out", str(tmp_path))
@@ -70,6 +72,7 @@ def test_cli_reports_bad_arguments_without_a_traceback(tmp_path):
     assert "dt must be finite and > 0" in res.stderr and "Traceback" not in res.stderr
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("script, expect", [
     ("quickstart.py", "100% of 200 rollouts within 1e-6"),
     ("your_own_loop.py", "|q - q_d| after 12 s"),

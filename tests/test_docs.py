@@ -73,6 +73,7 @@ def _pages() -> list[Path]:
     return pages
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("page", _pages(), ids=lambda p: str(p.relative_to(ROOT)))
 def test_python_blocks_run(page: Path, tmp_path: Path):
     if not page.exists():

@@ -191,7 +191,8 @@ def test_bad_definitions_are_refused_naming_the_property():
                          origin=np.array([0, 0, 2.0]), action=lambda g, q: g @ q, metric=lambda q: jnp.eye(3)).validate()
 
 
-@pytest.mark.parametrize("case", ["stiefel", "hyperbolic", "pointing", "double_pendulum", "spherical_pendulum"])
+@pytest.mark.parametrize("case", ["stiefel", *(pytest.param(c, marks=pytest.mark.slow) for c in
+                                               ("hyperbolic", "pointing", "double_pendulum", "spherical_pendulum"))])
 def test_closed_loop_error_matches_an_independent_integration_of_the_error_system(case):
     """The strongest test (DESIGN.md): e(t) = Phi(g_d(t)^-1, q(t)) from the simulated closed loop
     (with Remark 1's transformation where the plant is not invariant) against solve_ivp of the
@@ -230,7 +231,7 @@ def test_closed_loop_error_matches_an_independent_integration_of_the_error_syste
     np.testing.assert_allclose(jax.vmap(jax.vmap(sp.constraint))(out.q), 0.0, atol=1e-12)
 
 
-@pytest.mark.parametrize("case", ["spherical_pendulum", "double_pendulum", "heavy_top"])
+@pytest.mark.parametrize("case", ["spherical_pendulum", "double_pendulum", pytest.param("heavy_top", marks=pytest.mark.slow)])
 def test_error_dynamics_identity_through_remark_1(rng, case):
     """The actual (non-invariant, forced) plant driven by feedback_transformation(Theorem 1's
     force) obeys the invariant error dynamics pointwise, at random states and lift jets."""
@@ -288,6 +289,7 @@ def test_spherical_pendulum_plant_is_the_textbook_pendulum(rng):
         np.testing.assert_allclose(a, expected, atol=1e-10)
 
 
+@pytest.mark.slow
 def test_double_pendulum_under_gravity_converges_through_remark_1():
     from homtrack.demos.general import GeneralDemoConfig, run
 

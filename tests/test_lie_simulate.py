@@ -86,7 +86,8 @@ def _flat(G, e, xi_e):
     return np.concatenate([np.asarray(e).ravel(), xi_e])
 
 
-@pytest.mark.parametrize("case", [SO3_CASE, SE3_CASE, PROD_CASE], ids=["SO3", "SE3", "R3xSO3"])
+@pytest.mark.parametrize("case", [pytest.param(SO3_CASE, id="SO3"), pytest.param(SE3_CASE, id="SE3", marks=pytest.mark.slow),
+                                  pytest.param(PROD_CASE, id="R3xSO3", marks=pytest.mark.slow)])
 def test_error_matches_independent_integration_of_error_system(case):
     G, ref, nav, I, D = case
     N = 5
@@ -132,6 +133,7 @@ def test_rkmk4_converges_at_order_four_on_the_free_rigid_body():
     np.testing.assert_allclose(np.asarray(R) @ (np.asarray(I) @ np.asarray(w)), m0, atol=1e-7)
 
 
+@pytest.mark.slow
 def test_rotation_stays_orthogonal_over_1e5_steps():
     G, ref, nav, I, D = SO3_CASE
     g0 = G.random(jax.random.key(5), (2,))
@@ -186,6 +188,7 @@ def test_simulate_refuses_bad_input(kw, match):
         lie.simulate(SO3(), args.pop("reference"), args.pop("g0"), args.pop("xi0"), **args)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("chunk, workers, block", [(200, 3, 30)])
 def test_chunks_threads_and_time_blocks_change_nothing_but_the_layout(monkeypatch, chunk, workers, block):
     # The aerial robot on R^3 x SO(3) (a tuple-valued group element): the table-driven, chunked,

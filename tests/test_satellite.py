@@ -69,6 +69,7 @@ def test_full_body_bearing_error_matches_the_autonomous_sphere_error_system(spin
     assert np.abs(np.swapaxes(R, -1, -2) @ R - np.eye(3)).max() < 1e-12
 
 
+@pytest.mark.slow
 def test_without_cancellation_spin_breaks_the_error_system():
     kp, kd = 3.0, 1.8
     R0, Om0 = sat.random_states(jax.random.key(7), 20, spin=2.5)
@@ -78,6 +79,7 @@ def test_without_cancellation_spin_breaks_the_error_system():
     assert np.asarray(out.position_error[-1]).min() > 1e-3
 
 
+@pytest.mark.slow
 def test_the_lift_is_the_attitude_of_a_spin_free_satellite_on_the_reference():
     ref = Loxodrome()
     lift = hs.horizontal_lift(ref, (0.0, 6.0), dt=1e-3)

@@ -97,6 +97,7 @@ def test_rk_tableaux_converge_at_their_order(tableau):
     assert np.all(np.abs(_order(errs) - tableau.order) < 0.25), _order(errs)
 
 
+@pytest.mark.slow
 def test_closed_loop_converges_at_order_four():
     ref = PoleToPole(omega=1.4)
     q0, qd0 = hs.random_states(jax.random.key(5), 4, 2, speed_std=3.0)
@@ -107,6 +108,7 @@ def test_closed_loop_converges_at_order_four():
     assert np.all(_order(errs) > 3.6), (errs, _order(errs))
 
 
+@pytest.mark.slow
 def test_decimation_and_progress_chunks_do_not_change_the_result():
     ref = FigureEight()
     q0, qd0 = hs.random_states(jax.random.key(2), 5, 2, speed_std=2.0)

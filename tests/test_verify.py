@@ -173,6 +173,7 @@ def test_s2_paper_converges_from_all_10k_states_and_the_baselines_failures_are_r
     assert (sph == 3).sum() >= 400
 
 
+@pytest.mark.slow
 def test_s2_antipodal_trajectory_is_invariant_for_every_smooth_controller_and_unstable():
     """The documented failure of Lee's S^2 controller (its certificate needs Psi(0) < 2): the
     antipode q = -q_d(t) is an invariant trajectory. It is an (unstable) equilibrium of the paper's
@@ -228,7 +229,9 @@ def test_aerial_paper_converges_from_all_10k_states():
 def test_study_report_and_replay(tmp_path):
     from homtrack.cli import main
 
-    settings = V.Settings(t_final=12.0, dt=1e-2)
+    # The settings of the 10^4-state S^2 test: with chunks padded to a fixed size, the study and its
+    # replay reuse that test's compilations.
+    settings = V.Settings(t_final=15.0, dt=1e-2)
     result = V.study("sphere", controllers=("homtrack", "spherical_angles"), speeds=(20.0,), num=64, seed=1,
                      settings=settings, out=str(tmp_path), progress=False)
     cell = result["cells"]["spherical_angles@20"]

@@ -17,21 +17,12 @@ The room holds, from the geometry up:
 >>> out = hs.simulate(reference, q0, qdot0, kp=4.0, kd=4.0, t_final=10.0)  # doctest: +SKIP
 """
 
-from homtrack.sphere.api import (
-    SphereLift,
-    SphereRollout,
-    acceleration,
-    action,
-    error_dynamics,
-    horizontal_lift,
-    origin,
-    project_state,
-    project_tangent,
-    random_states,
-    section,
-    simulate,
-    tracking_force,
-)
+from homtrack.sphere.api import horizontal_lift, simulate, tracking_force
+from homtrack.sphere.closed_loop import SphereRollout
+from homtrack.sphere.control import error_dynamics
+from homtrack.sphere.lift import SphereLift
+from homtrack.sphere.plant import acceleration
+from homtrack.sphere.space import action, origin, project_state, project_tangent, random_states, section
 
 __all__ = [
     "tracking_force",

@@ -26,35 +26,9 @@ from homtrack.core import validation as check
 from homtrack.core.shapes import Array, ArrayLike
 from homtrack.sphere import control as _control
 from homtrack.sphere import lift as lifts
-from homtrack.sphere.control import error_dynamics
-from homtrack.sphere.plant import acceleration
 from homtrack.sphere.closed_loop import SphereRollout, rollout
-from homtrack.sphere.space import (
-    action,
-    origin,
-    project_state,
-    project_tangent,
-    random_states,
-    section,
-)
+from homtrack.sphere.space import project_state
 
-__all__ = [
-    "tracking_force",
-    "horizontal_lift",
-    "simulate",
-    "error_dynamics",
-    "acceleration",
-    "random_states",
-    "origin",
-    "action",
-    "section",
-    "project_state",
-    "project_tangent",
-    "SphereRollout",
-    "SphereLift",
-]
-
-SphereLift = lifts.SphereLift
 Reference = Callable[[Array], tuple[Array, Array, Array]]
 
 _jit_force = jax.jit(_control.tracking_force)

@@ -29,7 +29,11 @@ from homtrack.study.systems import SYSTEMS, GroupSystem, System
 
 def run_cell(system: System, controller: str, settings: Settings, state, *, progress: bool = True,
              label: str = "") -> dict[str, np.ndarray]:
-    """All metrics for ``state`` (N states) under ``controller``, in chunks of ``settings.chunk``."""
+    """All metrics for ``state`` (N states) under ``controller``, in chunks of ``settings.chunk``.
+
+    Every chunk has ``settings.chunk`` states (a short one is padded by repeating its first
+    state), so a (system, controller, settings) compiles once whatever N: a replay of a few
+    saved states reuses the study's compilation."""
     g, xi = state
     n = xi.shape[0]
     bar = Progress(n, label or controller) if progress and n > settings.chunk else None
@@ -37,9 +41,8 @@ def run_cell(system: System, controller: str, settings: Settings, state, *, prog
     for start in range(0, n, settings.chunk):
         sl = slice(start, min(n, start + settings.chunk))
         chunk_state = (jax.tree_util.tree_map(lambda a: a[sl], g), xi[sl])
-        # A fixed chunk shape compiles once: pad the last chunk by repeating its first state.
         m = sl.stop - sl.start
-        if 0 < m < settings.chunk and n > settings.chunk:
+        if m < settings.chunk:
             pad = lambda a: jnp.concatenate([a, jnp.repeat(a[:1], settings.chunk - m, 0)])  # noqa: E731
             chunk_state = jax.tree_util.tree_map(pad, chunk_state)
         chunks.append((chunk_state, m))
