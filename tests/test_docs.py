@@ -76,11 +76,8 @@ def _pages() -> list[Path]:
 @pytest.mark.slow
 @pytest.mark.parametrize("page", _pages(), ids=lambda p: str(p.relative_to(ROOT)))
 def test_python_blocks_run(page: Path, tmp_path: Path):
-    if not page.exists():
-        pytest.skip(f"{page.name} does not exist")
     blocks = python_blocks(page.read_text(encoding="utf-8"))
-    if not blocks:
-        pytest.skip(f"{page.relative_to(ROOT)} has no python blocks")
+    assert blocks, f"{page.relative_to(ROOT)} has no python blocks"
     code = "\n\n".join(blocks)
     env = dict(os.environ, MPLBACKEND="Agg")
     proc = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=env, capture_output=True,
@@ -90,6 +87,20 @@ def test_python_blocks_run(page: Path, tmp_path: Path):
         f"the python blocks of {page.relative_to(ROOT)} failed (exit {proc.returncode}):\n"
         f"{proc.stderr[-4000:]}\n--- the code, as run ---\n{numbered}"
     )
+
+
+TEST_REF = re.compile(r"(tests/test_\w+\.py)::(test_\w+)")
+
+
+def test_every_test_a_page_cites_exists():
+    """Pages name the tests that check a statement (``tests/test_x.py::test_y``): each must exist,
+    so a renamed or removed test cannot leave a page citing nothing."""
+    cited = {(f, name) for path in [ROOT / "README.md", *DOCS.rglob("*.md")]
+             for f, name in TEST_REF.findall(path.read_text(encoding="utf-8"))}
+    assert len(cited) > 20  # the Math <-> Code page alone cites dozens
+    missing = sorted(f"{f}::{name}" for f, name in cited
+                     if not re.search(rf"^def {name}\(", (ROOT / f).read_text(encoding="utf-8"), re.M))
+    assert not missing, missing
 
 
 class _Images(html.parser.HTMLParser):
