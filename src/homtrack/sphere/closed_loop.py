@@ -9,10 +9,9 @@ One step of the loop, for every state:
 3. ``(q, qdot)`` is projected back onto TS^n, so ``|q| = 1`` and ``q . qdot = 0`` hold to
    round-off at every step.
 
-The formulas are written for one state; this module decides the layout (:func:`run_blocks`):
-time is ``lax.scan`` within blocks of :data:`BLOCK_STEPS` steps, states are ``vmap``-ed in
-chunks stored structure-of-arrays and run on one thread per CPU; saving every ``save_every``
-steps is an outer scan, so memory is O(N) plus the saved samples.
+The formulas are written for one state; the layout (time blocks, state chunks stored
+structure-of-arrays on one thread per CPU, saving by an outer scan) is the shared driver's,
+:func:`homtrack.core.driver.run_blocks`.
 """
 
 from __future__ import annotations

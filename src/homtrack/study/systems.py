@@ -25,21 +25,20 @@ from homtrack.core.driver import stage_row, stage_times
 from homtrack.core.integrators import RK4, rk_step
 from homtrack.core.shapes import Array
 from homtrack.lie.aerial import AerialRobot
+from homtrack.lie.closed_loop import EulerPoincare, Plant
 from homtrack.lie.control import errors as group_errors
 from homtrack.lie.control import tracking_torque as corollary2
 from homtrack.lie.groups import SO3, LieGroup
 from homtrack.lie.navigation import ProductSum, QuadraticRn, SO3Trace
 from homtrack.lie.plant import rkmk_step
 from homtrack.lie.references import FlippingHelix, TumblingAttitude
-from homtrack.lie.closed_loop import EulerPoincare, Plant
+from homtrack.sphere import lift as lifts
+from homtrack.sphere.closed_loop import lift_table
 from homtrack.sphere.control import tracking_force as corollary1
 from homtrack.sphere.plant import acceleration as sphere_acceleration
 from homtrack.sphere.references import FigureEight
-from homtrack.sphere.closed_loop import lift_table
 from homtrack.sphere.space import project_state, random_states
-from homtrack.sphere import lift as lifts
 from homtrack.study import baselines
-
 from homtrack.study.metrics import Settings, scan_with_metrics, track
 
 
