@@ -50,21 +50,31 @@ def _run(space, design, actual, reference, carry, dt, t0, *, num_samples, save_e
     field = _closed_loop(space, design, actual)
     project = jax.vmap(space.project_state)
 
+    # The RK4 stages need the lift's 2-jet at t, t + dt/2 and t + dt. The lifts at t + dt/2 and
+    # t + dt are two lift steps from (t, g), taken as one batched step, and every reference value
+    # they and the contexts use comes from one batched evaluation at t + dt * (0, 1/4, 1/2, 1):
+    # each expensive graph is traced once per time step instead of up to 13 times.
+    offsets = jnp.asarray([0.0, 0.25, 0.5, 1.0])
+    per_step = jnp.asarray([[0, 1, 2], [0, 2, 3]])  # the offsets each lift step (dt/2, dt) samples
+    lift_steps = jax.vmap(lambda g, h, jets: control.lift_step_sampled(space, g, h, jets), in_axes=(None, 0, 0))
+    velocities = jax.vmap(lambda g, q, v, a: control.lift_velocity(space, g, q, v, a))
+
     def step(c, _):
         k, g, q, qdot = c
         t = t0 + k * dt
-        cache = {}
+        jets = jax.vmap(reference)(t + dt * offsets)
+        g_new = lift_steps(g, dt * jnp.asarray([0.5, 1.0]), jax.tree_util.tree_map(lambda x: x[per_step], jets))
+        gs = jnp.concatenate([g[None], g_new])  # the lift at t, t + dt/2, t + dt
+        at_nodes = jax.tree_util.tree_map(lambda x: x[jnp.asarray([0, 2, 3])], jets)
+        Xi, Xi_dot = velocities(gs, *at_nodes)
+        table = {0.0: 0, 0.5: 1, 1.0: 2}
 
         def context(cc):
-            if cc not in cache:
-                gc = g if cc == 0.0 else control.lift_step(space, reference, g, t, cc * dt)
-                qd, qdd, qddd = reference(t + cc * dt)
-                Xi, Xi_dot = control.lift_velocity(space, gc, qd, qdd, qddd)
-                cache[cc] = (gc, Xi, Xi_dot)
-            return cache[cc]
+            i = table[cc]
+            return gs[i], Xi[i], Xi_dot[i]
 
         q, qdot = project(*rk_step(RK4, field, context, (q, qdot), dt, unroll=False))
-        return (k + 1, context(1.0)[0], q, qdot), None
+        return (k + 1, gs[2], q, qdot), None
 
     def sample(c):
         k, g, q, qdot = c
@@ -77,6 +87,15 @@ def _run(space, design, actual, reference, carry, dt, t0, *, num_samples, save_e
         return c, sample(c)
 
     return jax.lax.scan(outer, carry, None, length=num_samples)[1], sample(carry)
+
+
+@functools.partial(jax.jit, static_argnames=("space", "reference"))
+def _start(space, reference, q0, qdot0, t0):
+    """The initial states projected onto TQ and the default lift at ``t0`` (one compiled call:
+    op-by-op, these would compile dozens of small programs)."""
+    q, qdot = jax.vmap(space.project_state)(q0, qdot0)
+    g0 = control.correct_fiber(space, jnp.eye(space.group_size), reference(t0)[0], iterations=8)
+    return q, qdot, g0
 
 
 def simulate(space: HomogeneousSpace, design: control.TrackingDesign, reference, q0, qdot0, *, t_final: float, dt: float,
@@ -96,10 +115,8 @@ def simulate(space: HomogeneousSpace, design: control.TrackingDesign, reference,
     qd0_ = check.as_array("qdot0", qdot0, ndim=2, last=space.ambient_dim)
     if q0_.shape != qd0_.shape:
         raise ValueError(f"qdot0 must have the shape of q0 {q0_.shape}, got {qd0_.shape}")
-    q, qdot = jax.vmap(space.project_state)(jnp.asarray(q0_), jnp.asarray(qd0_))
-    if g0 is None:
-        g0 = control.correct_fiber(space, jnp.eye(space.group_size), reference(jnp.asarray(t0))[0], iterations=8)
-    carry = (jnp.asarray(0, dtype=jnp.int64), jnp.asarray(g0), q, qdot)
+    q, qdot, g_start = _start(space, reference, jnp.asarray(q0_), jnp.asarray(qd0_), jnp.asarray(t0, dtype=float))
+    carry = (jnp.asarray(0, dtype=jnp.int64), g_start if g0 is None else jnp.asarray(g0), q, qdot)
     samples, first = _run(space, design, actual, reference, carry, jnp.asarray(dt), jnp.asarray(t0),
                           num_samples=num // save_every, save_every=save_every)
     out = [jnp.concatenate([f[None], s]) for f, s in zip(first, samples)]

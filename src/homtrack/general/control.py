@@ -8,6 +8,7 @@ covariant derivatives, so the second-order polynomial with that jet is used.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 from typing import Callable
 
@@ -90,11 +91,8 @@ def error_dynamics(space: HomogeneousSpace, design: TrackingDesign, e: Array, e_
 
 # --- the general horizontal lift (Proposition 2 with a fiber correction, Remark 3) -----------
 def _horizontal_coeffs(space: HomogeneousSpace, g: Array, q_d: Array, qd_dot: Array) -> Array:
-    o = jnp.asarray(space.origin)
-    A = jnp.stack([jax.jvp(lambda h: space.action(h, o), (jnp.eye(space.group_size),), (jnp.asarray(X),))[1]
-                   for X in space.complement], -1)
     v = jax.jvp(lambda x: space.action(jnp.linalg.inv(g), x), (q_d,), (qd_dot,))[1]
-    return jnp.linalg.lstsq(A, v)[0]
+    return jnp.asarray(space.complement_action_pinv) @ v
 
 
 def lift_velocity(space: HomogeneousSpace, g: Array, q_d: Array, qd_dot: Array, qd_ddot: Array, g_dot_dir: Array | None = None):
@@ -113,32 +111,45 @@ def correct_fiber(space: HomogeneousSpace, g: Array, q_d: Array, iterations: int
     """Newton steps ``g <- g expm(X)``, ``X in q``, until ``Phi(g, 0_Q) = q_d`` to round-off."""
     o = jnp.asarray(space.origin)
     Q = jnp.asarray(space.complement)
-    A = jnp.stack([jax.jvp(lambda h: space.action(h, o), (jnp.eye(space.group_size),), (X,))[1] for X in Q], -1)
+    pinv = jnp.asarray(space.complement_action_pinv)
     for _ in range(iterations):
         p = space.action(jnp.linalg.inv(g), q_d)
-        c = jnp.linalg.lstsq(A, p - o)[0]
+        c = pinv @ (p - o)
         g = g @ expm(jnp.einsum("i,ijk->jk", c, Q))
     return g
 
 
-def lift_step(space: HomogeneousSpace, reference, g: Array, t: Array, h: Array) -> Array:
-    """Advance the lift from ``(t, g)`` by ``h``: RK4 in the chart ``u -> g expm(u)`` on
-    ``u_dot = dexp^-1_{-u}(Xi)``, then the fiber correction (so the lift stays exact)."""
+LIFT_NODES = (0.0, 0.5, 1.0)
+"""Fractions of a lift step ``h`` at which :func:`lift_step_sampled` needs the reference's jet."""
 
-    def u_dot(s, u):
-        gu = g @ expm(u)
-        q, v, a = reference(t + s)
-        Xi, _ = lift_velocity(space, gu, q, v, a)
+
+def lift_step_sampled(space: HomogeneousSpace, g: Array, h: Array, jets) -> Array:
+    """Advance the lift ``g`` by ``h`` given the reference's jet ``jets = (q_d, q_d_dot, q_d_ddot)``,
+    each ``(3, N)``, at ``t + h * LIFT_NODES``: RK4 in the chart ``u -> g expm(u)`` on
+    ``u_dot = dexp^-1_{-u}(Xi)``, then the fiber correction (so the lift stays exact).
+
+    Taking samples rather than the reference lets a caller evaluate the reference once, batched,
+    for every lift step and stage context it needs (one traced copy instead of one per call)."""
+    q, v, a = jets
+
+    def u_dot(i, u):
+        Xi, _ = lift_velocity(space, g @ expm(u), q[i], v[i], a[i])
         c1 = u @ Xi - Xi @ u
         return Xi + 0.5 * c1 + (u @ c1 - c1 @ u) / 12.0
 
     u0 = jnp.zeros_like(g)
-    k1 = u_dot(0.0, u0)
-    k2 = u_dot(0.5 * h, u0 + 0.5 * h * k1)
-    k3 = u_dot(0.5 * h, u0 + 0.5 * h * k2)
-    k4 = u_dot(h, u0 + h * k3)
+    k1 = u_dot(0, u0)
+    k2 = u_dot(1, u0 + 0.5 * h * k1)
+    k3 = u_dot(1, u0 + 0.5 * h * k2)
+    k4 = u_dot(2, u0 + h * k3)
     g1 = g @ expm(h * (k1 + 2 * k2 + 2 * k3 + k4) / 6.0)
-    return correct_fiber(space, g1, reference(t + h)[0])
+    return correct_fiber(space, g1, q[2])
+
+
+def lift_step(space: HomogeneousSpace, reference, g: Array, t: Array, h: Array) -> Array:
+    """Advance the lift from ``(t, g)`` by ``h`` (:func:`lift_step_sampled` on ``reference``'s jet)."""
+    jets = jax.vmap(reference)(t + h * jnp.asarray(LIFT_NODES))
+    return lift_step_sampled(space, g, h, jets)
 
 
 # --- Remark 1: feedback transformation ----------------------------------------------------------
@@ -152,7 +163,11 @@ class ActualSystem:
 
 
 def _with_metric(space: HomogeneousSpace, metric: MetricField) -> HomogeneousSpace:
-    return dataclasses.replace(space, metric=metric, complement=space.complement)
+    # A copy, not dataclasses.replace: this runs while tracing, where __post_init__'s numpy
+    # set-up cannot, and the group data are unchanged.
+    other = copy.copy(space)
+    object.__setattr__(other, "metric", metric)
+    return other
 
 
 def difference_tensor(space: HomogeneousSpace, actual: ActualSystem, q: Array, v: Array) -> Array:

@@ -69,6 +69,8 @@ class HomogeneousSpace:
     origin: np.ndarray
     metric: Callable[[Array], Array]
     complement: np.ndarray | None = None
+    complement_action: np.ndarray = dataclasses.field(init=False, repr=False)
+    complement_action_pinv: np.ndarray = dataclasses.field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         basis = np.asarray(self.basis, dtype=float)
@@ -80,6 +82,12 @@ class HomogeneousSpace:
             object.__setattr__(self, "complement", self._complement())
         else:
             object.__setattr__(self, "complement", np.asarray(self.complement, dtype=float))
+        # dPhi^{0_Q} restricted to q and its pseudo-inverse, computed once: the lift solves with
+        # them at every stage, and a constant matrix keeps SVDs (and their derivatives) out of
+        # the compiled loop.
+        A = self._complement_action()
+        object.__setattr__(self, "complement_action", A)
+        object.__setattr__(self, "complement_action_pinv", np.linalg.pinv(A) if A.size else A.T)
 
     # --- sizes -------------------------------------------------------------------------------
     @property
@@ -112,6 +120,12 @@ class HomogeneousSpace:
         eye = jnp.eye(self.group_size)
         cols = [jax.jvp(lambda g: self.action(g, q), (eye,), (jnp.asarray(B),))[1] for B in self.basis]
         return jnp.stack(cols, -1)
+
+    def _complement_action(self) -> np.ndarray:
+        """``(N, m_q)``: column i is ``d/ds Phi(exp(s Q_i), 0_Q)`` for the complement basis ``Q_i``."""
+        o, eye = jnp.asarray(self.origin), jnp.eye(self.group_size)
+        cols = [np.asarray(jax.jvp(lambda g: self.action(g, o), (eye,), (jnp.asarray(X),))[1]) for X in self.complement]
+        return np.stack(cols, -1) if cols else np.zeros((o.size, 0))
 
     def _complement(self) -> np.ndarray:
         A = np.asarray(self.infinitesimal_action(jnp.asarray(self.origin)))
@@ -207,9 +221,7 @@ class HomogeneousSpace:
             raise ValueError(
                 f"{self.name}: the action is not transitive near the origin: dPhi^0 has rank {rank} < dim Q = {self.dim}"
             )
-        Aq = np.stack(
-            [np.asarray(jax.jvp(lambda g: self.action(g, o), (jnp.eye(self.group_size),), (jnp.asarray(B),))[1])
-             for B in self.complement], -1) if self.complement.shape[0] else np.zeros((o.size, 0))
+        Aq = self.complement_action
         if np.linalg.matrix_rank(Aq, tol=1e-9) != self.dim or self.complement.shape[0] != self.dim:
             raise ValueError(f"{self.name}: the complement q does not map isomorphically onto T_0 Q")
         # Ad_F-invariance of q: [f, q] must lie in q for f in the stabilizer algebra.
