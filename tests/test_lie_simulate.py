@@ -195,7 +195,7 @@ def test_chunks_threads_and_time_blocks_change_nothing_but_the_layout(monkeypatc
     # threaded rollout against the plain loop (one (N, ...) batch, the reference evaluated at
     # every stage, a jitted RKMK4 step called from Python). 300 states in chunks of 200 on 3
     # threads: a padded last chunk; two blocks of 30 steps, 3 samples each (one chunk, one block,
-    # one thread is what the other tests run; the S^n test covers a shorter remainder block).
+    # one thread is what the other tests run; the S^n test covers a last block past the horizon).
     from homtrack.core import driver as S
     from homtrack.lie.plant import rkmk_step
     from homtrack.lie.closed_loop import Gains, _closed_loop_field, rollout

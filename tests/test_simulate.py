@@ -172,7 +172,7 @@ def plain_loop():
 @pytest.mark.parametrize("chunk, workers, block", [(1024, 1, 1024), (16, 1, 7), (16, 2, 7), (5, 2, 1024), (16, 3, 12)])
 def test_chunks_threads_and_time_blocks_change_nothing_but_the_layout(monkeypatch, plain_loop, chunk, workers, block):
     # 37 states: the last chunk is padded; block 7 with save_every 4 gives one sample per block,
-    # block 12 three samples per block and a shorter remainder block (10 samples in all).
+    # block 12 three samples per block: 10 samples run as four equal blocks, two samples dropped.
     from homtrack.core import driver
     from homtrack.sphere import closed_loop as S
 
@@ -227,3 +227,31 @@ def test_float32_states_run_the_loop_in_float32_at_float32_accuracy():
     e32, e64 = (np.asarray(r.position_error) for r in (f32, f64))
     assert np.abs(e32 - e64).max() < 1e-5
     assert e64[0].max() > 1.0 and e32[-1].max() < 2e-4
+
+
+@pytest.mark.parametrize("num_samples, save_every", [(1, 1), (1024, 1), (1025, 1), (2500, 1), (10, 4), (7, 2000), (3000, 3)])
+def test_blocks_are_equal_cover_the_horizon_and_waste_less_than_one_sample_each(num_samples, save_every):
+    from homtrack.core.driver import BLOCK_STEPS, block_sizes
+
+    num_blocks, m = block_sizes(num_samples, save_every)
+    assert num_blocks * m >= num_samples > (num_blocks - 1) * m
+    assert num_blocks * m - num_samples < num_blocks
+    assert m * save_every <= max(BLOCK_STEPS, save_every)
+
+
+def test_a_horizon_that_is_not_a_multiple_of_the_block_compiles_one_block():
+    # 2500 steps = three equal blocks of 834 (two steps past the horizon, dropped): one chunk
+    # program and one table program, where unequal blocks (1024, 1024, 452) would compile two each.
+    from homtrack.sphere import closed_loop as S
+    from homtrack.sphere.lift import default_initial
+
+    ref = FigureEight()
+    q0, qd0 = hs.random_states(jax.random.key(5), 8, n=2)
+    R0 = default_initial(ref(jnp.asarray(0.0))[0])
+    S._run_chunk.clear_cache()
+    S._table_block.clear_cache()
+    out = S.rollout(ref, q0, qd0, R0, kp=4.0, kd=4.0, mass=1.0, t0=0.0, dt=1e-3, num_steps=2500, save_every=1)
+    assert out.q.shape == (2501, 8, 3) and out.Rd.shape == (2501, 3, 3)
+    np.testing.assert_allclose(out.t[-1], 2.5, atol=1e-12)
+    np.testing.assert_allclose(out.q_d, ref(out.t)[0], atol=1e-12)
+    assert S._run_chunk._cache_size() == 1 and S._table_block._cache_size() == 1

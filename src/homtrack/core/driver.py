@@ -61,6 +61,16 @@ def scan_table(step, y, table, save_every: int):
 BLOCK_STEPS = 1024
 
 
+def block_sizes(num_samples: int, save_every: int) -> tuple[int, int]:
+    """``(num_blocks, m)``: the fewest blocks of at most about :data:`BLOCK_STEPS` steps that
+    cover ``num_samples`` samples, all of ``m`` samples. Equal blocks compile once; a remainder
+    block would compile a second program (seconds) to save at most ``num_blocks - 1`` samples'
+    work (for 2500 steps: three blocks of 834 steps instead of 1024, 1024 and 452)."""
+    per_block = max(1, BLOCK_STEPS // save_every)
+    num_blocks = max(1, -(-num_samples // per_block))
+    return num_blocks, -(-num_samples // num_blocks)
+
+
 class Progress:
     """A minimal stderr progress bar (no dependency), shown for runs of more than a few chunks."""
 
@@ -84,8 +94,10 @@ def run_blocks(block, states, *, num_samples: int, save_every: int, chunk: int, 
 
     ``states``: a pytree whose leaves have a leading state axis ``N``. They are cut into chunks
     of at most ``chunk`` states (the last padded with copies of state 0, so that one compilation
-    serves all), stored structure-of-arrays (the state axis moved last). For each time block of
-    ``m`` samples (about :data:`BLOCK_STEPS` steps), ``block(done, m)`` returns
+    serves all), stored structure-of-arrays (the state axis moved last). Time is cut the same
+    way: into blocks of equal length ``m`` samples (:func:`block_sizes`; at most about
+    :data:`BLOCK_STEPS` steps), the last one running a few samples past the horizon that are
+    then dropped, so that any horizon compiles one block. For each block, ``block(done, m)`` returns
     ``(advance, shared)``: ``advance(chunk_states) -> (chunk_states, samples)`` with samples'
     leaves ``(m, ..., chunk)``, and ``shared``, the block's reference samples (leaves ``(m, ...)``).
     The chunks of a block run ``workers`` at a time on threads (default: one per CPU).
@@ -107,13 +119,12 @@ def run_blocks(block, states, *, num_samples: int, save_every: int, chunk: int, 
 
     cut = [soa(x) for x in leaves]
     chunks = [jax.tree_util.tree_unflatten(treedef, [x[i] for x in cut]) for i in range(num_chunks)]
-    per_block = max(1, BLOCK_STEPS // save_every)
+    num_blocks, m = block_sizes(num_samples, save_every)
     bar = Progress(num_samples, "simulating") if progress else None
     pool = concurrent.futures.ThreadPoolExecutor(min(workers, num_chunks)) if workers > 1 and num_chunks > 1 else None
     shared, saved, done = [], [], 0
     try:
-        while done < num_samples:
-            m = min(per_block, num_samples - done)
+        for _ in range(num_blocks):
             advance, ref_samples = block(done, m)
             if pool is None:
                 outs = [advance(y) for y in chunks]
@@ -125,16 +136,16 @@ def run_blocks(block, states, *, num_samples: int, save_every: int, chunk: int, 
             done += m
             if bar is not None:
                 jax.block_until_ready(chunks)
-                bar.update(done)
+                bar.update(min(done, num_samples))
     finally:
         if pool is not None:
             pool.shutdown()
 
     def assemble(k, x0):  # (T, N, *s) from per-block, per-chunk samples (m, *s, chunk)
         per_block_k = [jnp.concatenate([c[k] for c in per_chunk], axis=-1) for per_chunk in saved]
-        xs = jnp.moveaxis(jnp.concatenate(per_block_k), -1, 1)[:, :N]
+        xs = jnp.moveaxis(jnp.concatenate(per_block_k), -1, 1)[:num_samples, :N]
         return jnp.concatenate([x0[None], xs])
 
     samples = jax.tree_util.tree_unflatten(treedef, [assemble(k, x0) for k, x0 in enumerate(leaves)])
-    shared = jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs), *shared)
+    shared = jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs)[:num_samples], *shared)
     return samples, shared
