@@ -39,6 +39,7 @@ from typing import Callable
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from homtrack.core import validation as check
 from homtrack.core.driver import run_blocks, scan_table, stage_row
@@ -143,6 +144,11 @@ class SatelliteRollout:
     Rd_dot: Array
 
     @property
+    def finite(self) -> np.ndarray:
+        """``(N,)``: True for the rollouts whose every saved state is finite."""
+        return check.finite_rollouts(self.R, self.Omega)
+
+    @property
     def y(self) -> Array:
         return self.R[..., :, 2]
 
@@ -235,8 +241,11 @@ def simulate(
     num_steps = check.num_steps(t_final, dt, save_every)
     R_start = lifts.default_initial(check.reference_at(reference, jnp.asarray(t0))[0])
     params = tuple(jnp.asarray(x) for x in (J1, J3, kp, kd, dt))
-    return _rollout(reference, jnp.asarray(R_), jnp.asarray(Om), R_start, params, t0=t0, dt=dt, num_steps=num_steps,
-                    save_every=save_every, spin_compensation=bool(spin_compensation), progress=progress)
+    out = _rollout(reference, jnp.asarray(R_), jnp.asarray(Om), R_start, params, t0=t0, dt=dt, num_steps=num_steps,
+                   save_every=save_every, spin_compensation=bool(spin_compensation), progress=progress)
+    check.warn_nonfinite("homtrack.satellite.simulate", out.t, (out.R, out.Omega), reference=reference,
+                         steps=(t0, dt, num_steps))
+    return out
 
 
 def _rollout(reference, R0, Omega0, Rd0, params, *, t0, dt, num_steps, save_every, spin_compensation, progress,

@@ -11,17 +11,29 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-# Tolerances for "on the manifold": loose enough for data that went through float64
-# arithmetic, tight enough that the tracking and lift accuracy claims stay meaningful.
-UNIT_TOL = 1e-8
-TANGENT_TOL = 1e-8
-ROTATION_TOL = 1e-8
+# The tolerance policy. A state, a lift or a group element given by a user is accepted when it
+# is within MANIFOLD_TOL of the manifold (|q| - 1, q . qdot / max(1, |qdot|), max |R^T R - I|):
+# that covers float32 data (eps 1.2e-7) with a wide margin, and what other integrators give
+# (solve_ivp on a flattened R drifts ~3e-5 off SO(3) in 30 s). Accepted input is projected to
+# the nearest point (q / |q|, the tangent part of qdot, the polar factor of R) and used, so the
+# formulas always see exact manifold data; beyond the tolerance a ValueError states the defect.
+# References are functions the library differentiates, so they are held to REFERENCE_TOL.
+MANIFOLD_TOL = 1e-4
+UNIT_TOL = MANIFOLD_TOL
+TANGENT_TOL = MANIFOLD_TOL
+ROTATION_TOL = MANIFOLD_TOL
+REFERENCE_TOL = 1e-8
 
 
 def as_array(name: str, x: Any, *, ndim: int | None = None, last: int | None = None) -> np.ndarray:
     """``x`` as a finite float64 numpy array, with optional rank and last-axis checks."""
+    if np.iscomplexobj(x):
+        raise ValueError(f"{name} must be real, got a complex array (its imaginary part would be dropped)")
     try:
         arr = np.asarray(x, dtype=float)
+    except jax.errors.TracerArrayConversionError as err:
+        raise ValueError(f"{name} is a JAX tracer: the checked functions run outside jax.jit/vmap; inside, "
+                         "call the unchecked cores (homtrack.sphere.control, homtrack.lie.control)") from err
     except (TypeError, ValueError) as err:
         raise ValueError(f"{name} must be a numeric array, got {type(x).__name__}") from err
     if ndim is not None and arr.ndim != ndim:
@@ -35,7 +47,9 @@ def as_array(name: str, x: Any, *, ndim: int | None = None, last: int | None = N
 
 
 def positive(name: str, value: Any) -> float:
-    """``value`` as a float that is finite and > 0."""
+    """``value`` as a float that is finite and > 0 (a real number: not a string, bool or complex)."""
+    if isinstance(value, (str, bytes, bool, np.bool_)) or np.iscomplexobj(value):
+        raise ValueError(f"{name} must be a positive real number, got {value!r}")
     try:
         v = float(value)
     except (TypeError, ValueError) as err:
@@ -118,6 +132,26 @@ def tangent_vectors(name: str, q: np.ndarray, v: np.ndarray, qname: str, tol: fl
         )
 
 
+def project_sphere_state(qname: str, q: np.ndarray, vname: str, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Check ``q`` unit and ``v`` tangent at ``q`` to :data:`MANIFOLD_TOL`, then return them
+    projected: ``q / |q|`` and the tangent part of ``v`` (shapes ``(*batch, n+1)``)."""
+    unit_vectors(qname, q)
+    tangent_vectors(vname, q, v, qname)
+    q = q / np.sqrt((q * q).sum(axis=-1, keepdims=True))
+    return q, v - (q * v).sum(axis=-1, keepdims=True) * q
+
+
+def project_rotation(name: str, R: np.ndarray) -> np.ndarray:
+    """Check ``R (*batch, d, d)`` is a rotation to :data:`MANIFOLD_TOL` and return its nearest
+    rotation (the polar factor, by SVD); exact input comes back unchanged to round-off."""
+    rotation(name, R)
+    err = np.abs(np.swapaxes(R, -1, -2) @ R - _eye(R.shape[-1])).max() if R.size else 0.0
+    if err <= 1e-14:
+        return R
+    U, _, Vt = np.linalg.svd(R)
+    return U @ Vt
+
+
 @functools.lru_cache(maxsize=16)
 def _eye(d: int) -> np.ndarray:
     eye = np.eye(d)
@@ -163,10 +197,10 @@ def sphere_reference(reference: Callable, t_span: tuple[float, float], n: int | 
             raise ValueError(f"reference(t) returns points of R^{q.size}, but the state lives in R^{n + 1}")
         if not (np.all(np.isfinite(q)) and np.all(np.isfinite(qd)) and np.all(np.isfinite(qdd))):
             raise ValueError(f"reference(t) returned NaN or infinite values at t = {t}")
-        if abs(np.linalg.norm(q) - 1.0) > UNIT_TOL:
+        if abs(np.linalg.norm(q) - 1.0) > REFERENCE_TOL:
             raise ValueError(f"reference(t) must lie on the unit sphere; |q_d| = {np.linalg.norm(q):.12g} at t = {t}")
         scale = max(1.0, float(qd @ qd), float(np.linalg.norm(qdd)))
-        if abs(q @ qd) > TANGENT_TOL * scale:
+        if abs(q @ qd) > REFERENCE_TOL * scale:
             raise ValueError(f"reference(t): q_d_dot must be tangent (q_d . q_d_dot = 0); it is {q @ qd:.3g} at t = {t}")
         if abs(q @ qdd + qd @ qd) > 1e-6 * scale:
             raise ValueError(
@@ -202,3 +236,63 @@ def reference_at(reference: Callable, t: jax.Array):
     """``reference(t)``, compiled: evaluated eagerly, a reference costs one dispatch (and, the
     first time, one compilation) per operation."""
     return reference(t)
+
+
+# --- results: no silent NaN -------------------------------------------------------------------
+def finite_rollouts(*arrays: Any) -> np.ndarray:
+    """``(N,)``: True where every saved sample of a rollout is finite. Each array (or pytree of
+    arrays) has leading ``(T, N)``."""
+    leaves = [np.asarray(x) for x in jax.tree_util.tree_leaves(arrays)]
+    ok = [np.isfinite(x.reshape(x.shape[0], x.shape[1], -1)).all(axis=(0, 2)) for x in leaves]
+    return np.logical_and.reduce(ok)
+
+
+def warn_nonfinite(where: str, t: Any, states: Any, *, reference: Callable | None = None,
+                   steps: tuple[float, float, int] | None = None) -> np.ndarray:
+    """Return the ``finite (N,)`` mask of ``states`` (leading ``(T, N)``) and, if any rollout became
+    non-finite, emit one ``RuntimeWarning`` saying how many and from when; with ``reference`` and
+    ``steps = (t0, dt, num_steps)``, also whether and where the reference itself was not finite at
+    the RK stage times the loop used (the usual cause). All of this runs only on failure."""
+    import warnings
+
+    leaves = [np.asarray(x) for x in jax.tree_util.tree_leaves(states)]
+    T, N = leaves[0].shape[:2]
+    bad = np.logical_or.reduce([~np.isfinite(x.reshape(T, N, -1)).all(axis=2) for x in leaves])
+    finite = ~bad.any(axis=0)
+    if finite.all():
+        return finite
+    t = np.asarray(t)
+    first = t[np.argmax(bad, axis=0)[~finite]]
+    msg = (f"{where}: {int((~finite).sum())} of {N} rollouts became NaN or infinite (the first by t = "
+           f"{first.min():.6g} s, the last by t = {first.max():.6g} s); result.finite marks the finite ones")
+    if reference is not None and steps is not None:
+        t_start, h, num = steps
+        k = np.arange(num)[:, None] + np.array([0.0, 0.5, 1.0])
+        stage_times = np.unique(t_start + h * k)
+        upto = stage_times[stage_times <= first.max() + 1e-12]
+        t_bad = _first_nonfinite_time(reference, upto)
+        if t_bad is not None:
+            msg += f". The reference itself is NaN or infinite at the stage time t = {t_bad:.9g} s"
+        else:
+            msg += (". The reference is finite at every stage time used: the states diverged (initial speeds or "
+                    "gains too large for dt? try a smaller dt)")
+    warnings.warn(msg, RuntimeWarning, stacklevel=3)
+    return finite
+
+
+def _first_nonfinite_time(reference: Callable, times: np.ndarray, chunk: int = 1 << 16) -> float | None:
+    for start in range(0, times.size, chunk):
+        ts = times[start : start + chunk]
+        ok = np.asarray(_reference_finite(reference, jnp.asarray(np.pad(ts, (0, chunk - ts.size), mode="edge"))))
+        ok = ok[: ts.size]
+        if not ok.all():
+            return float(ts[np.argmin(ok)])
+    return None
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _reference_finite(reference: Callable, times: jax.Array) -> jax.Array:
+    def one(t):
+        return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree_util.tree_leaves(reference(t))]))
+
+    return jax.vmap(one)(times)

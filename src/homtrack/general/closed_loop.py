@@ -13,9 +13,11 @@ import functools
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from homtrack.core.integrators import RK4, rk_step
 from homtrack.core.shapes import Array
+from homtrack.core.validation import finite_rollouts
 from homtrack.general import control
 from homtrack.general.space import HomogeneousSpace
 
@@ -30,6 +32,11 @@ class GeneralRollout:
     q_d: Array
     qd_dot: Array
     g_d: Array
+
+    @property
+    def finite(self) -> np.ndarray:
+        """``(N,)``: True for the rollouts whose every saved state is finite."""
+        return finite_rollouts(self.q, self.qdot)
 
 
 def _closed_loop(space, design, actual):
@@ -119,5 +126,7 @@ def simulate(space: HomogeneousSpace, design: control.TrackingDesign, reference,
     carry = (jnp.asarray(0, dtype=jnp.int64), g_start if g0 is None else jnp.asarray(g0), q, qdot)
     samples, first = _run(space, design, actual, reference, carry, jnp.asarray(dt), jnp.asarray(t0),
                           num_samples=num // save_every, save_every=save_every)
-    out = [jnp.concatenate([f[None], s]) for f, s in zip(first, samples)]
-    return GeneralRollout(*out)
+    out = GeneralRollout(*(jnp.concatenate([f[None], s]) for f, s in zip(first, samples)))
+    check.warn_nonfinite("homtrack.general.simulate", out.t, (out.q, out.qdot), reference=reference,
+                         steps=(t0, dt, num))
+    return out

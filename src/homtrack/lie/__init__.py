@@ -13,6 +13,7 @@ The room holds, from the geometry up:
 * :mod:`~homtrack.lie.references`: reference curves ``t -> (g_d, xi_d, xi_d_dot)``;
 * :mod:`~homtrack.lie.closed_loop`: the plant interface and the batch closed loop on the shared driver;
 * :mod:`~homtrack.lie.aerial`: the omnidirectional aerial robot under gravity (Example 4);
+* :mod:`~homtrack.lie.tracker`: Corollary 2 for a user's own loop (:class:`~homtrack.lie.tracker.Tracker`);
 * :mod:`~homtrack.lie.api`: the checked :func:`tracking_torque` and :func:`simulate` re-exported here.
 """
 
@@ -31,5 +32,6 @@ __all__ = ["LieGroup", "SO2", "SO3", "SE2", "SE3", "Rn", "Product", "quat_to_mat
 
 from homtrack.lie.api import simulate, tracking_torque  # noqa: E402
 from homtrack.lie.closed_loop import EulerPoincare, LieRollout, Plant  # noqa: E402
+from homtrack.lie.tracker import Tracker  # noqa: E402
 
-__all__ += ["tracking_torque", "simulate", "EulerPoincare", "LieRollout", "Plant"]
+__all__ += ["tracking_torque", "simulate", "EulerPoincare", "LieRollout", "Plant", "Tracker"]

@@ -168,5 +168,8 @@ def simulate(
         raise ValueError(f"plant must be a homtrack Plant on {group}")
     gains = Gains(tuple(map(tuple, I.tolist())), tuple(map(tuple, D.tolist())), nav)
     g0j = jax.tree_util.tree_map(jnp.asarray, g0_)
-    return rollout(group, plant, gains, reference, g0j, jnp.asarray(xi0_), t0=t0, dt=dt,
-                   num_steps=num_steps, save_every=save_every, progress=progress)
+    out = rollout(group, plant, gains, reference, g0j, jnp.asarray(xi0_), t0=t0, dt=dt,
+                  num_steps=num_steps, save_every=save_every, progress=progress)
+    check.warn_nonfinite("homtrack.lie.simulate", out.t, (out.g, out.xi), reference=reference,
+                         steps=(t0, dt, num_steps))
+    return out

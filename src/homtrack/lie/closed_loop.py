@@ -68,6 +68,11 @@ class LieRollout:
     g_d: Any
     xi_d: Array
 
+    @property
+    def finite(self) -> np.ndarray:
+        """``(N,)``: True for the rollouts whose every saved state is finite."""
+        return check.finite_rollouts(self.g, self.xi)
+
     def _errors(self) -> tuple[Any, Array]:
         g_d = jax.tree_util.tree_map(lambda x: x[:, None], self.g_d)
         return errors(self.group, self.g, self.xi, g_d, self.xi_d[:, None])

@@ -127,10 +127,12 @@ def _check_matrix(name: str, g: Any, d: int) -> np.ndarray:
     return arr
 
 
-def _check_rotation(name: str, R: np.ndarray) -> None:
+def _check_rotation(name: str, R: np.ndarray) -> np.ndarray:
+    """The nearest rotation to ``R``, which must be within the tolerance policy's distance
+    (:data:`homtrack.core.validation.MANIFOLD_TOL`)."""
     from homtrack.core import validation as check
 
-    check.rotation(name, R)
+    return check.project_rotation(name, R)
 
 
 def _mv(A: Array, x: Array) -> Array:
@@ -182,9 +184,7 @@ class SO3(LieGroup):
         return quat_to_matrix(qv / jnp.linalg.norm(qv, axis=-1, keepdims=True))
 
     def check(self, name, g):
-        arr = _check_matrix(name, g, 3)
-        _check_rotation(name, arr)
-        return arr
+        return _check_rotation(name, _check_matrix(name, g, 3))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -225,9 +225,7 @@ class SO2(LieGroup):
         return self.exp(jax.random.uniform(key, shape + (1,), minval=-math.pi, maxval=math.pi))
 
     def check(self, name, g):
-        arr = _check_matrix(name, g, 2)
-        _check_rotation(name, arr)
-        return arr
+        return _check_rotation(name, _check_matrix(name, g, 2))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -379,8 +377,8 @@ class SE3(LieGroup):
         return self.from_parts(SO3().random(kr, shape), scale * jax.random.normal(kp, shape + (3,)))
 
     def check(self, name, g):
-        arr = _check_matrix(name, g, 4)
-        _check_rotation(f"{name}[..., :3, :3]", arr[..., :3, :3])
+        arr = _check_matrix(name, g, 4).copy()
+        arr[..., :3, :3] = _check_rotation(f"{name}[..., :3, :3]", arr[..., :3, :3])
         bottom = np.abs(arr[..., 3, :] - np.array([0.0, 0.0, 0.0, 1.0])).max()
         if bottom > 1e-12:
             raise ValueError(f"{name} must have last row (0, 0, 0, 1); it differs by {bottom:.3g}")
@@ -469,8 +467,8 @@ class SE2(LieGroup):
         return self.from_parts(SO2().random(kr, shape), scale * jax.random.normal(kp, shape + (2,)))
 
     def check(self, name, g):
-        arr = _check_matrix(name, g, 3)
-        _check_rotation(f"{name}[..., :2, :2]", arr[..., :2, :2])
+        arr = _check_matrix(name, g, 3).copy()
+        arr[..., :2, :2] = _check_rotation(f"{name}[..., :2, :2]", arr[..., :2, :2])
         bottom = np.abs(arr[..., 2, :] - np.array([0.0, 0.0, 1.0])).max()
         if bottom > 1e-12:
             raise ValueError(f"{name} must have last row (0, 0, 1); it differs by {bottom:.3g}")

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import abc
 import dataclasses
+import functools
 from typing import Any, Callable
 
 import jax
@@ -43,11 +44,16 @@ class GroupCurve(abc.ABC):
         return g, xi, xi_dot
 
     def __call__(self, t: ArrayLike):
-        t = jnp.asarray(t, dtype=float)
-        if t.ndim == 0:
-            return self._derivatives(t)
-        out = jax.vmap(self._derivatives)(t.reshape(-1))
-        return jax.tree_util.tree_map(lambda x: x.reshape(t.shape + x.shape[1:]), out)
+        # Compiled once per curve and shape of t (eager, a call costs tens of milliseconds).
+        return _evaluate(self, jnp.asarray(t, dtype=float))
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _evaluate(curve: GroupCurve, t: Array):
+    if t.ndim == 0:
+        return curve._derivatives(t)
+    out = jax.vmap(curve._derivatives)(t.reshape(-1))
+    return jax.tree_util.tree_map(lambda x: x.reshape(t.shape + x.shape[1:]), out)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)

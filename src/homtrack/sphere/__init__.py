@@ -18,6 +18,7 @@ The room holds, from the geometry up:
 """
 
 from homtrack.sphere.api import horizontal_lift, simulate, tracking_force
+from homtrack.sphere.tracker import Tracker
 from homtrack.sphere.closed_loop import SphereRollout
 from homtrack.sphere.control import error_dynamics
 from homtrack.sphere.lift import SphereLift
@@ -25,6 +26,7 @@ from homtrack.sphere.plant import acceleration
 from homtrack.sphere.space import action, origin, project_state, project_tangent, random_states, section
 
 __all__ = [
+    "Tracker",
     "tracking_force",
     "horizontal_lift",
     "simulate",

@@ -72,10 +72,29 @@ def tracking_force(
         mats[name] = check.as_array(name, R)
         if mats[name].shape[-2:] != (d, d):
             raise ValueError(f"{name} must have shape (*batch, {d}, {d}) to match q, got {mats[name].shape}")
-    check.unit_vectors("q", q_)
-    check.tangent_vectors("qdot", q_, qdot_, "q")
-    check.rotation("Rd", mats["Rd"])
-    return _jit_force(q_, qdot_, mats["Rd"], mats["Rd_dot"], mats["Rd_ddot"], kp, kd, mass)
+    q_, qdot_ = check.project_sphere_state("q", q_, "qdot", qdot_)
+    Rd_ = check.project_rotation("Rd", mats["Rd"])
+    _check_lift_derivative(Rd_, mats["Rd_dot"])
+    try:
+        np.broadcast_shapes(q_.shape[:-1], qdot_.shape[:-1], *(m.shape[:-2] for m in mats.values()))
+    except ValueError as err:
+        raise ValueError(
+            f"the batch shapes of q {q_.shape[:-1]}, qdot {qdot_.shape[:-1]}, Rd {mats['Rd'].shape[:-2]}, Rd_dot "
+            f"{mats['Rd_dot'].shape[:-2]} and Rd_ddot {mats['Rd_ddot'].shape[:-2]} do not broadcast"
+        ) from err
+    return _jit_force(q_, qdot_, Rd_, mats["Rd_dot"], mats["Rd_ddot"], kp, kd, mass)
+
+
+def _check_lift_derivative(Rd: np.ndarray, Rd_dot: np.ndarray) -> None:
+    """``Rd_dot`` must be ``Rd`` times a skew matrix (a tangent vector of SO(n+1) at ``Rd``)."""
+    W = np.swapaxes(Rd, -1, -2) @ Rd_dot
+    sym = np.abs(W + np.swapaxes(W, -1, -2)).max() if W.size else 0.0
+    scale = max(1.0, float(np.abs(Rd_dot).max(initial=0.0)))
+    if sym > check.MANIFOLD_TOL * scale:
+        raise ValueError(
+            f"Rd_dot must be Rd times a skew matrix (Rd^T Rd_dot + Rd_dot^T Rd = 0), but that sum reaches {sym:.3g}: "
+            "pass the time derivative of Rd, e.g. Rd @ hat(w) for a body rate w, not hat(w)"
+        )
 
 
 def _check_initial_lift(R0: ArrayLike | None, q_d0: np.ndarray) -> Array:
@@ -85,13 +104,16 @@ def _check_initial_lift(R0: ArrayLike | None, q_d0: np.ndarray) -> Array:
     d = q_d0.size
     if R.shape != (d, d):
         raise ValueError(f"R0 must have shape ({d}, {d}), got {R.shape}")
-    check.rotation("R0", R)
+    R = check.project_rotation("R0", R)
     gap = np.abs(R[:, -1] - q_d0).max()
-    if gap > check.UNIT_TOL:
+    if gap > check.MANIFOLD_TOL:
         raise ValueError(
             f"R0 must lift the reference's start: R0 e_n must equal q_d(t0), but they differ by {gap:.3g}"
         )
-    return jnp.asarray(R)
+    # Within the tolerance: turn R0 onto the fiber over q_d(t0) exactly.
+    from homtrack.sphere.space import rotation_between
+
+    return rotation_between(jnp.asarray(R[:, -1]), jnp.asarray(q_d0)) @ jnp.asarray(R)
 
 
 def horizontal_lift(
@@ -179,16 +201,18 @@ def simulate(
         raise ValueError(f"q0 must have shape (N, n+1) with N >= 1 and n >= 1, got {q.shape}")
     if qd.shape != q.shape:
         raise ValueError(f"qdot0 must have the shape of q0 {q.shape}, got {qd.shape}")
-    check.unit_vectors("q0", q)
-    check.tangent_vectors("qdot0", q, qd, "q0")
+    q, qd = check.project_sphere_state("q0", q, "qdot0", qd)
     n = q.shape[1] - 1
     check.sphere_reference(reference, (t0, t0 + t_final), n)
     num_steps = check.num_steps(t_final, dt, save_every)
     R_start = _check_initial_lift(R0, np.asarray(check.reference_at(reference, jnp.asarray(t0))[0], dtype=float))
     dtype = check.float_dtype("dtype", dtype)
     qj, qdj = (x.astype(dtype) for x in project_state(jnp.asarray(q), jnp.asarray(qd)))
-    return rollout(
+    out = rollout(
         reference, qj, qdj, R_start, kp=kp, kd=kd, mass=mass, t0=t0, dt=dt,
         num_steps=num_steps, save_every=save_every, progress=progress,
     )
+    check.warn_nonfinite("homtrack.sphere.simulate", out.t, (out.q, out.qdot), reference=reference,
+                         steps=(t0, dt, num_steps))
+    return out
 

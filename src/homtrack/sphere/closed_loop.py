@@ -27,6 +27,7 @@ import numpy as np
 from homtrack.core.driver import NODES, run_blocks, scan_table, stage_row
 from homtrack.core.integrators import RK4, rk_step
 from homtrack.core.shapes import Array
+from homtrack.core.validation import finite_rollouts
 from homtrack.sphere import lift as lifts
 from homtrack.sphere.control import tracking_force
 from homtrack.sphere.plant import acceleration
@@ -53,6 +54,11 @@ class SphereRollout:
     qd_dot: Array
     Rd: Array
     Rd_dot: Array
+
+    @property
+    def finite(self) -> np.ndarray:
+        """``(N,)``: True for the rollouts whose every saved state is finite."""
+        return finite_rollouts(self.q, self.qdot)
 
     @property
     def error(self) -> Array:

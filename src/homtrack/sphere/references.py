@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import abc
 import dataclasses
+import functools
 import math
 from typing import Callable
 
@@ -59,11 +60,17 @@ class SphereCurve(abc.ABC):
         return q, qdot, qddot
 
     def __call__(self, t: ArrayLike) -> tuple[Array, Array, Array]:
-        t = jnp.asarray(t, dtype=float)
-        if t.ndim == 0:
-            return self._derivatives(t)
-        flat = jax.vmap(self._derivatives)(t.reshape(-1))
-        return tuple(x.reshape(t.shape + x.shape[-1:]) for x in flat)  # type: ignore[return-value]
+        # Compiled once per curve and shape of t: eager, the nested jvp costs milliseconds a call
+        # (one dispatch per operation), too slow for a user's own control loop.
+        return _evaluate(self, jnp.asarray(t, dtype=float))
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _evaluate(curve: SphereCurve, t: Array) -> tuple[Array, Array, Array]:
+    if t.ndim == 0:
+        return curve._derivatives(t)
+    flat = jax.vmap(curve._derivatives)(t.reshape(-1))
+    return tuple(x.reshape(t.shape + x.shape[-1:]) for x in flat)  # type: ignore[return-value]
 
 
 @dataclasses.dataclass(frozen=True, eq=False)

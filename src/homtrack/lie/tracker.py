@@ -1,0 +1,114 @@
+"""Corollary 2 in a user's own control loop: ``tracker(t, g, xi) -> torque`` from numpy.
+
+On a Lie group acting on itself the reference is its own lift, so the tracker needs no lift
+state: its pure core is :func:`step` ``(t, g, xi, sample, inertia, damping) -> torque`` with
+``sample = (g_d, xi_d, xi_d_dot)``, or :func:`step_reference` evaluating a reference callable at
+``t`` inside the same compiled call. :class:`Tracker` wraps them: compiled once, design data
+checked once, time monotone, cheap per-call checks, or streamed samples from a planner.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from homtrack.core import validation
+from homtrack.core.shapes import Array
+from homtrack.lie.control import tracking_torque
+from homtrack.lie.groups import LieGroup
+from homtrack.lie.navigation import NavigationFunction
+
+
+def step(group: LieGroup, nav: NavigationFunction, g: Any, xi: Array, sample, inertia: Array, damping: Array) -> Array:
+    """Corollary 2's body torque/force ``(dim,)`` for one state and a reference sample
+    ``(g_d, xi_d, xi_d_dot)`` (eq. ``lie_group_tracking_control``)."""
+    g_d, xi_d, xi_d_dot = sample
+    return tracking_torque(group, g, xi, g_d, xi_d, xi_d_dot, inertia, damping, nav)
+
+
+def step_reference(group: LieGroup, nav: NavigationFunction, reference: Callable, t: Array, g: Any, xi: Array,
+                   inertia: Array, damping: Array) -> Array:
+    """As :func:`step`, with the sample ``reference(t)``."""
+    return step(group, nav, g, xi, reference(t), inertia, damping)
+
+
+_jit_step = jax.jit(step, static_argnums=(0, 1))
+_jit_step_reference = jax.jit(step_reference, static_argnums=(0, 1, 2))
+
+
+class Tracker:
+    """Corollary 2 for a user's own loop: ``tracker(t, g, xi) -> tau`` (numpy in, numpy out).
+
+    Args:
+        group: the group (``SO3()``, ``SE3()``, ``Product(...)``).
+        reference: ``reference(t) -> (g_d, xi_d, xi_d_dot)`` in ``jax.numpy`` (hashable), or
+            ``None`` to stream samples: each call then passes ``sample=(g_d, xi_d, xi_d_dot)``.
+        inertia, damping: ``dim x dim`` SPD ``I`` and ``D``; nav: a navigation function on
+            ``group``. Checked once, here.
+        check: check each call's state (on the group to the tolerance policy, then projected;
+            finite; monotone ``t``); ``check=False`` skips all but the conversion.
+    """
+
+    def __init__(self, group: LieGroup, reference: Callable | None = None, *, inertia: Any, damping: Any,
+                 nav: NavigationFunction, check: bool = True) -> None:
+        from homtrack.lie.api import _check_nav
+
+        if not isinstance(group, LieGroup):
+            raise ValueError(f"group must be a homtrack LieGroup, got {type(group).__name__}")
+        if reference is not None and not callable(reference):
+            raise ValueError(f"reference must be callable as reference(t) -> (g_d, xi_d, xi_d_dot) or None, "
+                             f"got {type(reference).__name__}")
+        _check_nav(group, nav)
+        self.group, self.reference, self.nav = group, reference, nav
+        self.inertia = jnp.asarray(validation.spd("inertia", inertia, group.dim))
+        self.damping = jnp.asarray(validation.spd("damping", damping, group.dim))
+        self.check = bool(check)
+        self.t_last: float | None = None
+
+    def reset(self) -> None:
+        """Forget the last time (the next call may be at any time)."""
+        self.t_last = None
+
+    def warmup(self, t0: float = 0.0) -> "Tracker":
+        """Compile the call (at the identity, with the reference at ``t0`` or a resting sample)."""
+        e = jax.tree_util.tree_map(np.asarray, self.group.identity())
+        xi = np.zeros(self.group.dim)
+        sample = None if self.reference is not None else (e, xi, xi)
+        saved = self.t_last
+        self.t_last = None
+        self(t0, e, xi, sample=sample)
+        self.t_last = saved
+        return self
+
+    def __call__(self, t: float, g: Any, xi: Any, sample=None) -> np.ndarray:
+        """The body torque/force ``tau (dim,)`` at time ``t`` (s) for the state ``(g, xi)``."""
+        t = float(t)
+        if self.check:
+            if self.t_last is not None and t < self.t_last:
+                raise ValueError(f"t must not decrease between calls: got t = {t} after t = {self.t_last} "
+                                 "(call reset() to start again)")
+            g = self.group.check("g", g)
+            if self.group.batch_shape(g) != ():
+                raise ValueError(f"g must be one element of {self.group} (no batch axes); batch with jax.vmap over step")
+            xi = validation.as_array("xi", xi, ndim=1, last=self.group.dim)
+        else:
+            g = jax.tree_util.tree_map(lambda x: np.asarray(x, dtype=float), g)
+            xi = np.asarray(xi, dtype=float)
+        self.t_last = t
+        if self.reference is None:
+            if sample is None:
+                raise ValueError("this Tracker streams its reference: pass sample=(g_d, xi_d, xi_d_dot) at t")
+            if self.check:
+                g_d, xi_d, xi_d_dot = sample
+                sample = (self.group.check("sample g_d", g_d),
+                          validation.as_array("sample xi_d", xi_d, ndim=1, last=self.group.dim),
+                          validation.as_array("sample xi_d_dot", xi_d_dot, ndim=1, last=self.group.dim))
+            return np.asarray(_jit_step(self.group, self.nav, g, xi, sample, self.inertia, self.damping))
+        if sample is not None:
+            raise ValueError("this Tracker follows its reference callable: do not pass sample")
+        return np.asarray(_jit_step_reference(self.group, self.nav, self.reference, t, g, xi, self.inertia,
+                                              self.damping))

@@ -1,0 +1,246 @@
+"""Corollary 1 in a user's own control loop: the lift advanced call by call, no ``t_span``.
+
+The pure core is an ``init``/``step`` pair whose state (the last time and the lift there) is
+passed in and out, so it can sit inside a user's own ``jax.jit`` or ``lax.scan``:
+
+* :func:`init` ``(t0, q_d0, R0=None) -> TrackerState``;
+* :func:`step` ``(state, t, q, qdot, sample, gains) -> (force, state)`` for a reference sample
+  ``(q_d, q_d_dot, q_d_ddot)`` at ``t`` (streamed from a planner, or :func:`step_reference`'s
+  ``reference(t)``): the lift moves by the rotation in the plane of its old and new base points
+  (:func:`advance_sampled`), so ``Rd e_n = q_d`` holds to round-off.
+
+Where in the fibre over ``q_d`` the lift sits does not change the force: right translation by
+the stabiliser maps horizontal lifts to horizontal lifts, and P and nu are invariant under it,
+so Corollary 1's force (eq. ``sphere_mechanical_tracking_controller``) computed with the jets of
+the horizontal lift through any ``Rd`` over ``q_d`` is the same vector (the tests check it
+against the Magnus-integrated lift of :func:`homtrack.sphere.horizontal_lift` to round-off).
+Hence one rotation per call suffices, with no Magnus step and no ``t_span``.
+
+:class:`Tracker` is the thin stateful wrapper a user calls as ``tracker(t, q, qdot) -> force``
+from numpy: compiled once, gains checked once, time monotone, cheap per-call checks. """
+
+from __future__ import annotations
+
+import functools
+import math
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from homtrack.core import validation
+from homtrack.core.shapes import Array, ArrayLike
+from homtrack.sphere import lift as lifts
+from homtrack.sphere.control import tracking_force
+from homtrack.sphere.space import rotation_between
+
+Sample = tuple[Array, Array, Array]
+
+
+class TrackerState(NamedTuple):
+    """``t ()`` the time of the last call (s); ``Rd (n+1, n+1)`` the lift there (``Rd e_n = q_d(t)``)."""
+
+    t: Array
+    Rd: Array
+
+
+class Gains(NamedTuple):
+    """``kp, kd, mass`` of Corollary 1 (arrays, so new values do not recompile)."""
+
+    kp: Array
+    kd: Array
+    mass: Array
+
+
+def init(t0: ArrayLike, q_d0: ArrayLike, R0: ArrayLike | None = None) -> TrackerState:
+    """The tracker state at ``t0``: the lift ``R0`` (default: the section of the nearer chart at
+    ``q_d0``). Unchecked (see :class:`Tracker` for the checked entry point)."""
+    q_d0 = jnp.asarray(q_d0, dtype=float)
+    Rd = lifts.default_initial(q_d0) if R0 is None else jnp.asarray(R0, dtype=float)
+    return TrackerState(jnp.asarray(t0, dtype=float), Rd)
+
+
+def _orthonormalise(R: Array) -> Array:
+    """One Newton-Schulz step towards the nearest rotation: quadratic, so round-off that
+    accumulates over millions of calls stays at round-off."""
+    return 0.5 * R @ (3.0 * jnp.eye(R.shape[-1], dtype=R.dtype) - R.T @ R)
+
+
+def advance_sampled(Rd: Array, q_d: Array) -> Array:
+    """A lift at a new base point ``q_d`` from the lift ``Rd`` at the last one: ``Rd`` turned by
+    the rotation in the plane of ``Rd e_n`` and ``q_d`` (:func:`rotation_between`), so that
+    ``Rd e_n = q_d`` exactly. The turn is horizontal, so the sequence follows the horizontal lift
+    to first order in the step; the force does not depend on the rest (see the module notes)."""
+    Rd = _orthonormalise(Rd)
+    return rotation_between(Rd[:, -1], q_d) @ Rd
+
+
+def _force(Rd: Array, t_state: Array, q, qdot, sample: Sample, gains: Gains):
+    q_d, qd_dot, qd_ddot = sample
+    Rd_dot, Rd_ddot = lifts.derivatives(Rd, qd_dot, qd_ddot)
+    return tracking_force(q, qdot, Rd, Rd_dot, Rd_ddot, gains.kp, gains.kd, gains.mass)
+
+
+def step(state: TrackerState, t: Array, q: Array, qdot: Array, sample: Sample, gains: Gains) -> tuple[Array, TrackerState]:
+    """Corollary 1's force at ``(t, q, qdot)`` for a streamed reference sample
+    ``(q_d, q_d_dot, q_d_ddot)`` at ``t``, and the state at ``t``. Eq.
+    ``sphere_mechanical_tracking_controller`` with the lift advanced by :func:`advance_sampled`.
+
+    ``q, qdot (n+1,)`` on TS^n; returns the force ``(n+1,)`` (N, tangent at ``q``)."""
+    Rd = advance_sampled(state.Rd, sample[0])
+    return _force(Rd, t, q, qdot, sample, gains), TrackerState(t, Rd)
+
+
+def step_reference(reference: Callable, state: TrackerState, t: Array, q: Array, qdot: Array,
+                   gains: Gains) -> tuple[Array, TrackerState]:
+    """As :func:`step`, with the sample ``reference(t)`` evaluated in the same compiled call."""
+    return step(state, t, q, qdot, reference(t), gains)
+
+
+# The wrapper's compiled calls take (t, q, qdot) packed into one array: each numpy argument of a
+# jitted call costs a transfer of a few microseconds, a large part of a control period's budget.
+def _unpack(x: Array) -> tuple[Array, Array, Array]:
+    d = (x.shape[0] - 1) // 2
+    return x[0], x[1 : d + 1], x[d + 1 :]
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _call_reference(reference, state, x, gains):
+    t, q, qdot = _unpack(x)
+    return step_reference(reference, state, t, q, qdot, gains)
+
+
+@jax.jit
+def _call_sampled(state, x, sample, gains):
+    t, q, qdot = _unpack(x)
+    return step(state, t, q, qdot, sample, gains)
+
+
+_jit_init = jax.jit(init)
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _reference_start(reference, t):
+    return reference(t)
+
+
+class Tracker:
+    """Corollary 1 for a user's own loop: ``tracker(t, q, qdot) -> force`` (numpy in, numpy out).
+
+    Args:
+        reference: ``reference(t) -> (q_d, q_d_dot, q_d_ddot)`` in ``jax.numpy`` (hashable; the
+            shipped curves are), or ``None`` to stream samples: then each call passes
+            ``sample=(q_d, q_d_dot, q_d_ddot)`` at ``t``, as a planner produces them.
+        kp, kd: gains (> 0); mass: ``m`` in ``kappa = m rho`` (> 0). Checked once, here.
+        n: the sphere's dimension (needed to compile before the first call when streaming).
+        R0: the lift at the first call (default: the section of the nearer chart).
+        check: check each call's state (unit ``q``, tangent ``qdot``, finite, monotone ``t``;
+            about 10 us). Input within the tolerance of :mod:`homtrack.core.validation` is
+            projected and used; ``check=False`` skips everything but the conversion.
+
+    The first call starts the lift at its time; each later call advances it from the previous
+    call's time (which must not be later). :meth:`reset` starts again. :meth:`warmup` compiles.
+    """
+
+    def __init__(self, reference: Callable | None = None, *, kp: float, kd: float, mass: float = 1.0,
+                 n: int | None = None, R0: ArrayLike | None = None, check: bool = True) -> None:
+        if reference is not None and not callable(reference):
+            raise ValueError(f"reference must be callable as reference(t) -> (q_d, q_d_dot, q_d_ddot) or None, "
+                             f"got {type(reference).__name__}")
+        self.reference = reference
+        self.gains = Gains(*(jnp.asarray(validation.positive(name, v)) for name, v in (("kp", kp), ("kd", kd),
+                                                                                       ("mass", mass))))
+        self.n = None if n is None else validation.positive_int("n", n)
+        self.check = bool(check)
+        self._R0 = None
+        if R0 is not None:
+            R = validation.as_array("R0", R0, ndim=2)
+            self._R0 = jnp.asarray(validation.project_rotation("R0", R))
+        self.state: TrackerState | None = None
+        self._t_last = -np.inf  # a host copy of state.t: reading the device copy would sync
+
+    def reset(self) -> None:
+        """Forget the lift: the next call starts it again at its time."""
+        self.state = None
+        self._t_last = -np.inf
+
+    def warmup(self, t0: float = 0.0) -> "Tracker":
+        """Compile every program a call uses (about a second), without moving the tracker."""
+        if self.reference is None and self.n is None:
+            raise ValueError("warmup needs n (the sphere's dimension) when samples are streamed: Tracker(None, n=2, ...)")
+        saved = self.state, self._t_last
+        if self.reference is not None:
+            q_d, qd_dot, qd_ddot = (np.asarray(x) for x in _reference_start(self.reference, jnp.asarray(float(t0))))
+        else:
+            q_d = np.zeros(self.n + 1)
+            q_d[-1] = 1.0
+            qd_dot = qd_ddot = np.zeros(self.n + 1)
+        sample = None if self.reference is not None else (q_d, qd_dot, qd_ddot)
+        self.reset()
+        self(t0, q_d, np.zeros_like(q_d), sample=sample)
+        self(t0, q_d, np.zeros_like(q_d), sample=sample)
+        self.state, self._t_last = saved
+        return self
+
+    def __call__(self, t: float, q: ArrayLike, qdot: ArrayLike, sample: Sample | None = None) -> np.ndarray:
+        """The force ``(n+1,)`` (N) at time ``t`` (s) for the state ``q, qdot (n+1,)``."""
+        t = float(t)
+        q = np.asarray(q, dtype=float)
+        qdot = np.asarray(qdot, dtype=float)
+        if self.check:
+            q, qdot = _checked_state(q, qdot, self.n)
+            if t < self._t_last:
+                raise ValueError(f"t must not decrease between calls: got t = {t} after t = {self._t_last} "
+                                 "(call reset() to start again)")
+        if self.reference is None:
+            if sample is None:
+                raise ValueError("this Tracker streams its reference: pass sample=(q_d, q_d_dot, q_d_ddot) at t")
+            sample = _checked_sample(sample, q.shape[-1]) if self.check else tuple(np.asarray(x, float) for x in sample)
+            if self.state is None:
+                self.state = _jit_init(t, sample[0], self._R0)
+            f, self.state = _call_sampled(self.state, np.concatenate(((t,), q, qdot)), sample, self.gains)
+        else:
+            if sample is not None:
+                raise ValueError("this Tracker follows its reference callable: do not pass sample")
+            if self.state is None:
+                q_d0 = _reference_start(self.reference, jnp.asarray(t))[0]
+                self.state = _jit_init(t, q_d0, self._R0)
+            f, self.state = _call_reference(self.reference, self.state, np.concatenate(((t,), q, qdot)), self.gains)
+        self._t_last = t
+        return np.asarray(f)
+
+
+def _checked_state(q: np.ndarray, qdot: np.ndarray, n: int | None, qname: str = "q",
+                   vname: str = "qdot") -> tuple[np.ndarray, np.ndarray]:
+    """The tolerance policy of :mod:`homtrack.core.validation` for one state, in three dot
+    products (a control period's budget is microseconds): sums of squares are finite exactly
+    when every entry is, and |q|, q . qdot come out of the same products."""
+    if q.ndim != 1 or q.shape != qdot.shape or q.size < 2 or (n is not None and q.size != n + 1):
+        want = "(n+1,)" if n is None else f"({n + 1},)"
+        raise ValueError(f"{qname} and {vname} must both have shape {want}, got {q.shape} and {qdot.shape}")
+    qq, vv, qv = float(q @ q), float(qdot @ qdot), float(q @ qdot)
+    if not (math.isfinite(qq) and math.isfinite(vv)):
+        raise ValueError(f"{qname} and {vname} must be finite, got {q} and {qdot}")
+    norm = math.sqrt(qq)
+    if abs(norm - 1.0) > validation.UNIT_TOL:
+        raise ValueError(f"{qname} must have unit norm (lie on the sphere): |{qname}| differs from 1 by "
+                         f"{abs(norm - 1.0):.3g} > {validation.UNIT_TOL:g}")
+    if abs(qv) / norm > validation.TANGENT_TOL * max(1.0, math.sqrt(vv)):
+        raise ValueError(f"{vname} must be tangent to the sphere at {qname} ({qname} . {vname} = 0), but "
+                         f"|{qname} . {vname}| = {abs(qv):.3g}")
+    return q / norm, qdot - (qv / qq) * q
+
+
+def _checked_sample(sample, d: int):
+    try:
+        q_d, qd_dot, qd_ddot = (np.asarray(x, dtype=float) for x in sample)
+    except (TypeError, ValueError) as err:
+        raise ValueError("sample must be three arrays (q_d, q_d_dot, q_d_ddot)") from err
+    if not (q_d.shape == qd_dot.shape == qd_ddot.shape == (d,)):
+        raise ValueError(f"sample must hold three vectors of shape ({d},) like q, got {q_d.shape}, {qd_dot.shape}, "
+                         f"{qd_ddot.shape}")
+    q_d, qd_dot = _checked_state(q_d, qd_dot, d - 1, "sample q_d", "sample q_d_dot")
+    if not np.isfinite(qd_ddot).all():
+        raise ValueError("sample q_d_ddot must be finite")
+    return q_d, qd_dot, qd_ddot

@@ -1,0 +1,175 @@
+"""The trackers for a user's own loop (issue 13): the same force as the checked functions with the
+simulation's lift, a 1 kHz zero-order-hold loop that converges, the pure step inside a user's jit."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import homtrack.lie as hl
+import homtrack.sphere as hs
+from homtrack.core.so import hat
+from homtrack.lie.navigation import SO3Trace
+from homtrack.lie.references import TumblingAttitude
+from homtrack.sphere import tracker as T
+from homtrack.sphere.references import FigureEight, PoleToPole
+
+
+def _states(k, n=2):
+    q, qd = hs.random_states(jax.random.key(k), 1, n=n, speed_std=1.5)
+    return np.asarray(q[0]), np.asarray(qd[0])
+
+
+@pytest.mark.parametrize("ref", [FigureEight(), PoleToPole(omega=1.3)], ids=["figure_eight", "pole_to_pole"])
+@pytest.mark.parametrize("streamed", [False, True])
+def test_force_equals_the_checked_force_with_the_simulations_lift(ref, streamed):
+    # Where the lift sits in the fibre does not change the force, so one rotation per call gives
+    # the force of the Magnus-integrated horizontal lift to round-off (through both poles too).
+    dt, steps = 1e-2, 300
+    lift = hs.horizontal_lift(ref, (0.0, dt * steps), dt=dt)
+    tracker = hs.Tracker(None if streamed else ref, kp=4.0, kd=3.0, mass=1.7, n=2)
+    worst = 0.0
+    for k in range(steps + 1):
+        t = k * dt
+        q, qd = _states(k)
+        sample = tuple(np.asarray(x) for x in ref(t)) if streamed else None
+        f = tracker(t, q, qd, sample=sample)
+        expected = hs.tracking_force(q, qd, *lift(t), kp=4.0, kd=3.0, mass=1.7)
+        worst = max(worst, float(np.abs(f - np.asarray(expected)).max()))
+        assert abs(float(q @ f)) < 1e-12  # tangent at q
+    assert worst < 1e-9, worst
+    Rd = np.asarray(tracker.state.Rd)
+    np.testing.assert_allclose(Rd.T @ Rd, np.eye(3), atol=1e-13)
+    np.testing.assert_allclose(Rd[:, -1], np.asarray(ref(dt * steps)[0]), atol=1e-13)
+
+
+def _plant_rk4(q, v, f, h):
+    def acc(q, v):
+        return -(v @ v) * q + f  # unit mass; f held over the step (zero-order hold)
+
+    k1 = (v, acc(q, v))
+    k2 = (v + 0.5 * h * k1[1], acc(q + 0.5 * h * k1[0], v + 0.5 * h * k1[1]))
+    k3 = (v + 0.5 * h * k2[1], acc(q + 0.5 * h * k2[0], v + 0.5 * h * k2[1]))
+    k4 = (v + h * k3[1], acc(q + h * k3[0], v + h * k3[1]))
+    q = q + h / 6 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0])
+    v = v + h / 6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])
+    q = q / jnp.linalg.norm(q)
+    return q, v - (q @ v) * q
+
+
+def test_the_pure_step_in_a_users_jitted_1khz_loop_converges_and_matches_the_wrapper():
+    ref = FigureEight()
+    h, steps = 1e-3, 12_000
+    q0, v0 = _states(7)
+    gains = T.Gains(jnp.asarray(4.0), jnp.asarray(4.0), jnp.asarray(1.0))
+
+    @jax.jit
+    def loop(q, v):
+        def body(c, k):
+            state, q, v = c
+            t = k * h
+            f, state = T.step_reference(ref, state, t, q, v, gains)
+            q, v = _plant_rk4(q, v, f, h)
+            return (state, q, v), (jnp.linalg.norm(q - ref(t + h)[0]), f)
+
+        state = T.init(0.0, ref(0.0)[0])
+        return jax.lax.scan(body, (state, q, v), jnp.arange(steps, dtype=float))[1]
+
+    err, forces = loop(jnp.asarray(q0), jnp.asarray(v0))
+    assert float(err[0]) > 0.1
+    # Zero-order hold at 1 kHz leaves a residual of the order of the period, not zero.
+    assert float(err[-1000:].max()) < 1e-3, float(err[-1000:].max())
+    # The stateful wrapper gives the same forces along the same states.
+    tracker = hs.Tracker(ref, kp=4.0, kd=4.0)
+    q, v = jnp.asarray(q0), jnp.asarray(v0)
+    for k in range(50):
+        f = tracker(k * h, np.asarray(q), np.asarray(v))
+        np.testing.assert_allclose(f, forces[k], atol=1e-11)
+        q, v = _plant_rk4(q, v, jnp.asarray(f), h)
+
+
+def test_lie_tracker_equals_the_checked_torque_and_streams():
+    ref = TumblingAttitude()
+    I, D, nav = np.diag([1.0, 2.0, 3.0]), np.diag([2.0, 2.5, 3.0]), SO3Trace((1.0, 2.0, 3.0))
+    tracker = hl.Tracker(hl.SO3(), ref, inertia=I, damping=D, nav=nav)
+    streamed = hl.Tracker(hl.SO3(), None, inertia=I, damping=D, nav=nav)
+    Rs = np.asarray(hl.SO3().random(jax.random.key(3), (20,)))
+    ws = np.random.default_rng(0).normal(size=(20, 3))
+    for k in range(20):
+        t = 0.05 * k
+        sample = tuple(np.asarray(x) for x in ref(t))
+        expected = np.asarray(hl.tracking_torque(hl.SO3(), Rs[k], ws[k], *sample, inertia=I, damping=D, nav=nav))
+        np.testing.assert_allclose(tracker(t, Rs[k], ws[k]), expected, atol=1e-12)
+        np.testing.assert_allclose(streamed(t, Rs[k], ws[k], sample=sample), expected, atol=1e-12)
+
+
+def test_input_within_the_tolerance_is_projected_and_used():
+    ref = FigureEight()
+    q, qd = _states(1)
+    off = 1.0 + 3e-5
+    exact = hs.Tracker(ref, kp=4.0, kd=4.0)(0.3, q, qd)
+    np.testing.assert_allclose(hs.Tracker(ref, kp=4.0, kd=4.0)(0.3, off * q, qd + 2e-5 * q), exact, atol=1e-12)
+    # float32 data: off by its rounding only.
+    f32 = hs.Tracker(ref, kp=4.0, kd=4.0)(0.3, q.astype(np.float32), qd.astype(np.float32))
+    np.testing.assert_allclose(f32, exact, atol=1e-5)
+    # A rotation 3e-5 off SO(3), as solve_ivp on a flattened R leaves it after 30 s.
+    R = np.asarray(hl.SO3().random(jax.random.key(2)))
+    Rn = R + 3e-5 * np.asarray(hat(np.array([0.3, -0.2, 0.5])) @ R) + 1e-5 * np.eye(3)
+    lt = hl.Tracker(hl.SO3(), TumblingAttitude(), inertia=np.eye(3), damping=np.eye(3), nav=SO3Trace((1.0, 2.0, 3.0)))
+    tau = lt(0.1, Rn, np.zeros(3))
+    U, _, Vt = np.linalg.svd(Rn)
+    lt.reset()
+    np.testing.assert_allclose(tau, lt(0.1, U @ Vt, np.zeros(3)), atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    "make, call, match",
+    [
+        (lambda: hs.Tracker(FigureEight(), kp="4", kd=4.0), None, r"kp must be a positive real number"),
+        (lambda: hs.Tracker(FigureEight(), kp=4.0, kd=-1.0), None, r"kd must be finite and > 0"),
+        (lambda: hs.Tracker("curve", kp=4.0, kd=4.0), None, r"reference must be callable"),
+        (lambda: hs.Tracker(None, kp=4.0, kd=4.0), lambda tr: tr(0.0, [0, 0, 1.0], [0, 0, 0.0]),
+         r"pass sample=\(q_d, q_d_dot, q_d_ddot\)"),
+        (lambda: hs.Tracker(FigureEight(), kp=4.0, kd=4.0), lambda tr: tr(0.0, [0, 0, 1.0], [0, 0, 0.0],
+                                                                          sample=FigureEight()(0.0)),
+         r"do not pass sample"),
+        (lambda: hs.Tracker(FigureEight(), kp=4.0, kd=4.0), lambda tr: (tr(1.0, [0, 0, 1.0], [0, 0, 0.0]),
+                                                                       tr(0.5, [0, 0, 1.0], [0, 0, 0.0])),
+         r"t must not decrease between calls"),
+        (lambda: hs.Tracker(FigureEight(), kp=4.0, kd=4.0), lambda tr: tr(0.0, [0, 0, 1.1], [0, 0, 0.0]),
+         r"q must have unit norm"),
+        (lambda: hs.Tracker(FigureEight(), kp=4.0, kd=4.0), lambda tr: tr(0.0, [0, 0, 1.0], [0, 0, 0.3]),
+         r"qdot must be tangent"),
+        (lambda: hs.Tracker(FigureEight(), kp=4.0, kd=4.0), lambda tr: tr(0.0, [0, 0, np.nan], [0, 0, 0.0]),
+         r"must be finite"),
+        (lambda: hs.Tracker(FigureEight(), kp=4.0, kd=4.0), lambda tr: tr(0.0, [0, 1.0], [0, 0.0, 0.0]),
+         r"must both have shape"),
+        (lambda: hs.Tracker(None, kp=4.0, kd=4.0, n=2), lambda tr: tr(0.0, [0, 0, 1.0], [0, 0, 0.0],
+                                                                      sample=([0, 0, 1.0], [0, 0.0], [0, 0, 0.0])),
+         r"sample must hold three vectors of shape \(3,\)"),
+        (lambda: hs.Tracker(None, kp=4.0, kd=4.0), lambda tr: tr.warmup(), r"warmup needs n"),
+        (lambda: hl.Tracker(hl.SO3(), TumblingAttitude(), inertia=np.eye(3), damping=np.eye(3),
+                            nav=SO3Trace((1.0, 2.0, 3.0))), lambda tr: tr(0.0, 1.01 * np.eye(3), np.zeros(3)),
+         r"g must be orthogonal"),
+        (lambda: hl.Tracker(hl.SO3(), TumblingAttitude(), inertia=-np.eye(3), damping=np.eye(3),
+                            nav=SO3Trace((1.0, 2.0, 3.0))), None, r"inertia must be positive definite"),
+        (lambda: hl.Tracker(hl.SO3(), None, inertia=np.eye(3), damping=np.eye(3), nav=SO3Trace((1.0, 2.0, 3.0))),
+         lambda tr: tr(0.0, np.eye(3), np.zeros(3)), r"pass sample=\(g_d, xi_d, xi_d_dot\)"),
+        (lambda: hl.Tracker(hl.SO3(), TumblingAttitude(), inertia=np.eye(3), damping=np.eye(3),
+                            nav=SO3Trace((1.0, 2.0, 3.0))), lambda tr: tr(0.0, np.stack([np.eye(3)] * 2), np.zeros(3)),
+         r"g must be one element"),
+    ],
+)
+def test_trackers_refuse_bad_input_clearly(make, call, match):
+    with pytest.raises(ValueError, match=match):
+        tr = make()
+        call(tr)
+
+
+def test_warmup_compiles_without_moving_the_tracker():
+    tr = hs.Tracker(FigureEight(), kp=4.0, kd=4.0).warmup(t0=5.0)
+    assert tr.state is None
+    q, qd = _states(2)
+    tr(0.0, q, qd)  # time 0 after a warm-up at 5 s is allowed: the warm-up left no trace
+    streamed = hs.Tracker(None, kp=4.0, kd=4.0, n=2).warmup()
+    assert streamed.state is None

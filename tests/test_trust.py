@@ -1,0 +1,80 @@
+"""Trust at the boundary (issue 13): no silent NaN, no wrong input accepted, right input not refused."""
+
+import dataclasses
+import warnings
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import homtrack.lie as hl
+import homtrack.sphere as hs
+from homtrack import satellite
+from homtrack.lie.navigation import SO3Trace
+from homtrack.lie.references import TumblingAttitude
+from homtrack.sphere.references import FigureEight, Loxodrome
+
+
+@dataclasses.dataclass(frozen=True)
+class HoleyFigureEight:
+    """FigureEight, but NaN on (0.104, 0.106) only: between every probe of the reference check."""
+
+    def __call__(self, t):
+        q, v, a = FigureEight()(t)
+        hole = (t > 0.104) & (t < 0.106)
+        return jnp.where(hole, jnp.nan, q), v, a
+
+
+@dataclasses.dataclass(frozen=True)
+class HoleyTumbling:
+    def __call__(self, t):
+        R, w, a = TumblingAttitude()(t)
+        return R, jnp.where((t > 0.104) & (t < 0.106), jnp.nan, w), a
+
+
+def _sphere_states(n=8, speed=1.0):
+    return hs.random_states(jax.random.key(0), n, n=2, speed_std=speed)
+
+
+def test_a_reference_nan_between_the_probes_is_reported_with_its_stage_time():
+    q0, qd0 = _sphere_states()
+    with pytest.warns(RuntimeWarning, match=r"8 of 8 rollouts became NaN.*reference itself is NaN or infinite at "
+                                            r"the stage time t = 0\.10[45]"):
+        out = hs.simulate(HoleyFigureEight(), q0, qd0, kp=4.0, kd=4.0, t_final=0.2, dt=1e-3, save_every=10)
+    assert out.finite.shape == (8,) and not out.finite.any()
+
+
+def test_huge_initial_speeds_are_reported_as_diverged_states():
+    q0, qd0 = _sphere_states(speed=1e6)
+    with pytest.warns(RuntimeWarning, match=r"rollouts became NaN or infinite.*finite at every stage time"):
+        out = hs.simulate(FigureEight(), q0, qd0, kp=4.0, kd=4.0, t_final=0.2, dt=1e-3, save_every=10)
+    assert not out.finite.all()
+    # The mask is the rollouts' own: finite ones are finite everywhere, the others are not.
+    q = np.asarray(out.q)
+    assert np.isfinite(q[:, out.finite]).all() and not np.isfinite(q[:, ~out.finite]).all(axis=(0, 2)).any()
+
+
+def test_a_finite_run_warns_nothing_and_marks_every_rollout_finite():
+    q0, qd0 = _sphere_states()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        out = hs.simulate(FigureEight(), q0, qd0, kp=4.0, kd=4.0, t_final=0.2, dt=1e-3, save_every=10)
+    assert out.finite.all()
+
+
+def test_a_satellite_spinning_at_1e6_rad_s_is_reported():
+    R0 = hl.SO3().random(jax.random.key(1), (4,))
+    Om = jnp.asarray([[0.0, 0.0, 1e6]] * 4)
+    with pytest.warns(RuntimeWarning, match=r"homtrack.satellite.simulate: 4 of 4 rollouts became NaN"):
+        out = satellite.simulate(Loxodrome(), R0, Om, J1=1.0, J3=0.5, kp=4.0, kd=4.0, t_final=0.2, dt=1e-2)
+    assert not out.finite.any()
+
+
+def test_a_group_reference_nan_between_the_probes_is_reported():
+    g0 = hl.SO3().random(jax.random.key(2), (3,))
+    xi0 = jnp.zeros((3, 3))
+    with pytest.warns(RuntimeWarning, match=r"homtrack.lie.simulate: 3 of 3 .*reference itself is NaN"):
+        out = hl.simulate(hl.SO3(), HoleyTumbling(), g0, xi0, inertia=np.diag([1.0, 2.0, 3.0]), damping=np.eye(3),
+                          nav=SO3Trace((1.0, 2.0, 3.0)), t_final=0.2, dt=1e-3, save_every=10)
+    assert not out.finite.any()
