@@ -78,3 +78,86 @@ def test_a_group_reference_nan_between_the_probes_is_reported():
         out = hl.simulate(hl.SO3(), HoleyTumbling(), g0, xi0, inertia=np.diag([1.0, 2.0, 3.0]), damping=np.eye(3),
                           nav=SO3Trace((1.0, 2.0, 3.0)), t_final=0.2, dt=1e-3, save_every=10)
     assert not out.finite.any()
+
+
+# --- homtrack.general as safe as the rest -------------------------------------------------------
+def _general_problem():
+    from homtrack.general import TrackingDesign
+    from homtrack.general import spaces as S
+
+    sp = S.sphere_space(2)
+    return sp, TrackingDesign(S.sphere_navigation(2, 4.0), kd=4.0), FigureEight()
+
+
+def _general_states():
+    q0 = np.array([[0.0, 0.6, 0.8], [1.0, 0.0, 0.0]])
+    return q0, np.zeros_like(q0)
+
+
+def _sphere_like(**kw):
+    from homtrack.general import HomogeneousSpace
+    from homtrack.general.spaces import so_basis
+
+    base = dict(name="S^2?", constraint=lambda q: jnp.atleast_1d(q @ q - 1.0), basis=so_basis(3),
+                action=lambda g, q: g @ q, origin=np.array([0.0, 0.0, 1.0]), metric=lambda q: jnp.eye(3))
+    base.update(kw)
+    return HomogeneousSpace(**base)
+
+
+def _simulate(sp=None, design=None, ref=None, q0=None, qd0=None):
+    from homtrack.general.closed_loop import simulate
+
+    sp0, design0, ref0 = _general_problem()
+    q, qd = _general_states()
+    return simulate(sp or sp0, design or design0, ref or ref0, q if q0 is None else q0, qd if qd0 is None else qd0,
+                    t_final=0.02, dt=1e-2)
+
+
+def test_general_simulate_validates_an_unvalidated_space():
+    bad = _sphere_like(metric=lambda q: jnp.diag(jnp.array([1.0, 2.0, 3.0])))
+    assert not bad.validated
+    with pytest.raises(ValueError, match=r"the metric is not invariant under the action"):
+        _simulate(sp=bad)
+
+
+def test_validate_refuses_a_negative_definite_metric():
+    with pytest.raises(ValueError, match=r"the metric is not positive definite on T_q Q"):
+        _sphere_like(metric=lambda q: -jnp.eye(3)).validate()
+
+
+def test_hyperbolic_plane_indefinite_ambient_metric_is_accepted():
+    from homtrack.general.spaces import hyperbolic_plane
+
+    assert hyperbolic_plane().validated  # Minkowski on R^3, Riemannian on H^2
+
+
+@pytest.mark.parametrize(
+    "kw, match",
+    [
+        ({"q0": np.array([[0.0, 0.0, 2.0], [1.0, 0.0, 0.0]])}, r"q0 must lie on S\^2: \|constraint\(q0\[0\]\)\| = 3"),
+        ({"qd0": np.array([[0.0, 0.0, 1.0], [0.0, 0.0, 0.0]])}, r"qdot0 must be tangent to S\^2"),
+        ({"q0": np.zeros((0, 3)), "qd0": np.zeros((0, 3))}, r"at least one state"),
+        ({"ref": lambda t: (2.0 * FigureEight()(t)[0], *FigureEight()(t)[1:])}, r"reference\(t\) must lie on S\^2"),
+    ],
+)
+def test_general_simulate_refuses_states_and_references_off_the_space(kw, match):
+    with pytest.raises(ValueError, match=match):
+        _simulate(**kw)
+
+
+def test_general_simulate_refuses_negative_damping():
+    from homtrack.general import TrackingDesign
+    from homtrack.general.spaces import sphere_navigation
+
+    with pytest.raises(ValueError, match=r"design.kd must be finite and > 0"):
+        _simulate(design=TrackingDesign(sphere_navigation(2, 4.0), kd=-4.0))
+
+
+def test_a_numpy_written_space_gets_the_jax_numpy_hint():
+    # Refused when the space is defined (its complement is computed by tracing the action).
+    with pytest.raises(ValueError, match=r"S\^2\?: the action must be written with jax.numpy"):
+        _sphere_like(action=lambda g, q: np.asarray(g) @ np.asarray(q))
+    # A numpy metric passes construction (it is not traced there) and is refused by validate.
+    sp = _sphere_like(metric=lambda q: np.eye(3) * float(q @ q))
+    with pytest.raises(ValueError, match=r"must be written with jax.numpy"):
+        _simulate(sp=sp)

@@ -19,7 +19,7 @@ from homtrack.core.integrators import RK4, rk_step
 from homtrack.core.shapes import Array
 from homtrack.core.validation import finite_rollouts
 from homtrack.general import control
-from homtrack.general.space import HomogeneousSpace
+from homtrack.general.space import HomogeneousSpace, user_code
 
 
 @dataclasses.dataclass(frozen=True)
@@ -97,6 +97,50 @@ def _run(space, design, actual, reference, carry, dt, t0, *, num_samples, save_e
 
 
 @functools.partial(jax.jit, static_argnames=("space", "reference"))
+def _constraint_residuals(space, reference, q0, qdot0, times):
+    """``|c(q0)|``, the tangency defect of ``qdot0`` and the same for the reference at ``times``."""
+    def defects(q, v):
+        c = jnp.abs(jnp.atleast_1d(space.constraint(q))).max(initial=0.0)
+        Cv = jnp.abs(space.constraint_jacobian(q) @ v).max(initial=0.0) / jnp.maximum(1.0, jnp.linalg.norm(v))
+        return c, Cv
+
+    qd, qdd, _ = jax.vmap(reference)(times)
+    return jax.vmap(defects)(q0, qdot0), jax.vmap(defects)(qd, qdd)
+
+
+def _check_on_space(space, design, reference, q0, qdot0, t0, t1):
+    from homtrack.core import validation as check
+
+    if not callable(reference):
+        raise ValueError(f"reference must be callable as reference(t) -> (q_d, q_d_dot, q_d_ddot), got {reference!r}")
+    times = np.linspace(t0, t1, 9)
+    (c, Cv), (rc, rCv) = (tuple(np.asarray(x) for x in pair) for pair in
+                          _constraint_residuals(space, reference, jnp.asarray(q0), jnp.asarray(qdot0), jnp.asarray(times)))
+    if c.max() > check.MANIFOLD_TOL:
+        i = int(np.argmax(c))
+        raise ValueError(f"q0 must lie on {space.name}: |constraint(q0[{i}])| = {c[i]:.3g} > {check.MANIFOLD_TOL:g}")
+    if Cv.max() > check.MANIFOLD_TOL:
+        i = int(np.argmax(Cv))
+        raise ValueError(f"qdot0 must be tangent to {space.name} at q0: |C(q0[{i}]) qdot0[{i}]| / max(1, |qdot0|) = "
+                         f"{Cv[i]:.3g} > {check.MANIFOLD_TOL:g}")
+    if not (np.isfinite(rc).all() and np.isfinite(rCv).all()):
+        raise ValueError("reference(t) returned NaN or infinite values")
+    if rc.max() > check.REFERENCE_TOL:
+        i = int(np.argmax(rc))
+        raise ValueError(f"reference(t) must lie on {space.name}: |constraint(q_d)| = {rc[i]:.3g} at t = {times[i]:.6g}")
+    if rCv.max() > 1e-6:
+        i = int(np.argmax(rCv))
+        raise ValueError(f"reference(t): q_d_dot must be tangent to {space.name}: defect {rCv[i]:.3g} at t = {times[i]:.6g}")
+    if design.dissipation is not None:
+        o = jnp.asarray(space.origin)
+        other = dataclasses.replace(space, metric=design.dissipation, complement=space.complement)
+        try:
+            other._check_metric_positive(o, "the origin")
+        except ValueError as err:
+            raise ValueError(f"design.dissipation must be positive definite on T Q: {err}") from err
+
+
+@functools.partial(jax.jit, static_argnames=("space", "reference"))
 def _start(space, reference, q0, qdot0, t0):
     """The initial states projected onto TQ and the default lift at ``t0`` (one compiled call:
     op-by-op, these would compile dozens of small programs)."""
@@ -114,6 +158,16 @@ def simulate(space: HomogeneousSpace, design: control.TrackingDesign, reference,
     (default: the identity corrected onto the fiber over ``q_d(t0)``)."""
     from homtrack.core import validation as check
 
+    if not isinstance(space, HomogeneousSpace):
+        raise ValueError(f"space must be a homtrack.general.HomogeneousSpace, got {type(space).__name__}")
+    if not isinstance(design, control.TrackingDesign):
+        raise ValueError(f"design must be a homtrack.general.TrackingDesign, got {type(design).__name__}")
+    if actual is not None and not isinstance(actual, control.ActualSystem):
+        raise ValueError(f"actual must be a homtrack.general.ActualSystem or None, got {type(actual).__name__}")
+    check.positive("design.kd", design.kd)
+    with user_code("the space"):
+        if not space.validated:
+            space.validate()
     dt = check.positive("dt", dt)
     t_final = check.positive("t_final", t_final)
     save_every = check.positive_int("save_every", save_every)
@@ -122,6 +176,10 @@ def simulate(space: HomogeneousSpace, design: control.TrackingDesign, reference,
     qd0_ = check.as_array("qdot0", qdot0, ndim=2, last=space.ambient_dim)
     if q0_.shape != qd0_.shape:
         raise ValueError(f"qdot0 must have the shape of q0 {q0_.shape}, got {qd0_.shape}")
+    if q0_.shape[0] < 1:
+        raise ValueError("q0 must hold at least one state, got an empty batch")
+    with user_code("the space, design or reference"):
+        _check_on_space(space, design, reference, q0_, qd0_, float(t0), float(t0) + t_final)
     q, qdot, g_start = _start(space, reference, jnp.asarray(q0_), jnp.asarray(qd0_), jnp.asarray(t0, dtype=float))
     carry = (jnp.asarray(0, dtype=jnp.int64), g_start if g0 is None else jnp.asarray(g0), q, qdot)
     samples, first = _run(space, design, actual, reference, carry, jnp.asarray(dt), jnp.asarray(t0),

@@ -20,8 +20,10 @@ raises ``ValueError`` naming the property that failed.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
+import weakref
 from typing import Callable
 
 import jax
@@ -29,6 +31,19 @@ import jax.numpy as jnp
 import numpy as np
 
 from homtrack.core.shapes import Array
+
+
+@contextlib.contextmanager
+def user_code(what: str):
+    """Turn JAX's tracing errors from numpy-written callables into a ValueError with the hint."""
+    try:
+        yield
+    except (jax.errors.TracerArrayConversionError, jax.errors.ConcretizationTypeError,
+            jax.errors.TracerBoolConversionError) as err:
+        raise ValueError(
+            f"{what} must be written with jax.numpy (jnp), not numpy or Python branching on values: JAX traces "
+            f"every function given to homtrack.general. Original error: {type(err).__name__}: {str(err)[:300]}"
+        ) from err
 
 
 def expm(X: Array, squarings: int = 10, order: int = 10) -> Array:
@@ -78,14 +93,16 @@ class HomogeneousSpace:
             raise ValueError(f"{self.name}: basis must have shape (m, d, d), got {basis.shape}")
         object.__setattr__(self, "basis", basis)
         object.__setattr__(self, "origin", np.asarray(self.origin, dtype=float))
-        if self.complement is None:
-            object.__setattr__(self, "complement", self._complement())
-        else:
-            object.__setattr__(self, "complement", np.asarray(self.complement, dtype=float))
+        with user_code(f"{self.name}: the action"):
+            if self.complement is None:
+                object.__setattr__(self, "complement", self._complement())
+            else:
+                object.__setattr__(self, "complement", np.asarray(self.complement, dtype=float))
         # dPhi^{0_Q} restricted to q and its pseudo-inverse, computed once: the lift solves with
         # them at every stage, and a constant matrix keeps SVDs (and their derivatives) out of
         # the compiled loop.
-        A = self._complement_action()
+        with user_code(f"{self.name}: the action"):
+            A = self._complement_action()
         object.__setattr__(self, "complement_action", A)
         object.__setattr__(self, "complement_action_pinv", np.linalg.pinv(A) if A.size else A.T)
 
@@ -208,6 +225,10 @@ class HomogeneousSpace:
 
     def validate(self, *, trials: int = 8, seed: int = 0, tol: float = 1e-8) -> "HomogeneousSpace":
         """Check the definition numerically; raise ``ValueError`` naming the failed property."""
+        with user_code(f"{self.name}: the constraint, action and metric"):
+            return self._validate(trials=trials, seed=seed, tol=tol)
+
+    def _validate(self, *, trials: int, seed: int, tol: float) -> "HomogeneousSpace":
         o = jnp.asarray(self.origin)
         c0 = np.abs(np.asarray(self.constraint(o))).max(initial=0.0)
         if c0 > tol:
@@ -233,6 +254,7 @@ class HomogeneousSpace:
                 resid = br - Qflat @ np.linalg.lstsq(Qflat, br, rcond=None)[0]
                 if np.abs(resid).max() > 1e-8 * max(1.0, np.abs(br).max()):
                     raise ValueError(f"{self.name}: the complement q is not Ad_F-invariant ([f, q] leaves q)")
+        self._check_metric_positive(o, "the origin")
         rng = np.random.default_rng(seed)
         m = self.basis.shape[0]
         draws = [jnp.asarray(rng.standard_normal((trials, size))) for size in (m, m, m, o.size, o.size)]
@@ -246,12 +268,38 @@ class HomogeneousSpace:
                 f"{self.name}: the metric is not invariant under the action: kappa(v, w) = {lhs[i]:.6g} but "
                 f"kappa(dPhi_g v, dPhi_g w) = {rhs[i]:.6g}"
             )
+        _VALIDATED.add(self)
         return self
+
+    def _check_metric_positive(self, q: Array, where: str) -> None:
+        """kappa restricted to ``T_q Q`` must be positive definite (an indefinite ambient metric,
+        like H^2's Minkowski form, is fine as long as its restriction is)."""
+        C = np.asarray(self.constraint_jacobian(q))
+        if C.size:
+            _, s, Vt = np.linalg.svd(C)
+            B = Vt[int(np.sum(s > 1e-12 * max(1.0, s.max()))):].T
+        else:
+            B = np.eye(self.ambient_dim)
+        M = np.asarray(self.metric(q))
+        eig = np.linalg.eigvalsh(0.5 * (B.T @ (M + M.T) @ B))
+        if eig.min() <= 1e-12 * max(1.0, np.abs(eig).max()):
+            raise ValueError(
+                f"{self.name}: the metric is not positive definite on T_q Q at {where}: the smallest eigenvalue "
+                f"of its restriction is {eig.min():.3g}"
+            )
+
+    @property
+    def validated(self) -> bool:
+        """Whether :meth:`validate` has passed for this space (``simulate`` runs it once if not)."""
+        return self in _VALIDATED
 
     def _stabilizer_basis(self, A: np.ndarray) -> np.ndarray:
         _, s, Vt = np.linalg.svd(A)
         rank = int(np.sum(s > 1e-9 * max(1.0, s.max())))
         return np.einsum("ij,jkl->ikl", Vt[rank:], self.basis)
+
+
+_VALIDATED: "weakref.WeakSet[HomogeneousSpace]" = weakref.WeakSet()
 
 
 @functools.partial(jax.jit, static_argnums=0)
