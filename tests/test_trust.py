@@ -11,6 +11,7 @@ import pytest
 import homtrack.lie as hl
 import homtrack.sphere as hs
 from homtrack import satellite
+from homtrack.core.so import hat
 from homtrack.lie.navigation import SO3Trace
 from homtrack.lie.references import TumblingAttitude
 from homtrack.sphere.references import FigureEight, Loxodrome
@@ -161,3 +162,82 @@ def test_a_numpy_written_space_gets_the_jax_numpy_hint():
     sp = _sphere_like(metric=lambda q: np.eye(3) * float(q @ q))
     with pytest.raises(ValueError, match=r"must be written with jax.numpy"):
         _simulate(sp=sp)
+
+
+# --- complete boundary checks ---------------------------------------------------------------------
+def test_a_reference_returning_lists_is_refused_clearly():
+    def listy(t):
+        q, v, a = FigureEight()(t)
+        return [q[0], q[1], q[2]], v, a
+
+    q0, qd0 = _sphere_states()
+    with pytest.raises(ValueError, match=r"must return q_d as a jax array, got a list"):
+        hs.simulate(listy, q0, qd0, kp=4.0, kd=4.0, t_final=0.1, dt=1e-2)
+
+
+def test_a_numpy_reference_gets_the_jax_numpy_hint():
+    q0, qd0 = _sphere_states()
+    with pytest.raises(ValueError, match=r"written with jax.numpy"):
+        hs.simulate(lambda t: tuple(np.asarray(x) for x in FigureEight()(float(t))), q0, qd0, kp=4.0, kd=4.0,
+                    t_final=0.1, dt=1e-2)
+
+
+def test_rd_dot_that_is_not_rd_times_a_skew_matrix_is_refused():
+    R = np.asarray(hl.SO3().random(jax.random.key(4)))
+    w = np.array([0.3, -0.2, 0.5])
+    q = R[:, -1]
+    with pytest.raises(ValueError, match=r"Rd_dot must be Rd times a skew matrix"):
+        hs.tracking_force(q, np.zeros(3), R, np.asarray(hat(w)), np.zeros((3, 3)), kp=1.0, kd=1.0)
+    # The right one passes.
+    hs.tracking_force(q, np.zeros(3), R, R @ np.asarray(hat(w)), np.zeros((3, 3)), kp=1.0, kd=1.0)
+
+
+def test_mismatched_batch_shapes_are_a_value_error_naming_the_arguments():
+    q, qd = np.asarray(_sphere_states(4)[0]), np.zeros((4, 3))
+    R = np.broadcast_to(np.eye(3), (3, 3, 3))
+    with pytest.raises(ValueError, match=r"batch shapes of q \(4,\).*Rd \(3,\).*do not broadcast"):
+        hs.tracking_force(np.tile([0, 0, 1.0], (4, 1)), qd, R, np.zeros((3, 3, 3)), np.zeros((3, 3, 3)), kp=1.0, kd=1.0)
+
+
+@pytest.mark.parametrize("gain", ["4", True, 4 + 1j, None])
+def test_non_numeric_gains_are_refused(gain):
+    q0, qd0 = _sphere_states()
+    with pytest.raises(ValueError, match=r"kp must be a positive (real )?number"):
+        hs.simulate(FigureEight(), q0, qd0, kp=gain, kd=4.0, t_final=0.1, dt=1e-2)
+
+
+def test_complex_states_are_refused_not_truncated():
+    q0, qd0 = _sphere_states()
+    with pytest.raises(ValueError, match=r"q0 must be real"):
+        hs.simulate(FigureEight(), np.asarray(q0) + 0j, qd0, kp=4.0, kd=4.0, t_final=0.1, dt=1e-2)
+
+
+def test_empty_batches_are_refused():
+    with pytest.raises(ValueError, match=r"N >= 1"):
+        hs.simulate(FigureEight(), np.zeros((0, 3)), np.zeros((0, 3)), kp=4.0, kd=4.0, t_final=0.1, dt=1e-2)
+    with pytest.raises(ValueError, match=r"g0 must hold N >= 1 elements"):
+        hl.simulate(hl.SO3(), TumblingAttitude(), np.zeros((0, 3, 3)), np.zeros((0, 3)), inertia=np.eye(3),
+                    damping=np.eye(3), nav=SO3Trace((1.0, 2.0, 3.0)), t_final=0.1, dt=1e-2)
+
+
+def test_float32_states_and_slightly_off_rotations_are_projected_and_used():
+    q0, qd0 = _sphere_states()
+    out = hs.simulate(FigureEight(), np.asarray(q0, np.float32), np.asarray(qd0, np.float32), kp=4.0, kd=4.0,
+                      t_final=0.1, dt=1e-2)
+    np.testing.assert_allclose(np.linalg.norm(np.asarray(out.q[0]), axis=-1), 1.0, atol=1e-14)
+    R = np.asarray(hl.SO3().random(jax.random.key(5), (2,)))
+    R_off = R + 3e-5 * np.array([[0.1, -0.3, 0.2], [0.4, 0.0, -0.1], [0.2, 0.3, 0.1]])
+    out = hl.simulate(hl.SO3(), TumblingAttitude(), R_off, np.zeros((2, 3)), inertia=np.eye(3), damping=np.eye(3),
+                      nav=SO3Trace((1.0, 2.0, 3.0)), t_final=0.1, dt=1e-2)
+    R0 = np.asarray(out.g[0])
+    np.testing.assert_allclose(np.swapaxes(R0, -1, -2) @ R0, np.broadcast_to(np.eye(3), (2, 3, 3)), atol=1e-14)
+    assert np.abs(R0 - R).max() < 1e-4
+
+
+def test_cli_refuses_empty_runs_and_missing_replay_files(capsys):
+    from homtrack.cli import main
+
+    assert main(["demo", "sphere", "--n", "0"]) == 2
+    assert "--n must be >= 1" in capsys.readouterr().err
+    assert main(["verify", "--replay", "missing.json"]) == 2
+    assert "replay file 'missing.json' does not exist" in capsys.readouterr().err

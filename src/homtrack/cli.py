@@ -130,6 +130,9 @@ def _verify(args) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if args.command == "verify" and args.num < 1:
+        print(f"homtrack: error: --n must be >= 1, got {args.num}", file=sys.stderr)
+        return 2
     if args.command == "verify":
         try:
             return _verify(args)
@@ -138,6 +141,15 @@ def main(argv: list[str] | None = None) -> int:
             return 2
     config = _config_class(args.demo)
     fields = {f.name for f in dataclasses.fields(config)}
+    for name in ("num", "save_every"):
+        if name in fields and getattr(args, name) < 1:
+            print(f"homtrack: error: --{'n' if name == 'num' else 'save-every'} must be >= 1, got {getattr(args, name)}",
+                  file=sys.stderr)
+            return 2
+    for name in ("t_final", "dt", "tol"):
+        if name in fields and not getattr(args, name) > 0:
+            print(f"homtrack: error: --{name.replace('_', '-')} must be > 0, got {getattr(args, name)}", file=sys.stderr)
+            return 2
     cfg = config(**{k: v for k, v in vars(args).items() if k in fields})
     run = importlib.import_module(f"homtrack.demos.{_DEMOS[args.demo][0]}").run
     try:

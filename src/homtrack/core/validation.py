@@ -163,12 +163,12 @@ def rotation(name: str, R: np.ndarray, tol: float = ROTATION_TOL) -> None:
     d = R.shape[-1]
     if R.ndim < 2 or R.shape[-2] != d:
         raise ValueError(f"{name} must be a square matrix (or a batch of them), got shape {R.shape}")
-    err = np.abs(np.swapaxes(R, -1, -2) @ R - _eye(d)).max()
+    err = np.abs(np.swapaxes(R, -1, -2) @ R - _eye(d)).max(initial=0.0)
     if err > tol:
         raise ValueError(f"{name} must be orthogonal: max |{name}^T {name} - I| = {err:.3g} > {tol:g}")
     det = np.linalg.det(R)
     if (det < 0).any():
-        raise ValueError(f"{name} must have determinant +1 (a rotation), got det = {det.min():.3g}")
+        raise ValueError(f"{name} must have determinant +1 (a rotation), got det = {det.min(initial=1.0):.3g}")
 
 
 def sphere_reference(reference: Callable, t_span: tuple[float, float], n: int | None = None) -> int:
@@ -177,6 +177,7 @@ def sphere_reference(reference: Callable, t_span: tuple[float, float], n: int | 
     if not callable(reference):
         raise ValueError(f"reference must be callable as reference(t) -> (q_d, q_d_dot, q_d_ddot), got {reference!r}")
     lo, hi = t_span
+    returns_arrays(reference, ("q_d", "q_d_dot", "q_d_ddot"), range(3))
     times = np.unique(np.concatenate([[lo, hi], np.linspace(lo, hi, 17)]))
     try:
         qs, qds, qdds = (np.asarray(x, dtype=float) for x in _evaluate_reference(reference, jnp.asarray(times)))
@@ -224,6 +225,27 @@ def sphere_reference(reference: Callable, t_span: tuple[float, float], n: int | 
                 f"{gap:.3g}; the derivatives must be those of the curve"
             )
     return n
+
+
+def returns_arrays(reference: Callable, names: tuple[str, ...], positions) -> None:
+    """``reference(t)`` must return ``len(names)`` outputs, those at ``positions`` JAX arrays (not
+    Python lists, which would be stacked silently here and fail later in the loop)."""
+    try:
+        out = jax.eval_shape(reference, jax.ShapeDtypeStruct((), jnp.float64))
+    except (jax.errors.TracerArrayConversionError, jax.errors.ConcretizationTypeError,
+            jax.errors.TracerBoolConversionError) as err:
+        raise ValueError(f"reference(t) must be written with jax.numpy (jnp), not numpy or Python branching on t: "
+                         f"{type(err).__name__}: {str(err)[:300]}") from err
+    except Exception:  # other failures are reported with context by the evaluation that follows
+        return
+    spec = ", ".join(names)
+    if not isinstance(out, (tuple, list)) or len(out) != len(names):
+        raise ValueError(f"reference(t) must return a tuple ({spec}), got {type(out).__name__}"
+                         + (f" of length {len(out)}" if isinstance(out, (tuple, list)) else ""))
+    for i in positions:
+        if not isinstance(out[i], jax.ShapeDtypeStruct):
+            raise ValueError(f"reference(t) must return {names[i]} as a jax array, got a {type(out[i]).__name__}: "
+                             "build it with jnp.array / jnp.stack")
 
 
 @functools.partial(jax.jit, static_argnums=0)

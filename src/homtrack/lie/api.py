@@ -88,6 +88,7 @@ def group_reference(reference: GroupReference, group: LieGroup, t_span: tuple[fl
     if not callable(reference):
         raise ValueError(f"reference must be callable as reference(t) -> (g_d, xi_d, xi_d_dot), got {reference!r}")
     lo, hi = t_span
+    check.returns_arrays(reference, ("g_d", "xi_d", "xi_d_dot"), (1, 2))
     h = 1e-5 * max(1.0, hi - lo)
     probe = lo + (hi - lo) * np.array([0.0, 0.21, 0.5, 0.83, 1.0])
     times = jnp.asarray(np.concatenate([probe - h, probe, probe + h]))
@@ -157,8 +158,8 @@ def simulate(
     t0 = float(check.as_array("t0", t0, ndim=0))
     g0_ = group.check("g0", g0)
     batch = group.batch_shape(g0_)
-    if len(batch) != 1:
-        raise ValueError(f"g0 must hold N elements along one leading axis, got batch shape {batch}")
+    if len(batch) != 1 or batch[0] < 1:
+        raise ValueError(f"g0 must hold N >= 1 elements along one leading axis, got batch shape {batch}")
     xi0_ = _check_velocity("xi0", xi0, group, batch)
     num_steps = check.num_steps(t_final, dt, save_every)
     group_reference(reference, group, (t0, t0 + t_final))

@@ -138,7 +138,15 @@ def study(system_name: str, *, controllers: tuple[str, ...] | None = None, speed
 def replay(path: str, controllers: tuple[str, ...] | None = None, progress: bool = False) -> dict:
     """Re-run the states saved by :func:`study` under ``controllers`` (default: the one that
     produced the file, and the paper's); return ``{controller: {"outcomes": [...], ...}}``."""
-    d = json.loads(open(path).read())
+    try:
+        with open(path) as fh:
+            d = json.load(fh)
+    except FileNotFoundError:
+        raise ValueError(f"replay file {path!r} does not exist (homtrack verify writes replay_*.json in its --out folder)") from None
+    except json.JSONDecodeError as err:
+        raise ValueError(f"replay file {path!r} is not JSON: {err}") from None
+    if not isinstance(d, dict) or not {"system", "settings", "states", "controller"} <= set(d):
+        raise ValueError(f"replay file {path!r} is not a homtrack replay file (needs system, settings, states, controller)")
     system = SYSTEMS[d["system"]]()
     settings = Settings(**d["settings"])
     state = _state_from_json(d["states"], system)
