@@ -83,7 +83,10 @@ def test_examples_run(script, expect):
     assert res.returncode == 0, res.stderr
     assert expect in res.stdout
     if script == "your_own_loop.py":
-        # First-order plant integration at dt = 2e-3 leaves an O(dt) error; it must still track.
-        assert float(res.stdout.strip().split()[-1]) < 1e-2
+        # First-order plant integration at dt = 2e-3 leaves an O(dt) error (measured 2.1e-4, at
+        # t_final against q_d(t_final)); streamed samples give the same trajectory.
+        assert float(res.stdout.strip().split()[-1]) < 1e-3
+        same = res.stdout.split("same trajectory as streamed: ")[1].split()[0]
+        assert float(same) < 1e-12
     if script == "define_a_space.py":
         assert float(res.stdout.strip().split()[-1]) < 1e-6

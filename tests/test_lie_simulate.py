@@ -170,7 +170,7 @@ def test_group_references_velocities_match_finite_differences(ref):
         (dict(inertia=np.diag([1.0, 0.0, 1.0])), "inertia must be positive definite"),
         (dict(damping=-np.eye(3)), "damping must be positive definite"),
         (dict(g0=np.stack([np.eye(3), 2 * np.eye(3)])), r"g0 must be orthogonal"),
-        (dict(g0=np.eye(3)), r"g0 must hold N elements along one leading axis"),
+        (dict(g0=np.eye(3)), r"g0 must hold N >= 1 elements along one leading axis"),
         (dict(xi0=np.zeros((3, 3))), r"xi0 must have shape \(2, 3\)"),
         (dict(xi0=np.array([[np.inf, 0, 0], [0, 0, 0]])), "xi0 must be finite"),
         (dict(dt=0.0), "dt must be finite and > 0"),

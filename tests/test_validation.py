@@ -48,7 +48,7 @@ def _sim(**kw):
                                    2.0 * jnp.stack([-jnp.sin(t), jnp.cos(t), 0 * t]),
                                    -4.0 * jnp.stack([jnp.cos(t), jnp.sin(t), 0 * t]))),
          r"q_d_dot disagrees with the finite difference"),
-        (dict(reference=lambda t: (np.cos(float(t)),)), r"must be a jax.numpy function"),
+        (dict(reference=lambda t: (np.cos(float(t)),)), r"must be written with jax.numpy"),
         (dict(R0=np.eye(3)), r"R0 must lift the reference's start"),
         (dict(R0=2 * np.eye(3)), r"R0 must be orthogonal"),
         (dict(dtype="float16"), r"dtype must be 'float32' or 'float64'"),

@@ -148,7 +148,7 @@ def main(argv: list[str] | None = None) -> int:
             return 2
     for name in ("t_final", "dt", "tol"):
         if name in fields and not getattr(args, name) > 0:
-            print(f"homtrack: error: --{name.replace('_', '-')} must be > 0, got {getattr(args, name)}", file=sys.stderr)
+            print(f"homtrack: error: {name} must be finite and > 0 (--{name.replace('_', '-')}), got {getattr(args, name)}", file=sys.stderr)
             return 2
     cfg = config(**{k: v for k, v in vars(args).items() if k in fields})
     run = importlib.import_module(f"homtrack.demos.{_DEMOS[args.demo][0]}").run
