@@ -34,6 +34,7 @@ import resource
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -528,6 +529,19 @@ def bench_latency(cfg: dict, cache: dict) -> dict:
     return out
 
 
+def bench_own_loop(cfg: dict) -> dict:
+    """``bench/own_loop.py`` in fresh processes, with synchronous and with asynchronous CPU dispatch
+    (the setting is read when JAX's CPU backend starts, so it needs a process of its own)."""
+    out = {}
+    for mode, flags in (("synchronous", []), ("asynchronous", ["--async"])):
+        path = Path(tempfile.mkdtemp()) / "own_loop.json"
+        cmd = [sys.executable, str(HERE / "own_loop.py"), "--json", str(path)] + flags + (["--quick"] if cfg["quick"] else [])
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
+        out[mode] = json.loads(path.read_text()) if proc.returncode == 0 else dict(error=proc.stderr[-2000:])
+    _progress("own loop done")
+    return out
+
+
 # --------------------------------------------------------------------------------------------
 # 4. memory and compile time
 
@@ -729,6 +743,10 @@ def report(res: dict) -> str:
             L.append(f"  {k:<62} median {v['median_us']:9.1f} us  (p10 {v['p10_us']:.1f}, p90 {v['p90_us']:.1f})")
     L.append(f"  homtrack.sphere.tracking_force / numpy = {lat['ratio_homtrack_over_numpy']:.1f}x; "
              f"max |f difference| = {lat['force_max_abs_diff']:.1e}")
+    import own_loop
+
+    for mode, r in res["own_loop"].items():
+        L += [""] + (own_loop.report(r) if "error" not in r else [f"Your own loop ({mode}): failed: {r['error']}"])
     L += ["", "Memory and compile:"]
     mem = res["memory"]
     if "skipped" in mem:
@@ -807,6 +825,7 @@ def main(argv: list[str] | None = None) -> dict:
     res["r3xso3"].append(group_million("r3xso3", res["r3xso3"], cfg))
     res["baselines"] = bench_baselines(cfg, cache, res["sphere"])
     res["latency"] = bench_latency(cfg, cache)
+    res["own_loop"] = bench_own_loop(cfg)
     res["memory"] = bench_memory(cfg)
     n_c = 10_000 if 10_000 in cfg["sphere"] else min(cfg["sphere"])
     row = next(r for r in res["sphere"] if r["N"] == n_c)

@@ -8,11 +8,17 @@ Run: python examples/your_own_loop.py
 
 import time
 
-import jax.numpy as jnp
-import numpy as np
+import jax
 
-import homtrack.sphere as hs
-from homtrack.sphere.references import CurveFromPosition
+# A control program makes JAX's CPU dispatch synchronous before any computation: each tracker
+# call then runs inline instead of waiting on a worker thread (SO(3): ~19 us instead of ~110).
+jax.config.update("jax_cpu_enable_async_dispatch", False)
+
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+import homtrack.sphere as hs  # noqa: E402
+from homtrack.sphere.references import CurveFromPosition  # noqa: E402
 
 
 def position(t):

@@ -30,7 +30,7 @@ def test_bench_quick(tmp_path):
     assert "state-steps/s" in proc.stdout
     res = json.loads(out.read_text())
 
-    for key in ("mode", "machine", "sphere", "so3", "r3xso3", "baselines", "latency", "memory",
+    for key in ("mode", "machine", "sphere", "so3", "r3xso3", "baselines", "latency", "own_loop", "memory",
                 "compile", "float32", "total_wall_s"):
         assert key in res, key
     assert res["mode"] == "quick"
@@ -65,3 +65,16 @@ def test_bench_quick(tmp_path):
     assert abs(f32["float32_15s"]["max_final_error_float32"] - f32["float32_15s"]["max_final_error_float64"]) < 1e-4
     assert _positive_finite(res["flops"]["flops_per_state_step_xla"])
     assert _positive_finite(res["flops"]["floor_ns_per_state_step"])
+
+    # The own-loop table, both dispatch modes, each in its own process.
+    for mode in ("synchronous", "asynchronous"):
+        r = res["own_loop"][mode]
+        assert "error" not in r, r
+        assert r["async_dispatch"] == (mode == "asynchronous")
+        for row in r["latency"].values():
+            if isinstance(row, dict):
+                assert _positive_finite(row["p50_us"]) and row["p99_us"] >= row["p50_us"]
+        for loop in ("S^2", "SO(3)"):
+            assert 0.0 <= r["realtime"][loop]["overrun_fraction"] <= 1.0
+            assert r["realtime"][loop]["periods"] == 200
+    assert "Your own loop (synchronous CPU dispatch)" in proc.stdout

@@ -51,6 +51,11 @@ class Tracker:
             ``group``. Checked once, here.
         check: check each call's state (on the group to the tolerance policy, then projected;
             finite; monotone ``t``); ``check=False`` skips all but the conversion.
+
+    For a loop at kHz rates, make JAX's CPU dispatch synchronous first thing in the program,
+    ``jax.config.update("jax_cpu_enable_async_dispatch", False)``, before any JAX computation
+    (it is read when the CPU backend starts): a call of tens of microseconds otherwise waits on
+    a thread hand-off (``bench/own_loop.py`` measures both).
     """
 
     def __init__(self, group: LieGroup, reference: Callable | None = None, *, inertia: Any, damping: Any,

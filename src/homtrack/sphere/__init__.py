@@ -11,6 +11,7 @@ The room holds, from the geometry up:
 * :mod:`~homtrack.sphere.plant`: the mechanical system (eq. ``mechanical_system_dynamics``);
 * :mod:`~homtrack.sphere.references`: reference curves ``t -> (q_d, q_d_dot, q_d_ddot)``;
 * :mod:`~homtrack.sphere.closed_loop`: the batch closed loop on the shared driver;
+* :mod:`~homtrack.sphere.tracker`: Corollary 1 for a user's own loop (:class:`~homtrack.sphere.tracker.Tracker`);
 * :mod:`~homtrack.sphere.api`: the checked public functions re-exported here.
 
 >>> import homtrack.sphere as hs

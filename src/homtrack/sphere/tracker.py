@@ -141,6 +141,11 @@ class Tracker:
 
     The first call starts the lift at its time; each later call advances it from the previous
     call's time (which must not be later). :meth:`reset` starts again. :meth:`warmup` compiles.
+
+    For a loop at kHz rates, make JAX's CPU dispatch synchronous first thing in the program,
+    ``jax.config.update("jax_cpu_enable_async_dispatch", False)``, before any JAX computation
+    (it is read when the CPU backend starts): a call of tens of microseconds otherwise waits on
+    a thread hand-off (``bench/own_loop.py`` measures both).
     """
 
     def __init__(self, reference: Callable | None = None, *, kp: float, kd: float, mass: float = 1.0,
