@@ -241,3 +241,35 @@ def test_cli_refuses_empty_runs_and_missing_replay_files(capsys):
     assert "--n must be >= 1" in capsys.readouterr().err
     assert main(["verify", "--replay", "missing.json"]) == 2
     assert "replay file 'missing.json' does not exist" in capsys.readouterr().err
+
+
+def test_progress_says_compiling_at_once_and_estimates_from_measured_steps_only(monkeypatch, capsys):
+    from homtrack.core import driver
+
+    clock = iter([0.0, 10.0, 11.0, 12.0])  # start; first block (with 10 s of compilation); two more
+    monkeypatch.setattr(driver.time, "perf_counter", lambda: next(clock))
+    bar = driver.Progress(4, "simulating")
+    assert "compiling" in capsys.readouterr().err
+    bar.update(1)
+    assert "eta   --- s" in capsys.readouterr().err  # nothing measured yet but the compilation
+    bar.update(2)
+    # One block per second since the first update: 2 blocks left -> 2 s (from the start: 10 s).
+    assert "eta   2.0 s" in capsys.readouterr().err
+    bar.update(4)
+    assert capsys.readouterr().err.endswith("\n")
+
+
+def test_general_simulate_in_blocks_equals_one_block(monkeypatch):
+    from homtrack.core import driver
+    from homtrack.general.closed_loop import simulate
+
+    sp, design, ref = _general_problem()
+    q0, qd0 = _general_states()
+    qd0 = qd0 + np.array([[0.3, 0.0, 0.0], [0.0, 0.2, -0.1]])
+    one = simulate(sp, design, ref, q0, qd0, t_final=0.3, dt=1e-2, save_every=3)
+    monkeypatch.setattr(driver, "BLOCK_STEPS", 6)  # 10 samples in five blocks of two
+    many = simulate(sp, design, ref, q0, qd0, t_final=0.3, dt=1e-2, save_every=3, progress=True)
+    assert many.q.shape == one.q.shape == (11, 2, 3)
+    np.testing.assert_allclose(many.q, one.q, atol=1e-13)
+    np.testing.assert_allclose(many.g_d, one.g_d, atol=1e-13)
+    np.testing.assert_allclose(many.t, 0.03 * np.arange(11), atol=1e-14)

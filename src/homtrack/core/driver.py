@@ -72,17 +72,31 @@ def block_sizes(num_samples: int, save_every: int) -> tuple[int, int]:
 
 
 class Progress:
-    """A minimal stderr progress bar (no dependency), shown for runs of more than a few chunks."""
+    """A minimal stderr progress bar (no dependency).
+
+    It prints a line at once (``compiling ...``: the first update includes the compilation, which
+    can take seconds), and estimates the remaining time only from the work measured after the
+    first update, so compilation does not inflate the estimate."""
 
     def __init__(self, total: int, label: str) -> None:
         self.total, self.label, self.start = total, label, time.perf_counter()
+        self.first: tuple[float, int] | None = None
+        sys.stderr.write(f"{label}: compiling and starting ...")
+        sys.stderr.flush()
 
     def update(self, done: int) -> None:
+        now = time.perf_counter()
         frac = done / self.total
-        el = time.perf_counter() - self.start
-        eta = el / frac - el if frac > 0 else float("nan")
+        el = now - self.start
+        if self.first is None:
+            self.first = (now, done)
+            eta = "  --- s" if done < self.total else "    0 s"
+        else:
+            t1, d1 = self.first
+            rate = (done - d1) / max(now - t1, 1e-9)
+            eta = f"{(self.total - done) / rate:5.1f} s" if rate > 0 else "  --- s"
         bar = "#" * int(30 * frac)
-        sys.stderr.write(f"\r{self.label} {100 * frac:5.1f}% |{bar:<30}| {el:6.1f} s, eta {eta:5.1f} s")
+        sys.stderr.write(f"\r{self.label} {100 * frac:5.1f}% |{bar:<30}| {el:6.1f} s, eta {eta}      ")
         if done >= self.total:
             sys.stderr.write("\n")
         sys.stderr.flush()

@@ -172,13 +172,13 @@ def random_states(space: HomogeneousSpace, key, num: int, speed: float, spread: 
 
 
 def monte_carlo(problem: Problem, num: int, *, seed: int = 0, t_final: float, dt: float, save_every: int,
-                tol: float, speed: float = 1.0):
+                tol: float, speed: float = 1.0, progress: bool = False):
     """Roll out ``num`` random initial states of ``problem``; return ``(t, err, verr, converged)``
     with ``err, verr (T, num)`` the ambient distances to the reference and ``converged (num,)``
     meaning both are below ``tol`` at ``t_final``."""
     q0, qd0 = random_states(problem.space, jax.random.key(seed), num, speed, problem.spread)
     out = simulate(problem.space, problem.design, problem.reference, q0, qd0, t_final=t_final, dt=dt,
-                   save_every=save_every, actual=problem.actual)
+                   save_every=save_every, actual=problem.actual, progress=progress)
     err = np.linalg.norm(np.asarray(out.q) - np.asarray(out.q_d)[:, None], axis=-1)
     verr = np.linalg.norm(np.asarray(out.qdot) - np.asarray(out.qd_dot)[:, None], axis=-1)
     return np.asarray(out.t), err, verr, (err[-1] < tol) & (verr[-1] < tol)
@@ -196,7 +196,7 @@ def run(cfg: GeneralDemoConfig) -> dict:
         problem = PROBLEMS[name]()
         start = time.perf_counter()
         t, err, verr, converged = monte_carlo(problem, cfg.num, seed=cfg.seed, t_final=cfg.t_final, dt=cfg.dt,
-                                              save_every=cfg.save_every, tol=cfg.tol)
+                                              save_every=cfg.save_every, tol=cfg.tol, progress=True)
         wall = time.perf_counter() - start
         path = outdir / f"general_{name}.png"
         plot.error_panels(t, [(err, r"$|q - q_d|$ (embedding)")], path, tol=cfg.tol,

@@ -15,6 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from homtrack.core.driver import Progress, block_sizes
 from homtrack.core.integrators import RK4, rk_step
 from homtrack.core.shapes import Array
 from homtrack.core.validation import finite_rollouts
@@ -93,7 +94,8 @@ def _run(space, design, actual, reference, carry, dt, t0, *, num_samples, save_e
         c, _ = jax.lax.scan(step, c, None, length=save_every)
         return c, sample(c)
 
-    return jax.lax.scan(outer, carry, None, length=num_samples)[1], sample(carry)
+    end, samples = jax.lax.scan(outer, carry, None, length=num_samples)
+    return end, samples, sample(carry)
 
 
 @functools.partial(jax.jit, static_argnames=("space", "reference"))
@@ -150,12 +152,14 @@ def _start(space, reference, q0, qdot0, t0):
 
 
 def simulate(space: HomogeneousSpace, design: control.TrackingDesign, reference, q0, qdot0, *, t_final: float, dt: float,
-             save_every: int = 1, t0: float = 0.0, g0=None, actual: control.ActualSystem | None = None) -> GeneralRollout:
+             save_every: int = 1, t0: float = 0.0, g0=None, actual: control.ActualSystem | None = None,
+             progress: bool = False) -> GeneralRollout:
     """N rollouts of ``nabla_qdot qdot = kappa^sharp(f)`` (or of ``actual`` through Remark 1) under
     Theorem 1, tracking ``reference(t) -> (q_d, q_d_dot, q_d_ddot)`` (ambient vectors).
 
     ``q0, qdot0 (N, ambient)`` are projected onto TQ first; ``g0`` is the lift at ``t0``
-    (default: the identity corrected onto the fiber over ``q_d(t0)``)."""
+    (default: the identity corrected onto the fiber over ``q_d(t0)``). Time runs in equal blocks
+    of about ``BLOCK_STEPS`` steps (one compilation), with a progress bar on stderr if asked."""
     from homtrack.core import validation as check
 
     if not isinstance(space, HomogeneousSpace):
@@ -182,8 +186,19 @@ def simulate(space: HomogeneousSpace, design: control.TrackingDesign, reference,
         _check_on_space(space, design, reference, q0_, qd0_, float(t0), float(t0) + t_final)
     q, qdot, g_start = _start(space, reference, jnp.asarray(q0_), jnp.asarray(qd0_), jnp.asarray(t0, dtype=float))
     carry = (jnp.asarray(0, dtype=jnp.int64), g_start if g0 is None else jnp.asarray(g0), q, qdot)
-    samples, first = _run(space, design, actual, reference, carry, jnp.asarray(dt), jnp.asarray(t0),
-                          num_samples=num // save_every, save_every=save_every)
+    num_samples = num // save_every
+    num_blocks, m = block_sizes(num_samples, save_every)
+    bar = Progress(num_samples, "simulating") if progress else None
+    blocks, first = [], None
+    for b in range(num_blocks):
+        carry, block, start = _run(space, design, actual, reference, carry, jnp.asarray(dt), jnp.asarray(t0),
+                                   num_samples=m, save_every=save_every)
+        first = start if first is None else first
+        blocks.append(block)
+        if bar is not None:
+            jax.block_until_ready(carry)
+            bar.update(min((b + 1) * m, num_samples))
+    samples = [jnp.concatenate(parts)[:num_samples] for parts in zip(*blocks)]
     out = GeneralRollout(*(jnp.concatenate([f[None], s]) for f, s in zip(first, samples)))
     check.warn_nonfinite("homtrack.general.simulate", out.t, (out.q, out.qdot), reference=reference,
                          steps=(t0, dt, num))
