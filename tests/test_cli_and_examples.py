@@ -30,7 +30,7 @@ def test_sphere_demo_small_run_writes_figures_and_summary(tmp_path):
                "--out", str(tmp_path))
     assert res.returncode == 0, res.stdout + res.stderr
     assert "converged" in res.stdout and "24/24 = 100.0%" in res.stdout
-    for name in ("sphere_snapshots.png", "sphere_error.png"):
+    for name in ("sphere_snapshots.png", "sphere_error.png", "sphere_effort.png"):
         png = tmp_path / name
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
     summary = json.loads((tmp_path / "sphere_summary.json").read_text())

@@ -255,3 +255,19 @@ def test_a_horizon_that_is_not_a_multiple_of_the_block_compiles_one_block():
     np.testing.assert_allclose(out.t[-1], 2.5, atol=1e-12)
     np.testing.assert_allclose(out.q_d, ref(out.t)[0], atol=1e-12)
     assert S._run_chunk._cache_size() == 1 and S._table_block._cache_size() == 1
+
+
+def test_force_at_samples_is_the_checked_force_with_the_horizontal_lift():
+    # The effort the demo plots: recomputed from saved states, equal to Corollary 1's force with
+    # the independently integrated horizontal lift (the force does not depend on the fibre point).
+    from homtrack.sphere.closed_loop import force_at_samples
+
+    ref = PoleToPole(omega=1.2)
+    q0, qd0 = hs.random_states(jax.random.key(8), 5, n=2, speed_std=1.0)
+    out = hs.simulate(ref, q0, qd0, kp=4.0, kd=3.0, mass=1.5, t_final=2.0, dt=1e-2, save_every=20)
+    F = np.asarray(force_at_samples(ref, out, 4.0, 3.0, 1.5))
+    lift = hs.horizontal_lift(ref, (0.0, 2.0), dt=1e-2)
+    for k in range(out.t.size):
+        lifted = [np.broadcast_to(np.asarray(x), (5, 3, 3)) for x in lift(float(out.t[k]))]
+        f = hs.tracking_force(np.asarray(out.q[k]), np.asarray(out.qdot[k]), *lifted, kp=4.0, kd=3.0, mass=1.5)
+        np.testing.assert_allclose(F[k], f, atol=1e-10)

@@ -55,7 +55,7 @@ def _project(points: np.ndarray, basis: np.ndarray) -> tuple[np.ndarray, np.ndar
     return p[..., :2], p[..., 2] >= 0.0
 
 
-def _draw_panel(ax, q, qd, t, k, ref_curve, basis, light, tail) -> None:
+def _draw_panel(ax, q, qd, t, k, ref_curve, basis, light, tail, dot: float = 3.0) -> None:
     """One orthographic frame: shaded sphere, reference curve, rollouts at sample ``k`` with tails."""
     _shaded_disk(ax, basis, light)
     rc, rfront = _project(ref_curve, basis)
@@ -70,8 +70,8 @@ def _draw_panel(ax, q, qd, t, k, ref_curve, basis, light, tail) -> None:
         vis = (tfront[:-1] & tfront[1:]).reshape(-1)
         ax.add_collection(LineCollection(segs[vis], colors="tab:orange", linewidths=0.5, alpha=0.35, zorder=3))
     pos, front_pts = tails[-1], tfront[-1]
-    ax.scatter(*pos[front_pts].T, s=3, color="tab:red", zorder=4, linewidths=0)
-    ax.scatter(*pos[~front_pts].T, s=2, color="tab:red", alpha=0.15, zorder=3, linewidths=0)
+    ax.scatter(*pos[front_pts].T, s=dot, color="tab:red", zorder=4, linewidths=0)
+    ax.scatter(*pos[~front_pts].T, s=0.7 * dot, color="tab:red", alpha=0.15, zorder=3, linewidths=0)
     ref_pt, ref_front = _project(qd[k], basis)
     ax.scatter(*ref_pt, s=120, marker="*", color="gold", edgecolors="k", linewidths=0.8,
                alpha=1.0 if ref_front else 0.4, zorder=5)
@@ -118,10 +118,23 @@ def sphere_snapshots(
     basis, light = _view_and_light(view)
     ref_curve = qd if reference_path is None else np.asarray(reference_path)
     idx = np.unique(np.round(np.asarray(fractions) * (q.shape[0] - 1)).astype(int))
-    fig = Figure(figsize=(3.2 * len(idx), 3.5), dpi=150)
+    fig = Figure(figsize=(3.2 * len(idx), 3.9), dpi=150)
     for j, k in enumerate(idx):
         _draw_panel(fig.add_subplot(1, len(idx), j + 1), q, qd, t, k, ref_curve, basis, light, tail)
+    fig.legend(handles=_legend_handles(), loc="lower center", ncol=4, fontsize=8, frameon=False)
+    fig.subplots_adjust(bottom=0.1)
     return _save(fig, path, title)
+
+
+def _legend_handles():
+    from matplotlib.lines import Line2D
+
+    return [
+        Line2D([], [], color="k", lw=1.2, label="reference curve (dashed: far side)"),
+        Line2D([], [], marker="*", color="gold", markeredgecolor="k", ls="", markersize=11, label="reference now"),
+        Line2D([], [], marker="o", color="tab:red", ls="", markersize=3, label="rollouts now"),
+        Line2D([], [], color="tab:orange", lw=1.0, alpha=0.6, label="recent path"),
+    ]
 
 
 def sphere_animation(
@@ -149,12 +162,14 @@ def sphere_animation(
     last = q.shape[0] - 1 if t_max is None else int(np.searchsorted(t, t_max))
     idx = np.unique(np.round(np.linspace(0, min(last, q.shape[0] - 1), frames)).astype(int))
     qs, qds, ts = q[idx], qd[idx], t[idx]
-    fig = Figure(figsize=(4.0, 4.2), dpi=80)
+    # 600 x 640 pixels, dots large enough to see at that size.
+    fig = Figure(figsize=(6.0, 6.4), dpi=100)
     ax = fig.add_subplot(1, 1, 1)
+    fig.legend(handles=_legend_handles(), loc="lower center", ncol=2, fontsize=8, frameon=False)
 
     def draw(j):
         ax.clear()
-        _draw_panel(ax, qs, qds, ts, j, ref_curve, basis, light, tail)
+        _draw_panel(ax, qs, qds, ts, j, ref_curve, basis, light, tail, dot=14.0)
         if title:
             ax.set_title(f"{title}\nt = {ts[j]:.1f} s", fontsize=9)
         return []
@@ -198,13 +213,34 @@ def error_panels(
     return _save(fig, path, title)
 
 
-def error_vs_time(rollout, path: str | Path, *, tol: float = 1e-6, title: str | None = None) -> Path:
-    """:func:`error_panels` of ``|q - q_d|`` and ``|qdot - qd_dot|`` for a sphere (or satellite) rollout."""
+def error_vs_time(rollout, path: str | Path, *, tol: float = 1e-6, title: str | None = None,
+                  labels: tuple[str, str] = (r"$|q - q_d|$", r"$|\dot q - \dot q_d|$ (rad/s)")) -> Path:
+    """:func:`error_panels` of ``rollout.position_error`` and ``rollout.velocity_error`` (a sphere
+    rollout; for the satellite pass the bearing's ``labels``)."""
     panels = [
-        (np.asarray(rollout.position_error), r"$|q - q_d|$"),
-        (np.asarray(rollout.velocity_error), r"$|\dot q - \dot q_d|$ (rad/s)"),
+        (np.asarray(rollout.position_error), labels[0]),
+        (np.asarray(rollout.velocity_error), labels[1]),
     ]
     return error_panels(np.asarray(rollout.t), panels, path, tol=tol, title=title)
+
+
+def effort(t: np.ndarray, F: np.ndarray, path: str | Path, *, unit: str = "N", title: str | None = None) -> Path:
+    """Control effort ``|f|`` of every rollout over time, ``F (T, N)``, with the median and the
+    maximum over rollouts (linear scale: the effort settles to the feedforward, not to zero)."""
+    t, F = np.asarray(t), np.asarray(F)
+    fig = Figure(figsize=(6.0, 3.6), dpi=150)
+    ax = fig.add_subplot(1, 1, 1)
+    lines = np.stack([np.broadcast_to(t[:, None], F.shape), F], axis=-1).transpose(1, 0, 2)
+    ax.add_collection(LineCollection(lines, colors="tab:blue", linewidths=0.3, alpha=float(np.clip(8.0 / F.shape[1], 0.05, 0.4))))
+    ax.plot(t, np.median(F, axis=1), color="k", lw=1.5, label="median")
+    ax.plot(t, F.max(axis=1), color="tab:red", lw=1.0, label="max over rollouts")
+    ax.set_xlim(t[0], t[-1])
+    ax.set_ylim(0.0, 1.05 * float(F.max()) if F.size and F.max() > 0 else 1.0)
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel(f"$|f|$ ({unit})")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
+    return _save(fig, path, title)
 
 
 _OUTCOME_COLORS = {"converged": "#2a9d4a", "not_converged": "#e9a23b", "diverged": "#d62828", "nan": "#111111"}
@@ -269,18 +305,20 @@ def verify_figures(result: dict, raw: dict, outdir: str | Path) -> dict[str, str
                 ax = fig.add_subplot(2, len(ctrls), r * len(ctrls) + j + 1)
                 _shaded_disk(ax, basis, light @ basis_f.T @ basis if r else light, res=200)
                 xy, front = _project(q0, basis)
-                ok = front & (outcome == 0)
-                sub = np.flatnonzero(ok)[:4000]
-                ax.scatter(xy[sub, 0], xy[sub, 1], s=0.5, color=_OUTCOME_COLORS["converged"], alpha=0.4)
+                # One uniform subsample of all states with equal dots, so each colour's area is its
+                # share; a rare outcome (< 2% of the states) is then overdrawn in full, larger.
+                vis = np.flatnonzero(front)
+                sub = vis[np.random.default_rng(0).permutation(vis.size)[:6000]]
+                colors = np.array([_OUTCOME_COLORS[name] for name in result["outcomes"]])[outcome[sub]]
+                ax.scatter(xy[sub, 0], xy[sub, 1], s=1.0, c=colors, linewidths=0)
                 for name in result["outcomes"][1:]:
                     m = np.flatnonzero(front & (outcome == result["outcomes"].index(name)))
-                    # Few failures: large dots; many: a subsample of small ones, so density shows.
-                    size = 6 if m.size < 500 else 1.0
-                    ax.scatter(xy[m[:3000], 0], xy[m[:3000], 1], s=size, color=_OUTCOME_COLORS[name])
+                    if 0 < m.size < 0.02 * outcome.size:
+                        ax.scatter(xy[m, 0], xy[m, 1], s=6, color=_OUTCOME_COLORS[name], linewidths=0)
                 ax.set_aspect("equal")
                 ax.axis("off")
                 if r == 0:
                     ax.set_title(f"{c}\n{int((outcome != 0).sum())} failed", fontsize=8)
         figs["basins"] = str(_save(fig, outdir / f"verify_{system}_basins.png",
-                                   f"S^2: initial positions, speed {s:g}: green converged, black NaN, red diverged, orange not converged (top: front, bottom: back)"))
+                                   f"S^2: initial positions, speed {s:g}: green converged, black NaN, red diverged, orange not converged (top: front, bottom: back; areas in proportion, rare outcomes enlarged)"))
     return figs

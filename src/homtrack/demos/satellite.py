@@ -106,7 +106,8 @@ def run(cfg: SatelliteDemoConfig) -> dict:
                               fractions=(0.0, 0.04, 0.12, 1.0), view=(1.0, -0.4, 0.25),
                               title=f"Axisymmetric satellite, spin 0: {cfg.num} random attitudes, bearings converge"),
         plot.error_vs_time(paper, outdir / "satellite_error.png", tol=cfg.tol,
-                           title="Bearing error of the full-body rollouts (spin 0)"),
+                           title="Bearing error of the full-body rollouts (spin 0)",
+                           labels=(r"bearing error $|y - y_d|$", r"$|\dot y - \dot y_d|$ (rad/s)")),
         outdir / "satellite_spin.png",
     ]
     _spin_figure(runs, paths[-1])

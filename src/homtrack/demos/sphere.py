@@ -83,8 +83,15 @@ def run(cfg: SphereDemoConfig) -> dict:
                                  title=f"Corollary 1 on S$^2$: {cfg.num} random initial states tracking a figure-eight")
     errfig = plot.error_vs_time(out, outdir / "sphere_error.png", tol=cfg.tol,
                                 title=f"Tracking error of {cfg.num} rollouts (log scale)")
+    from homtrack.sphere.closed_loop import force_at_samples
+
+    F = np.linalg.norm(np.asarray(force_at_samples(ref, out, cfg.kp, cfg.kd, cfg.mass)), axis=-1)
+    summary["max_force_N"] = float(F.max())
+    summary["median_final_force_N"] = float(np.median(F[-1]))
+    efffig = plot.effort(t, F, outdir / "sphere_effort.png", title=f"Control effort of {cfg.num} rollouts (Corollary 1)")
     (outdir / "sphere_summary.json").write_text(json.dumps(summary, indent=2))
     print(f"  wrote {snap}")
     print(f"  wrote {errfig}")
+    print(f"  wrote {efffig}")
     print(f"  wrote {outdir / 'sphere_summary.json'}")
     return summary

@@ -229,6 +229,24 @@ def rollout(
     return SphereRollout(t=t, q=q, qdot=qdot, q_d=qd, qd_dot=qd_dot, Rd=Rd, Rd_dot=Rd_dot)
 
 
+def force_at_samples(reference: Reference, rollout: SphereRollout, kp: float, kd: float, mass: float) -> Array:
+    """Corollary 1's force at every saved sample, ``(T, N, n+1)`` (N): the force the loop applied
+    at those instants, recomputed from the saved states and the lift (``Rd``, ``Rd_dot`` saved;
+    ``Rd_ddot`` from the reference's jet), for effort plots."""
+    return _force_at_samples(reference, rollout.t, rollout.Rd, rollout.q, rollout.qdot, kp, kd, mass)
+
+
+@functools.partial(jax.jit, static_argnames=("reference",))
+def _force_at_samples(reference, t, Rd, q, qdot, kp, kd, mass):
+    _, qd_dot, qd_ddot = jax.vmap(reference)(t)
+    Rd_dot, Rd_ddot = lifts.derivatives(Rd, qd_dot, qd_ddot)
+
+    def at(Rd, R1, R2, q, qdot):
+        return tracking_force(q, qdot, Rd[None], R1[None], R2[None], kp, kd, mass)
+
+    return jax.vmap(at)(Rd, Rd_dot, Rd_ddot, q, qdot)
+
+
 def as_numpy(r: SphereRollout) -> dict[str, np.ndarray]:
     """The rollout's arrays as a dict of numpy arrays (for saving with ``np.savez``)."""
     return {f.name: np.asarray(getattr(r, f.name)) for f in dataclasses.fields(r)}
