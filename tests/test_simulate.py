@@ -271,3 +271,24 @@ def test_force_at_samples_is_the_checked_force_with_the_horizontal_lift():
         lifted = [np.broadcast_to(np.asarray(x), (5, 3, 3)) for x in lift(float(out.t[k]))]
         f = hs.tracking_force(np.asarray(out.q[k]), np.asarray(out.qdot[k]), *lifted, kp=4.0, kd=3.0, mass=1.5)
         np.testing.assert_allclose(F[k], f, atol=1e-10)
+
+
+def test_equal_references_reuse_the_compiled_loop_and_new_functions_do_not():
+    from homtrack.sphere import closed_loop as S
+    from homtrack.sphere.references import CurveFromPosition
+
+    def position(t):
+        return jnp.stack([jnp.cos(t), jnp.sin(t), 0.0 * t])
+
+    q0, qd0 = hs.random_states(jax.random.key(9), 4, n=2)
+    run = lambda ref: hs.simulate(ref, q0, qd0, kp=4.0, kd=4.0, t_final=0.1, dt=1e-2)  # noqa: E731
+    run(FigureEight(omega=0.8))
+    before = S._run_chunk._cache_size(), S._table_block._cache_size()
+    run(FigureEight(omega=0.8))  # an equal frozen dataclass: the same compiled programs
+    run(CurveFromPosition(position, n=2))
+    mid = S._table_block._cache_size()
+    run(CurveFromPosition(position, n=2))  # the same function wrapped again: equal, reused
+    assert S._run_chunk._cache_size() == before[0]  # the chunk program does not see the reference
+    assert S._table_block._cache_size() == mid == before[1] + 1
+    run(CurveFromPosition(lambda t: position(t), n=2))  # a new function: a new reference
+    assert S._table_block._cache_size() == mid + 1

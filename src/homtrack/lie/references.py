@@ -56,9 +56,10 @@ def _evaluate(curve: GroupCurve, t: Array):
     return jax.tree_util.tree_map(lambda x: x.reshape(t.shape + x.shape[1:]), out)
 
 
-@dataclasses.dataclass(frozen=True, eq=False)
+@dataclasses.dataclass(frozen=True)
 class GroupCurveFromPosition(GroupCurve):
-    """Wrap a user's JAX function ``t -> g_d(t)`` (an element of ``group``) as a reference."""
+    """Wrap a user's JAX function ``t -> g_d(t)`` (an element of ``group``) as a reference. Two
+    wraps of the same function object are equal and share compiled simulations."""
 
     fn: Callable[[Array], Any]
     group: LieGroup

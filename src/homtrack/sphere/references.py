@@ -73,12 +73,13 @@ def _evaluate(curve: SphereCurve, t: Array) -> tuple[Array, Array, Array]:
     return tuple(x.reshape(t.shape + x.shape[-1:]) for x in flat)  # type: ignore[return-value]
 
 
-@dataclasses.dataclass(frozen=True, eq=False)
+@dataclasses.dataclass(frozen=True)
 class CurveFromPosition(SphereCurve):
     """Wrap a user's JAX position function ``position(t) -> (n+1,)`` as a reference.
 
-    The function must return unit vectors; its derivatives are computed by autodiff. Equality
-    and hashing are by identity of the function.
+    The function must return unit vectors; its derivatives are computed by autodiff. Two wraps
+    of the same function object are equal (and share compiled simulations); a function defined
+    anew, such as a ``lambda`` written inside a loop, is a new reference and compiles again.
     """
 
     fn: Callable[[Array], Array]
