@@ -156,8 +156,12 @@ def so3_log(R: ArrayLike) -> Array:
 def expm_skew(W: ArrayLike) -> Array:
     """Exponential of skew matrices so(n) -> SO(n): ``(*batch, n, n) -> (*batch, n, n)``.
 
-    Closed forms for n <= 3 (n = 3 by :func:`so3_exp`), a Pade matrix exponential otherwise.
-    The input is assumed skew (its symmetric part is discarded for n <= 3).
+    Closed forms for n <= 3 (n = 3 by :func:`so3_exp`); otherwise scaling and squaring of a
+    degree-12 Taylor polynomial (:func:`_expm_taylor`), which needs no LAPACK call: jaxlib's
+    batched LU (inside ``jax.scipy.linalg.expm``'s Pade solve) splits its batch over the same
+    intra-op thread pool that runs independent XLA operations, and two such LUs running at
+    once on a 2-thread pool can wait on each other forever (seen here as a hang at 0% CPU in
+    S^10 simulations). The input is assumed skew (its symmetric part is discarded for n <= 3).
     """
     W = jnp.asarray(W)
     n = W.shape[-1]
@@ -169,10 +173,27 @@ def expm_skew(W: ArrayLike) -> Array:
         return jnp.stack([jnp.stack([c, -s], -1), jnp.stack([s, c], -1)], -2)
     if n == 3:
         return so3_exp(vee(W))
-    batch = W.shape[:-2]
-    flat = W.reshape((-1, n, n))
-    out = jax.vmap(jax.scipy.linalg.expm)(flat)
-    return out.reshape(batch + (n, n))
+    return _expm_taylor(W)
+
+
+def _expm_taylor(W: Array, degree: int = 12, max_squarings: int = 40) -> Array:
+    """``exp(W)`` for ``(*batch, n, n)``: ``W / 2^s`` with ``|W / 2^s|_1 <= 1/4``, a degree-12
+    Taylor sum (truncation below 3e-18 relative there), then ``s`` squarings. ``s`` is chosen per
+    matrix; the squaring loop runs to the batch's largest ``s``, each matrix squaring only
+    while its own count lasts, so small arguments (a Magnus step) cost a few squarings."""
+    norm = jnp.max(jnp.sum(jnp.abs(W), axis=-2), axis=-1)  # the 1-norm, (*batch,)
+    s = jnp.clip(jnp.ceil(jnp.log2(jnp.maximum(norm, 1e-300) / 0.25)), 0, max_squarings).astype(jnp.int32)
+    Y = W / (2.0 ** s.astype(W.dtype))[..., None, None]
+    eye = jnp.broadcast_to(jnp.eye(W.shape[-1], dtype=W.dtype), W.shape)
+    term, out = eye, eye
+    for k in range(1, degree + 1):
+        term = term @ Y / k
+        out = out + term
+
+    def square(i, E):
+        return jnp.where((i < s)[..., None, None], E @ E, E)
+
+    return jax.lax.fori_loop(0, jnp.max(s, initial=0), square, out)
 
 
 def quat_to_matrix(quat: Array) -> Array:
