@@ -64,8 +64,14 @@ def _run(space, design, actual, reference, carry, dt, t0, *, num_samples, save_e
     # each expensive graph is traced once per time step instead of up to 13 times.
     offsets = jnp.asarray([0.0, 0.25, 0.5, 1.0])
     per_step = jnp.asarray([[0, 1, 2], [0, 2, 3]])  # the offsets each lift step (dt/2, dt) samples
-    lift_steps = jax.vmap(lambda g, h, jets: control.lift_step_sampled(space, g, h, jets), in_axes=(None, 0, 0))
-    velocities = jax.vmap(lambda g, q, v, a: control.lift_velocity(space, g, q, v, a))
+    # lax.map, not vmap: one traced copy either way, but vmap would batch the lift's matrix
+    # inverses into one batched LAPACK LU, which jaxlib splits over the intra-op thread pool and
+    # which can deadlock when two run at once (see homtrack.core.so.expm_skew).
+    def lift_steps(g, hs, jets):
+        return jax.lax.map(lambda x: control.lift_step_sampled(space, g, x[0], x[1]), (hs, jets))
+
+    def velocities(gs, q, v, a):
+        return jax.lax.map(lambda x: control.lift_velocity(space, *x), (gs, q, v, a))
 
     def step(c, _):
         k, g, q, qdot = c
