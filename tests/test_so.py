@@ -124,3 +124,27 @@ def test_expm_skew_matches_scipy(rng, n, batch):
     E = np.asarray(expm_skew(W))
     ref = np.vectorize(scipy.linalg.expm, signature="(n,n)->(n,n)")(W)
     np.testing.assert_allclose(E, ref, atol=1e-12)
+
+
+def _primitives(jaxpr, out=None):
+    out = set() if out is None else out
+    for eqn in jaxpr.eqns:
+        out.add(eqn.primitive.name)
+        for v in eqn.params.values():
+            inner = getattr(v, "jaxpr", None)
+            if inner is not None:
+                _primitives(getattr(inner, "jaxpr", inner), out)
+    return out
+
+
+@pytest.mark.parametrize("n", [4, 6, 11])
+def test_expm_skew_uses_no_lapack_lu(rng, n):
+    # Regression for the S^10 hang: jaxlib's batched LU (in jax.scipy.linalg.expm's Pade solve)
+    # deadlocks when two run at once on a 2-thread intra-op pool. Also accurate for large angles.
+    k = n * (n - 1) // 2
+    W = np.asarray(skew(rng.uniform(-3, 3, (5, k)), n))
+    prims = _primitives(jax.make_jaxpr(expm_skew)(W).jaxpr)
+    assert "lu" not in prims and "custom_linear_solve" not in prims, prims
+    E = np.asarray(expm_skew(W))
+    np.testing.assert_allclose(E, np.vectorize(scipy.linalg.expm, signature="(n,n)->(n,n)")(W), atol=1e-12)
+    np.testing.assert_allclose(np.swapaxes(E, -1, -2) @ E, np.broadcast_to(np.eye(n), E.shape), atol=1e-13)
