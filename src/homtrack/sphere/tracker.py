@@ -76,8 +76,8 @@ def advance_sampled(Rd: Array, q_d: Array) -> Array:
     return rotation_between(Rd[:, -1], q_d) @ Rd
 
 
-def _force(Rd: Array, t_state: Array, q, qdot, sample: Sample, gains: Gains):
-    q_d, qd_dot, qd_ddot = sample
+def _force(Rd: Array, q: Array, qdot: Array, sample: Sample, gains: Gains) -> Array:
+    _, qd_dot, qd_ddot = sample
     Rd_dot, Rd_ddot = lifts.derivatives(Rd, qd_dot, qd_ddot)
     return tracking_force(q, qdot, Rd, Rd_dot, Rd_ddot, gains.kp, gains.kd, gains.mass)
 
@@ -89,7 +89,7 @@ def step(state: TrackerState, t: Array, q: Array, qdot: Array, sample: Sample, g
 
     ``q, qdot (n+1,)`` on TS^n; returns the force ``(n+1,)`` (N, tangent at ``q``)."""
     Rd = advance_sampled(state.Rd, sample[0])
-    return _force(Rd, t, q, qdot, sample, gains), TrackerState(t, Rd)
+    return _force(Rd, q, qdot, sample, gains), TrackerState(t, Rd)
 
 
 def step_reference(reference: Callable, state: TrackerState, t: Array, q: Array, qdot: Array,
