@@ -273,3 +273,9 @@ def test_general_simulate_in_blocks_equals_one_block(monkeypatch):
     np.testing.assert_allclose(many.q, one.q, atol=1e-13)
     np.testing.assert_allclose(many.g_d, one.g_d, atol=1e-13)
     np.testing.assert_allclose(many.t, 0.03 * np.arange(11), atol=1e-14)
+
+
+def test_lie_torque_batch_shape_mismatch_is_a_value_error_naming_the_arguments():
+    with pytest.raises(ValueError, match=r"batch shapes of g \(4,\), xi \(3,\).*do not broadcast"):
+        hl.tracking_torque(hl.SO3(), np.stack([np.eye(3)] * 4), np.zeros((3, 3)), np.eye(3), np.zeros(3), np.zeros(3),
+                           inertia=np.eye(3), damping=np.eye(3), nav=SO3Trace((1.0, 2.0, 3.0)))

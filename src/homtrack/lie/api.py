@@ -74,6 +74,13 @@ def tracking_torque(
     xi_ = _check_velocity("xi", xi, group)
     xid_ = _check_velocity("xi_d", xi_d, group)
     xidd_ = _check_velocity("xi_d_dot", xi_d_dot, group)
+    shapes = {"g": group.batch_shape(g_), "xi": xi_.shape[:-1], "g_d": group.batch_shape(gd_),
+              "xi_d": xid_.shape[:-1], "xi_d_dot": xidd_.shape[:-1]}
+    try:
+        np.broadcast_shapes(*shapes.values())
+    except ValueError as err:
+        raise ValueError("the batch shapes of " + ", ".join(f"{k} {v}" for k, v in shapes.items())
+                         + " do not broadcast") from err
     return _jit_torque(group, g_, xi_, gd_, xid_, xidd_, jnp.asarray(I), jnp.asarray(D), nav)
 
 
