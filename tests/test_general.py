@@ -325,3 +325,36 @@ def test_a_potential_with_a_second_local_minimum_is_refused():
         # 1 - (e_n . q)^2 has minima at both poles.
         gc.check_navigation(sp, lambda q: 1.0 - q[2] ** 2, num=16)
 
+
+
+@pytest.mark.parametrize("case", ["stiefel", "heavy_top"])
+def test_the_general_closed_loop_calls_no_lapack(case):
+    # Batched LAPACK LU can deadlock on a 2-thread pool (homtrack.core.linalg); the general loop,
+    # whose metric solves are batched over the states, uses the elimination in core.linalg instead.
+    from homtrack.core.linalg import solve
+    from homtrack.demos.general import PROBLEMS
+    from homtrack.general import closed_loop as cl
+
+    p = PROBLEMS[case]()
+    sp = p.space
+    q0 = jnp.stack([jnp.asarray(sp.origin)] * 3)
+    g0 = jnp.eye(sp.group_size)
+    carry = (jnp.asarray(0), g0, q0, jnp.zeros_like(q0))
+    jaxpr = jax.make_jaxpr(lambda c: cl._run.__wrapped__(sp, p.design, p.actual, p.reference, c, 0.01, 0.0,
+                                                         num_samples=1, save_every=1))(carry)
+    prims = set()
+
+    def walk(j):
+        for e in j.eqns:
+            prims.add(e.primitive.name)
+            for v in e.params.values():
+                inner = getattr(v, "jaxpr", None)
+                if inner is not None:
+                    walk(getattr(inner, "jaxpr", inner))
+
+    walk(jaxpr.jaxpr)
+    assert not prims & {"lu", "lu_pivots_to_permutation", "custom_linear_solve", "svd", "eigh"}, prims
+    A = np.array([[0.0, 2.0, 1.0], [1.0, 0.0, 3.0], [4.0, 1.0, 0.0]])  # zero diagonal: needs pivoting
+    np.testing.assert_allclose(solve(A, np.eye(3)), np.linalg.inv(A), atol=1e-14)
+    AA, b = np.stack([A, A.T]), np.ones((2, 3))
+    np.testing.assert_allclose(solve(AA, b), np.linalg.solve(AA, b[..., None])[..., 0], atol=1e-14)

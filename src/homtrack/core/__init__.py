@@ -7,6 +7,8 @@
 * :mod:`homtrack.core.integrators`: explicit Runge-Kutta methods as Butcher tableaux.
 * :mod:`homtrack.core.driver`: the batch layout (time blocks, state chunks on threads) that the
   family simulators share.
+* :mod:`homtrack.core.linalg`: small solves without LAPACK, for matrices batched over states
+  inside compiled loops (jaxlib's batched LU can deadlock on a small thread pool).
 * :mod:`homtrack.core.validation`: the input checks run once at each public boundary.
 
 Imports run only downwards: ``core`` imports no other homtrack package.

@@ -16,6 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from homtrack.core import linalg
 from homtrack.core.shapes import Array
 from homtrack.general.space import HomogeneousSpace, expm
 
@@ -41,7 +42,7 @@ def _inverse_lift_curve(g_d: Array, Xi: Array, Xi_dot: Array) -> Callable[[Array
     ``(I - r Xi + r^2 (Xi^2 - Xi_dot) / 2) g_d^-1``. Only this jet enters Theorem 1 (the covariant
     derivative at ``r = 0`` uses two derivatives of ``e^q`` and one of ``X^qdot``), and the
     polynomial is far cheaper to differentiate than a matrix exponential and an inverse."""
-    g_inv = jnp.linalg.inv(g_d)
+    g_inv = linalg.inv(g_d)
     eye = jnp.eye(g_d.shape[-1], dtype=g_d.dtype)
     return lambda r: (eye - r * Xi + 0.5 * r * r * (Xi @ Xi - Xi_dot)) @ g_inv
 
@@ -91,7 +92,7 @@ def error_dynamics(space: HomogeneousSpace, design: TrackingDesign, e: Array, e_
 
 # --- the general horizontal lift (Proposition 2 with a fiber correction, Remark 3) -----------
 def _horizontal_coeffs(space: HomogeneousSpace, g: Array, q_d: Array, qd_dot: Array) -> Array:
-    v = jax.jvp(lambda x: space.action(jnp.linalg.inv(g), x), (q_d,), (qd_dot,))[1]
+    v = jax.jvp(lambda x: space.action(linalg.inv(g), x), (q_d,), (qd_dot,))[1]
     return jnp.asarray(space.complement_action_pinv) @ v
 
 
@@ -113,7 +114,7 @@ def correct_fiber(space: HomogeneousSpace, g: Array, q_d: Array, iterations: int
     Q = jnp.asarray(space.complement)
     pinv = jnp.asarray(space.complement_action_pinv)
     for _ in range(iterations):
-        p = space.action(jnp.linalg.inv(g), q_d)
+        p = space.action(linalg.inv(g), q_d)
         c = pinv @ (p - o)
         g = g @ expm(jnp.einsum("i,ijk->jk", c, Q))
     return g

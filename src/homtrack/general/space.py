@@ -30,6 +30,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from homtrack.core import linalg
 from homtrack.core.shapes import Array
 
 
@@ -164,8 +165,8 @@ class HomogeneousSpace:
         if self.codim == 0:
             return v
         C = self.constraint_jacobian(q)
-        Minv_Ct = jnp.linalg.solve(self.metric(q), C.T)
-        lam = jnp.linalg.solve(C @ Minv_Ct, C @ v)
+        Minv_Ct = linalg.solve(self.metric(q), C.T)
+        lam = linalg.solve(C @ Minv_Ct, C @ v)
         return v - Minv_Ct @ lam
 
     def christoffel(self, q: Array, u: Array, w: Array) -> Array:
@@ -174,7 +175,7 @@ class HomogeneousSpace:
         dMu = jax.jvp(self.metric, (q,), (u,))[1]
         dMw = jax.jvp(self.metric, (q,), (w,))[1]
         grad = jax.grad(lambda x: u @ self.metric(x) @ w)(q)
-        return jnp.linalg.solve(M, 0.5 * (dMu @ w + dMw @ u - grad))
+        return linalg.solve(M, 0.5 * (dMu @ w + dMw @ u - grad))
 
     def covariant_derivative(self, curve: Callable[[Array], Array], field: Callable[[Array], Array], r: Array) -> Array:
         """``(nabla_{gamma'} Y)(r)`` for a curve ``gamma = curve`` in Q and a field ``Y`` along it."""
@@ -188,7 +189,7 @@ class HomogeneousSpace:
 
     def sharp(self, q: Array, f: Array) -> Array:
         """``kappa^sharp(f)``: the tangent vector ``P_kappa(M^-1 f)`` (annihilator of T_q Q ignored)."""
-        return self.project(q, jnp.linalg.solve(self.metric(q), f))
+        return self.project(q, linalg.solve(self.metric(q), f))
 
     def acceleration(self, q: Array, qdot: Array, a: Array) -> Array:
         """Ambient ``q_ddot`` of the curve with ``nabla_qdot qdot = a`` (a tangent): the covariant
@@ -198,8 +199,8 @@ class HomogeneousSpace:
             return base
         C = self.constraint_jacobian(q)
         dCq = jax.jvp(self.constraint_jacobian, (q,), (qdot,))[1] @ qdot
-        Minv_Ct = jnp.linalg.solve(self.metric(q), C.T)
-        lam = jnp.linalg.solve(C @ Minv_Ct, -dCq - C @ base)
+        Minv_Ct = linalg.solve(self.metric(q), C.T)
+        lam = linalg.solve(C @ Minv_Ct, -dCq - C @ base)
         return base + Minv_Ct @ lam
 
     def retract(self, q: Array, iterations: int = 3) -> Array:
@@ -208,7 +209,7 @@ class HomogeneousSpace:
             return q
         for _ in range(iterations):
             C = self.constraint_jacobian(q)
-            q = q - C.T @ jnp.linalg.solve(C @ C.T, self.constraint(q))
+            q = q - C.T @ linalg.solve(C @ C.T, self.constraint(q))
         return q
 
     def project_state(self, q: Array, qdot: Array) -> tuple[Array, Array]:

@@ -12,6 +12,7 @@ import math
 import jax.numpy as jnp
 import numpy as np
 
+from homtrack.core import linalg
 from homtrack.general.space import HomogeneousSpace
 
 
@@ -65,7 +66,7 @@ def so3_metric(inertia):
     basis = np.eye(9).reshape(9, 3, 3)
 
     def metric(q):
-        A = jnp.einsum("ij,kjl->kil", jnp.linalg.inv(q.reshape(3, 3)), jnp.asarray(basis))
+        A = jnp.einsum("ij,kjl->kil", linalg.inv(q.reshape(3, 3)), jnp.asarray(basis))
         W = 0.5 * jnp.stack([A[:, 2, 1] - A[:, 1, 2], A[:, 0, 2] - A[:, 2, 0], A[:, 1, 0] - A[:, 0, 1]], -1)
         Sym = 0.5 * (A + jnp.swapaxes(A, -1, -2)).reshape(9, 9)
         return W @ I @ W.T + Sym @ Sym.T

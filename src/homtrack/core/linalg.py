@@ -1,0 +1,51 @@
+"""Small dense solves without LAPACK, for matrices batched over states inside compiled loops.
+
+jaxlib's LAPACK kernels (``getrf`` behind ``jnp.linalg.solve`` and ``inv``) split a batch over
+the XLA intra-op thread pool, the same pool that runs independent operations of the program;
+two batched factorisations running at once on a 2-thread pool can each wait for work only the
+other's thread could do, and the process hangs at 0% CPU (traced with gdb, jax/jaxlib 0.10.2;
+see :func:`homtrack.core.so.expm_skew`). The matrices here are small (a metric on R^N with
+N <= ~12, a constraint Gram matrix, a group element), so Gauss-Jordan elimination with partial
+pivoting, unrolled over the columns, costs little and is plain XLA arithmetic: no custom call,
+no thread pool, differentiable (the pivot choice is piecewise constant).
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from homtrack.core.shapes import Array
+
+
+def solve(A: Array, B: Array) -> Array:
+    """``A^-1 B`` for ``A (*batch, n, n)`` and ``B (*batch, n)`` or ``(*batch, n, k)`` (as
+    ``jnp.linalg.solve``), by Gauss-Jordan elimination with partial pivoting (row swaps),
+    unrolled over the ``n`` columns. ``A`` must be nonsingular."""
+    A = jnp.asarray(A)
+    B = jnp.asarray(B)
+    if B.ndim == A.ndim - 1:
+        return jnp.vectorize(_solve, signature="(n,n),(n)->(n)")(A, B)
+    return jnp.vectorize(_solve, signature="(n,n),(n,k)->(n,k)")(A, B)
+
+
+def _solve(A: Array, B: Array) -> Array:
+    vector = B.ndim == 1
+    M = jnp.concatenate([A, B[:, None] if vector else B], axis=1)
+    n = A.shape[0]
+    rows = jnp.arange(n)
+    for k in range(n):
+        # Swap row k with the row of the largest |entry| in column k at or below k.
+        p = k + jnp.argmax(jnp.abs(M[k:, k]))
+        order = jnp.where(rows == k, p, jnp.where(rows == p, k, rows))
+        M = M[order]
+        pivot_row = M[k] / M[k, k]
+        M = M - M[:, k : k + 1] * pivot_row[None, :]
+        M = M.at[k].set(pivot_row)
+    X = M[:, n:]
+    return X[:, 0] if vector else X
+
+
+def inv(A: Array) -> Array:
+    """``A^-1`` for ``A (*batch, n, n)`` (:func:`solve` against the identity)."""
+    A = jnp.asarray(A)
+    return solve(A, jnp.broadcast_to(jnp.eye(A.shape[-1], dtype=A.dtype), A.shape))
