@@ -358,3 +358,12 @@ def test_the_general_closed_loop_calls_no_lapack(case):
     np.testing.assert_allclose(solve(A, np.eye(3)), np.linalg.inv(A), atol=1e-14)
     AA, b = np.stack([A, A.T]), np.ones((2, 3))
     np.testing.assert_allclose(solve(AA, b), np.linalg.solve(AA, b[..., None])[..., 0], atol=1e-14)
+
+
+def test_a_constant_metric_is_detected_and_solves_as_the_elimination_does(rng):
+    from homtrack.core.linalg import solve
+
+    sp, so3 = S.sphere_product_space(1.0, 0.5), S.so3_space(np.diag([1.0, 2.0, 3.0]))
+    assert sp.metric_inverse is not None and so3.metric_inverse is None
+    q, B = jnp.asarray(sp.origin), jnp.asarray(rng.standard_normal((6, 2)))
+    np.testing.assert_allclose(sp.metric_solve(q, B), solve(sp.metric(q), B), atol=1e-14)

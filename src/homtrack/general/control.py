@@ -168,6 +168,7 @@ def _with_metric(space: HomogeneousSpace, metric: MetricField) -> HomogeneousSpa
     # set-up cannot, and the group data are unchanged.
     other = copy.copy(space)
     object.__setattr__(other, "metric", metric)
+    object.__setattr__(other, "metric_inverse", None)  # not known to be constant: solve each time
     return other
 
 

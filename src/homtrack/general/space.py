@@ -87,6 +87,7 @@ class HomogeneousSpace:
     complement: np.ndarray | None = None
     complement_action: np.ndarray = dataclasses.field(init=False, repr=False)
     complement_action_pinv: np.ndarray = dataclasses.field(init=False, repr=False)
+    metric_inverse: np.ndarray | None = dataclasses.field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         basis = np.asarray(self.basis, dtype=float)
@@ -105,6 +106,8 @@ class HomogeneousSpace:
         with user_code(f"{self.name}: the action"):
             A = self._complement_action()
         object.__setattr__(self, "complement_action", A)
+        with user_code(f"{self.name}: the metric"):
+            object.__setattr__(self, "metric_inverse", self._constant_metric_inverse())
         object.__setattr__(self, "complement_action_pinv", np.linalg.pinv(A) if A.size else A.T)
 
     # --- sizes -------------------------------------------------------------------------------
@@ -139,6 +142,19 @@ class HomogeneousSpace:
         cols = [jax.jvp(lambda g: self.action(g, q), (eye,), (jnp.asarray(B),))[1] for B in self.basis]
         return jnp.stack(cols, -1)
 
+    def _constant_metric_inverse(self) -> np.ndarray | None:
+        """``M^-1`` if ``metric`` returns the same matrix at the origin and at random points of
+        the ambient space (a metric that varies differs there almost surely), else None."""
+        o = np.asarray(self.origin)
+        M0 = np.asarray(self.metric(jnp.asarray(o)), dtype=float)
+        rng = np.random.default_rng(0)
+        for _ in range(3):
+            if not np.array_equal(np.asarray(self.metric(jnp.asarray(o + rng.standard_normal(o.shape)))), M0):
+                return None
+        if M0.shape != (o.size, o.size) or np.linalg.matrix_rank(M0) < o.size:
+            return None
+        return np.linalg.inv(M0)
+
     def _complement_action(self) -> np.ndarray:
         """``(N, m_q)``: column i is ``d/ds Phi(exp(s Q_i), 0_Q)`` for the complement basis ``Q_i``."""
         o, eye = jnp.asarray(self.origin), jnp.eye(self.group_size)
@@ -165,17 +181,23 @@ class HomogeneousSpace:
         if self.codim == 0:
             return v
         C = self.constraint_jacobian(q)
-        Minv_Ct = linalg.solve(self.metric(q), C.T)
+        Minv_Ct = self.metric_solve(q, C.T)
         lam = linalg.solve(C @ Minv_Ct, C @ v)
         return v - Minv_Ct @ lam
 
+    def metric_solve(self, q: Array, B: Array) -> Array:
+        """``M(q)^-1 B``: one matrix product when the ambient metric is constant (detected once,
+        at construction), else :func:`homtrack.core.linalg.solve`."""
+        if self.metric_inverse is not None:
+            return jnp.asarray(self.metric_inverse) @ B
+        return linalg.solve(self.metric(q), B)
+
     def christoffel(self, q: Array, u: Array, w: Array) -> Array:
         """Ambient ``Gamma(u, w)^k = M^{kl} (dM[u]_{lj} w^j + dM[w]_{li} u^i - d_l (u^T M w)) / 2``."""
-        M = self.metric(q)
         dMu = jax.jvp(self.metric, (q,), (u,))[1]
         dMw = jax.jvp(self.metric, (q,), (w,))[1]
         grad = jax.grad(lambda x: u @ self.metric(x) @ w)(q)
-        return linalg.solve(M, 0.5 * (dMu @ w + dMw @ u - grad))
+        return self.metric_solve(q, 0.5 * (dMu @ w + dMw @ u - grad))
 
     def covariant_derivative(self, curve: Callable[[Array], Array], field: Callable[[Array], Array], r: Array) -> Array:
         """``(nabla_{gamma'} Y)(r)`` for a curve ``gamma = curve`` in Q and a field ``Y`` along it."""
@@ -189,7 +211,7 @@ class HomogeneousSpace:
 
     def sharp(self, q: Array, f: Array) -> Array:
         """``kappa^sharp(f)``: the tangent vector ``P_kappa(M^-1 f)`` (annihilator of T_q Q ignored)."""
-        return self.project(q, linalg.solve(self.metric(q), f))
+        return self.project(q, self.metric_solve(q, f))
 
     def acceleration(self, q: Array, qdot: Array, a: Array) -> Array:
         """Ambient ``q_ddot`` of the curve with ``nabla_qdot qdot = a`` (a tangent): the covariant
@@ -199,7 +221,7 @@ class HomogeneousSpace:
             return base
         C = self.constraint_jacobian(q)
         dCq = jax.jvp(self.constraint_jacobian, (q,), (qdot,))[1] @ qdot
-        Minv_Ct = linalg.solve(self.metric(q), C.T)
+        Minv_Ct = self.metric_solve(q, C.T)
         lam = linalg.solve(C @ Minv_Ct, -dCq - C @ base)
         return base + Minv_Ct @ lam
 
