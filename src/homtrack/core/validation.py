@@ -11,6 +11,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from homtrack.core.driver import NODES
+
 # The tolerance policy. A state, a lift or a group element given by a user is accepted when it
 # is within MANIFOLD_TOL of the manifold (|q| - 1, q . qdot / max(1, |qdot|), max |R^T R - I|):
 # that covers float32 data (eps 1.2e-7) with a wide margin, and what other integrators give
@@ -144,9 +146,7 @@ def project_sphere_state(qname: str, q: np.ndarray, vname: str, v: np.ndarray) -
 def project_rotation(name: str, R: np.ndarray) -> np.ndarray:
     """Check ``R (*batch, d, d)`` is a rotation to :data:`MANIFOLD_TOL` and return its nearest
     rotation (the polar factor, by SVD); exact input comes back unchanged to round-off."""
-    rotation(name, R)
-    err = np.abs(np.swapaxes(R, -1, -2) @ R - _eye(R.shape[-1])).max() if R.size else 0.0
-    if err <= 1e-14:
+    if rotation(name, R) <= 1e-14:
         return R
     U, _, Vt = np.linalg.svd(R)
     return U @ Vt
@@ -159,7 +159,8 @@ def _eye(d: int) -> np.ndarray:
     return eye
 
 
-def rotation(name: str, R: np.ndarray, tol: float = ROTATION_TOL) -> None:
+def rotation(name: str, R: np.ndarray, tol: float = ROTATION_TOL) -> float:
+    """Check ``R (*batch, d, d)`` is a rotation to ``tol``; return ``max |R^T R - I|``."""
     d = R.shape[-1]
     if R.ndim < 2 or R.shape[-2] != d:
         raise ValueError(f"{name} must be a square matrix (or a batch of them), got shape {R.shape}")
@@ -169,6 +170,7 @@ def rotation(name: str, R: np.ndarray, tol: float = ROTATION_TOL) -> None:
     det = np.linalg.det(R)
     if (det < 0).any():
         raise ValueError(f"{name} must have determinant +1 (a rotation), got det = {det.min(initial=1.0):.3g}")
+    return float(err)
 
 
 def sphere_reference(reference: Callable, t_span: tuple[float, float], n: int | None = None) -> int:
@@ -261,12 +263,17 @@ def reference_at(reference: Callable, t: jax.Array):
 
 
 # --- results: no silent NaN -------------------------------------------------------------------
-def finite_rollouts(*arrays: Any) -> np.ndarray:
-    """``(N,)``: True where every saved sample of a rollout is finite. Each array (or pytree of
-    arrays) has leading ``(T, N)``."""
+def _nonfinite_samples(arrays: Any) -> np.ndarray:
+    """``(T, N)``: True where a saved sample of a rollout has a NaN or infinite entry. Each array
+    (or pytree of arrays) has leading ``(T, N)``."""
     leaves = [np.asarray(x) for x in jax.tree_util.tree_leaves(arrays)]
-    ok = [np.isfinite(x.reshape(x.shape[0], x.shape[1], -1)).all(axis=(0, 2)) for x in leaves]
-    return np.logical_and.reduce(ok)
+    T, N = leaves[0].shape[:2]
+    return np.logical_or.reduce([~np.isfinite(x.reshape(T, N, -1)).all(axis=2) for x in leaves])
+
+
+def finite_rollouts(*arrays: Any) -> np.ndarray:
+    """``(N,)``: True where every saved sample of a rollout is finite (leading ``(T, N)``)."""
+    return ~_nonfinite_samples(arrays).any(axis=0)
 
 
 def warn_nonfinite(where: str, t: Any, states: Any, *, reference: Callable | None = None,
@@ -277,9 +284,8 @@ def warn_nonfinite(where: str, t: Any, states: Any, *, reference: Callable | Non
     the RK stage times the loop used (the usual cause). All of this runs only on failure."""
     import warnings
 
-    leaves = [np.asarray(x) for x in jax.tree_util.tree_leaves(states)]
-    T, N = leaves[0].shape[:2]
-    bad = np.logical_or.reduce([~np.isfinite(x.reshape(T, N, -1)).all(axis=2) for x in leaves])
+    bad = _nonfinite_samples(states)
+    N = bad.shape[1]
     finite = ~bad.any(axis=0)
     if finite.all():
         return finite
@@ -289,8 +295,7 @@ def warn_nonfinite(where: str, t: Any, states: Any, *, reference: Callable | Non
            f"{first.min():.6g} s, the last by t = {first.max():.6g} s); result.finite marks the finite ones")
     if reference is not None and steps is not None:
         t_start, h, num = steps
-        k = np.arange(num)[:, None] + np.array([0.0, 0.5, 1.0])
-        stage_times = np.unique(t_start + h * k)
+        stage_times = np.unique(t_start + h * (np.arange(num)[:, None] + np.asarray(NODES)))
         upto = stage_times[stage_times <= first.max() + 1e-12]
         t_bad = _first_nonfinite_time(reference, upto)
         if t_bad is not None:
