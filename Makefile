@@ -9,11 +9,12 @@ PYTEST_WORKERS ?= 2
 
 .PHONY: install demo test test-fast docs bench clean
 
-# The test suite builds the docs site, so the docs extra is part of every install.
+# The test suite builds the docs site and drives MuJoCo, so the docs and mujoco extras are part
+# of every install.
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e ".[dev,docs]"
+	$(PY) -m pip install --quiet -e ".[dev,docs,mujoco]"
 	touch $(STAMP)
 
 install: $(STAMP)

@@ -15,6 +15,9 @@ os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
 import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
+# Synchronous CPU dispatch, as the docs tell users with a control loop (MuJoCo's callback calls a
+# compiled controller at every integrator stage); it is read when the backend starts, so here.
+jax.config.update("jax_cpu_enable_async_dispatch", False)
 
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402

@@ -1,0 +1,47 @@
+"""homtrack controllers on MuJoCo models (extra ``homtrack[mujoco]``).
+
+A model's joints are a product Lie group whose velocity is MuJoCo's ``qvel``
+(:mod:`homtrack.mujoco.joints`); its kinetic energy is not invariant and gravity acts, so the
+tracking controller is Corollary 2 on that group with an invariant design metric, mapped
+through Remark 1 with MuJoCo's own ``M(q)`` and bias forces (:mod:`homtrack.mujoco.control`).
+:func:`rollout` runs it on MuJoCo, continuously (the control callback) or sampled and held for
+a whole batch (``mujoco.batch``). Shipped models (:func:`load`): ``satellite``,
+``aerial_robot``, ``double_pendulum``, ``gimbal``.
+
+Example::
+
+    import homtrack.mujoco as hm
+    model = hm.load("double_pendulum")
+    ctrl = hm.TrackingController(model, reference, nav=nav, damping=4 * np.eye(6))
+    out = hm.rollout(model, ctrl, qpos0, qvel0, t_final=10.0)          # continuous time
+    out = hm.rollout(model, ctrl, qpos0, qvel0, t_final=10.0, control_dt=0.002)  # 500 Hz hold
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from homtrack.mujoco.control import SatelliteController, TrackingController, design_gains, mass_matrix
+from homtrack.mujoco.joints import JointLayout, from_group, layout, to_group, to_velocity
+from homtrack.mujoco.rollout import MujocoRollout, rollout
+
+__all__ = ["TrackingController", "SatelliteController", "rollout", "MujocoRollout", "load", "model_path",
+           "MODELS", "layout", "to_group", "from_group", "to_velocity", "JointLayout", "mass_matrix", "design_gains"]
+
+MODELS = ("satellite", "aerial_robot", "double_pendulum", "gimbal")
+_DIR = Path(__file__).parent / "models"
+
+
+def model_path(name: str) -> Path:
+    """The MJCF file of a shipped model (one of :data:`MODELS`)."""
+    if name not in MODELS:
+        raise ValueError(f"name must be one of {MODELS}, got {name!r}")
+    return _DIR / f"{name}.xml"
+
+
+def load(name: str) -> Any:
+    """A shipped model as a ``mujoco.MjModel``."""
+    import mujoco
+
+    return mujoco.MjModel.from_xml_path(str(model_path(name)))

@@ -1,0 +1,397 @@
+"""Corollary 2 on a MuJoCo model's joint group, mapped through Remark 1 with MuJoCo's own M(q).
+
+The model's dynamics (no contacts, no equality constraints) are ``M(q) qacc + c(q, qvel) =
+qfrc_passive + qfrc_applied`` with ``c = qfrc_bias`` (Coriolis, centrifugal, gravity). Its kinetic
+energy is *not* left-invariant on the joint group (``M`` changes with ``q``), and gravity and
+passive forces act: exactly Remark 1's case. With a chosen invariant design metric ``I`` (a
+constant SPD ``(nv, nv)`` matrix in the algebra coordinates ``xi = qvel``) the design system is
+Euler-Poincare, ``I xi_dot = ad*_xi(I xi) + tau``, and Corollary 2 gives ``tau``. The feedback
+transformation (eq. ``feedback_transformation``) makes MuJoCo's body move as the design system:
+
+    qfrc_applied = M(q) a + qfrc_bias - qfrc_passive,   a = I^-1 (ad*_xi(I xi) + tau),
+
+so the closed loop obeys the autonomous error system of Theorem 1 (eq.
+``mechanical_error_dynamics``, Corollary 2 with metric ``I``) exactly, to MuJoCo's integration
+accuracy, when it is evaluated at every integrator stage (MuJoCo's control callback), and is a
+sampled-data controller when it is held over a control period.
+
+:class:`SatelliteController` is Example ``axisymmetric_satellite_example`` on a model of the
+satellite: a ball joint with two transverse torque actuators, driven by
+:func:`homtrack.satellite.transverse_torque` on the bearing ``y = R e3``.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from homtrack.core import validation
+from homtrack.core.shapes import Array
+from homtrack.lie.control import errors as group_errors
+from homtrack.lie.control import tracking_torque
+from homtrack.lie.groups import LieGroup
+from homtrack.lie.navigation import NavigationFunction
+from homtrack.lie.plant import acceleration
+from homtrack.mujoco.joints import JointLayout, dense_mass_index, layout, to_group
+
+__all__ = ["TrackingController", "SatelliteController", "generalized_force", "error_norms", "design_gains"]
+
+
+def generalized_force(lay: JointLayout, nav: NavigationFunction, reference: Callable, t: Array, qpos: Array,
+                      qvel: Array, M: Array, bias: Array, inertia: Array, inertia_inv: Array, damping: Array) -> Array:
+    """``qfrc (nv,)`` for one state: Corollary 2 (eq. ``lie_group_tracking_control``) on the joint
+    group with design metric ``inertia``, through Remark 1 (eq. ``feedback_transformation``).
+
+    Args:
+        t: time (s); ``qpos (nq,)``, ``qvel (nv,)``: MuJoCo's state.
+        M: the model's mass matrix ``(nv, nv)`` at ``qpos``; bias: ``qfrc_bias - qfrc_passive (nv,)``.
+        inertia, inertia_inv, damping: ``I``, ``I^-1``, ``D`` ``(nv, nv)``.
+    """
+    group = lay.group
+    g, xi = to_group(lay, qpos), qvel
+    g_d, xi_d, xi_d_dot = reference(t)
+    tau = tracking_torque(group, g, xi, g_d, xi_d, xi_d_dot, inertia, damping, nav)
+    return M @ acceleration(group, xi, tau, inertia, inertia_inv) + bias
+
+
+def error_norms(lay: JointLayout, reference: Callable, t: Array, qpos: Array, qvel: Array) -> tuple[Array, Array]:
+    """``(|log e|, |xi_e|)`` with ``e = g_d^-1 g`` and ``xi_e = xi - Ad_{e^-1} xi_d`` (eq.
+    ``lie_group_error_map``) for one state."""
+    g_d, xi_d, _ = reference(t)
+    e, xi_e = group_errors(lay.group, to_group(lay, qpos), qvel, g_d, xi_d)
+    return jnp.linalg.norm(lay.group.log(e)), jnp.linalg.norm(xi_e)
+
+
+def _compile(lay, nav, reference, inertia, inertia_inv, damping, index):
+    """The controller's compiled calls, with its design data closed over: a call then passes
+    only the state (no hashing of static arguments at kHz rates)."""
+
+    def dense(M_sparse):
+        return jnp.concatenate([M_sparse, jnp.zeros(M_sparse.shape[:-1] + (1,))], -1)[..., index]
+
+    def one(t, qpos, qvel, M_sparse, bias):
+        return generalized_force(lay, nav, reference, t, qpos, qvel, dense(M_sparse), bias, inertia, inertia_inv,
+                                 damping)
+
+    nq, nv = lay.nq, lay.nv
+
+    def packed(x):
+        # One argument (t, qpos, qvel, M, bias) for the per-stage call: converting one array
+        # costs microseconds, five of them a third of the call.
+        return one(x[0], x[1 : 1 + nq], x[1 + nq : 1 + nq + nv], x[1 + nq + nv : -nv], x[-nv:])
+
+    batch = jax.vmap(one, in_axes=(None, 0, 0, 0, 0))
+    errs = jax.vmap(lambda t, q, v: error_norms(lay, reference, t, q, v), in_axes=(None, 0, 0))
+    return jax.jit(packed), jax.jit(batch), jax.jit(errs)
+
+
+def design_gains(group: LieGroup, inertia: Any, rate: float) -> tuple[NavigationFunction, np.ndarray]:
+    """A navigation function and damping for ``group`` whose linearised error system near the
+    reference has every mode near ``rate`` (1/s), critically damped: ``D = 2 rate I`` and per
+    factor a navigation function whose stiffness (Hessian at the identity) is ``rate^2`` times
+    the diagonal of ``I``'s block (``QuadraticRn``, ``SO3Trace`` with its moments made distinct
+    by at most 2%, ``SO2Cosine``). A starting point for tuning, not an optimum.
+
+    Returns ``(nav, damping (dim, dim))``.
+    """
+    from homtrack.lie.groups import SO2, SO3, Product, Rn
+    from homtrack.lie.navigation import ProductSum, QuadraticRn, SO2Cosine, SO3Trace
+
+    rate = validation.positive("rate", rate)
+    I = validation.spd("inertia", inertia, group.dim)
+    factors = group.factors if isinstance(group, Product) else (group,)
+    parts, i = [], 0
+    for f in factors:
+        s = rate**2 * np.diag(I)[i : i + f.dim]
+        i += f.dim
+        if isinstance(f, Rn):
+            parts.append(QuadraticRn(tuple(s / 2)))
+        elif isinstance(f, SO2):
+            parts.append(SO2Cosine(float(s[0])))
+        elif isinstance(f, SO3):
+            s = s * (1.0 + 0.01 * np.argsort(np.argsort(s)))  # distinct moments, order kept
+            k = np.maximum(s.sum() / 2 - s, 1e-3 * s.max())  # stiffness tr(K) - k_i = s_i
+            parts.append(SO3Trace(tuple(k)))
+        else:
+            raise ValueError(f"design_gains knows Rn, SO2 and SO3 factors, not {f}")
+    nav = parts[0] if len(parts) == 1 else ProductSum(*parts)
+    return nav, 2.0 * rate * I
+
+
+def _check_model(model: Any) -> None:
+    try:
+        import mujoco
+    except ImportError as exc:  # pragma: no cover - the extra is installed by make test
+        raise ImportError("homtrack.mujoco needs MuJoCo: pip install 'homtrack[mujoco]'") from exc
+    if not isinstance(model, mujoco.MjModel):
+        raise ValueError(f"model must be a mujoco.MjModel, got {type(model).__name__}")
+    if model.neq > 0:
+        raise ValueError(f"model has {model.neq} equality constraint(s): they change the configuration space, "
+                         "which the joint group does not describe; remove them")
+
+
+def mass_matrix(model: Any, data: Any) -> np.ndarray:
+    """The dense mass matrix ``(nv, nv)`` of ``data`` (current after ``mj_forward`` or inside the
+    control callback)."""
+    import mujoco
+
+    M = np.zeros((model.nv, model.nv))
+    mujoco.mj_fullM(model, data, M)
+    return M
+
+
+class _JointController:
+    """Shared by the controllers: the model's layout, the actuator map, the call checks."""
+
+    model: Any
+    layout: JointLayout
+
+    def qfrc(self, model: Any, data: Any) -> np.ndarray:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def _check_data(self, model: Any, data: Any) -> None:
+        if model.nq != self.layout.nq or model.nv != self.layout.nv:
+            raise ValueError(f"model (nq = {model.nq}, nv = {model.nv}) is not the model this controller was made "
+                             f"for (nq = {self.layout.nq}, nv = {self.layout.nv})")
+
+    def _forced_dofs(self) -> range | tuple[int, ...]:
+        """The degrees of freedom the controller's force can act on (all, unless a subclass says)."""
+        return range(self.layout.nv)
+
+    def errors(self, data: Any) -> tuple[float, float]:
+        """The controller's ``(position error, velocity error)`` of ``data``'s state at
+        ``data.time``: ``(|log e|, |xi_e|)`` for Corollary 2, ``(|y - y_d|, |y_dot - y_d_dot|)``
+        for the satellite's bearing."""
+        a, b = self.errors_batch(data.time, data.qpos[None], data.qvel[None])
+        return float(a[0]), float(b[0])
+
+    def errors_batch(self, t: float, qpos: Array, qvel: Array) -> tuple[Array, Array]:
+        """:meth:`errors` ``(N,), (N,)`` for states ``qpos (N, nq)``, ``qvel (N, nv)`` at ``t`` (s)."""
+        return self._errors(t, jnp.asarray(qpos), jnp.asarray(qvel))
+
+    def ctrl(self, model: Any, data: Any) -> np.ndarray:
+        """Actuator controls ``(nu,)`` realising :meth:`qfrc` through the actuator moment matrix.
+
+        Needs actuators with a fixed gain and no activation dynamics (``motor``, or ``general``
+        with ``gaintype="fixed"``, ``biastype`` none or affine, ``dyntype`` none) that span every
+        degree of freedom; a ``ValueError`` names the unactuated degrees of freedom otherwise.
+        Control limits are MuJoCo's to apply (a clamped control no longer realises the force).
+        """
+        qfrc = self.qfrc(model, data)
+        B, gain, bias = actuation(model, data)
+        unactuated = [i for i in unactuated_dofs(B) if i in self._forced_dofs()]
+        if unactuated:
+            names = self.layout.dof_names()
+            raise ValueError("the model is not fully actuated: no actuator moves "
+                             + ", ".join(names[i] for i in unactuated)
+                             + "; use qfrc (data.qfrc_applied) or add actuators")
+        force = np.linalg.lstsq(B, qfrc, rcond=None)[0]
+        return (force - bias) / gain
+
+
+def actuation(model: Any, data: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(B (nv, nu), gain (nu,), bias (nu,))`` with ``qfrc_actuator = B (gain * ctrl + bias)`` at
+    the current state; a ``ValueError`` for actuators this affine map does not describe."""
+    import mujoco
+
+    if model.nu == 0:
+        raise ValueError("model has no actuators: use qfrc (data.qfrc_applied) instead of ctrl")
+    if np.any(model.actuator_dyntype != mujoco.mjtDyn.mjDYN_NONE):
+        raise ValueError("actuators with activation dynamics (dyntype != none) are not supported by ctrl")
+    if np.any(model.actuator_gaintype != mujoco.mjtGain.mjGAIN_FIXED):
+        raise ValueError("actuators need gaintype fixed (e.g. motor) for ctrl")
+    B = np.zeros((model.nu, model.nv))
+    mujoco.mju_sparse2dense(B, data.actuator_moment, data.moment_rownnz, data.moment_rowadr, data.moment_colind)
+    gain = model.actuator_gainprm[:, 0].copy()
+    if np.any(gain == 0):
+        raise ValueError("an actuator has zero gain (gainprm[0] = 0)")
+    affine = model.actuator_biastype == mujoco.mjtBias.mjBIAS_AFFINE
+    prm = model.actuator_biasprm
+    bias = np.where(affine, prm[:, 0] + prm[:, 1] * data.actuator_length + prm[:, 2] * data.actuator_velocity, 0.0)
+    return B.T, gain, bias
+
+
+def unactuated_dofs(B: np.ndarray, tol: float = 1e-9) -> list[int]:
+    """Degrees of freedom ``i`` whose unit force ``e_i`` is not in the range of ``B (nv, nu)``."""
+    nv = B.shape[0]
+    if B.shape[1] == 0:
+        return list(range(nv))
+    U, s, _ = np.linalg.svd(B, full_matrices=False)
+    U = U[:, s > tol * max(1.0, float(s.max(initial=0.0)))]
+    residual = 1.0 - np.sum(U * U, axis=1)  # |e_i - U U^T e_i|^2
+    bad = [i for i in range(nv) if residual[i] > 1e-9]
+    if not bad and U.shape[1] < nv:  # rank-deficient with every axis partly reachable
+        bad = list(range(nv))
+    return bad
+
+
+class TrackingController(_JointController):
+    """Corollary 2 for a MuJoCo model: ``qfrc(model, data)`` makes its joints track ``reference``.
+
+    Args:
+        model: a ``mujoco.MjModel`` with joints (free, ball, hinge, slide) and no equality
+            constraints; contacts must not act (disable them or keep bodies apart).
+        reference: ``reference(t) -> (g_d, xi_d, xi_d_dot)`` on :attr:`group` in ``jax.numpy``
+            (a :class:`homtrack.lie.references.GroupCurve`, or any hashable JAX callable).
+        nav: a navigation function on :attr:`group` (e.g. a
+            :class:`~homtrack.lie.navigation.ProductSum` of per-joint ones).
+        damping: ``D``, SPD ``(nv, nv)`` (``nv`` entries: a diagonal).
+        inertia: the invariant design metric ``I``, SPD ``(nv, nv)``; default the model's mass
+            matrix at ``model.qpos0``.
+
+    ``controller.group`` is the configuration group (:mod:`homtrack.mujoco.joints`). Set
+    ``data.qfrc_applied[:] = controller.qfrc(model, data)`` inside ``mujoco.set_mjcb_control`` for
+    the continuous-time controller, or once per control period for a sampled one; or use
+    :func:`homtrack.mujoco.rollout`.
+    """
+
+    def __init__(self, model: Any, reference: Callable, *, nav: NavigationFunction, damping: Any,
+                 inertia: Any = None) -> None:
+        import mujoco
+
+        from homtrack.lie.api import _check_nav
+
+        _check_model(model)
+        if not callable(reference):
+            raise ValueError(f"reference must be callable as reference(t) -> (g_d, xi_d, xi_d_dot), "
+                             f"got {type(reference).__name__}")
+        self.model = model
+        self.layout = layout(model)
+        self.group = self.layout.group
+        _check_nav(self.group, nav)
+        self.reference, self.nav = reference, nav
+        nv = model.nv
+        if inertia is None:
+            data = mujoco.MjData(model)
+            data.qpos[:] = model.qpos0
+            mujoco.mj_forward(model, data)
+            inertia = mass_matrix(model, data)
+        I = validation.spd("inertia", inertia, nv)
+        self.inertia = jnp.asarray(I)
+        self.inertia_inv = jnp.asarray(np.linalg.inv(I))
+        self.damping = jnp.asarray(validation.spd("damping", damping, nv))
+        self.mass_index = jnp.asarray(dense_mass_index(model))
+        self._one, self._batch, self._errors = _compile(self.layout, nav, reference, self.inertia, self.inertia_inv,
+                                                        self.damping, self.mass_index)
+
+    def qfrc(self, model: Any, data: Any) -> np.ndarray:
+        """The generalised force ``(nv,)`` (N m, N) at ``data.time`` for ``data``'s state, with
+        the mass matrix, bias and passive forces ``data`` holds (current inside the control
+        callback; call ``mj_forward`` first elsewhere)."""
+        self._check_data(model, data)
+        x = np.concatenate([(data.time,), data.qpos, data.qvel, data.M, data.qfrc_bias - data.qfrc_passive])
+        return np.asarray(self._one(x))
+
+    def qfrc_batch(self, t: float, qpos: Array, qvel: Array, M_sparse: Array, bias: Array) -> Array:
+        """:meth:`qfrc` for ``N`` states at once from arrays: ``qpos (N, nq)``, ``qvel (N, nv)``,
+        MuJoCo's sparse mass matrices ``M_sparse (N, nC)`` (``data.M``) and
+        ``bias = qfrc_bias - qfrc_passive (N, nv)``."""
+        return self._batch(t, qpos, qvel, M_sparse, bias)
+
+    def to_group(self, qpos: Array) -> Any:
+        """``qpos (*b, nq)`` -> an element of :attr:`group`."""
+        return to_group(self.layout, qpos)
+
+    def to_velocity(self, qvel: Array) -> Array:
+        """``qvel (*b, nv)`` -> the algebra velocity (the same numbers)."""
+        from homtrack.mujoco.joints import to_velocity
+
+        return to_velocity(self.layout, qvel)
+
+
+def satellite_force(lay: JointLayout, reference: Callable, t: Array, qpos: Array, qvel: Array, J1: Array, J3: Array,
+                    kp: Array, kd: Array, spin_compensation: bool) -> Array:
+    """Body torque ``(tau_1, tau_2, 0)`` for one state of a ball-joint satellite: Corollary 1 with
+    ``m = J1`` on the bearing ``y = R e3`` (eq. ``sphere_mechanical_tracking_controller``), the
+    Remark 1 spin cancellation, and the torque map of Example ``axisymmetric_satellite_example``.
+
+    The lift is the section of the nearer chart at ``q_d(t)``: Corollary 1's force does not depend
+    on where in the fibre the lift sits (:mod:`homtrack.sphere.tracker`), so no lift state is kept.
+    """
+    from homtrack.satellite import transverse_torque
+    from homtrack.sphere import lift as lifts
+
+    R = to_group(lay, qpos)
+    q_d, qd_dot, qd_ddot = reference(t)
+    Rd = lifts.default_initial(q_d)
+    Rd_dot, Rd_ddot = lifts.derivatives(Rd, qd_dot, qd_ddot)
+    tau12 = transverse_torque(R, qvel, Rd, Rd_dot, Rd_ddot, J1, J3, kp, kd, spin_compensation)
+    return jnp.concatenate([tau12, jnp.zeros(1)])
+
+
+def satellite_errors(lay: JointLayout, reference: Callable, t: Array, qpos: Array, qvel: Array) -> tuple[Array, Array]:
+    """``(|y - y_d|, |y_dot - y_d_dot|)`` of the bearing ``y = R e3`` for one state."""
+    from homtrack.satellite import bearing
+
+    y, ydot = bearing(to_group(lay, qpos), qvel)
+    q_d, qd_dot, _ = reference(t)
+    return jnp.linalg.norm(y - q_d), jnp.linalg.norm(ydot - qd_dot)
+
+
+def _compile_satellite(lay, reference, J1, J3, kp, kd, spin_compensation):
+    def one(t, qpos, qvel):
+        return satellite_force(lay, reference, t, qpos, qvel, J1, J3, kp, kd, spin_compensation)
+
+    errs = jax.vmap(lambda t, q, v: satellite_errors(lay, reference, t, q, v), in_axes=(None, 0, 0))
+    packed = lambda x: one(x[0], x[1:5], x[5:8])  # noqa: E731  (one argument: see _compile)
+    return jax.jit(packed), jax.jit(jax.vmap(one, in_axes=(None, 0, 0))), jax.jit(errs)
+
+
+class SatelliteController(_JointController):
+    """Example ``axisymmetric_satellite_example`` on a MuJoCo satellite: the antenna bearing
+    ``y = R e3`` tracks ``reference`` on S^2 with torques about the transverse axes only.
+
+    Args:
+        model: a ``mujoco.MjModel`` whose only joint is a ball joint of a body with inertia
+            ``diag(J1, J1, J3)`` about its principal axes aligned with the joint frame (read from
+            the model), e.g. :func:`homtrack.mujoco.load` ``("satellite")``.
+        reference: ``reference(t) -> (q_d, q_d_dot, q_d_ddot)`` on S^2 (``homtrack.references``).
+        kp, kd: gains of Corollary 1 with ``m = J1``.
+        spin_compensation: cancel the gyroscopic force ``J3 Omega_3 (y x y_dot)`` (Remark 1).
+
+    :meth:`qfrc` is the body torque ``(tau_1, tau_2, 0)`` (the ball joint's generalised force);
+    :meth:`ctrl` maps it onto the two transverse actuators.
+    """
+
+    def __init__(self, model: Any, reference: Callable, *, kp: float, kd: float, spin_compensation: bool = True) -> None:
+        _check_model(model)
+        lay = layout(model)
+        if lay.kinds != ("ball",):
+            raise ValueError(f"a satellite model has one ball joint; this model has joints {list(lay.kinds)}")
+        if not callable(reference):
+            raise ValueError("reference must be callable as reference(t) -> (q_d, q_d_dot, q_d_ddot) on S^2")
+        body = int(model.jnt_bodyid[0])
+        J = np.asarray(model.body_inertia[body], dtype=float)
+        iquat = np.asarray(model.body_iquat[body], dtype=float)
+        if not np.allclose(np.abs(iquat), [1, 0, 0, 0], atol=1e-9) or abs(J[0] - J[1]) > 1e-9 * J.max():
+            raise ValueError(f"the satellite body must be axisymmetric about its e3 axis with principal axes along the "
+                             f"body frame (J1 = J2); got principal moments {J.tolist()} with axes quaternion "
+                             f"{iquat.tolist()}")
+        if np.linalg.norm(model.opt.gravity) > 0:
+            raise ValueError("the satellite model must have no gravity (Example 1 is torque-free)")
+        from homtrack.satellite import _check_inertia
+
+        self.J1, self.J3 = _check_inertia(float(J[0]), float(J[2]))
+        self.kp, self.kd = validation.positive("kp", kp), validation.positive("kd", kd)
+        self.model, self.layout, self.reference = model, lay, reference
+        self.group = lay.group
+        self.spin_compensation = bool(spin_compensation)
+        self._one, self._batch, self._errors = _compile_satellite(lay, reference, self.J1, self.J3, self.kp, self.kd,
+                                                                  self.spin_compensation)
+
+    def _forced_dofs(self) -> tuple[int, ...]:
+        return (0, 1)  # the transverse torques; the e3 component is exactly zero
+
+    def qfrc(self, model: Any, data: Any) -> np.ndarray:
+        """The body torque ``(3,)`` (N m) at ``data.time``; its third component is exactly 0."""
+        self._check_data(model, data)
+        return np.asarray(self._one(np.concatenate([(data.time,), data.qpos, data.qvel])))
+
+    def qfrc_batch(self, t: float, qpos: Array, qvel: Array, M_sparse: Array, bias: Array) -> Array:
+        """:meth:`qfrc` for ``N`` states (``M_sparse`` and ``bias`` are not needed: the model is the
+        torque-free rigid body the controller was derived for)."""
+        return self._batch(t, qpos, qvel)
