@@ -6,6 +6,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -48,6 +49,24 @@ def test_aerial_demo_small_run_writes_figures_and_summary(tmp_path):
         assert (tmp_path / name).stat().st_size > 20_000
     summary = json.loads((tmp_path / "aerial_summary.json").read_text())
     assert summary["worst_final_log_error"] < 1e-6 and summary["worst_final_xi_error"] < 1e-6
+
+
+@pytest.mark.slow
+def test_mujoco_demo_small_run_writes_figures_and_summary(tmp_path):
+    res = _run("-m", "homtrack.cli", "demo", "mujoco", "--n", "1", "--batch", "8", "--t-final", "8",
+               "--models", "gimbal,double_pendulum", "--out", str(tmp_path))
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert "converged with the callback: 2/2" in res.stdout
+    for name in ("mujoco_errors.png", "mujoco_hold_residual.png", "mujoco_gimbal_frames.png",
+                 "mujoco_double_pendulum_frames.png"):
+        assert (tmp_path / name).stat().st_size > 10_000
+    summary = json.loads((tmp_path / "mujoco_summary.json").read_text())
+    # The held controller's residual (the worst |log e| over the last 2 s of 8 held double
+    # pendulums, mujoco.batch) at 250, 500 and 1000 Hz: first order in the period.
+    residual = list(summary["hold_residual"].values())
+    assert np.allclose(np.array(residual[:-1]) / np.array(residual[1:]), 2.0, rtol=0.1), residual
+    assert summary["models"]["gimbal"]["frames"] in ("MuJoCo renderer",
+                                                     "matplotlib body frames (MuJoCo rendering unavailable)")
 
 
 @pytest.mark.slow

@@ -12,10 +12,11 @@ import pytest
 import homtrack.mujoco as hm
 from homtrack.lie.control import error_dynamics
 from homtrack.lie.groups import SO2, SO3, Product, Rn
-from homtrack.lie.navigation import ProductSum, SO2Cosine, SO3Trace
+from homtrack.lie.navigation import SO3Trace
 from homtrack.lie.plant import acceleration, rkmk_step
 from homtrack.core.integrators import RK4
-from homtrack.lie.references import FlippingHelix, GroupCurveFromPosition
+from homtrack.demos.mujoco import design, random_states
+from homtrack.lie.references import GroupCurveFromPosition
 from homtrack.references import FigureEight
 
 # A model the tests write: free, ball, hinge and slide joints in one chain under gravity, centres
@@ -53,61 +54,27 @@ def _mixed_position(t):
             jnp.array([0.05 * jnp.sin(1.2 * t)]))
 
 
-def _pendulum_position(t):
-    e = jnp.eye(3)
-    return (SO3().exp(0.6 * jnp.sin(0.8 * t) * e[0]) @ SO3().exp(0.4 * t * e[2]), SO3().exp(0.5 * jnp.sin(1.1 * t) * e[1]))
-
-
-def _gimbal_position(t):
-    return (SO2().exp(jnp.array([0.8 * t])), SO2().exp(jnp.array([0.5 * jnp.sin(t)])),
-            SO2().exp(jnp.array([0.3 * jnp.cos(1.3 * t)])))
-
-
 @functools.cache
 def _mixed_model():
     return mujoco.MjModel.from_xml_string(MIXED)
 
 
 def _random_qpos(model, rng, n):
-    """Uniform quaternions (Haar attitudes), hinge angles in (-pi, pi], positions ~ N(0, 1)."""
-    lay = hm.layout(model)
-    q = np.zeros((n, model.nq))
-    for kind, a in zip(lay.kinds, lay.qposadr):
-        if kind in ("free", "ball"):
-            s = a + 3 if kind == "free" else a
-            u = rng.standard_normal((n, 4))
-            q[:, s : s + 4] = u / np.linalg.norm(u, axis=1, keepdims=True)
-            if kind == "free":
-                q[:, a : a + 3] = rng.standard_normal((n, 3))
-        elif kind == "hinge":
-            q[:, a] = rng.uniform(-np.pi, np.pi, n)
-        else:
-            q[:, a] = 0.1 * rng.standard_normal(n)
-    return q
+    return random_states(model, rng, n, 0.0)[0]
 
 
 @functools.cache
 def _case(name):
-    """(model, controller) for a model of the tests' or a shipped one, gains by design_gains."""
-    if name == "mixed":
-        model = _mixed_model()
-        ref = GroupCurveFromPosition(_mixed_position, hm.layout(model).group)
-    elif name == "double_pendulum":
-        model = hm.load(name)
-        ref = GroupCurveFromPosition(_pendulum_position, hm.layout(model).group)
-    elif name == "gimbal":
-        model = hm.load(name)
-        ref = GroupCurveFromPosition(_gimbal_position, hm.layout(model).group)
-    elif name == "aerial_robot":
-        model, ref = hm.load(name), FlippingHelix()
-    else:
-        model = hm.load("satellite")
-        return model, hm.SatelliteController(model, FigureEight(), kp=16.0, kd=8.0)
-    group = hm.layout(model).group
+    """(model, controller): the demo's design for a shipped model; for the tests' own model the
+    same recipe (a diagonal design metric from M at qpos0, design_gains at rate 4)."""
+    if name != "mixed":
+        return design(name)
+    model = _mixed_model()
     data = mujoco.MjData(model)
     mujoco.mj_forward(model, data)
-    inertia = np.diag(np.diag(hm.mass_matrix(model, data)))  # a diagonal design metric
-    nav, damping = hm.design_gains(group, inertia, rate=4.0)
+    inertia = np.diag(np.diag(hm.mass_matrix(model, data)))
+    nav, damping = hm.design_gains(hm.layout(model).group, inertia, rate=4.0)
+    ref = GroupCurveFromPosition(_mixed_position, hm.layout(model).group)
     return model, hm.TrackingController(model, ref, nav=nav, damping=damping, inertia=inertia)
 
 
@@ -228,19 +195,8 @@ def test_the_error_trajectory_is_the_autonomous_error_system_on_two_ball_joints_
     assert float(jnp.linalg.norm(xi_e[0])) > 1.0  # a real transient
 
 
-@pytest.mark.slow
-def test_the_zero_order_hold_residual_is_first_order_in_the_period(rng):
-    """250, 500 and 1000 Hz holds on the double pendulum, a batch of 16 stepped by
-    mujoco.batch: the residual error (after the transient) halves with the period."""
-    model, ctrl = _case("double_pendulum")
-    qpos, qvel = _random_qpos(model, rng, 16), 2.0 * rng.standard_normal((16, model.nv))
-    residual = []
-    for hz in (250, 500, 1000):
-        out = hm.rollout(model, ctrl, qpos, qvel, t_final=10.0, control_dt=1.0 / hz, save_every=40)
-        assert out.finite.all() and out.control_dt == 1.0 / hz
-        residual.append(float(out.position_error[out.t >= 8.0].max()))  # the periodic residual, last 2 s
-    order = np.log2(np.array(residual[:-1]) / np.array(residual[1:]))
-    assert residual[0] < 2e-2 and np.all(np.abs(order - 1.0) < 0.1), (residual, order)
+# The zero-order hold's first order in the period (250, 500, 1000 Hz on the double pendulum,
+# batched by mujoco.batch) is asserted by tests/test_cli_and_examples.py's MuJoCo demo run.
 
 
 def test_the_held_batch_is_a_plain_mujoco_loop_state_by_state(rng):

@@ -1,4 +1,4 @@
-"""The ``homtrack`` command line: ``homtrack demo {sphere,aerial,satellite,general}`` and
+"""The ``homtrack`` command line: ``homtrack demo {sphere,aerial,satellite,general,mujoco}`` and
 ``homtrack verify`` (Monte-Carlo comparison with the baselines, :mod:`homtrack.study`)."""
 
 from __future__ import annotations
@@ -52,6 +52,18 @@ _DEMOS = {
         "(S^2 x S^2), spherical_pendulum and heavy_top (Remark 1).",
         [("--cases", "cases", lambda text: tuple(text.split(",")), "comma-separated problems")],
     ),
+    "mujoco": (
+        "mujoco", "MujocoDemoConfig",
+        "homtrack's controllers on MuJoCo models: satellite, aerial robot, double pendulum, gimbal",
+        "For each shipped MJCF model, random initial states (uniform attitudes and angles) track a reference "
+        "with MuJoCo's control callback (continuous time, MuJoCo's RK4) and, for a larger batch stepped by "
+        "mujoco.batch, held at --control-rate Hz; prints the converged fraction and worst errors; writes error "
+        "figures, the hold residual against the rate and frames of the scene. Needs homtrack[mujoco].",
+        [("--batch", "batch", int, "states of the held (sampled-data) batch per model"),
+         ("--control-rate", "control_rate", float, "rate of the held controller (Hz)"),
+         ("--speed", "speed", float, "std of each initial velocity component (rad/s, m/s)"),
+         ("--models", "models", lambda text: tuple(text.split(",")), "comma-separated shipped models")],
+    ),
 }
 
 _COMMON = [
@@ -84,7 +96,8 @@ def build_parser() -> argparse.ArgumentParser:
         p = demos.add_parser(name, help=help_, description=description + " Exit status 1 if a rollout that "
                              "should converge does not.", formatter_class=argparse.ArgumentDefaultsHelpFormatter)
         for flag, field, typ, text in _COMMON + extra:
-            p.add_argument(flag, dest=field, type=typ, default=getattr(defaults, field), help=text)
+            if hasattr(defaults, field):  # the MuJoCo demo has no --dt: the models carry their timestep
+                p.add_argument(flag, dest=field, type=typ, default=getattr(defaults, field), help=text)
     v = sub.add_parser(
         "verify", help="Monte-Carlo study: the paper's controller and the baselines on the same states",
         description="Sample N initial states (configurations uniform, velocity components N(0, speed^2)), roll "

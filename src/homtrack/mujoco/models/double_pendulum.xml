@@ -3,6 +3,8 @@
      joint. The mass matrix M(q) couples the links and changes with q, and gravity acts: Remark 1's
      case, handled by homtrack.mujoco.TrackingController through MuJoCo's own M(q) and qfrc_bias. -->
 <mujoco model="homtrack spherical double pendulum">
+  <visual><headlight ambient="0.45 0.45 0.45" diffuse="0.6 0.6 0.6"/></visual>
+  <asset><texture type="skybox" builtin="gradient" rgb1="0.92 0.93 0.96" rgb2="0.62 0.66 0.72" width="64" height="64"/></asset>
   <option timestep="0.001" integrator="RK4" gravity="0 0 -9.81">
     <flag contact="disable"/>
   </option>

@@ -2,6 +2,8 @@
      gravity with the payload's centre of mass off the axes. Configuration group SO(2)^3 (the torus);
      the mass matrix depends on the pitch and roll angles. -->
 <mujoco model="homtrack three-axis gimbal">
+  <visual><headlight ambient="0.45 0.45 0.45" diffuse="0.6 0.6 0.6"/></visual>
+  <asset><texture type="skybox" builtin="gradient" rgb1="0.92 0.93 0.96" rgb2="0.62 0.66 0.72" width="64" height="64"/></asset>
   <option timestep="0.001" integrator="RK4" gravity="0 0 -9.81">
     <flag contact="disable"/>
   </option>

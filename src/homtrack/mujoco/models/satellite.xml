@@ -3,6 +3,8 @@
      torque actuators about the transverse body axes e1, e2 only (no torque about e3, the antenna
      axis). No gravity, no contacts. homtrack.mujoco.SatelliteController drives it. -->
 <mujoco model="homtrack satellite">
+  <visual><headlight ambient="0.45 0.45 0.45" diffuse="0.6 0.6 0.6"/></visual>
+  <asset><texture type="skybox" builtin="gradient" rgb1="0.92 0.93 0.96" rgb2="0.62 0.66 0.72" width="64" height="64"/></asset>
   <option timestep="0.001" integrator="RK4" gravity="0 0 0">
     <flag contact="disable"/>
   </option>
