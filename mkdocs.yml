@@ -88,6 +88,7 @@ nav:
   - S^n: sphere.md
   - Lie groups and the aerial robot: lie.md
   - The satellite: satellite.md
+  - MuJoCo models: mujoco.md
   - Define your own space: tutorial_new_space.md
   - Verification study:
       - verification/index.md
@@ -101,6 +102,7 @@ nav:
       - homtrack.sphere: api/sphere.md
       - homtrack.lie: api/lie.md
       - homtrack.satellite: api/satellite.md
+      - homtrack.mujoco: api/mujoco.md
       - homtrack.general: api/general.md
       - homtrack.study: api/study.md
       - homtrack.core: api/core.md

@@ -542,6 +542,16 @@ def bench_own_loop(cfg: dict) -> dict:
     return out
 
 
+def bench_mujoco(cfg: dict) -> dict:
+    """``bench/mujoco_loop.py`` in a fresh process (synchronous dispatch): the controller's call
+    from a live MjData beside ``mj_step``, and the held batch's cost per state-period."""
+    path = Path(tempfile.mkdtemp()) / "mujoco_loop.json"
+    cmd = [sys.executable, str(HERE / "mujoco_loop.py"), "--json", str(path)] + (["--quick"] if cfg["quick"] else [])
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
+    _progress("mujoco loop done")
+    return json.loads(path.read_text()) if proc.returncode == 0 else dict(error=proc.stderr[-2000:])
+
+
 # --------------------------------------------------------------------------------------------
 # 4. memory and compile time
 
@@ -747,6 +757,20 @@ def report(res: dict) -> str:
 
     for mode, r in res["own_loop"].items():
         L += [""] + (own_loop.report(r) if "error" not in r else [f"Your own loop ({mode}): failed: {r['error']}"])
+    mj = res.get("mujoco", {})
+    if "error" in mj:
+        L += ["", f"MuJoCo loop: failed: {mj['error']}"]
+    elif mj:
+        L += ["", f"MuJoCo loop (homtrack.mujoco on the {mj['model']}, nv = {mj['nv']}, MuJoCo {mj['mujoco_version']}, "
+                  "synchronous dispatch), p50 / p99:"]
+        for key, text in (("qfrc", "controller.qfrc(model, data) from a live MjData"),
+                          ("compiled_core", "the compiled call alone (state already packed)"),
+                          ("mj_step", "mj_step, no controller (RK4)"),
+                          ("mj_step_with_callback", "mj_step with the controller in the control callback")):
+            L.append(f"  {text:<56} {mj[key]['p50_us']:8.1f} / {mj[key]['p99_us']:8.1f} us")
+        hb = mj["held_batch"]
+        L.append(f"  held batch, {hb['states']} states at {hb['control_rate_hz']:g} Hz (mujoco.batch): "
+                 f"{hb['ns_per_state_period']:.0f} ns per state-period")
     L += ["", "Memory and compile:"]
     mem = res["memory"]
     if "skipped" in mem:
@@ -826,6 +850,7 @@ def main(argv: list[str] | None = None) -> dict:
     res["baselines"] = bench_baselines(cfg, cache, res["sphere"])
     res["latency"] = bench_latency(cfg, cache)
     res["own_loop"] = bench_own_loop(cfg)
+    res["mujoco"] = bench_mujoco(cfg)
     res["memory"] = bench_memory(cfg)
     n_c = 10_000 if 10_000 in cfg["sphere"] else min(cfg["sphere"])
     row = next(r for r in res["sphere"] if r["N"] == n_c)

@@ -30,7 +30,7 @@ def test_bench_quick(tmp_path):
     assert "state-steps/s" in proc.stdout
     res = json.loads(out.read_text())
 
-    for key in ("mode", "machine", "sphere", "so3", "r3xso3", "baselines", "latency", "own_loop", "memory",
+    for key in ("mode", "machine", "sphere", "so3", "r3xso3", "baselines", "latency", "own_loop", "mujoco", "memory",
                 "compile", "float32", "total_wall_s"):
         assert key in res, key
     assert res["mode"] == "quick"
@@ -78,3 +78,10 @@ def test_bench_quick(tmp_path):
             assert 0.0 <= r["realtime"][loop]["overrun_fraction"] <= 1.0
             assert r["realtime"][loop]["periods"] == 200
     assert "Your own loop (synchronous CPU dispatch)" in proc.stdout
+    mj = res["mujoco"]
+    assert "error" not in mj, mj
+    for key in ("qfrc", "compiled_core", "mj_step", "mj_step_with_callback"):
+        assert _positive_finite(mj[key]["p50_us"]) and mj[key]["p99_us"] >= mj[key]["p50_us"]
+    assert mj["compiled_core"]["p50_us"] <= mj["qfrc"]["p50_us"]  # the floor of the same call
+    assert _positive_finite(mj["held_batch"]["ns_per_state_period"])
+    assert "MuJoCo loop (homtrack.mujoco on the double_pendulum" in proc.stdout
