@@ -30,18 +30,7 @@ import numpy as np  # noqa: E402
 
 import homtrack.mujoco as hm  # noqa: E402
 from homtrack.demos.mujoco import design, random_states  # noqa: E402
-
-
-def _stats_us(fn, calls: int) -> dict:
-    for _ in range(20):
-        fn()
-    ts = np.empty(calls)
-    for i in range(calls):
-        start = time.perf_counter()
-        fn()
-        ts[i] = time.perf_counter() - start
-    us = 1e6 * ts
-    return dict(p50_us=float(np.median(us)), p99_us=float(np.percentile(us, 99)), calls=calls)
+from own_loop import _time_calls as _stats_us  # noqa: E402  (p50 / p99 of calls, after a warm-up)
 
 
 def run(quick: bool) -> dict:
