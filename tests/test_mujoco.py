@@ -63,17 +63,22 @@ def _random_qpos(model, rng, n):
     return random_states(model, rng, n, 0.0)[0]
 
 
+RATE = 5.0  # design_gains' closed-loop rate (1/s) in these tests
+
+
 @functools.cache
 def _case(name):
     """(model, controller): the demo's design for a shipped model; for the tests' own model the
-    same recipe (a diagonal design metric from M at qpos0, design_gains at rate 4)."""
+    same recipe (a diagonal design metric from M at qpos0, design_gains at RATE)."""
     if name != "mixed":
-        return design(name)
+        model, ctrl = design(name, rate=RATE)
+        model.opt.timestep = 2e-3  # MuJoCo's RK4 at 2 ms: the callback runs converge to 1e-12 all the same
+        return model, ctrl
     model = _mixed_model()
     data = mujoco.MjData(model)
     mujoco.mj_forward(model, data)
     inertia = np.diag(np.diag(hm.mass_matrix(model, data)))
-    nav, damping = hm.design_gains(hm.layout(model).group, inertia, rate=4.0)
+    nav, damping = hm.design_gains(hm.layout(model).group, inertia, rate=RATE)
     ref = GroupCurveFromPosition(_mixed_position, hm.layout(model).group)
     return model, hm.TrackingController(model, ref, nav=nav, damping=damping, inertia=inertia)
 
@@ -151,7 +156,7 @@ def test_random_states_converge_with_mujocos_control_callback(name, rng):
     qvel = 3.0 * rng.standard_normal((n, model.nv))
     if name == "satellite":
         qvel[:, 2] = 0.0  # Example 1's case Omega_3(0) = 0; spin is cancelled in the next test
-    out = hm.rollout(model, ctrl, qpos, qvel, t_final=10.0)
+    out = hm.rollout(model, ctrl, qpos, qvel, t_final=8.0)
     assert out.qpos.shape == (out.t.size, n, model.nq)
     assert out.position_error[0].min() > 1e-2  # they start away from the reference
     assert out.converged(1e-7).all(), (out.position_error[-1], out.velocity_error[-1])
@@ -172,7 +177,7 @@ def test_the_error_trajectory_is_the_autonomous_error_system_on_two_ball_joints_
     model, ctrl = _case("double_pendulum")
     group, lay = ctrl.group, ctrl.layout
     qpos, qvel = _random_qpos(model, rng, 1)[0], 2.0 * rng.standard_normal(model.nv)
-    out = hm.rollout(model, ctrl, qpos, qvel, t_final=3.0, save_every=100)
+    out = hm.rollout(model, ctrl, qpos, qvel, t_final=3.0, save_every=round(0.1 / model.opt.timestep))
     g_d, xi_d, _ = ctrl.reference(jnp.asarray(out.t))
     from homtrack.lie.control import errors
 
@@ -188,7 +193,7 @@ def test_the_error_trajectory_is_the_autonomous_error_system_on_two_ball_joints_
 
     e0 = jax.tree_util.tree_map(lambda x: x[0], e)
     e_ind, x_ind = integrate(e0, xi_e[0])
-    # The independent integration is at h = 1e-4, MuJoCo's at its model's 1e-3 (saved every 0.1 s).
+    # The independent integration is at h = 1e-4, MuJoCo's RK4 at 2e-3 (saved every 0.1 s).
     for a, b in zip(e_ind, e):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b)[1:], atol=1e-6)
     np.testing.assert_allclose(np.asarray(x_ind), np.asarray(xi_e)[1:], atol=1e-6)
@@ -204,12 +209,12 @@ def test_the_held_batch_is_a_plain_mujoco_loop_state_by_state(rng):
     loop over one MjData holding the controller's force for each period."""
     model, ctrl = _case("gimbal")
     qpos, qvel = _random_qpos(model, rng, 3), rng.standard_normal((3, model.nv))
-    out = hm.rollout(model, ctrl, qpos, qvel, t_final=0.2, control_dt=0.004, save_every=200)
+    out = hm.rollout(model, ctrl, qpos, qvel, t_final=0.2, control_dt=0.004, save_every=round(0.2 / model.opt.timestep))
     for i in range(3):
         data = _forward(model, qpos[i], qvel[i])
         for _ in range(50):
             data.qfrc_applied[:] = ctrl.qfrc(model, data)
-            for _ in range(4):
+            for _ in range(round(0.004 / model.opt.timestep)):
                 mujoco.mj_step(model, data)
             mujoco.mj_forward(model, data)
         np.testing.assert_allclose(out.qpos[-1, i], data.qpos, atol=1e-12)
@@ -257,6 +262,8 @@ def test_bad_models_and_states_are_refused_at_the_boundary():
         hm.rollout(model, ctrl, 1.1 * qpos, qvel, t_final=0.01)
     with pytest.raises(ValueError, match="control_dt"):
         hm.rollout(model, ctrl, qpos, qvel, t_final=0.01, control_dt=0.0015)
+    with pytest.raises(ValueError, match="save_every = 50 must not exceed"):
+        hm.rollout(model, ctrl, qpos, qvel, t_final=0.01, save_every=50)
     with pytest.raises(ValueError, match="qvel0"):
         hm.rollout(model, ctrl, qpos, np.zeros(5), t_final=0.01)
     with pytest.raises(ValueError, match="not the controller's model"):

@@ -213,18 +213,21 @@ def run(cfg: MujocoDemoConfig) -> dict:
               f"(worst {cont.position_error[-1].max():.1e}) in {wall_cont:.1f} s; held {cfg.control_rate:g} Hz: "
               f"residual {held.position_error[late].max():.1e} over {cfg.batch} states in {wall_held:.1f} s")
         runs[name] = (cont, held)
+        if name == "double_pendulum":
+            pendulum = (model, ctrl, qpos[: cfg.batch], qvel[: cfg.batch])
         stride = max(1, (cont.t.size - 1) // 5)
         how = _frames(model, cont.qpos[::stride, 0], outdir / f"mujoco_{name}_frames.png", cont.t[::stride])
         summary["models"][name]["frames"] = how
     _errors_figure(runs, outdir / "mujoco_errors.png", cfg.tol, cfg.control_rate)
     if "double_pendulum" in cfg.models:
-        model, ctrl = design("double_pendulum")
-        qpos, qvel = random_states(model, rng, cfg.batch, cfg.speed)
+        # The held batch above at the control rate, and the same states at half and twice it.
+        model, ctrl, qpos, qvel = pendulum
         rates = [cfg.control_rate / 2, cfg.control_rate, 2 * cfg.control_rate]
         rates = [r for r in rates if round(1.0 / (r * model.opt.timestep)) >= 1]
         residual = []
         for r in rates:
-            out = hm.rollout(model, ctrl, qpos, qvel, t_final=cfg.t_final, control_dt=1.0 / r)
+            out = runs["double_pendulum"][1] if r == cfg.control_rate else hm.rollout(
+                model, ctrl, qpos, qvel, t_final=cfg.t_final, control_dt=1.0 / r)
             residual.append(float(out.position_error[out.t >= cfg.t_final - 2.0].max()))
         _hold_figure(rates, residual, outdir / "mujoco_hold_residual.png")
         summary["hold_residual"] = dict(zip((f"{r:g} Hz" for r in rates), residual))

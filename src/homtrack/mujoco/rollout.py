@@ -110,6 +110,8 @@ def rollout(model: Any, controller: Any, qpos0: Any, qvel0: Any, *, t_final: flo
     if save_every is None:
         save_every = per * max(1, round(num_steps / per / 200))
     save_every = validation.positive_int("save_every", save_every)
+    if save_every > num_steps:
+        raise ValueError(f"save_every = {save_every} must not exceed the {num_steps} steps of the horizon")
     if save_every % per:
         raise ValueError(f"save_every = {save_every} must be a multiple of the {per} plant steps of a control period")
     n = qpos.shape[0]
