@@ -12,12 +12,6 @@ os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(Path(__file__).resolve().
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
 
-# XLA's LLVM back end at optimisation level 1: compilation dominates this suite (most programs
-# run once, on small batches), and level 1 compiles the general path's loops about 9% faster
-# while the 10^4-state studies ran as fast (measured side by side, tests/test_verify.py). It
-# changes no floating-point result (no fast-math). Speed is measured by `make bench`, not here.
-os.environ.setdefault("XLA_FLAGS", "--xla_backend_optimization_level=1")
-
 import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
