@@ -533,7 +533,10 @@ def bench_own_loop(cfg: dict) -> dict:
     """``bench/own_loop.py`` in fresh processes, with synchronous and with asynchronous CPU dispatch
     (the setting is read when JAX's CPU backend starts, so it needs a process of its own)."""
     out = {}
-    for mode, flags in (("synchronous", []), ("asynchronous", ["--async"])):
+    # The quick smoke runs the synchronous mode only: the asynchronous one is the same script
+    # with one flag, and a process of its own costs the suite a JAX start and its compilations.
+    modes = (("synchronous", []),) if cfg["quick"] else (("synchronous", []), ("asynchronous", ["--async"]))
+    for mode, flags in modes:
         path = Path(tempfile.mkdtemp()) / "own_loop.json"
         cmd = [sys.executable, str(HERE / "own_loop.py"), "--json", str(path)] + flags + (["--quick"] if cfg["quick"] else [])
         proc = subprocess.run(cmd, capture_output=True, text=True, timeout=900)

@@ -66,8 +66,10 @@ def test_bench_quick(tmp_path):
     assert _positive_finite(res["flops"]["flops_per_state_step_xla"])
     assert _positive_finite(res["flops"]["floor_ns_per_state_step"])
 
-    # The own-loop table, both dispatch modes, each in its own process.
-    for mode in ("synchronous", "asynchronous"):
+    # The own-loop table in its own process (quick: the synchronous mode; the full bench adds the
+    # asynchronous one, which is the same script with --async).
+    assert list(res["own_loop"]) == ["synchronous"]
+    for mode in ("synchronous",):
         r = res["own_loop"][mode]
         assert "error" not in r, r
         assert r["async_dispatch"] == (mode == "asynchronous")

@@ -53,19 +53,19 @@ def test_aerial_demo_small_run_writes_figures_and_summary(tmp_path):
 
 @pytest.mark.slow
 def test_mujoco_demo_small_run_writes_figures_and_summary(tmp_path):
+    # One model: tests/test_mujoco.py covers convergence on each; here the demo's own work.
     res = _run("-m", "homtrack.cli", "demo", "mujoco", "--n", "1", "--batch", "8", "--t-final", "8",
-               "--models", "gimbal,double_pendulum", "--out", str(tmp_path))
+               "--models", "double_pendulum", "--out", str(tmp_path))
     assert res.returncode == 0, res.stdout + res.stderr
-    assert "converged with the callback: 2/2" in res.stdout
-    for name in ("mujoco_errors.png", "mujoco_hold_residual.png", "mujoco_gimbal_frames.png",
-                 "mujoco_double_pendulum_frames.png"):
+    assert "converged with the callback: 1/1" in res.stdout
+    for name in ("mujoco_errors.png", "mujoco_hold_residual.png", "mujoco_double_pendulum_frames.png"):
         assert (tmp_path / name).stat().st_size > 10_000
     summary = json.loads((tmp_path / "mujoco_summary.json").read_text())
     # The held controller's residual (the worst |log e| over the last 2 s of 8 held double
     # pendulums, mujoco.batch) at 250, 500 and 1000 Hz: first order in the period.
     residual = list(summary["hold_residual"].values())
     assert np.allclose(np.array(residual[:-1]) / np.array(residual[1:]), 2.0, rtol=0.1), residual
-    assert summary["models"]["gimbal"]["frames"] in ("MuJoCo renderer",
+    assert summary["models"]["double_pendulum"]["frames"] in ("MuJoCo renderer",
                                                      "matplotlib body frames (MuJoCo rendering unavailable)")
 
 
