@@ -193,10 +193,11 @@ def test_the_error_trajectory_is_the_autonomous_error_system_on_two_ball_joints_
 
     e0 = jax.tree_util.tree_map(lambda x: x[0], e)
     e_ind, x_ind = integrate(e0, xi_e[0])
-    # The independent integration is at h = 1e-4, MuJoCo's RK4 at 2e-3 (saved every 0.1 s).
+    # The independent integration is at h = 1e-4, MuJoCo's RK4 at 2e-3 (saved every 0.1 s); they
+    # agree to 3.7e-9 (2.3e-10 at MuJoCo's 1e-3: fourth order), measured.
     for a, b in zip(e_ind, e):
-        np.testing.assert_allclose(np.asarray(a), np.asarray(b)[1:], atol=1e-6)
-    np.testing.assert_allclose(np.asarray(x_ind), np.asarray(xi_e)[1:], atol=1e-6)
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b)[1:], atol=1e-7)
+    np.testing.assert_allclose(np.asarray(x_ind), np.asarray(xi_e)[1:], atol=1e-7)
     assert float(jnp.linalg.norm(xi_e[0])) > 1.0  # a real transient
 
 
@@ -278,7 +279,7 @@ def test_bad_models_and_states_are_refused_at_the_boundary():
 def test_homtracks_plants_and_mujoco_agree_under_the_same_open_loop_torques(rng):
     """The aerial robot (gravity, body wrench), the Euler-Poincare rigid body (ball joint) and the
     satellite's Euler equations: MuJoCo's qacc equals homtrack's plant acceleration pointwise, and
-    a 2 s open-loop run under a time-varying torque agrees to the integrators' accuracy."""
+    a 2 s open-loop run under a time-varying torque (held per step) agrees to round-off."""
     from homtrack import satellite
     from homtrack.lie.aerial import AerialRobot
 
@@ -323,5 +324,6 @@ def test_homtracks_plants_and_mujoco_agree_under_the_same_open_loop_torques(rng)
         return (R, w), None
 
     R, w = jax.lax.scan(body, (hm.to_group(hm.layout(sat), qpos), jnp.asarray(qvel)), jnp.arange(steps))[0]
-    np.testing.assert_allclose(np.asarray(hm.to_group(hm.layout(sat), data.qpos)), np.asarray(R), atol=1e-6)
-    np.testing.assert_allclose(data.qvel, np.asarray(w), atol=1e-6)
+    # MuJoCo's RK4 of a ball joint and homtrack's RKMK4 agree to round-off here (6e-15, 2e-14 measured).
+    np.testing.assert_allclose(np.asarray(hm.to_group(hm.layout(sat), data.qpos)), np.asarray(R), atol=1e-12)
+    np.testing.assert_allclose(data.qvel, np.asarray(w), atol=1e-12)
