@@ -8,13 +8,13 @@ through Remark 1 with MuJoCo's own ``M(q)`` and bias forces (:mod:`homtrack.mujo
 a whole batch (``mujoco.batch``). Shipped models (:func:`load`): ``satellite``,
 ``aerial_robot``, ``double_pendulum``, ``gimbal``.
 
-Example::
+In short (``reference``, ``nav`` and ``damping`` as on the docs page)::
 
     import homtrack.mujoco as hm
     model = hm.load("double_pendulum")
-    ctrl = hm.TrackingController(model, reference, nav=nav, damping=4 * np.eye(6))
-    out = hm.rollout(model, ctrl, qpos0, qvel0, t_final=10.0)          # continuous time
-    out = hm.rollout(model, ctrl, qpos0, qvel0, t_final=10.0, control_dt=0.002)  # 500 Hz hold
+    ctrl = hm.TrackingController(model, reference, nav=nav, damping=damping)
+    out = hm.rollout(model, ctrl, qpos0, qvel0, t_final=10.0)                     # continuous time
+    out = hm.rollout(model, ctrl, qpos0, qvel0, t_final=10.0, control_dt=0.002)  # held at 500 Hz
 """
 
 from __future__ import annotations
