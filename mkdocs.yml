@@ -89,6 +89,7 @@ nav:
   - Lie groups and the aerial robot: lie.md
   - The satellite: satellite.md
   - MuJoCo models: mujoco.md
+  - References from waypoints: splines.md
   - Define your own space: tutorial_new_space.md
   - Verification study:
       - verification/index.md
@@ -103,6 +104,7 @@ nav:
       - homtrack.lie: api/lie.md
       - homtrack.satellite: api/satellite.md
       - homtrack.mujoco: api/mujoco.md
+      - homtrack.splines: api/splines.md
       - homtrack.general: api/general.md
       - homtrack.study: api/study.md
       - homtrack.core: api/core.md

@@ -26,7 +26,7 @@ from homtrack.core.shapes import Array, ArrayLike
 # i.e. below 1e-18 here, while the closed forms lose digits to cancellation.
 _SMALL_ANGLE = 1e-3
 
-__all__ = ["hat", "vee", "skew", "unskew", "so3_exp", "so3_log", "expm_skew", "quat_to_matrix", "matrix_to_quat"]
+__all__ = ["hat", "vee", "skew", "unskew", "so3_exp", "rodrigues_coefficients", "so3_log", "expm_skew", "quat_to_matrix", "matrix_to_quat"]
 
 
 def hat(w: ArrayLike) -> Array:
@@ -97,6 +97,19 @@ def _safe_norm(v: Array) -> tuple[Array, Array]:
     return jnp.where(nonzero, jnp.sqrt(jnp.where(nonzero, sq, 1.0)), 0.0), nonzero
 
 
+def rodrigues_coefficients(theta2: Array) -> tuple[Array, Array]:
+    """``(sin t / t, (1 - cos t) / t^2)`` for ``theta2 = t^2``: the coefficients of
+    ``exp(K) = I + a K + b K^2`` for any skew ``K`` with ``K^3 = -t^2 K`` (so(3), or a rotation
+    in one plane of so(n)). Taylor series below 1e-3 rad, so values and gradients are exact at 0
+    (double ``where``: the unused branch never sees 0/0)."""
+    small = theta2 < _SMALL_ANGLE**2
+    theta2_safe = jnp.where(small, 1.0, theta2)
+    theta = jnp.sqrt(theta2_safe)
+    a = jnp.where(small, 1.0 - theta2 / 6.0 + theta2**2 / 120.0, jnp.sin(theta) / theta)
+    b = jnp.where(small, 0.5 - theta2 / 24.0 + theta2**2 / 720.0, (1.0 - jnp.cos(theta)) / theta2_safe)
+    return a, b
+
+
 def so3_exp(w: ArrayLike) -> Array:
     """Exponential map so(3) -> SO(3), Rodrigues' formula: ``(*batch, 3) -> (*batch, 3, 3)``.
 
@@ -104,14 +117,7 @@ def so3_exp(w: ArrayLike) -> Array:
     evaluated by its Taylor series below 1e-3 rad so that values and gradients are exact at 0.
     """
     w = jnp.asarray(w)
-    theta2 = jnp.sum(w * w, axis=-1)
-    small = theta2 < _SMALL_ANGLE**2
-    theta2_safe = jnp.where(small, 1.0, theta2)
-    theta = jnp.sqrt(theta2_safe)
-    a = jnp.where(small, 1.0 - theta2 / 6.0 + theta2**2 / 120.0, jnp.sin(theta) / theta)
-    b = jnp.where(
-        small, 0.5 - theta2 / 24.0 + theta2**2 / 720.0, (1.0 - jnp.cos(theta)) / theta2_safe
-    )
+    a, b = rodrigues_coefficients(jnp.sum(w * w, axis=-1))
     K = hat(w)
     eye = jnp.eye(3, dtype=K.dtype)
     return eye + a[..., None, None] * K + b[..., None, None] * (K @ K)
