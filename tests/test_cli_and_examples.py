@@ -19,7 +19,7 @@ def _run(*args, cwd=ROOT):
 
 @pytest.mark.parametrize("argv", [["--help"], ["demo", "--help"], ["demo", "sphere", "--help"], ["demo", "aerial", "--help"],
                                   ["demo", "satellite", "--help"], ["demo", "general", "--help"],
-                                  ["--version"]])
+                                  ["demo", "waypoints", "--help"], ["--version"]])
 def test_every_subcommand_has_help(argv):
     res = _run("-m", "homtrack.cli", *argv)
     assert res.returncode == 0, res.stderr
@@ -67,6 +67,19 @@ def test_mujoco_demo_small_run_writes_figures_and_summary(tmp_path):
     assert np.allclose(np.array(residual[:-1]) / np.array(residual[1:]), 2.0, rtol=0.1), residual
     assert summary["models"]["double_pendulum"]["frames"] in ("MuJoCo renderer",
                                                      "matplotlib body frames (MuJoCo rendering unavailable)")
+
+
+@pytest.mark.slow
+def test_waypoints_demo_tracks_both_splines_and_writes_figures(tmp_path):
+    res = _run("-m", "homtrack.cli", "demo", "waypoints", "--n", "8", "--t-final", "40", "--save-every", "100",
+               "--out", str(tmp_path))
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert "8/8 = 100.0%" in res.stdout
+    for name in ("waypoints_antenna.png", "waypoints_antenna_errors.png", "waypoints_aerial.png",
+                 "waypoints_aerial_errors.png"):
+        assert (tmp_path / name).stat().st_size > 20_000
+    summary = json.loads((tmp_path / "waypoints_summary.json").read_text())
+    assert summary["worst_final_bearing_error"] < 1e-6 and summary["worst_final_aerial_log_error"] < 1e-6
 
 
 @pytest.mark.slow

@@ -262,8 +262,8 @@ def test_the_closed_loops_track_a_spline_from_1000_random_states():
     import homtrack.sphere as hs
     from homtrack.lie.navigation import SO3Trace
 
-    # The first waypoint before t = 0, so the simulation starts inside the spline (a cubic's
-    # held end joins it only C^1, which the simulators' reference check rightly flags).
+    # The group loop starts exactly at the first waypoint, where a cubic's held end joins it only
+    # C^1 (the reference check probes inside the horizon); the sphere loop starts inside.
     times = np.array([-1.0, 4.0, 9.0, 14.0, 20.0])
     rot = _rotations(times.size, 11, scale=1.0)
     ref = GroupSpline(SO3(), times, rot.as_quat())
@@ -271,9 +271,9 @@ def test_the_closed_loops_track_a_spline_from_1000_random_states():
     g0 = SO3().random(jax.random.key(0), (N,))
     xi0 = 2.0 * jax.random.normal(jax.random.key(1), (N, 3))
     out = hl.simulate(SO3(), ref, g0, xi0, inertia=np.diag([1.0, 1.2, 0.8]), damping=4.0 * np.eye(3),
-                      nav=SO3Trace((4.0, 5.0, 6.0)), t_final=18.0, dt=1e-2, save_every=100)
+                      nav=SO3Trace((4.0, 5.0, 6.0)), t_final=18.0, dt=1e-2, save_every=100, t0=-1.0)
     assert float(out.log_error_norm[-1].max()) < 1e-6 and float(out.xi_error_norm[-1].max()) < 1e-6
-    assert float(jnp.abs(out.xi_d[-1]).max()) > 1e-2  # still moving at 18 s: tracking, not regulation
+    assert float(jnp.abs(out.xi_d[-1]).max()) > 1e-2  # still moving at 17 s: tracking, not regulation
 
     pts = np.stack([rot.as_matrix()[k][:, 2] for k in range(times.size)])
     sref = SphereSpline(times, pts)

@@ -1,4 +1,4 @@
-"""The ``homtrack`` command line: ``homtrack demo {sphere,aerial,satellite,general,mujoco}`` and
+"""The ``homtrack`` command line: ``homtrack demo {sphere,aerial,satellite,general,waypoints,mujoco}`` and
 ``homtrack verify`` (Monte-Carlo comparison with the baselines, :mod:`homtrack.study`)."""
 
 from __future__ import annotations
@@ -51,6 +51,16 @@ _DEMOS = {
         "initial states; write error plots. --cases also takes hyperbolic, pointing (R^3 x S^2), sphere_pair "
         "(S^2 x S^2), spherical_pendulum and heavy_top (Remark 1).",
         [("--cases", "cases", lambda text: tuple(text.split(",")), "comma-separated problems")],
+    ),
+    "waypoints": (
+        "waypoints", "WaypointsDemoConfig",
+        "references from a planner's waypoints (homtrack.splines), tracked from random states",
+        "A satellite antenna slews through six directions on S^2 through both poles (a degree-5 SphereSpline, "
+        "tracked by the Example 3 bearing controller on full SO(3) bodies), and the aerial robot flies pose "
+        "waypoints with a full flip (a degree-5 GroupSpline on R^3 x SO(3), Corollary 2 with gravity); from N "
+        "random states each; prints the converged fractions; writes figures of the waypoints, the splines, the "
+        "rollouts and the errors.",
+        [],
     ),
     "mujoco": (
         "mujoco", "MujocoDemoConfig",

@@ -97,7 +97,9 @@ def group_reference(reference: GroupReference, group: LieGroup, t_span: tuple[fl
     lo, hi = t_span
     check.returns_arrays(reference, ("g_d", "xi_d", "xi_d_dot"), (1, 2))
     h = 1e-5 * max(1.0, hi - lo)
-    probe = lo + (hi - lo) * np.array([0.0, 0.21, 0.5, 0.83, 1.0])
+    # Every stencil inside the span: the loop never reads the reference outside it, where a curve
+    # may legitimately be less smooth (a spline that holds its end configuration).
+    probe = lo + h + (hi - lo - 2 * h) * np.array([0.0, 0.21, 0.5, 0.83, 1.0])
     times = jnp.asarray(np.concatenate([probe - h, probe, probe + h]))
     try:
         g, xi, xid = _evaluate_reference(reference, times)
