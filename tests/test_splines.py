@@ -36,9 +36,11 @@ def _waypoints(name):
     R, quat = rot.as_matrix(), rot.as_quat()  # quat in scipy's (x, y, z, w)
     if name == "SO3":
         return SO3(), quat, R
-    if name == "SE3":
+    if name == "SE3":  # a flip: a full turn about x in quarter turns, with some yaw, as 4x4 poses
+        flip = Rotation.from_euler("zx", np.stack([np.linspace(0, 60, TIMES.size), np.linspace(0, 360, TIMES.size)],
+                                                  -1), degrees=True)
         poses = np.tile(np.eye(4), (TIMES.size, 1, 1))
-        poses[:, :3, :3], poses[:, :3, 3] = R, rng.standard_normal((TIMES.size, 3))
+        poses[:, :3, :3], poses[:, :3, 3] = flip.as_matrix(), rng.standard_normal((TIMES.size, 3))
         return SE3(), poses, poses
     if name == "R3xSO3":
         x = rng.standard_normal((TIMES.size, 3))

@@ -3,6 +3,9 @@ autodiff along the closed-loop vector field), the Monte-Carlo engine's statistic
 comparison itself: the paper's controller converges from every sampled state (N = 10^4 on S^2,
 SO(3) and the aerial robot) while the documented failures of the baselines are reproduced."""
 
+import dataclasses
+import json
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -244,3 +247,10 @@ def test_study_report_and_replay(tmp_path):
     assert "converged" not in again["spherical_angles"]["outcomes"] and len(cell["worst_indices"]) > 0
     assert set(again["homtrack"]["outcomes"]) == {"converged"}
     assert main(["verify", "--replay", str(tmp_path / cell["replay"])]) == 0
+    # ... and exits 1 where the paper's controller fails: the antipode of the reference is an
+    # invariant (unstable) trajectory, which round-off leaves too slowly for the horizon.
+    q_d, qd_dot, _ = V.SphereSystem().reference(jnp.asarray(0.0))
+    antipode = {"system": "sphere", "controller": "homtrack", "settings": dataclasses.asdict(settings),
+                "states": {"g": [(-np.asarray(q_d)).tolist()], "xi": [(-np.asarray(qd_dot)).tolist()]}}
+    (tmp_path / "antipode.json").write_text(json.dumps(antipode))
+    assert main(["verify", "--replay", str(tmp_path / "antipode.json")]) == 1

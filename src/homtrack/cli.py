@@ -102,11 +102,12 @@ def build_parser() -> argparse.ArgumentParser:
     demo = sub.add_parser("demo", help="run a demo", description="Run one of the demos.")
     demos = demo.add_subparsers(dest="demo", required=True)
     for name, (_, _, help_, description, extra) in _DEMOS.items():
-        defaults = _config_class(name)()
+        config = _config_class(name)
+        defaults, fields = config(), {f.name for f in dataclasses.fields(config)}
         p = demos.add_parser(name, help=help_, description=description + " Exit status 1 if a rollout that "
                              "should converge does not.", formatter_class=argparse.ArgumentDefaultsHelpFormatter)
         for flag, field, typ, text in _COMMON + extra:
-            if hasattr(defaults, field):  # the MuJoCo demo has no --dt: the models carry their timestep
+            if field in fields:  # the MuJoCo demo has no --dt: the models carry their timestep
                 p.add_argument(flag, dest=field, type=typ, default=getattr(defaults, field), help=text)
     v = sub.add_parser(
         "verify", help="Monte-Carlo study: the paper's controller and the baselines on the same states",
@@ -134,10 +135,13 @@ def _verify(args) -> int:
 
     if args.replay:
         ctrls = tuple(args.controllers.split(",")) if args.controllers else None
-        for c, r in verify.replay(args.replay, ctrls).items():
+        results = verify.replay(args.replay, ctrls)
+        for c, r in results.items():
             counts = {o: r["outcomes"].count(o) for o in verify.OUTCOMES}
             print(f"{c}: {counts}; final errors {['%.2e' % e for e in r['final_error']]}")
-        return 0
+        # as the study: exit 1 when the paper's controller fails on any replayed state
+        paper = results.get("homtrack")
+        return 1 if paper is not None and set(paper["outcomes"]) != {"converged"} else 0
     settings = verify.Settings(t_final=args.t_final, dt=args.dt, tol=args.tol)
     result = verify.study(
         args.system, controllers=tuple(args.controllers.split(",")) if args.controllers else None,
