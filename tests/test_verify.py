@@ -158,6 +158,16 @@ def _cell(system, controller, state, settings):
     return m, V.classify(m, settings)
 
 
+def test_the_decay_rate_of_an_underdamped_linearisation_is_its_real_part():
+    """kd x 0.75 on S^2: roots of s^2 + 4.5 s + 8 are -2.25 +- 1.71i. The modal norm falls as
+    exp(-2.25 t) exactly on that mode; hypot(|e|, |e_dot|) oscillated and read 2.68."""
+    system, settings = V.SphereSystem(kd=4.5), V.Settings(t_final=15.0, dt=1e-2, chunk=256)
+    assert system.rate_form == pytest.approx((4.5, 8.0))
+    m, outcome = _cell(system, "homtrack", system.sample(jax.random.key(4), 256, 1.0), settings)
+    assert (outcome == 0).all()
+    assert abs(np.nanmedian(V.decay_rate(m, settings)) - 2.25) < 0.05 * 2.25
+
+
 @pytest.mark.slow
 def test_s2_paper_converges_from_all_10k_states_and_the_baselines_failures_are_reproduced():
     system, settings = V.SphereSystem(), V.Settings(t_final=15.0, dt=1e-2)

@@ -51,16 +51,36 @@ class Settings:
         return int(round(self.t_final / self.dt))
 
 
-RATE_BAND = (1e-2, 1e-5)  # the decay rate is measured while hypot(err, verr) falls through this band
+RATE_BAND = (1e-2, 1e-5)  # the decay rate is measured while the modal norm z falls through this band
 
 
-def track(carry_metrics, t, err, verr, effort, settings: Settings):
-    """Update the per-state metrics with the errors at time ``t``."""
+def rate_form(eigenvalues: np.ndarray) -> tuple[float, float]:
+    """``(a, b)`` of the modal norm ``z^2 = |e_dot|^2 + a e.e_dot + b |e|^2`` for a linearisation
+    with these eigenvalues. If the slowest is a complex pair ``-s +- i w``, ``(2 s, s^2 + w^2)``: then
+    ``z = |e_dot - conj(lambda) e|``, which on that mode is ``w |c| exp(-s t)`` exactly, with no
+    oscillation (``hypot(|e|, |e_dot|)`` oscillates with the mode's phase, and the last time it
+    crossed a level is late by up to half a period, which reads as a faster rate). Otherwise
+    ``(0, 1)``: ``z = hypot(|e|, |e_dot|)``, whose slowest component is a plain exponential."""
+    eig = np.asarray(eigenvalues)
+    slow = eig[np.argmax(eig.real)]
+    if abs(slow.imag) > 1e-9 * max(1.0, abs(slow.real)):
+        return float(-2.0 * slow.real), float(abs(slow) ** 2)
+    return 0.0, 1.0
+
+
+def modal_norm(e: jax.Array, e_dot: jax.Array, form: tuple[float, float]) -> jax.Array:
+    """``z`` of :func:`rate_form` for error vectors ``e, e_dot`` ``(..., d)``: ``(...)``."""
+    a, b = form
+    z2 = jnp.sum(e_dot * e_dot, -1) + a * jnp.sum(e * e_dot, -1) + b * jnp.sum(e * e, -1)
+    return jnp.sqrt(jnp.maximum(z2, 0.0))
+
+
+def track(carry_metrics, t, err, verr, z, effort, settings: Settings):
+    """Update the per-state metrics with the errors at time ``t`` (``z``: :func:`modal_norm`)."""
     last_bad, peak, t_hi, t_lo = carry_metrics
     bad = ~((err < settings.tol) & (verr < settings.tol))
     last_bad = jnp.where(bad, t, last_bad)
     peak = jnp.maximum(peak, jnp.where(jnp.isfinite(effort), effort, jnp.inf))
-    z = jnp.hypot(err, verr)
     z = jnp.where(jnp.isfinite(z), z, jnp.inf)
     t_hi = jnp.where(z > RATE_BAND[0], t, t_hi)
     t_lo = jnp.where(z > RATE_BAND[1], t, t_lo)
@@ -71,11 +91,11 @@ def scan_with_metrics(step, state, errors, settings: Settings, xs):
     """Run ``step((*state, metrics), x)`` over ``xs`` (one entry per step) from
     ``state = (.., config, velocity)``, the metrics starting from the errors at t = 0; return
     the per-state metrics at the horizon."""
-    err0, verr0 = errors(0.0, *state[-2:])
+    err0, verr0, z0 = errors(0.0, *state[-2:])
     zeros = jnp.zeros_like(err0)
-    metrics = track((zeros, zeros, zeros, zeros), 0.0, err0, verr0, zeros, settings)
+    metrics = track((zeros, zeros, zeros, zeros), 0.0, err0, verr0, z0, zeros, settings)
     final, _ = jax.lax.scan(step, (*state, metrics), xs)
-    err, verr = errors(settings.num_steps * settings.dt, *final[-3:-1])
+    err, verr, _ = errors(settings.num_steps * settings.dt, *final[-3:-1])
     return metrics_out(final[-1], err, verr) | {"initial_error": err0}
 
 
@@ -107,9 +127,9 @@ def classify(metrics: dict[str, np.ndarray], settings: Settings) -> np.ndarray:
 
 
 def decay_rate(metrics: dict[str, np.ndarray], settings: Settings) -> np.ndarray:
-    """Per-state exponential decay rate of ``z = hypot(err, verr)``: ``log(hi / lo) / (t_lo - t_hi)``
-    with ``t_hi, t_lo`` the last times ``z`` exceeded :data:`RATE_BAND` ``(hi, lo)`` (an envelope
-    estimate, insensitive to oscillation); NaN where ``z`` did not fall through the band."""
+    """Per-state exponential decay rate of the modal norm ``z`` (:func:`rate_form`): ``log(hi / lo)
+    / (t_lo - t_hi)`` with ``t_hi, t_lo`` the last times ``z`` exceeded :data:`RATE_BAND` ``(hi,
+    lo)``; NaN where ``z`` did not fall through the band."""
     t_hi, t_lo = metrics["t_band_enter"], metrics["t_band_exit"]
     ok = (t_lo > t_hi) & (t_lo < settings.t_final - settings.dt / 2)
     with np.errstate(divide="ignore", invalid="ignore"):

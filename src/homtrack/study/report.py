@@ -41,7 +41,7 @@ def markdown_report(result: dict) -> str:
         "",
         f"Linearised error system of the paper's controller at 0_TQ: eigenvalues {eig}; predicted decay rate "
         f"{result['predicted_decay_rate']:.3f} 1/s (the slowest mode), against the measured median rate in the table "
-        f"(envelope of hypot(err, verr) from 1e-2 to 1e-5).",
+        f"(the modal norm of the errors falling from 1e-2 to 1e-5, exact on an oscillating slowest mode).",
         "",
         "Worst initial states of each cell are saved for replay: `homtrack verify --replay <file>`.",
         "",

@@ -39,7 +39,7 @@ from homtrack.sphere.plant import acceleration as sphere_acceleration
 from homtrack.sphere.references import FigureEight
 from homtrack.sphere.space import project_state, random_states
 from homtrack.study import baselines
-from homtrack.study.metrics import Settings, scan_with_metrics, track
+from homtrack.study.metrics import Settings, modal_norm, rate_form, scan_with_metrics, track
 
 
 class System(abc.ABC):
@@ -60,6 +60,12 @@ class System(abc.ABC):
     @abc.abstractmethod
     def linearised_eigenvalues(self) -> np.ndarray:
         """Eigenvalues of the paper's error system linearised at ``0_TQ``."""
+
+    @property
+    def rate_form(self) -> tuple[float, float]:
+        """The modal norm's coefficients for the decay rate (:func:`homtrack.study.metrics.rate_form`)."""
+        with jax.ensure_compile_time_eval():  # read inside the jitted runs: the gains are constants
+            return rate_form(self.linearised_eigenvalues())
 
     @abc.abstractmethod
     def _run(self, controller: str, settings: Settings, state: tuple[Any, Array]) -> dict[str, Array]:
@@ -143,17 +149,23 @@ def _sphere_run(system: SphereSystem, controller, settings: Settings, R0, q0, qd
         q, qdot = y
         return qdot, sphere_acceleration(q, qdot, force(q, qdot, *ctx), m)
 
+    form = system.rate_form
+
+    def measure(q, qdot, q_d, qd_dot):
+        e, e_dot = q - q_d, qdot - qd_dot
+        return jnp.linalg.norm(e, axis=-1), jnp.linalg.norm(e_dot, axis=-1), modal_norm(e, e_dot, form)
+
     def errors(t, q, qdot):
         q_d, qd_dot, _ = ref(t)
-        return jnp.linalg.norm(q - q_d, axis=-1), jnp.linalg.norm(qdot - qd_dot, axis=-1)
+        return measure(q, qdot, q_d, qd_dot)
 
     def step_one(ctx, t, y, metrics):
         context = functools.partial(stage_row, ctx)
         effort = jnp.linalg.norm(force(*y, *context(0.0)), axis=-1)
         q, qdot = project_state(*rk_step(RK4, field, context, y, dt))
         _, (q_d, qd_dot, _) = context(1.0)
-        err, verr = jnp.linalg.norm(q - q_d, axis=-1), jnp.linalg.norm(qdot - qd_dot, axis=-1)
-        return (q, qdot), track(metrics, t + dt, err, verr, effort, settings)
+        err, verr, z = measure(q, qdot, q_d, qd_dot)
+        return (q, qdot), track(metrics, t + dt, err, verr, z, effort, settings)
 
     return _per_state_scan(step_one, table, (q0, qdot0), errors, settings)
 
@@ -281,20 +293,23 @@ def _group_run(system: GroupSystem, controller, settings: Settings, g0, xi0):
     def field(ctx, g, xi):
         return plant.acceleration(g, xi, torque(g, xi, ctx))
 
+    form = system.rate_form
+
     def errors_at(ref_t, g, xi):
         g_d, xi_d, _ = ref_t
         e, xi_e = group_errors(group, g, xi, g_d, xi_d)
-        return jnp.linalg.norm(group.log(e), axis=-1), jnp.linalg.norm(xi_e, axis=-1)
+        log_e = group.log(e)
+        return jnp.linalg.norm(log_e, axis=-1), jnp.linalg.norm(xi_e, axis=-1), modal_norm(log_e, xi_e, form)
 
     def step_one(ctx, t, y, metrics):
         context = functools.partial(stage_row, ctx)
         g, xi = y
         effort = jnp.linalg.norm(torque(g, xi, context(0.0)), axis=-1)
         g, xi = rkmk_step(RK4, group, field, context, g, xi, dt)
-        err, verr = errors_at(context(1.0), g, xi)
+        err, verr, z = errors_at(context(1.0), g, xi)
         if system.aerial:  # off to infinity in R^3 counts as divergence, like a runaway speed
             verr = jnp.maximum(verr, jnp.where(err > settings.diverge, err, 0.0))
-        return (g, xi), track(metrics, t + dt, err, verr, effort, settings)
+        return (g, xi), track(metrics, t + dt, err, verr, z, effort, settings)
 
     def errors(t, g, xi):
         return errors_at(ref(t), g, xi)
