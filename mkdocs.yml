@@ -96,6 +96,7 @@ nav:
       - S^2: verification/sphere/report.md
       - SO(3): verification/so3/report.md
       - Aerial robot: verification/aerial/report.md
+      - Robustness: verification/robustness.md
   - Performance: performance.md
   - Math <-> Code: math_code.md
   - API reference:

@@ -123,8 +123,20 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--speeds", default="1,10", help="comma-separated velocity scales (std per component)")
     v.add_argument("--seed", type=int, default=0, help="random seed")
     v.add_argument("--t-final", dest="t_final", type=float, default=15.0, help="horizon (s)")
-    v.add_argument("--dt", type=float, default=1e-2, help="RK4 step (s)")
+    v.add_argument("--dt", type=float, default=None,
+                   help="RK4 step (s); default 1e-2, or a tenth of the control period with --control-rate")
     v.add_argument("--tol", type=float, default=1e-6, help="convergence tolerance on both errors")
+    v.add_argument("--settle-tol", dest="settle_tol", type=float, default=0.02,
+                   help="practical bound on both errors for the settled fraction (rad or length unit, and per s)")
+    v.add_argument("--control-rate", dest="control_rate", default=None,
+                   help="sample the controller at this rate (Hz) and hold its output (zero-order hold); several, "
+                   "comma-separated, sweep it: one study each, and the ultimate bound against the rate")
+    v.add_argument("--saturation", type=float, default=None,
+                   help="clip each actuator channel (body force/torque component) at this level; on S^2 the force norm")
+    v.add_argument("--saturation-norm", dest="saturation_norm", action="store_true",
+                   help="clip the norm of the actuation instead of each channel")
+    v.add_argument("--disturbance", type=float, default=0.0,
+                   help="a constant unknown force/torque of this size, in a seeded direction per state")
     v.add_argument("--out", default="out/verify", help="output folder")
     v.add_argument("--replay", default=None, help="re-run the states of a replay_*.json file instead")
     return parser
@@ -142,17 +154,34 @@ def _verify(args) -> int:
         # as the study: exit 1 when the paper's controller fails on any replayed state
         paper = results.get("homtrack")
         return 1 if paper is not None and set(paper["outcomes"]) != {"converged"} else 0
-    settings = verify.Settings(t_final=args.t_final, dt=args.dt, tol=args.tol)
-    result = verify.study(
-        args.system, controllers=tuple(args.controllers.split(",")) if args.controllers else None,
-        speeds=tuple(float(s) for s in args.speeds.split(",")), num=args.num, seed=args.seed,
-        settings=settings, out=args.out,
-    )
+    rates = [float(r) for r in args.control_rate.split(",")] if args.control_rate else [None]
+    perturbations = verify.Perturbations(control_rate=rates[0], saturation=args.saturation,
+                                         saturation_norm=args.saturation_norm, disturbance=args.disturbance)
+    dt = args.dt if args.dt is not None else (0.1 / rates[0] if rates[0] else 1e-2)
+    settings = verify.Settings(t_final=args.t_final, dt=dt, tol=args.tol, settle_tol=args.settle_tol)
+    common = dict(controllers=tuple(args.controllers.split(",")) if args.controllers else None,
+                  speeds=tuple(float(s) for s in args.speeds.split(",")), num=args.num, seed=args.seed)
+    if len(rates) > 1:
+        swept = verify.sweep(args.system, "control_rate", tuple(rates), base=perturbations, out=args.out,
+                             settings_for=None if args.dt is None else (lambda r: settings), settings=settings, **common)
+        print(f"| cell | {' | '.join(f'{r:g} Hz' for r in rates)} | fitted order |")
+        print("|---|" + "---|" * (len(rates) + 1))
+        for cell, u in swept["ultimate_error"].items():
+            print(f"| {cell} | " + " | ".join(f"{x['max']:.3g}" for x in u) + f" | {swept['order'][cell]:.2f} |")
+        print(f"worst ultimate error per state and rate; wrote {swept['figure']} and one study per rate in {args.out}")
+        settled = [f for cell, fs in swept["fraction_settled"].items() if cell.startswith("homtrack@") for f in fs]
+        return 0 if all(f == 1.0 for f in settled) else 1
+    result = verify.study(args.system, settings=settings, out=args.out, perturbations=perturbations, **common)
     print(verify.markdown_table(result))
+    if perturbations.active:
+        print()
+        print(verify.practical_table(result))
     print(f"predicted decay rate (slowest linearised mode) {result['predicted_decay_rate']:.3f} 1/s")
     print(f"wrote {args.out}/report.md, report.json, figures and replay files")
     paper = [cell for key, cell in result["cells"].items() if key.startswith("homtrack@")]
-    return 0 if all(cell["fraction_converged"] == 1.0 for cell in paper) else 1
+    # Under perturbation the paper's controller cannot converge to --tol; it must settle instead.
+    measure = "fraction_settled" if perturbations.active else "fraction_converged"
+    return 0 if all(cell[measure] == 1.0 for cell in paper) else 1
 
 
 def main(argv: list[str] | None = None) -> int:

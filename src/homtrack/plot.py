@@ -289,7 +289,10 @@ def verify_figures(result: dict, raw: dict, outdir: str | Path) -> dict[str, str
                 ax.hist(t, bins=60, histtype="step", label=c)
         ax.set_xlabel(f"time to stay below tol (s), speed {s:g}")
         ax.set_ylabel("states")
-        ax.legend(fontsize=7)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=7)
+        else:  # a held or disturbed loop converges nowhere: the practical table says how it settles
+            ax.text(0.5, 0.5, "no state converged to tol", ha="center", va="center", transform=ax.transAxes)
     figs["convergence_times"] = str(_save(fig, outdir / f"verify_{system}_times.png", f"{system}: convergence times"))
 
     # 3. On S^2: initial configurations of the failures, front and back hemispheres.
@@ -322,3 +325,27 @@ def verify_figures(result: dict, raw: dict, outdir: str | Path) -> dict[str, str
         figs["basins"] = str(_save(fig, outdir / f"verify_{system}_basins.png",
                                    f"S^2: initial positions, speed {s:g}: green converged, black NaN, red diverged, orange not converged (top: front, bottom: back; areas in proportion, rare outcomes enlarged)"))
     return figs
+
+
+def sweep_figure(result: dict, path: str | Path) -> Path:
+    """The ultimate bound (median and max over states) of every controller against the swept
+    perturbation (log-log for a control rate, with the fitted order in the legend)."""
+    values = np.asarray(result["values"], dtype=float)
+    fig = Figure(figsize=(6.0, 4.0), dpi=150)
+    ax = fig.add_subplot(1, 1, 1)
+    for i, (cell, u) in enumerate(result["ultimate_error"].items()):
+        color = f"C{i}"
+        med = np.array([x["median"] for x in u])
+        worst = np.array([x["max"] for x in u])
+        ax.plot(values, worst, "o-", color=color, label=f"{cell}: max (order {result['order'][cell]:.2f})")
+        ax.plot(values, med, "s--", color=color, alpha=0.6, lw=1.0, label=f"{cell}: median")
+    if result["parameter"] == "control_rate":
+        ax.set_xscale("log")
+        ax.set_xlabel("control rate (Hz)")
+    else:
+        ax.set_xlabel(result["parameter"])
+    ax.set_yscale("log")
+    ax.set_ylabel("ultimate error (last 10% of the horizon)")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7)
+    return _save(fig, path, f"{result['system']}: ultimate bound against {result['parameter'].replace('_', ' ')}")

@@ -10,12 +10,13 @@
 ``homtrack verify`` on the command line calls :func:`study`.
 """
 
-from homtrack.study.engine import replay, run_cell, study
+from homtrack.study.engine import replay, run_cell, study, sweep
 from homtrack.study.metrics import OUTCOMES, Settings, classify, clopper_pearson, decay_rate, summarise
-from homtrack.study.report import markdown_report, markdown_table
+from homtrack.study.perturbations import Perturbations
+from homtrack.study.report import markdown_report, markdown_table, practical_table
 from homtrack.study.systems import SYSTEMS, GroupSystem, SphereSystem, System
 
 __all__ = [
-    "study", "replay", "run_cell", "Settings", "OUTCOMES", "classify", "clopper_pearson", "decay_rate",
-    "summarise", "markdown_table", "markdown_report", "SYSTEMS", "System", "SphereSystem", "GroupSystem",
+    "study", "sweep", "replay", "run_cell", "Settings", "Perturbations", "OUTCOMES", "classify", "clopper_pearson", "decay_rate",
+    "summarise", "markdown_table", "markdown_report", "practical_table", "SYSTEMS", "System", "SphereSystem", "GroupSystem",
 ]

@@ -23,37 +23,46 @@ import numpy as np
 
 from homtrack.core.driver import Progress
 from homtrack.study.metrics import OUTCOMES, Settings, classify, summarise
+from homtrack.study.perturbations import Perturbations
 from homtrack.study.report import markdown_report
 from homtrack.study.systems import SYSTEMS, GroupSystem, System
 
 
 def run_cell(system: System, controller: str, settings: Settings, state, *, progress: bool = True,
-             label: str = "") -> dict[str, np.ndarray]:
-    """All metrics for ``state`` (N states) under ``controller``, in chunks of ``settings.chunk``.
+             label: str = "", perturbations: Perturbations = Perturbations(),
+             disturbance=None) -> dict[str, np.ndarray]:
+    """All metrics for ``state`` (N states) under ``controller``, in chunks of ``settings.chunk``,
+    with ``perturbations`` and per-state constant ``disturbance (N, system.force_dim)``.
 
     Every chunk has ``settings.chunk`` states (a short one is padded by repeating its first
     state), so a (system, controller, settings) compiles once whatever N: a replay of a few
     saved states reuses the study's compilation."""
     g, xi = state
     n = xi.shape[0]
+    if disturbance is None:
+        disturbance = jnp.zeros((n, system.force_dim))
     bar = Progress(n, label or controller) if progress and n > settings.chunk else None
     chunks = []
     for start in range(0, n, settings.chunk):
         sl = slice(start, min(n, start + settings.chunk))
-        chunk_state = (jax.tree_util.tree_map(lambda a: a[sl], g), xi[sl])
+        chunk = (jax.tree_util.tree_map(lambda a: a[sl], g), xi[sl], jnp.asarray(disturbance)[sl])
         m = sl.stop - sl.start
         if m < settings.chunk:
             pad = lambda a: jnp.concatenate([a, jnp.repeat(a[:1], settings.chunk - m, 0)])  # noqa: E731
-            chunk_state = jax.tree_util.tree_map(pad, chunk_state)
-        chunks.append((chunk_state, m))
+            chunk = jax.tree_util.tree_map(pad, chunk)
+        chunks.append((chunk, m))
+
+    def run(chunk):
+        return system.run(controller, settings, chunk[:2], perturbations=perturbations, disturbance=chunk[2])
+
     # The first chunk compiles; the rest run on one thread per CPU (XLA runs each call on its
     # calling thread), in order.
-    pieces = [system.run(controller, settings, chunks[0][0])]
+    pieces = [run(chunks[0][0])]
     if bar is not None:
         bar.update(chunks[0][1])
     with concurrent.futures.ThreadPoolExecutor(os.cpu_count() or 1) as pool:
         done = chunks[0][1]
-        for out, (_, m) in zip(pool.map(lambda c: system.run(controller, settings, c[0]), chunks[1:]), chunks[1:]):
+        for out, (_, m) in zip(pool.map(lambda c: run(c[0]), chunks[1:]), chunks[1:]):
             pieces.append(out)
             done += m
             if bar is not None:
@@ -74,8 +83,9 @@ def _state_from_json(d: dict, system: System):
 
 def study(system_name: str, *, controllers: tuple[str, ...] | None = None, speeds: tuple[float, ...] = (1.0, 10.0),
           num: int = 10_000, seed: int = 0, settings: Settings = Settings(), out: str | None = None,
-          progress: bool = True, keep_worst: int = 8) -> dict:
-    """Run every controller at every speed scale on the same seeded states; return the summary.
+          progress: bool = True, keep_worst: int = 8, perturbations: Perturbations = Perturbations()) -> dict:
+    """Run every controller at every speed scale on the same seeded states, under the same
+    ``perturbations`` (the same disturbance draws for every controller); return the summary.
 
     With ``out``, writes ``report.json`` (every number), ``report.md`` (the table and figures),
     figures, and ``replay_<controller>_v<speed>.json`` holding the worst initial states (those that
@@ -92,13 +102,15 @@ def study(system_name: str, *, controllers: tuple[str, ...] | None = None, speed
         raise ValueError(f"num must be >= 1, got {num}")
     if not speeds or any(not (math.isfinite(s) and s >= 0) for s in speeds):
         raise ValueError(f"speeds must be finite and >= 0, got {speeds}")
+    perturbations.hold_steps(settings.dt)  # dt must divide the control period
     eig = system.linearised_eigenvalues()
     result = {
         "system": system_name, "num": num, "seed": seed, "speeds": list(speeds), "controllers": list(controllers),
         "descriptions": {c: system.controllers[c] for c in controllers},
         "settings": dataclasses.asdict(settings), "outcomes": list(OUTCOMES),
         "linearised_eigenvalues": [[float(z.real), float(z.imag)] for z in eig],
-        "predicted_decay_rate": float(-np.max(eig.real)), "cells": {},
+        "predicted_decay_rate": float(-np.max(eig.real)), "perturbations": dataclasses.asdict(perturbations),
+        "cells": {},
     }
     raw = {}
     outdir = None
@@ -107,9 +119,15 @@ def study(system_name: str, *, controllers: tuple[str, ...] | None = None, speed
         outdir.mkdir(parents=True, exist_ok=True)
     for si, speed in enumerate(speeds):
         state = system.sample(jax.random.fold_in(jax.random.key(seed), si), num, speed)
+        # a stream of its own, so the states do not change with the perturbations
+        disturbance = perturbations.disturbances(jax.random.fold_in(jax.random.key(seed), 10_000 + si), num,
+                                                 system.force_dim)
         for c in controllers:
-            metrics = run_cell(system, c, settings, state, progress=progress, label=f"{system_name} {c} v={speed:g}")
+            metrics = run_cell(system, c, settings, state, progress=progress, label=f"{system_name} {c} v={speed:g}",
+                               perturbations=perturbations, disturbance=disturbance)
             cell = summarise(metrics, settings)
+            # a fingerprint of the draws this cell ran under: equal across its controllers
+            cell["disturbance_fingerprint"] = float(np.sum(np.asarray(disturbance) * np.arange(1, num + 1)[:, None]))
             outcome = classify(metrics, settings)
             failed = np.flatnonzero(outcome != 0)
             order = failed if failed.size else np.argsort(-metrics["time_to_converge"])
@@ -156,3 +174,47 @@ def replay(path: str, controllers: tuple[str, ...] | None = None, progress: bool
         out[c] = {"outcomes": [OUTCOMES[i] for i in classify(m, settings)],
                   "final_error": m["final_error"].tolist(), "time_to_converge": m["time_to_converge"].tolist()}
     return out
+
+
+def sweep(system_name: str, parameter: str, values: tuple[float, ...], *, base: Perturbations = Perturbations(),
+          settings_for=None, out: str | None = None, **study_kwargs) -> dict:
+    """One :func:`study` per value of the perturbation ``parameter`` (a field of
+    :class:`Perturbations`, e.g. ``"control_rate"``), on the same states; returns
+    ``{"parameter", "values", "studies", "ultimate_error": {cell: [median, ...]}, "order":
+    {cell: fitted slope of log(max ultimate error) against log(value)}}``.
+
+    ``settings_for(value) -> Settings`` gives each study its settings (default: the study's own,
+    with ``dt`` a tenth of the control period when sweeping ``control_rate``). With ``out``,
+    each study writes into ``out/<parameter>_<value>/`` and the sweep's figure into ``out``."""
+    if parameter not in {f.name for f in dataclasses.fields(Perturbations)}:
+        raise ValueError(f"parameter must be a field of Perturbations, got {parameter!r}")
+    if len(values) < 2:
+        raise ValueError(f"values must hold at least two settings to sweep, got {values!r}")
+    studies = []
+    for v in values:
+        kwargs = dict(study_kwargs)
+        if settings_for is not None:
+            kwargs["settings"] = settings_for(v)
+        elif parameter == "control_rate":
+            kwargs["settings"] = dataclasses.replace(study_kwargs.get("settings", Settings()), dt=0.1 / v)
+        sub = None if out is None else str(Path(out) / f"{parameter}_{v:g}")
+        studies.append(study(system_name, out=sub, perturbations=dataclasses.replace(base, **{parameter: v}), **kwargs))
+    cells = list(studies[0]["cells"])
+    result = {"system": system_name, "parameter": parameter, "values": list(values), "studies": studies,
+              "ultimate_error": {c: [s["cells"][c]["ultimate_error"] for s in studies] for c in cells},
+              "fraction_settled": {c: [s["cells"][c]["fraction_settled"] for s in studies] for c in cells}}
+    logs = np.log(np.asarray(values, dtype=float))
+    result["order"] = {}
+    for c in cells:
+        worst = np.array([u["max"] for u in result["ultimate_error"][c]])
+        ok = np.isfinite(worst) & (worst > 0)
+        slope = np.polyfit(logs[ok], np.log(worst[ok]), 1)[0] if ok.sum() >= 2 else float("nan")
+        result["order"][c] = float(-slope) if parameter == "control_rate" else float(slope)
+    if out is not None:
+        from homtrack import plot
+
+        Path(out).mkdir(parents=True, exist_ok=True)
+        result["figure"] = str(plot.sweep_figure(result, Path(out) / f"sweep_{system_name}_{parameter}.png"))
+        (Path(out) / f"sweep_{parameter}.json").write_text(json.dumps(
+            {k: v for k, v in result.items() if k != "studies"}, indent=2))
+    return result

@@ -27,16 +27,19 @@ OUTCOMES = ("converged", "not_converged", "diverged", "nan")
 @dataclasses.dataclass(frozen=True)
 class Settings:
     """Horizon ``t_final`` (s), RK4 step ``dt`` (s), tolerance ``tol`` on both errors, the
-    divergence threshold ``diverge``, and the number of states per compiled chunk."""
+    divergence threshold ``diverge``, the number of states per compiled chunk, and the practical
+    bound ``settle_tol`` (rad, or the length unit; rad/s) that a held, saturated or disturbed loop
+    is asked to settle within, since it cannot reach ``tol``."""
 
     t_final: float = 15.0
     dt: float = 1e-2
     tol: float = 1e-6
     diverge: float = 1e4
     chunk: int = 1024
+    settle_tol: float = 0.02
 
     def __post_init__(self) -> None:
-        for name in ("t_final", "dt", "tol", "diverge"):
+        for name in ("t_final", "dt", "tol", "diverge", "settle_tol"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be finite and > 0, got {v}")
@@ -75,16 +78,34 @@ def modal_norm(e: jax.Array, e_dot: jax.Array, form: tuple[float, float]) -> jax
     return jnp.sqrt(jnp.maximum(z2, 0.0))
 
 
-def track(carry_metrics, t, err, verr, z, effort, settings: Settings):
-    """Update the per-state metrics with the errors at time ``t`` (``z``: :func:`modal_norm`)."""
-    last_bad, peak, t_hi, t_lo = carry_metrics
+TAIL = 0.1  # the ultimate bound is the largest error over this last fraction of the horizon
+
+
+def start_metrics(like: jax.Array) -> tuple:
+    zeros = jnp.zeros_like(like)
+    return (zeros,) * 9
+
+
+def track(carry_metrics, t, err, verr, z, effort, settings: Settings, saturated=False):
+    """Update the per-state metrics with the errors at time ``t`` (``z``: :func:`modal_norm`),
+    the effort applied over the step from ``t`` and whether the actuators saturated there."""
+    last_bad, peak, t_hi, t_lo, ult, ult_v, unsettled, sat_steps, effort_sum = carry_metrics
     bad = ~((err < settings.tol) & (verr < settings.tol))
     last_bad = jnp.where(bad, t, last_bad)
-    peak = jnp.maximum(peak, jnp.where(jnp.isfinite(effort), effort, jnp.inf))
+    effort = jnp.where(jnp.isfinite(effort), effort, jnp.inf)
+    peak = jnp.maximum(peak, effort)
     z = jnp.where(jnp.isfinite(z), z, jnp.inf)
     t_hi = jnp.where(z > RATE_BAND[0], t, t_hi)
     t_lo = jnp.where(z > RATE_BAND[1], t, t_lo)
-    return last_bad, peak, t_hi, t_lo
+    # NaN errors are carried as NaN (max would drop them): the state counts as non-finite.
+    tail = t >= (1.0 - TAIL) * settings.t_final - 1e-9 * settings.dt
+    ult = jnp.where(tail, jnp.where(jnp.isnan(err) | jnp.isnan(ult), jnp.nan, jnp.maximum(ult, err)), ult)
+    ult_v = jnp.where(tail, jnp.where(jnp.isnan(verr) | jnp.isnan(ult_v), jnp.nan, jnp.maximum(ult_v, verr)), ult_v)
+    out = ~((err < settings.settle_tol) & (verr < settings.settle_tol))
+    unsettled = jnp.where(out, t, unsettled)
+    sat_steps = sat_steps + jnp.asarray(saturated, err.dtype)
+    effort_sum = effort_sum + effort
+    return last_bad, peak, t_hi, t_lo, ult, ult_v, unsettled, sat_steps, effort_sum
 
 
 def scan_with_metrics(step, state, errors, settings: Settings, xs):
@@ -93,16 +114,18 @@ def scan_with_metrics(step, state, errors, settings: Settings, xs):
     the per-state metrics at the horizon."""
     err0, verr0, z0 = errors(0.0, *state[-2:])
     zeros = jnp.zeros_like(err0)
-    metrics = track((zeros, zeros, zeros, zeros), 0.0, err0, verr0, z0, zeros, settings)
+    metrics = track(start_metrics(err0), 0.0, err0, verr0, z0, zeros, settings)
     final, _ = jax.lax.scan(step, (*state, metrics), xs)
     err, verr, _ = errors(settings.num_steps * settings.dt, *final[-3:-1])
-    return metrics_out(final[-1], err, verr) | {"initial_error": err0}
+    return metrics_out(final[-1], err, verr, settings) | {"initial_error": err0}
 
 
-def metrics_out(metrics, err, verr):
-    last_bad, peak, t_hi, t_lo = metrics
+def metrics_out(metrics, err, verr, settings: Settings):
+    last_bad, peak, t_hi, t_lo, ult, ult_v, unsettled, sat_steps, effort_sum = metrics
     return {"final_error": err, "final_velocity_error": verr, "time_to_converge": last_bad,
-            "peak_effort": peak, "t_band_enter": t_hi, "t_band_exit": t_lo}
+            "peak_effort": peak, "t_band_enter": t_hi, "t_band_exit": t_lo, "ultimate_error": ult,
+            "ultimate_velocity_error": ult_v, "time_to_settle": unsettled,
+            "saturation_duty": sat_steps / settings.num_steps, "mean_effort": effort_sum / settings.num_steps}
 
 
 def clopper_pearson(k: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
@@ -156,4 +179,30 @@ def summarise(metrics: dict[str, np.ndarray], settings: Settings) -> dict:
                         if np.isfinite(metrics["peak_effort"]).any() else float("nan")},
         "decay_rate_median": float(np.nanmedian(rate)) if np.isfinite(rate).any() else float("nan"),
         "decay_rate_states": int(np.isfinite(rate).sum()),
+    } | _practical(metrics, outcome, settings)
+
+
+def _practical(metrics: dict[str, np.ndarray], outcome: np.ndarray, settings: Settings) -> dict:
+    """What a held, saturated or disturbed loop is judged by: the ultimate bound (per state the
+    largest error over the last :data:`TAIL` of the horizon; median, p95, max over the finite
+    states), the fraction settled within ``settle_tol``, the time to settle, mean effort and
+    saturation duty cycle."""
+    finite = outcome != 3
+    ult, ult_v = metrics["ultimate_error"][finite], metrics["ultimate_velocity_error"][finite]
+    settled = finite & (metrics["ultimate_error"] < settings.settle_tol) & \
+        (metrics["ultimate_velocity_error"] < settings.settle_tol)
+    t_settle = metrics["time_to_settle"][settled]
+
+    def quantiles(x):
+        if not x.size:
+            return {"median": float("nan"), "p95": float("nan"), "max": float("nan")}
+        return {"median": float(np.quantile(x, 0.5)), "p95": float(np.quantile(x, 0.95)), "max": float(x.max())}
+
+    return {
+        "ultimate_error": quantiles(ult),
+        "ultimate_velocity_error": quantiles(ult_v),
+        "fraction_settled": float(settled.mean()),
+        "time_to_settle_s": quantiles(t_settle),
+        "mean_effort_median": float(np.median(metrics["mean_effort"][finite])) if finite.any() else float("nan"),
+        "saturation_duty_mean": float(np.mean(metrics["saturation_duty"][finite])) if finite.any() else float("nan"),
     }

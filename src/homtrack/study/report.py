@@ -24,6 +24,25 @@ def markdown_table(result: dict) -> str:
     return "\n".join(lines)
 
 
+def practical_table(result: dict) -> str:
+    """What a held, saturated or disturbed loop is judged by (see ``homtrack.study.metrics``):
+    settled fraction, the ultimate bound of both errors (median / p95 / max over states), time
+    to settle, mean effort and saturation duty cycle."""
+    tol = result["settings"]["settle_tol"]
+    lines = [f"| controller | speed std | settled within {tol:g} | ultimate error median / p95 / max | ultimate "
+             "velocity error median / p95 / max | median / p95 t_settle (s) | mean effort | saturated |",
+             "|---|---|---|---|---|---|---|---|"]
+    for c in result["controllers"]:
+        for s in result["speeds"]:
+            cell = result["cells"][f"{c}@{s:g}"]
+            u, uv, ts = cell["ultimate_error"], cell["ultimate_velocity_error"], cell["time_to_settle_s"]
+            lines.append(
+                f"| {c} | {s:g} | {100 * cell['fraction_settled']:.2f}% | {u['median']:.3g} / {u['p95']:.3g} / "
+                f"{u['max']:.3g} | {uv['median']:.3g} / {uv['p95']:.3g} / {uv['max']:.3g} | {ts['median']:.2f} / "
+                f"{ts['p95']:.2f} | {cell['mean_effort_median']:.3g} | {100 * cell['saturation_duty_mean']:.1f}% |")
+    return "\n".join(lines)
+
+
 def markdown_report(result: dict) -> str:
     s = result["settings"]
     eig = ", ".join(f"{re:.3f}{im:+.3f}j" for re, im in result["linearised_eigenvalues"])
@@ -39,6 +58,8 @@ def markdown_report(result: dict) -> str:
         "",
         markdown_table(result),
         "",
+        *([f"Perturbations: {result['perturbations']}.", "", practical_table(result), ""]
+          if any(v not in (None, False, 0.0) for v in result.get("perturbations", {}).values()) else []),
         f"Linearised error system of the paper's controller at 0_TQ: eigenvalues {eig}; predicted decay rate "
         f"{result['predicted_decay_rate']:.3f} 1/s (the slowest mode), against the measured median rate in the table "
         f"(the modal norm of the errors falling from 1e-2 to 1e-5, exact on an oscillating slowest mode).",

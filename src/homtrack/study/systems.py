@@ -40,6 +40,7 @@ from homtrack.sphere.references import FigureEight
 from homtrack.sphere.space import project_state, random_states
 from homtrack.study import baselines
 from homtrack.study.metrics import Settings, modal_norm, rate_form, scan_with_metrics, track
+from homtrack.study.perturbations import Perturbations
 
 
 class System(abc.ABC):
@@ -67,14 +68,27 @@ class System(abc.ABC):
         with jax.ensure_compile_time_eval():  # read inside the jitted runs: the gains are constants
             return rate_form(self.linearised_eigenvalues())
 
+    @property
     @abc.abstractmethod
-    def _run(self, controller: str, settings: Settings, state: tuple[Any, Array]) -> dict[str, Array]:
-        """Jitted rollout of one chunk; returns per-state metrics (see :func:`_metrics_scan`)."""
+    def force_dim(self) -> int:
+        """The number of actuator channels a disturbance acts on."""
 
-    def run(self, controller: str, settings: Settings, state: tuple[Any, Array]) -> dict[str, np.ndarray]:
+    @abc.abstractmethod
+    def _run(self, controller: str, settings: Settings, perturbations: Perturbations, state: tuple[Any, Array],
+             disturbance: Array) -> dict[str, Array]:
+        """Jitted rollout of one chunk; returns per-state metrics (see :func:`_per_state_scan`)."""
+
+    def run(self, controller: str, settings: Settings, state: tuple[Any, Array], *,
+            perturbations: Perturbations = Perturbations(), disturbance: Array | None = None) -> dict[str, np.ndarray]:
+        """Per-state metrics of ``state`` under ``controller``; ``disturbance (N, force_dim)`` the
+        constant disturbance of each state (zero by default)."""
         if controller not in self.controllers:
             raise ValueError(f"controller must be one of {sorted(self.controllers)} for {self.name}, got {controller!r}")
-        return {k: np.asarray(v) for k, v in self._run(controller, settings, state).items()}
+        if disturbance is None:
+            disturbance = jnp.zeros((state[1].shape[0], self.force_dim))
+        perturbations.hold_steps(settings.dt)  # dt must divide the control period
+        out = self._run(controller, settings, perturbations, state, jnp.asarray(disturbance))
+        return {k: np.asarray(v) for k, v in out.items()}
 
 
 # --- S^2 -------------------------------------------------------------------------------------------
@@ -115,21 +129,26 @@ class SphereSystem(System):
               "spherical_angles": baselines.spherical_angles}[controller]
         return lambda q, qdot, lift, ref: fn(q, qdot, ref, kp, kd, m)
 
-    def _run(self, controller, settings, state):
+    @property
+    def force_dim(self):
+        return 3
+
+    def _run(self, controller, settings, perturbations, state, disturbance):
         R0 = lifts.default_initial(self.reference(jnp.asarray(0.0))[0])
-        return _sphere_run(self, controller, settings, R0, *state)
+        return _sphere_run(self, controller, settings, perturbations, R0, *state, disturbance)
 
 
 def _per_state_scan(step_one, table, state, errors_one, settings: Settings):
-    """:func:`_scan_with_metrics` for a step written for one state, ``step_one(ctx, t, y, metrics)``
-    with ``ctx`` the table's row for the step (shared); states are stored with the state axis
-    last inside the scan (structure-of-arrays: the vmapped arithmetic runs on contiguous lanes)."""
+    """:func:`_scan_with_metrics` for a step written for one state, ``step_one(ctx, k, y,
+    metrics)`` with ``ctx`` the table's row for step ``k`` (shared); ``y = (..., config,
+    velocity)``. States are stored with the state axis last inside the scan (structure-of-arrays:
+    the vmapped arithmetic runs on contiguous lanes)."""
     step = jax.vmap(step_one, in_axes=(None, None, -1, 0), out_axes=(-1, 0))
     errors = jax.vmap(errors_one, in_axes=(None, -1, -1))
 
     def body(c, xs):
         k, ctx = xs
-        y, metrics = step(ctx, k * settings.dt, c[:-1], c[-1])
+        y, metrics = step(ctx, k, c[:-1], c[-1])
         return (*y, metrics), None
 
     soa = jax.tree_util.tree_map(lambda a: jnp.moveaxis(a, 0, -1), state)
@@ -137,17 +156,40 @@ def _per_state_scan(step_one, table, state, errors_one, settings: Settings):
     return scan_with_metrics(body, soa, errors, settings, xs=(ks, table))
 
 
-@functools.partial(jax.jit, static_argnames=("system", "controller", "settings"))
-def _sphere_run(system: SphereSystem, controller, settings: Settings, R0, q0, qdot0):
+def _held(perturbations: Perturbations, dt: float, control: Callable, field: Callable):
+    """The step's actuation and vector field: continuous (the controller at every stage) or held
+    (evaluated once per control period at its start, ``u`` carried between periods).
+
+    ``control(ctx, y) -> (u, saturated)``, ``field(ctx, y, u) -> y_dot``; returns
+    ``actuate(k, ctx0, y, u_prev) -> (u, saturated)`` and ``vector_field(u) -> (ctx, y) -> y_dot``."""
+    hold = perturbations.hold_steps(dt)
+    if hold is None:
+        return (lambda k, ctx0, y, u: control(ctx0, y)), (lambda u: lambda ctx, y: field(ctx, y, control(ctx, y)[0]))
+
+    def actuate(k, ctx0, y, u):
+        fresh = control(ctx0, y)
+        held = (u, jnp.zeros((), dtype=bool))
+        # k is shared by every state, so this is a real branch, not a select
+        return jax.lax.cond(k % hold == 0, lambda: fresh, lambda: held)
+
+    return actuate, (lambda u: lambda ctx, y: field(ctx, y, u))
+
+
+@functools.partial(jax.jit, static_argnames=("system", "controller", "settings", "perturbations"))
+def _sphere_run(system: SphereSystem, controller, settings: Settings, perturbations: Perturbations, R0, q0, qdot0,
+                disturbance):
     ref, m, dt = system.reference, system.mass, settings.dt
     force = system._force(controller)
     # The lift and the reference at every stage time, once per chunk: ~5 us per step.
     lift, _ = lift_table(ref, R0, jnp.asarray(0.0), jnp.asarray(dt), settings.num_steps)
     table = (lift, jax.vmap(jax.vmap(ref))(stage_times(jnp.asarray(0.0), jnp.asarray(dt), settings.num_steps)))
 
-    def field(ctx, y):
+    def control(ctx, y):
+        return perturbations.saturate(force(*y, *ctx), norm=True)
+
+    def plant(ctx, y, u, w):
         q, qdot = y
-        return qdot, sphere_acceleration(q, qdot, force(q, qdot, *ctx), m)
+        return qdot, sphere_acceleration(q, qdot, u + w, m)
 
     form = system.rate_form
 
@@ -159,15 +201,18 @@ def _sphere_run(system: SphereSystem, controller, settings: Settings, R0, q0, qd
         q_d, qd_dot, _ = ref(t)
         return measure(q, qdot, q_d, qd_dot)
 
-    def step_one(ctx, t, y, metrics):
+    def step_one(ctx, k, y, metrics):
+        w, u, q, qdot = y
         context = functools.partial(stage_row, ctx)
-        effort = jnp.linalg.norm(force(*y, *context(0.0)), axis=-1)
-        q, qdot = project_state(*rk_step(RK4, field, context, y, dt))
+        actuate, vector_field = _held(perturbations, dt, control, lambda c, s, v: plant(c, s, v, w))
+        u, saturated = actuate(k, context(0.0), (q, qdot), u)
+        q, qdot = project_state(*rk_step(RK4, vector_field(u), context, (q, qdot), dt))
         _, (q_d, qd_dot, _) = context(1.0)
         err, verr, z = measure(q, qdot, q_d, qd_dot)
-        return (q, qdot), track(metrics, t + dt, err, verr, z, effort, settings)
+        return (w, u, q, qdot), track(metrics, (k + 1) * dt, err, verr, z, jnp.linalg.norm(u, axis=-1), settings,
+                                      saturated)
 
-    return _per_state_scan(step_one, table, (q0, qdot0), errors, settings)
+    return _per_state_scan(step_one, table, (disturbance, jnp.zeros_like(q0), q0, qdot0), errors, settings)
 
 
 # --- Lie groups: SO(3) and the aerial robot --------------------------------------------------------
@@ -279,19 +324,43 @@ class GroupSystem(System):
 
         return combined
 
-    def _run(self, controller, settings, state):
-        return _group_run(self, controller, settings, *state)
+    @property
+    def force_dim(self):
+        return self.group.dim
+
+    def _run(self, controller, settings, perturbations, state, disturbance):
+        return _group_run(self, controller, settings, perturbations, *state, disturbance)
 
 
-@functools.partial(jax.jit, static_argnames=("system", "controller", "settings"))
-def _group_run(system: GroupSystem, controller, settings: Settings, g0, xi0):
+@functools.partial(jax.jit, static_argnames=("system", "controller", "settings", "perturbations"))
+def _group_run(system: GroupSystem, controller, settings: Settings, perturbations: Perturbations, g0, xi0,
+               disturbance):
     group, ref, plant = system.group, system.reference, system.plant
     dt = settings.dt
     torque = system._torque(controller)
     table = jax.vmap(jax.vmap(ref))(stage_times(jnp.asarray(0.0), jnp.asarray(dt), settings.num_steps))
 
-    def field(ctx, g, xi):
-        return plant.acceleration(g, xi, torque(g, xi, ctx))
+    # The actuators' outputs: the aerial robot's body wrench (gravity compensation included), the
+    # rigid body's torque. Saturation and disturbances act there, on the physical plant.
+    def control(ctx, y):
+        g, xi = y
+        tau = torque(g, xi, ctx)
+        u = jnp.concatenate(plant.wrench(g, tau), -1) if system.aerial else tau
+        return perturbations.saturate(u)
+
+    def effort(g, u):
+        """The applied actuation's norm; for the aerial robot that of the wrench beyond gravity
+        compensation, ``|(R f_b - m g e3, tau_b)|``: Corollary 2's own output when nothing clips."""
+        if not system.aerial:
+            return jnp.linalg.norm(u, axis=-1)
+        up = jnp.array([0.0, 0.0, plant.mass * plant.gravity])
+        f = jnp.einsum("...ij,...j->...i", g[1], u[..., :3]) - up
+        return jnp.linalg.norm(jnp.concatenate([f, u[..., 3:]], -1), axis=-1)
+
+    def respond(g, xi, u):
+        if system.aerial:
+            return plant.physical_acceleration(g, xi, u[..., :3], u[..., 3:])
+        return plant.acceleration(g, xi, u)
 
     form = system.rate_form
 
@@ -301,20 +370,22 @@ def _group_run(system: GroupSystem, controller, settings: Settings, g0, xi0):
         log_e = group.log(e)
         return jnp.linalg.norm(log_e, axis=-1), jnp.linalg.norm(xi_e, axis=-1), modal_norm(log_e, xi_e, form)
 
-    def step_one(ctx, t, y, metrics):
+    def step_one(ctx, k, y, metrics):
+        w, u, g, xi = y
         context = functools.partial(stage_row, ctx)
-        g, xi = y
-        effort = jnp.linalg.norm(torque(g, xi, context(0.0)), axis=-1)
-        g, xi = rkmk_step(RK4, group, field, context, g, xi, dt)
+        actuate, vector_field = _held(perturbations, dt, control, lambda c, s, v: respond(*s, v + w))
+        u, saturated = actuate(k, context(0.0), (g, xi), u)
+        field = vector_field(u)
+        g, xi = rkmk_step(RK4, group, lambda c, a, b: field(c, (a, b)), context, g, xi, dt)
         err, verr, z = errors_at(context(1.0), g, xi)
         if system.aerial:  # off to infinity in R^3 counts as divergence, like a runaway speed
             verr = jnp.maximum(verr, jnp.where(err > settings.diverge, err, 0.0))
-        return (g, xi), track(metrics, t + dt, err, verr, z, effort, settings)
+        return (w, u, g, xi), track(metrics, (k + 1) * dt, err, verr, z, effort(y[2], u), settings, saturated)
 
     def errors(t, g, xi):
         return errors_at(ref(t), g, xi)
 
-    return _per_state_scan(step_one, table, (g0, xi0), errors, settings)
+    return _per_state_scan(step_one, table, (disturbance, jnp.zeros_like(xi0), g0, xi0), errors, settings)
 
 
 SYSTEMS: dict[str, Callable[[], System]] = {
