@@ -1,5 +1,6 @@
-"""The study under the perturbations of a real loop: a zero-order hold, saturation, a constant
-disturbance; what each does is a property of the closed loop that the tests check."""
+"""The study under the perturbations of a real loop: a zero-order hold, a delay, a model mismatch,
+saturation, measurement noise, a constant disturbance; what each does is a property of the
+closed loop that the tests check."""
 
 import jax
 import jax.numpy as jnp
@@ -9,9 +10,8 @@ import pytest
 from homtrack import study as V
 
 
-def _ultimate(system, perturbations, settings, state, disturbance=None, controller="homtrack"):
-    m = V.run_cell(system, controller, settings, state, progress=False, perturbations=perturbations,
-                   disturbance=disturbance)
+def _ultimate(system, perturbations, settings, state, draws=None, controller="homtrack"):
+    m = V.run_cell(system, controller, settings, state, progress=False, perturbations=perturbations, draws=draws)
     return m, V.summarise(m, settings)
 
 
@@ -40,7 +40,7 @@ def test_a_constant_disturbance_leaves_the_offset_of_the_error_systems_equilibri
     state = system.sample(jax.random.key(1), 64, 1.0)
     pert = V.Perturbations(disturbance=0.01)
     d = pert.disturbances(jax.random.key(2), 64, 3)
-    m, s = _ultimate(system, pert, settings, state, d)
+    m, s = _ultimate(system, pert, settings, state, {"disturbance": d})
     H = np.asarray(system.nav.stiffness())
     offset = np.linalg.norm(np.linalg.solve(H, np.asarray(d).T).T, axis=-1)
     np.testing.assert_allclose(m["ultimate_error"], offset, rtol=2e-3)
@@ -58,14 +58,105 @@ def test_saturation_below_gravity_makes_the_aerial_robot_fall_and_above_it_does_
     assert strong["fraction_settled"] == 1.0 and strong["saturation_duty_mean"] < 0.05
 
 
+def _paired_z(worse, better):
+    """How many standard errors the mean per-state difference is from zero."""
+    d = np.asarray(worse) - np.asarray(better)
+    return d.mean() / (d.std(ddof=1) / np.sqrt(d.size) + 1e-300)
+
+
+def test_a_delay_and_a_mismatch_leave_a_larger_bound_and_a_long_delay_diverges():
+    """Against the same held loop with no delay and the exact model, on the same states: the
+    bound grows by many standard errors; a delay of 6 periods of 20 Hz (0.3 s) destabilises the
+    loop, and the runaway states count as diverged, not as NaN, though they overflow."""
+    system = V.GroupSystem()
+    settings = V.Settings(t_final=10.0, dt=1e-2, chunk=64)
+    state = system.sample(jax.random.key(5), 64, 1.0)
+
+    def run(p):
+        m, s = _ultimate(system, p, settings, state, p.draws(jax.random.key(6), 64, system))
+        return m["ultimate_error"], s
+
+    base, sb = run(V.Perturbations(control_rate=100.0))
+    delayed, sd = run(V.Perturbations(control_rate=100.0, delay=0.05))
+    mismatched, sm = run(V.Perturbations(control_rate=100.0, mismatch=0.3))
+    assert _paired_z(delayed, base) > 20 and sd["fraction_settled"] < sb["fraction_settled"], (sd, sb)
+    assert _paired_z(mismatched, base) > 10, (sm["ultimate_error"], sb["ultimate_error"])
+    _, unstable = run(V.Perturbations(control_rate=20.0, delay=0.3))
+    assert unstable["counts"]["diverged"] > 32 and unstable["counts"]["nan"] == 0, unstable["counts"]
+
+
+@pytest.mark.parametrize("name", ["sphere", "so3", "aerial"])
+def test_noisy_measurements_lie_on_the_manifold_with_the_stated_spread(name):
+    system = V.SYSTEMS[name]()
+    n, sigma = 20_000, 0.01
+    g, xi = system.sample(jax.random.key(7), 1, 1.0)
+    one = (jax.tree_util.tree_map(lambda a: a[0], g), xi[0])
+    keys = jax.random.split(jax.random.key(8), n)
+    g_seen, xi_seen = jax.vmap(lambda k: system.measure(one, k, sigma))(keys)
+    if name == "sphere":
+        q, qdot = one
+        np.testing.assert_allclose(np.linalg.norm(g_seen, axis=-1), 1.0, atol=1e-14)
+        np.testing.assert_allclose(np.einsum("ni,ni->n", g_seen, xi_seen), 0.0, atol=1e-14)
+        step = np.asarray(g_seen - q)
+        assert abs(np.abs(step @ q).max()) < 1e-3  # a tangent step, to second order
+        spread = np.sqrt(np.mean(np.sum(step**2, -1)) / 2)  # two tangent coordinates
+    else:
+        group = system.group
+        R = g_seen[1] if name == "aerial" else g_seen
+        np.testing.assert_allclose(np.swapaxes(R, -1, -2) @ R, np.broadcast_to(np.eye(3), R.shape), atol=1e-14)
+        steps = np.asarray(group.log(group.between(jax.tree_util.tree_map(lambda a: a[None], one[0]), g_seen)))
+        spread = np.sqrt(np.mean(steps**2))
+        np.testing.assert_allclose(steps.mean(0), 0.0, atol=5 * sigma / np.sqrt(n))
+    np.testing.assert_allclose(spread, sigma, rtol=0.03)
+    v_spread = np.std(np.asarray(xi_seen) - np.asarray(one[1]))
+    np.testing.assert_allclose(v_spread, sigma, rtol=0.05)
+
+
+def test_mismatch_draws_are_rigid_bodies_in_the_stated_range():
+    system = V.GroupSystem(aerial=True)
+    p = V.Perturbations(mismatch=0.5)
+    raw = np.asarray(jax.random.uniform(jax.random.key(9), (4000, 4), minval=0.5, maxval=1.5))
+    assert (~system.valid_model(raw)).mean() > 0.01  # the range holds invalid bodies: redrawing matters
+    scales = p.model_scales(jax.random.key(9), 4000, 4, system.valid_model)
+    assert scales.min() >= 0.5 and scales.max() <= 1.5 and system.valid_model(scales).all()
+    J = np.asarray(system.J) * scales[:, 1:]
+    assert (J.sum(-1, keepdims=True) - 2 * J > 0).all()
+    # uniform conditioned on a rigid body: valid first draws are kept, only the others redrawn
+    ok = system.valid_model(raw)
+    np.testing.assert_array_equal(scales[ok], raw[ok])
+    assert not np.any(np.all(scales[~ok] == raw[~ok], axis=-1))
+    np.testing.assert_allclose(scales[:, 0].mean(), 1.0, atol=0.02)  # the mass is unconstrained: still uniform
+    assert p.draws(jax.random.key(9), 4000, system)["model"].shape == (4000, 4)
+
+
+def test_a_replay_reruns_the_studys_perturbed_rollouts(tmp_path):
+    """The replay file carries the perturbations and the saved states' own draws (noise keys,
+    the mismatched plant), so it reproduces the study's rollouts exactly."""
+    p = V.Perturbations(control_rate=50.0, mismatch=0.2, noise=0.01)
+    settings = V.Settings(t_final=2.0, dt=1e-2, chunk=16)
+    V.study("so3", controllers=("homtrack",), speeds=(1.0,), num=16, seed=3, settings=settings, progress=False,
+            perturbations=p, out=str(tmp_path), keep_worst=4)
+    system = V.GroupSystem()
+    state = system.sample(jax.random.fold_in(jax.random.key(3), 0), 16, 1.0)
+    draws = p.draws(jax.random.fold_in(jax.random.key(3), 10_000), 16, system)
+    full = V.run_cell(system, "homtrack", settings, state, progress=False, perturbations=p, draws=draws)
+    plain = V.run_cell(system, "homtrack", settings, state, progress=False)
+    import json
+    saved = json.loads((tmp_path / "replay_homtrack_v1.json").read_text())
+    again = V.replay(str(tmp_path / "replay_homtrack_v1.json"))["homtrack"]
+    idx = saved["indices"]
+    np.testing.assert_allclose(again["final_error"], full["final_error"][idx], rtol=1e-12)
+    assert np.all(np.abs(full["final_error"][idx] - plain["final_error"][idx]) > 1e-6)
+
+
 def test_every_controller_of_a_cell_runs_under_the_same_draws():
     result = V.study("so3", controllers=("homtrack", "lee"), speeds=(1.0, 2.0), num=16, seed=4,
                      settings=V.Settings(t_final=2.0, dt=1e-2, chunk=16), progress=False,
-                     perturbations=V.Perturbations(disturbance=0.05, control_rate=50.0))
+                     perturbations=V.Perturbations(disturbance=0.05, control_rate=50.0, mismatch=0.1, noise=0.01))
     cells = result["cells"]
-    assert cells["homtrack@1"]["disturbance_fingerprint"] == cells["lee@1"]["disturbance_fingerprint"]
-    assert cells["homtrack@2"]["disturbance_fingerprint"] == cells["lee@2"]["disturbance_fingerprint"]
-    assert cells["homtrack@1"]["disturbance_fingerprint"] != cells["homtrack@2"]["disturbance_fingerprint"]
+    assert cells["homtrack@1"]["draws_fingerprint"] == cells["lee@1"]["draws_fingerprint"]
+    assert cells["homtrack@2"]["draws_fingerprint"] == cells["lee@2"]["draws_fingerprint"]
+    assert cells["homtrack@1"]["draws_fingerprint"] != cells["homtrack@2"]["draws_fingerprint"]
     assert result["perturbations"]["control_rate"] == 50.0
 
 
@@ -79,5 +170,16 @@ def test_bad_perturbations_are_refused_naming_the_argument():
     with pytest.raises(ValueError, match="dt must divide the control period"):
         V.study("sphere", num=4, settings=V.Settings(t_final=1.0, dt=4e-3), progress=False,
                 perturbations=V.Perturbations(control_rate=100.0))
+    with pytest.raises(ValueError, match="delay must be a whole number of the control period"):
+        V.study("so3", num=4, settings=V.Settings(t_final=1.0, dt=1e-3), progress=False,
+                perturbations=V.Perturbations(control_rate=100.0, delay=0.015))
+    with pytest.raises(ValueError, match="mismatch must be in"):
+        V.Perturbations(mismatch=1.0)
+    with pytest.raises(ValueError, match="noise must be finite and >= 0"):
+        V.Perturbations(noise=-0.01)
+    with pytest.raises(ValueError, match=r"draws\['model'\] must have shape"):
+        system = V.GroupSystem()
+        system.run("homtrack", V.Settings(t_final=1.0), system.sample(jax.random.key(0), 4, 1.0),
+                   draws={"model": np.ones((4, 2))})
     with pytest.raises(ValueError, match="settle_tol must be finite and > 0"):
         V.Settings(settle_tol=0.0)

@@ -129,13 +129,22 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--settle-tol", dest="settle_tol", type=float, default=0.02,
                    help="practical bound on both errors for the settled fraction (rad or length unit, and per s)")
     v.add_argument("--control-rate", dest="control_rate", default=None,
-                   help="sample the controller at this rate (Hz) and hold its output (zero-order hold); several, "
-                   "comma-separated, sweep it: one study each, and the ultimate bound against the rate")
-    v.add_argument("--saturation", type=float, default=None,
+                   help="sample the controller at this rate (Hz) and hold its output (zero-order hold). This and "
+                   "each perturbation below take comma-separated values to sweep it (one at a time): one study "
+                   "per value, and the ultimate bound and settled fraction against it")
+    v.add_argument("--delay", default=None,
+                   help="the controller sees the measurement this old (s): whole control periods (plant steps "
+                   "without --control-rate)")
+    v.add_argument("--mismatch", default=None,
+                   help="the plant's mass and principal moments are the model's times factors uniform in "
+                   "[1 - FRAC, 1 + FRAC], drawn per state")
+    v.add_argument("--saturation", default=None,
                    help="clip each actuator channel (body force/torque component) at this level; on S^2 the force norm")
     v.add_argument("--saturation-norm", dest="saturation_norm", action="store_true",
                    help="clip the norm of the actuation instead of each channel")
-    v.add_argument("--disturbance", type=float, default=0.0,
+    v.add_argument("--noise", default=None,
+                   help="measurement noise std per coordinate on configuration (re-projected) and velocity, per sample")
+    v.add_argument("--disturbance", default=None,
                    help="a constant unknown force/torque of this size, in a seeded direction per state")
     v.add_argument("--out", default="out/verify", help="output folder")
     v.add_argument("--replay", default=None, help="re-run the states of a replay_*.json file instead")
@@ -154,21 +163,36 @@ def _verify(args) -> int:
         # as the study: exit 1 when the paper's controller fails on any replayed state
         paper = results.get("homtrack")
         return 1 if paper is not None and set(paper["outcomes"]) != {"converged"} else 0
-    rates = [float(r) for r in args.control_rate.split(",")] if args.control_rate else [None]
-    perturbations = verify.Perturbations(control_rate=rates[0], saturation=args.saturation,
-                                         saturation_norm=args.saturation_norm, disturbance=args.disturbance)
-    dt = args.dt if args.dt is not None else (0.1 / rates[0] if rates[0] else 1e-2)
+    given = {}
+    for name in ("control_rate", "delay", "mismatch", "saturation", "noise", "disturbance"):
+        text = getattr(args, name)
+        if text is not None:
+            try:
+                given[name] = [float(x) for x in text.split(",")]
+            except ValueError:
+                raise ValueError(f"--{name.replace('_', '-')} must be a number or comma-separated numbers, got {text!r}") from None
+    swept_names = [name for name, vals in given.items() if len(vals) > 1]
+    if len(swept_names) > 1:
+        raise ValueError(f"sweep one perturbation at a time, got several values for {', '.join(swept_names)}")
+    perturbations = verify.Perturbations(saturation_norm=args.saturation_norm,
+                                         **{name: vals[0] for name, vals in given.items()})
+    rate = perturbations.control_rate
+    dt = args.dt if args.dt is not None else (0.1 / rate if rate else 1e-2)
     settings = verify.Settings(t_final=args.t_final, dt=dt, tol=args.tol, settle_tol=args.settle_tol)
     common = dict(controllers=tuple(args.controllers.split(",")) if args.controllers else None,
                   speeds=tuple(float(s) for s in args.speeds.split(",")), num=args.num, seed=args.seed)
-    if len(rates) > 1:
-        swept = verify.sweep(args.system, "control_rate", tuple(rates), base=perturbations, out=args.out,
-                             settings_for=None if args.dt is None else (lambda r: settings), settings=settings, **common)
-        print(f"| cell | {' | '.join(f'{r:g} Hz' for r in rates)} | fitted order |")
-        print("|---|" + "---|" * (len(rates) + 1))
+    if swept_names:
+        name = swept_names[0]
+        values = tuple(given[name])
+        own_dt = args.dt is not None or name != "control_rate"
+        swept = verify.sweep(args.system, name, values, base=perturbations, out=args.out,
+                             settings_for=(lambda v: settings) if own_dt else None, settings=settings, **common)
+        print(f"| cell | {' | '.join(f'{v:g}' for v in values)} | fitted order |")
+        print("|---|" + "---|" * (len(values) + 1))
         for cell, u in swept["ultimate_error"].items():
             print(f"| {cell} | " + " | ".join(f"{x['max']:.3g}" for x in u) + f" | {swept['order'][cell]:.2f} |")
-        print(f"worst ultimate error per state and rate; wrote {swept['figure']} and one study per rate in {args.out}")
+        print(f"worst ultimate error per state against {name}; wrote {swept['figure']} and one study per value in "
+              f"{args.out}")
         settled = [f for cell, fs in swept["fraction_settled"].items() if cell.startswith("homtrack@") for f in fs]
         return 0 if all(f == 1.0 for f in settled) else 1
     result = verify.study(args.system, settings=settings, out=args.out, perturbations=perturbations, **common)

@@ -328,24 +328,31 @@ def verify_figures(result: dict, raw: dict, outdir: str | Path) -> dict[str, str
 
 
 def sweep_figure(result: dict, path: str | Path) -> Path:
-    """The ultimate bound (median and max over states) of every controller against the swept
-    perturbation (log-log for a control rate, with the fitted order in the legend)."""
+    """Left: the ultimate bound (median and max over states) of every controller against the
+    swept perturbation, log-log with the fitted order in the legend. Right: the fraction that
+    settles within the practical bound (what a saturation level decides)."""
     values = np.asarray(result["values"], dtype=float)
-    fig = Figure(figsize=(6.0, 4.0), dpi=150)
-    ax = fig.add_subplot(1, 1, 1)
+    name = result["parameter"]
+    unit = {"control_rate": "control rate (Hz)", "delay": "delay (s)", "mismatch": "mass/inertia mismatch fraction",
+            "saturation": "saturation level (N, N m)", "noise": "measurement noise std", "disturbance": "disturbance size"}
+    fig = Figure(figsize=(10.0, 4.0), dpi=150)
+    ax, bx = fig.add_subplot(1, 2, 1), fig.add_subplot(1, 2, 2)
     for i, (cell, u) in enumerate(result["ultimate_error"].items()):
         color = f"C{i}"
         med = np.array([x["median"] for x in u])
         worst = np.array([x["max"] for x in u])
         ax.plot(values, worst, "o-", color=color, label=f"{cell}: max (order {result['order'][cell]:.2f})")
         ax.plot(values, med, "s--", color=color, alpha=0.6, lw=1.0, label=f"{cell}: median")
-    if result["parameter"] == "control_rate":
-        ax.set_xscale("log")
-        ax.set_xlabel("control rate (Hz)")
-    else:
-        ax.set_xlabel(result["parameter"])
+        bx.plot(values, 100 * np.asarray(result["fraction_settled"][cell]), "o-", color=color, label=cell)
+    for a in (ax, bx):
+        a.set_xlabel(unit.get(name, name))
+        a.grid(True, which="both", alpha=0.3)
+        if (values > 0).all():
+            a.set_xscale("log")
     ax.set_yscale("log")
     ax.set_ylabel("ultimate error (last 10% of the horizon)")
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=7)
-    return _save(fig, path, f"{result['system']}: ultimate bound against {result['parameter'].replace('_', ' ')}")
+    ax.legend(fontsize=6)
+    bx.set_ylabel("settled within the practical bound (%)")
+    bx.set_ylim(-3, 103)
+    bx.legend(fontsize=6)
+    return _save(fig, path, f"{result['system']}: ultimate bound and settled fraction against {name.replace('_', ' ')}")

@@ -63,12 +63,16 @@ class AerialRobot(Plant):
         f_world = tau[..., :3] + up
         return jnp.einsum("...ji,...j->...i", R, f_world), tau[..., 3:]
 
-    def physical_acceleration(self, g, xi: Array, f_b: Array, tau_b: Array) -> Array:
-        """``(x_ddot, Omega_dot)`` of the rigid body under gravity and the body wrench."""
+    def physical_acceleration(self, g, xi: Array, f_b: Array, tau_b: Array, *, mass: Array | None = None,
+                              J: Array | None = None) -> Array:
+        """``(x_ddot, Omega_dot)`` of the rigid body under gravity and the body wrench; ``mass``
+        (kg) and ``J (3,)`` (kg m^2) the true body's where they differ from the model's (a
+        robustness study's model mismatch)."""
         _, R = g
-        J = jnp.asarray(self.J)
+        mass = self.mass if mass is None else mass
+        J = jnp.asarray(self.J if J is None else J)
         Om = xi[..., 3:]
-        x_ddot = jnp.einsum("...ij,...j->...i", R, f_b) / self.mass - jnp.array([0.0, 0.0, self.gravity])
+        x_ddot = jnp.einsum("...ij,...j->...i", R, f_b) / mass - jnp.array([0.0, 0.0, self.gravity])
         Om_dot = (jnp.einsum("...ij,...j->...i", hat(J * Om), Om) + tau_b) / J
         return jnp.concatenate([x_ddot, Om_dot], -1)
 

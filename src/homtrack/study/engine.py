@@ -23,29 +23,29 @@ import numpy as np
 
 from homtrack.core.driver import Progress
 from homtrack.study.metrics import OUTCOMES, Settings, classify, summarise
-from homtrack.study.perturbations import Perturbations
+from homtrack.study.perturbations import Perturbations, fingerprint
 from homtrack.study.report import markdown_report
 from homtrack.study.systems import SYSTEMS, GroupSystem, System
 
 
 def run_cell(system: System, controller: str, settings: Settings, state, *, progress: bool = True,
              label: str = "", perturbations: Perturbations = Perturbations(),
-             disturbance=None) -> dict[str, np.ndarray]:
+             draws: dict | None = None) -> dict[str, np.ndarray]:
     """All metrics for ``state`` (N states) under ``controller``, in chunks of ``settings.chunk``,
-    with ``perturbations`` and per-state constant ``disturbance (N, system.force_dim)``.
+    with ``perturbations`` and their per-state ``draws`` (:meth:`Perturbations.draws`; any
+    missing entry is the nominal one: no disturbance, the model's plant).
 
     Every chunk has ``settings.chunk`` states (a short one is padded by repeating its first
     state), so a (system, controller, settings) compiles once whatever N: a replay of a few
     saved states reuses the study's compilation."""
     g, xi = state
     n = xi.shape[0]
-    if disturbance is None:
-        disturbance = jnp.zeros((n, system.force_dim))
+    draws = {**system.nominal_draws(n), **(draws or {})}
     bar = Progress(n, label or controller) if progress and n > settings.chunk else None
     chunks = []
     for start in range(0, n, settings.chunk):
         sl = slice(start, min(n, start + settings.chunk))
-        chunk = (jax.tree_util.tree_map(lambda a: a[sl], g), xi[sl], jnp.asarray(disturbance)[sl])
+        chunk = (jax.tree_util.tree_map(lambda a: a[sl], g), xi[sl], {k: jnp.asarray(v)[sl] for k, v in draws.items()})
         m = sl.stop - sl.start
         if m < settings.chunk:
             pad = lambda a: jnp.concatenate([a, jnp.repeat(a[:1], settings.chunk - m, 0)])  # noqa: E731
@@ -53,7 +53,7 @@ def run_cell(system: System, controller: str, settings: Settings, state, *, prog
         chunks.append((chunk, m))
 
     def run(chunk):
-        return system.run(controller, settings, chunk[:2], perturbations=perturbations, disturbance=chunk[2])
+        return system.run(controller, settings, chunk[:2], perturbations=perturbations, draws=chunk[2])
 
     # The first chunk compiles; the rest run on one thread per CPU (XLA runs each call on its
     # calling thread), in order.
@@ -85,7 +85,7 @@ def study(system_name: str, *, controllers: tuple[str, ...] | None = None, speed
           num: int = 10_000, seed: int = 0, settings: Settings = Settings(), out: str | None = None,
           progress: bool = True, keep_worst: int = 8, perturbations: Perturbations = Perturbations()) -> dict:
     """Run every controller at every speed scale on the same seeded states, under the same
-    ``perturbations`` (the same disturbance draws for every controller); return the summary.
+    ``perturbations`` (the same draws for every controller); return the summary.
 
     With ``out``, writes ``report.json`` (every number), ``report.md`` (the table and figures),
     figures, and ``replay_<controller>_v<speed>.json`` holding the worst initial states (those that
@@ -120,14 +120,13 @@ def study(system_name: str, *, controllers: tuple[str, ...] | None = None, speed
     for si, speed in enumerate(speeds):
         state = system.sample(jax.random.fold_in(jax.random.key(seed), si), num, speed)
         # a stream of its own, so the states do not change with the perturbations
-        disturbance = perturbations.disturbances(jax.random.fold_in(jax.random.key(seed), 10_000 + si), num,
-                                                 system.force_dim)
+        draws = perturbations.draws(jax.random.fold_in(jax.random.key(seed), 10_000 + si), num, system)
         for c in controllers:
             metrics = run_cell(system, c, settings, state, progress=progress, label=f"{system_name} {c} v={speed:g}",
-                               perturbations=perturbations, disturbance=disturbance)
+                               perturbations=perturbations, draws=draws)
             cell = summarise(metrics, settings)
             # a fingerprint of the draws this cell ran under: equal across its controllers
-            cell["disturbance_fingerprint"] = float(np.sum(np.asarray(disturbance) * np.arange(1, num + 1)[:, None]))
+            cell["draws_fingerprint"] = fingerprint(draws)
             outcome = classify(metrics, settings)
             failed = np.flatnonzero(outcome != 0)
             order = failed if failed.size else np.argsort(-metrics["time_to_converge"])
@@ -141,6 +140,8 @@ def study(system_name: str, *, controllers: tuple[str, ...] | None = None, speed
                 replay_file.write_text(json.dumps({
                     "system": system_name, "controller": c, "speed": speed, "seed": seed, "indices": worst.tolist(),
                     "settings": dataclasses.asdict(settings), "states": _state_to_json(state, worst),
+                    "perturbations": dataclasses.asdict(perturbations),
+                    "draws": {k: np.asarray(v)[worst].tolist() for k, v in draws.items()},
                 }))
                 cell["replay"] = replay_file.name  # next to report.json
     if outdir is not None:
@@ -168,9 +169,12 @@ def replay(path: str, controllers: tuple[str, ...] | None = None, progress: bool
     system = SYSTEMS[d["system"]]()
     settings = Settings(**d["settings"])
     state = _state_from_json(d["states"], system)
+    # the perturbations and the states' own draws, so a replay reproduces the study's rollouts
+    perturbations = Perturbations(**d.get("perturbations", {}))
+    draws = {k: jnp.asarray(v, dtype=jnp.uint32 if k == "noise" else float) for k, v in d.get("draws", {}).items()}
     out = {}
     for c in controllers or tuple(dict.fromkeys((d["controller"], "homtrack"))):
-        m = run_cell(system, c, settings, state, progress=progress)
+        m = run_cell(system, c, settings, state, progress=progress, perturbations=perturbations, draws=draws)
         out[c] = {"outcomes": [OUTCOMES[i] for i in classify(m, settings)],
                   "final_error": m["final_error"].tolist(), "time_to_converge": m["time_to_converge"].tolist()}
     return out
@@ -181,7 +185,8 @@ def sweep(system_name: str, parameter: str, values: tuple[float, ...], *, base: 
     """One :func:`study` per value of the perturbation ``parameter`` (a field of
     :class:`Perturbations`, e.g. ``"control_rate"``), on the same states; returns
     ``{"parameter", "values", "studies", "ultimate_error": {cell: [median, ...]}, "order":
-    {cell: fitted slope of log(max ultimate error) against log(value)}}``.
+    {cell: fitted slope of log(max ultimate error) against log(value)}}`` (against log(1 / value)
+    for a control rate, so a first-order hold reads 1; the values > 0 whose bound is finite).
 
     ``settings_for(value) -> Settings`` gives each study its settings (default: the study's own,
     with ``dt`` a tenth of the control period when sweeping ``control_rate``). With ``out``,
@@ -203,11 +208,12 @@ def sweep(system_name: str, parameter: str, values: tuple[float, ...], *, base: 
     result = {"system": system_name, "parameter": parameter, "values": list(values), "studies": studies,
               "ultimate_error": {c: [s["cells"][c]["ultimate_error"] for s in studies] for c in cells},
               "fraction_settled": {c: [s["cells"][c]["fraction_settled"] for s in studies] for c in cells}}
-    logs = np.log(np.asarray(values, dtype=float))
+    vals = np.asarray(values, dtype=float)
+    logs = np.log(np.where(vals > 0, vals, 1.0))
     result["order"] = {}
     for c in cells:
         worst = np.array([u["max"] for u in result["ultimate_error"][c]])
-        ok = np.isfinite(worst) & (worst > 0)
+        ok = np.isfinite(worst) & (worst > 0) & (vals > 0)
         slope = np.polyfit(logs[ok], np.log(worst[ok]), 1)[0] if ok.sum() >= 2 else float("nan")
         result["order"][c] = float(-slope) if parameter == "control_rate" else float(slope)
     if out is not None:

@@ -8,8 +8,10 @@ linearised error system at ``0_TQ``. At the horizon each rollout is classified i
 
 * ``converged``: configuration and velocity errors both below ``tol`` at ``t_final``;
 * ``not_converged``: finite, but not within ``tol`` by the horizon;
-* ``diverged``: finite with a velocity error above ``diverge`` (the controller drove the state off);
-* ``nan``: the state became non-finite (a controller singularity, e.g. a chart's pole).
+* ``diverged``: a velocity error above ``diverge`` at the horizon or at any time before (the
+  controller drove the state off; it may have overflowed since);
+* ``nan``: the state became non-finite without running off first (a controller singularity,
+  e.g. a chart's pole).
 """
 
 from __future__ import annotations
@@ -83,13 +85,16 @@ TAIL = 0.1  # the ultimate bound is the largest error over this last fraction of
 
 def start_metrics(like: jax.Array) -> tuple:
     zeros = jnp.zeros_like(like)
-    return (zeros,) * 9
+    return (zeros,) * 9 + (jnp.full_like(like, jnp.inf),)
 
 
 def track(carry_metrics, t, err, verr, z, effort, settings: Settings, saturated=False):
     """Update the per-state metrics with the errors at time ``t`` (``z``: :func:`modal_norm`),
     the effort applied over the step from ``t`` and whether the actuators saturated there."""
-    last_bad, peak, t_hi, t_lo, ult, ult_v, unsettled, sat_steps, effort_sum = carry_metrics
+    last_bad, peak, t_hi, t_lo, ult, ult_v, unsettled, sat_steps, effort_sum, t_div = carry_metrics
+    # the first time the velocity error passed the divergence threshold: a state that runs off
+    # and then overflows to NaN diverged, it did not hit a singularity
+    t_div = jnp.where((verr > settings.diverge) & (t < t_div), t, t_div)
     bad = ~((err < settings.tol) & (verr < settings.tol))
     last_bad = jnp.where(bad, t, last_bad)
     effort = jnp.where(jnp.isfinite(effort), effort, jnp.inf)
@@ -105,7 +110,7 @@ def track(carry_metrics, t, err, verr, z, effort, settings: Settings, saturated=
     unsettled = jnp.where(out, t, unsettled)
     sat_steps = sat_steps + jnp.asarray(saturated, err.dtype)
     effort_sum = effort_sum + effort
-    return last_bad, peak, t_hi, t_lo, ult, ult_v, unsettled, sat_steps, effort_sum
+    return last_bad, peak, t_hi, t_lo, ult, ult_v, unsettled, sat_steps, effort_sum, t_div
 
 
 def scan_with_metrics(step, state, errors, settings: Settings, xs):
@@ -121,8 +126,8 @@ def scan_with_metrics(step, state, errors, settings: Settings, xs):
 
 
 def metrics_out(metrics, err, verr, settings: Settings):
-    last_bad, peak, t_hi, t_lo, ult, ult_v, unsettled, sat_steps, effort_sum = metrics
-    return {"final_error": err, "final_velocity_error": verr, "time_to_converge": last_bad,
+    last_bad, peak, t_hi, t_lo, ult, ult_v, unsettled, sat_steps, effort_sum, t_div = metrics
+    return {"time_to_diverge": t_div, "final_error": err, "final_velocity_error": verr, "time_to_converge": last_bad,
             "peak_effort": peak, "t_band_enter": t_hi, "t_band_exit": t_lo, "ultimate_error": ult,
             "ultimate_velocity_error": ult_v, "time_to_settle": unsettled,
             "saturation_duty": sat_steps / settings.num_steps, "mean_effort": effort_sum / settings.num_steps}
@@ -145,8 +150,8 @@ def classify(metrics: dict[str, np.ndarray], settings: Settings) -> np.ndarray:
     err, verr = metrics["final_error"], metrics["final_velocity_error"]
     finite = np.isfinite(err) & np.isfinite(verr) & np.isfinite(metrics["peak_effort"])
     conv = finite & (err < settings.tol) & (verr < settings.tol)
-    div = finite & ~conv & (verr > settings.diverge)
-    return np.where(~finite, 3, np.where(conv, 0, np.where(div, 2, 1)))
+    div = ~conv & ((finite & (verr > settings.diverge)) | np.isfinite(metrics["time_to_diverge"]))
+    return np.where(div, 2, np.where(~finite, 3, np.where(conv, 0, 1)))
 
 
 def decay_rate(metrics: dict[str, np.ndarray], settings: Settings) -> np.ndarray:
@@ -184,10 +189,10 @@ def summarise(metrics: dict[str, np.ndarray], settings: Settings) -> dict:
 
 def _practical(metrics: dict[str, np.ndarray], outcome: np.ndarray, settings: Settings) -> dict:
     """What a held, saturated or disturbed loop is judged by: the ultimate bound (per state the
-    largest error over the last :data:`TAIL` of the horizon; median, p95, max over the finite
-    states), the fraction settled within ``settle_tol``, the time to settle, mean effort and
-    saturation duty cycle."""
-    finite = outcome != 3
+    largest error over the last :data:`TAIL` of the horizon; median, p95, max over the states that
+    neither diverged nor became non-finite, which are counted apart), the fraction settled within
+    ``settle_tol``, the time to settle, mean effort and saturation duty cycle."""
+    finite = outcome < 2
     ult, ult_v = metrics["ultimate_error"][finite], metrics["ultimate_velocity_error"][finite]
     settled = finite & (metrics["ultimate_error"] < settings.settle_tol) & \
         (metrics["ultimate_velocity_error"] < settings.settle_tol)

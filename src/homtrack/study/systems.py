@@ -30,6 +30,7 @@ from homtrack.lie.control import errors as group_errors
 from homtrack.lie.control import tracking_torque as corollary2
 from homtrack.lie.groups import SO3, LieGroup
 from homtrack.lie.navigation import ProductSum, QuadraticRn, SO3Trace
+from homtrack.lie.plant import acceleration as rigid_body_acceleration
 from homtrack.lie.plant import rkmk_step
 from homtrack.lie.references import FlippingHelix, TumblingAttitude
 from homtrack.sphere import lift as lifts
@@ -40,7 +41,7 @@ from homtrack.sphere.references import FigureEight
 from homtrack.sphere.space import project_state, random_states
 from homtrack.study import baselines
 from homtrack.study.metrics import Settings, modal_norm, rate_form, scan_with_metrics, track
-from homtrack.study.perturbations import Perturbations
+from homtrack.study.perturbations import Perturbations, sampled_loop
 
 
 class System(abc.ABC):
@@ -73,21 +74,42 @@ class System(abc.ABC):
     def force_dim(self) -> int:
         """The number of actuator channels a disturbance acts on."""
 
+    @property
+    @abc.abstractmethod
+    def model_dim(self) -> int:
+        """The number of the plant's mass and inertia parameters a model mismatch scales."""
+
+    def valid_model(self, scales: np.ndarray) -> np.ndarray:
+        """``(N,)``: whether the factors ``scales (N, model_dim)`` make a physical plant."""
+        return np.ones(scales.shape[0], dtype=bool)
+
+    @abc.abstractmethod
+    def measure(self, y: tuple[Any, Array], key: Array, sigma: float) -> tuple[Any, Array]:
+        """A noisy measurement of one state (on the manifold), noise ``sigma`` per coordinate."""
+
+    def nominal_draws(self, num: int) -> dict[str, Array]:
+        """The draws of an unperturbed cell: no disturbance, the model's plant, unused noise keys."""
+        return {"disturbance": jnp.zeros((num, self.force_dim)), "model": jnp.ones((num, self.model_dim)),
+                "noise": jax.random.key_data(jax.random.split(jax.random.key(0), num))}
+
     @abc.abstractmethod
     def _run(self, controller: str, settings: Settings, perturbations: Perturbations, state: tuple[Any, Array],
-             disturbance: Array) -> dict[str, Array]:
+             draws: dict[str, Array]) -> dict[str, Array]:
         """Jitted rollout of one chunk; returns per-state metrics (see :func:`_per_state_scan`)."""
 
     def run(self, controller: str, settings: Settings, state: tuple[Any, Array], *,
-            perturbations: Perturbations = Perturbations(), disturbance: Array | None = None) -> dict[str, np.ndarray]:
-        """Per-state metrics of ``state`` under ``controller``; ``disturbance (N, force_dim)`` the
-        constant disturbance of each state (zero by default)."""
+            perturbations: Perturbations = Perturbations(), draws: dict[str, Array] | None = None) -> dict[str, np.ndarray]:
+        """Per-state metrics of ``state`` under ``controller`` and ``perturbations``; ``draws`` those
+        of :meth:`Perturbations.draws` for these N states (default :meth:`nominal_draws`)."""
         if controller not in self.controllers:
             raise ValueError(f"controller must be one of {sorted(self.controllers)} for {self.name}, got {controller!r}")
-        if disturbance is None:
-            disturbance = jnp.zeros((state[1].shape[0], self.force_dim))
-        perturbations.hold_steps(settings.dt)  # dt must divide the control period
-        out = self._run(controller, settings, perturbations, state, jnp.asarray(disturbance))
+        n = state[1].shape[0]
+        draws = {**self.nominal_draws(n), **(draws or {})}
+        for k, shape in (("disturbance", (n, self.force_dim)), ("model", (n, self.model_dim)), ("noise", (n, 2))):
+            if tuple(np.shape(draws[k])) != shape:
+                raise ValueError(f"draws[{k!r}] must have shape {shape}, got {tuple(np.shape(draws[k]))}")
+        perturbations.hold_steps(settings.dt)  # dt must divide the control period, the delay be whole samples
+        out = self._run(controller, settings, perturbations, state, {k: jnp.asarray(v) for k, v in draws.items()})
         return {k: np.asarray(v) for k, v in out.items()}
 
 
@@ -133,9 +155,25 @@ class SphereSystem(System):
     def force_dim(self):
         return 3
 
-    def _run(self, controller, settings, perturbations, state, disturbance):
+    @property
+    def model_dim(self):
+        return 1
+
+    def measure(self, y, key, sigma):
+        """A noisy measurement of one state ``(q (3,), q_dot (3,))``: ``q + n`` re-projected, ``n``
+        tangent with ``N(0, sigma^2)`` coordinates; the velocity's noise projected onto the
+        measured configuration's tangent space."""
+        q, qdot = y
+        kq, kv = jax.random.split(key)
+        n = sigma * jax.random.normal(kq, q.shape)
+        q_seen = q + n - jnp.dot(n, q) * q
+        q_seen = q_seen / jnp.linalg.norm(q_seen)
+        v = qdot + sigma * jax.random.normal(kv, qdot.shape)
+        return q_seen, v - jnp.dot(v, q_seen) * q_seen
+
+    def _run(self, controller, settings, perturbations, state, draws):
         R0 = lifts.default_initial(self.reference(jnp.asarray(0.0))[0])
-        return _sphere_run(self, controller, settings, perturbations, R0, *state, disturbance)
+        return _sphere_run(self, controller, settings, perturbations, R0, *state, draws)
 
 
 def _per_state_scan(step_one, table, state, errors_one, settings: Settings):
@@ -156,28 +194,9 @@ def _per_state_scan(step_one, table, state, errors_one, settings: Settings):
     return scan_with_metrics(body, soa, errors, settings, xs=(ks, table))
 
 
-def _held(perturbations: Perturbations, dt: float, control: Callable, field: Callable):
-    """The step's actuation and vector field: continuous (the controller at every stage) or held
-    (evaluated once per control period at its start, ``u`` carried between periods).
-
-    ``control(ctx, y) -> (u, saturated)``, ``field(ctx, y, u) -> y_dot``; returns
-    ``actuate(k, ctx0, y, u_prev) -> (u, saturated)`` and ``vector_field(u) -> (ctx, y) -> y_dot``."""
-    hold = perturbations.hold_steps(dt)
-    if hold is None:
-        return (lambda k, ctx0, y, u: control(ctx0, y)), (lambda u: lambda ctx, y: field(ctx, y, control(ctx, y)[0]))
-
-    def actuate(k, ctx0, y, u):
-        fresh = control(ctx0, y)
-        held = (u, jnp.zeros((), dtype=bool))
-        # k is shared by every state, so this is a real branch, not a select
-        return jax.lax.cond(k % hold == 0, lambda: fresh, lambda: held)
-
-    return actuate, (lambda u: lambda ctx, y: field(ctx, y, u))
-
-
 @functools.partial(jax.jit, static_argnames=("system", "controller", "settings", "perturbations"))
 def _sphere_run(system: SphereSystem, controller, settings: Settings, perturbations: Perturbations, R0, q0, qdot0,
-                disturbance):
+                draws):
     ref, m, dt = system.reference, system.mass, settings.dt
     force = system._force(controller)
     # The lift and the reference at every stage time, once per chunk: ~5 us per step.
@@ -187,9 +206,12 @@ def _sphere_run(system: SphereSystem, controller, settings: Settings, perturbati
     def control(ctx, y):
         return perturbations.saturate(force(*y, *ctx), norm=True)
 
-    def plant(ctx, y, u, w):
+    def plant(ctx, y, u, w, mass):
         q, qdot = y
-        return qdot, sphere_acceleration(q, qdot, u + w, m)
+        return qdot, sphere_acceleration(q, qdot, u + w, mass)
+
+    def noisy(y, key):
+        return system.measure(y, key, perturbations.noise)
 
     form = system.rate_form
 
@@ -201,18 +223,23 @@ def _sphere_run(system: SphereSystem, controller, settings: Settings, perturbati
         q_d, qd_dot, _ = ref(t)
         return measure(q, qdot, q_d, qd_dot)
 
+    def loop(draw):
+        return sampled_loop(perturbations, dt, control,
+                            lambda c, s, v: plant(c, s, v, draw["disturbance"], m * draw["model"][0]), noisy)
+
     def step_one(ctx, k, y, metrics):
-        w, u, q, qdot = y
+        draw, memory, q, qdot = y
         context = functools.partial(stage_row, ctx)
-        actuate, vector_field = _held(perturbations, dt, control, lambda c, s, v: plant(c, s, v, w))
-        u, saturated = actuate(k, context(0.0), (q, qdot), u)
+        _, actuate, vector_field = loop(draw)
+        u, saturated, memory = actuate(k, context(0.0), (q, qdot), memory, draw["noise"])
         q, qdot = project_state(*rk_step(RK4, vector_field(u), context, (q, qdot), dt))
         _, (q_d, qd_dot, _) = context(1.0)
         err, verr, z = measure(q, qdot, q_d, qd_dot)
-        return (w, u, q, qdot), track(metrics, (k + 1) * dt, err, verr, z, jnp.linalg.norm(u, axis=-1), settings,
-                                      saturated)
+        return (draw, memory, q, qdot), track(metrics, (k + 1) * dt, err, verr, z, jnp.linalg.norm(u, axis=-1),
+                                              settings, saturated)
 
-    return _per_state_scan(step_one, table, (disturbance, jnp.zeros_like(q0), q0, qdot0), errors, settings)
+    memory = jax.vmap(lambda d, y, u: loop(d)[0](y, u))(draws, (q0, qdot0), jnp.zeros_like(q0))
+    return _per_state_scan(step_one, table, (draws, memory, q0, qdot0), errors, settings)
 
 
 # --- Lie groups: SO(3) and the aerial robot --------------------------------------------------------
@@ -328,13 +355,28 @@ class GroupSystem(System):
     def force_dim(self):
         return self.group.dim
 
-    def _run(self, controller, settings, perturbations, state, disturbance):
-        return _group_run(self, controller, settings, perturbations, *state, disturbance)
+    @property
+    def model_dim(self):
+        return 4 if self.aerial else 3
+
+    def measure(self, y, key, sigma):
+        """A noisy measurement of one state ``(g, xi (dim,))``: ``g exp(n)`` and ``xi + n'`` with
+        ``n, n'`` i.i.d. ``N(0, sigma^2)`` per coordinate."""
+        g, xi = y
+        kg, kv = jax.random.split(key)
+        return self.group.retract(g, sigma * jax.random.normal(kg, xi.shape)), xi + sigma * jax.random.normal(kv, xi.shape)
+
+    def valid_model(self, scales):
+        J = np.asarray(self.J) * scales[:, -3:]
+        return np.all(J.sum(-1, keepdims=True) - 2 * J > 0, axis=-1)
+
+    def _run(self, controller, settings, perturbations, state, draws):
+        return _group_run(self, controller, settings, perturbations, *state, draws)
 
 
 @functools.partial(jax.jit, static_argnames=("system", "controller", "settings", "perturbations"))
 def _group_run(system: GroupSystem, controller, settings: Settings, perturbations: Perturbations, g0, xi0,
-               disturbance):
+               draws):
     group, ref, plant = system.group, system.reference, system.plant
     dt = settings.dt
     torque = system._torque(controller)
@@ -357,10 +399,16 @@ def _group_run(system: GroupSystem, controller, settings: Settings, perturbation
         f = jnp.einsum("...ij,...j->...i", g[1], u[..., :3]) - up
         return jnp.linalg.norm(jnp.concatenate([f, u[..., 3:]], -1), axis=-1)
 
-    def respond(g, xi, u):
+    J = jnp.asarray(system.J)
+
+    def respond(g, xi, u, scale):
+        """The true plant's response: the model's mass and moments times ``scale``."""
         if system.aerial:
-            return plant.physical_acceleration(g, xi, u[..., :3], u[..., 3:])
-        return plant.acceleration(g, xi, u)
+            return plant.physical_acceleration(g, xi, u[..., :3], u[..., 3:], mass=plant.mass * scale[0], J=J * scale[1:])
+        return rigid_body_acceleration(group, xi, u, jnp.diag(J * scale), jnp.diag(1.0 / (J * scale)))
+
+    def noisy(y, key):
+        return system.measure(y, key, perturbations.noise)
 
     form = system.rate_form
 
@@ -370,22 +418,27 @@ def _group_run(system: GroupSystem, controller, settings: Settings, perturbation
         log_e = group.log(e)
         return jnp.linalg.norm(log_e, axis=-1), jnp.linalg.norm(xi_e, axis=-1), modal_norm(log_e, xi_e, form)
 
+    def loop(draw):
+        return sampled_loop(perturbations, dt, control,
+                            lambda c, s, v: respond(*s, v + draw["disturbance"], draw["model"]), noisy)
+
     def step_one(ctx, k, y, metrics):
-        w, u, g, xi = y
+        draw, memory, g, xi = y
         context = functools.partial(stage_row, ctx)
-        actuate, vector_field = _held(perturbations, dt, control, lambda c, s, v: respond(*s, v + w))
-        u, saturated = actuate(k, context(0.0), (g, xi), u)
+        _, actuate, vector_field = loop(draw)
+        u, saturated, memory = actuate(k, context(0.0), (g, xi), memory, draw["noise"])
         field = vector_field(u)
         g, xi = rkmk_step(RK4, group, lambda c, a, b: field(c, (a, b)), context, g, xi, dt)
         err, verr, z = errors_at(context(1.0), g, xi)
         if system.aerial:  # off to infinity in R^3 counts as divergence, like a runaway speed
             verr = jnp.maximum(verr, jnp.where(err > settings.diverge, err, 0.0))
-        return (w, u, g, xi), track(metrics, (k + 1) * dt, err, verr, z, effort(y[2], u), settings, saturated)
+        return (draw, memory, g, xi), track(metrics, (k + 1) * dt, err, verr, z, effort(y[2], u), settings, saturated)
 
     def errors(t, g, xi):
         return errors_at(ref(t), g, xi)
 
-    return _per_state_scan(step_one, table, (disturbance, jnp.zeros_like(xi0), g0, xi0), errors, settings)
+    memory = jax.vmap(lambda d, y, u: loop(d)[0](y, u))(draws, (g0, xi0), jnp.zeros_like(xi0))
+    return _per_state_scan(step_one, table, (draws, memory, g0, xi0), errors, settings)
 
 
 SYSTEMS: dict[str, Callable[[], System]] = {
