@@ -264,3 +264,47 @@ def test_study_report_and_replay(tmp_path):
                 "states": {"g": [(-np.asarray(q_d)).tolist()], "xi": [(-np.asarray(qd_dot)).tolist()]}}
     (tmp_path / "antipode.json").write_text(json.dumps(antipode))
     assert main(["verify", "--replay", str(tmp_path / "antipode.json")]) == 1
+
+
+@pytest.mark.parametrize("name", ["sphere", "so3", "aerial"])
+def test_every_baseline_has_the_papers_linearisation_at_the_reference(name):
+    """The fair comparison: each controller's closed loop, linearised at the reference at rest,
+    has the eigenvalues of the paper's error system (analytic, from the gains), and the
+    forward-mode Jacobian is the central finite difference of the closed loop."""
+    system = V.SYSTEMS[name]()
+    analytic = np.asarray(system.linearised_eigenvalues())
+    for c in system.controllers:
+        field, d = system.closed_loop_field(c)
+        A = system.closed_loop_matrix(c)
+        h = 1e-6
+        fd = np.stack([(field(h * e) - field(-h * e)) / (2 * h) for e in jnp.eye(2 * d)], -1)
+        np.testing.assert_allclose(A, fd, atol=1e-6 * max(1.0, np.abs(A).max()))
+        eig = system.controller_eigenvalues(c)
+        want = np.tile(analytic, eig.size // analytic.size)  # S^2: each root once per tangent direction
+        want = want[np.lexsort((want.imag, want.real))]
+        np.testing.assert_allclose(eig, want, atol=1e-9 * np.abs(want).max(), err_msg=c)
+
+
+def test_lee_with_the_weighted_error_is_corollary_2_but_the_gyroscopic_term():
+    """With G = 2K, kR = 1, kW = D, Lee's torque is Corollary 2's minus (J xi_e) x xi_e, along a
+    moving reference and far from it (uniform attitudes)."""
+    from homtrack.lie.control import errors as group_errors
+    from homtrack.lie.control import tracking_torque
+
+    system = V.GroupSystem()
+    group, nav = system.group, system.nav
+    J = jnp.diag(jnp.asarray(system.J))
+    K, D = jnp.diag(jnp.asarray(system.K)), jnp.diag(jnp.asarray(system.D))
+    R = group.random(jax.random.key(11), (64,))
+    W = 2.0 * jax.random.normal(jax.random.key(12), (64, 3))
+    ts = jnp.linspace(0.0, 5.0, 64)
+    refs = jax.vmap(system.reference)(ts)
+
+    def both(R_, W_, ref):
+        lee = B.lee_so3(R_, W_, ref, J, 1.0, D, G=2.0 * K)
+        paper = tracking_torque(group, R_, W_, *ref, J, D, nav)
+        _, xi_e = group_errors(group, R_, W_, ref[0], ref[1])
+        return lee, paper - jnp.cross(J @ xi_e, xi_e)
+
+    lee, expected = jax.vmap(both)(R, W, refs)
+    np.testing.assert_allclose(lee, expected, atol=1e-12 * float(np.abs(expected).max()))

@@ -119,21 +119,25 @@ def spherical_angles(q, qdot, ref, kp, kd, mass):
 # --- SO(3) ---------------------------------------------------------------------------------------
 
 
-def lee_so3(R, Omega, ref, J, kR, kOmega):
-    """Lee, Leok & McClamroch 2010 (eq. (20) there, attitude part):
+def lee_so3(R, Omega, ref, J, kR, kOmega, G=None):
+    """Lee, Leok & McClamroch 2010 (eq. (20) there, attitude part), with the weighted error
+    function ``Psi = tr(G (I - R_d^T R)) / 2`` of Lee's later papers (``G = I`` is the 2010 one):
 
-    ``e_R = vee(R_d^T R - R^T R_d)/2``, ``e_W = W - R^T R_d W_d``,
+    ``e_R = vee(G R_d^T R - R^T R_d G)/2``, ``e_W = W - R^T R_d W_d``,
     ``tau = -kR e_R - kW e_W + W x J W - J (hat(W) R^T R_d W_d - R^T R_d W_d_dot)``.
 
     Almost-global exponential attractiveness is shown for ``Psi(0) < 2`` with a bounded velocity
-    error; ``J (3, 3)``, scalar gains."""
+    error; ``J (3, 3)``; ``kR`` a scalar, ``kOmega`` a scalar or ``(3, 3)``, ``G (3, 3)`` SPD.
+    With ``G = 2 K``, ``kR = 1``, ``kOmega = D`` the torque is Corollary 2's for ``P = tr(K (I - E))``
+    and damping ``D`` minus ``(J xi_e) x xi_e`` (tested): the same linearisation at the reference."""
     R_d, W_d, W_d_dot = ref
     E = R_d.T @ R
-    e_R = 0.5 * vee(E - E.T)
+    GE = E if G is None else G @ E
+    e_R = 0.5 * vee(GE - GE.T)
     Wd_b = E.T @ W_d
     e_W = Omega - Wd_b
-    return (-kR * e_R - kOmega * e_W + jnp.cross(Omega, J @ Omega)
-            - J @ (jnp.cross(Omega, Wd_b) - E.T @ W_d_dot))
+    damping = kOmega @ e_W if jnp.ndim(kOmega) == 2 else kOmega * e_W
+    return -kR * e_R - damping + jnp.cross(Omega, J @ Omega) - J @ (jnp.cross(Omega, Wd_b) - E.T @ W_d_dot)
 
 
 def maithripala_so3(R, Omega, ref, J, K, D):

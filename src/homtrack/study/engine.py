@@ -110,8 +110,15 @@ def study(system_name: str, *, controllers: tuple[str, ...] | None = None, speed
         "settings": dataclasses.asdict(settings), "outcomes": list(OUTCOMES),
         "linearised_eigenvalues": [[float(z.real), float(z.imag)] for z in eig],
         "predicted_decay_rate": float(-np.max(eig.real)), "perturbations": dataclasses.asdict(perturbations),
-        "cells": {},
+        "controller_eigenvalues": {}, "linearised_rate": {}, "linearisation_gap": {}, "cells": {},
     }
+    # each controller's own linearisation at the reference at rest, beside the paper's
+    paper = system.controller_eigenvalues("homtrack")
+    for c in controllers:
+        eig_c = system.controller_eigenvalues(c)
+        result["controller_eigenvalues"][c] = [[float(z.real), float(z.imag)] for z in eig_c]
+        result["linearised_rate"][c] = float(-np.max(eig_c.real))
+        result["linearisation_gap"][c] = float(np.max(np.abs(eig_c - paper)))
     raw = {}
     outdir = None
     if out is not None:

@@ -7,8 +7,8 @@ from pathlib import Path
 
 def markdown_table(result: dict) -> str:
     lines = ["| controller | speed std | converged | 95% CI (Clopper-Pearson) | not conv. | diverged | NaN | "
-             "median / max t_conv (s) | median / max effort | decay rate |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+             "median / max t_conv (s) | median / max effort | decay rate | linearised rate |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for c in result["controllers"]:
         for s in result["speeds"]:
             cell = result["cells"][f"{c}@{s:g}"]
@@ -19,7 +19,8 @@ def markdown_table(result: dict) -> str:
             lines.append(
                 f"| {c} | {s:g} | {k['converged']}/{cell['n']} ({100 * cell['fraction_converged']:.3f}%) | "
                 f"[{100 * lo:.3f}%, {100 * hi:.3f}%] | {k['not_converged']} | {k['diverged']} | {k['nan']} | "
-                f"{t['median']:.2f} / {t['max']:.2f} | {e['median']:.3g} / {e['max']:.3g} | {cell['decay_rate_median']:.3f} |"
+                f"{t['median']:.2f} / {t['max']:.2f} | {e['median']:.3g} / {e['max']:.3g} | {cell['decay_rate_median']:.3f} | "
+                f"{result['linearised_rate'][c]:.3f} |"
             )
     return "\n".join(lines)
 
@@ -59,7 +60,12 @@ def markdown_report(result: dict) -> str:
         markdown_table(result),
         "",
         *([f"Perturbations: {result['perturbations']}.", "", practical_table(result), ""]
-          if any(v not in (None, False, 0.0) for v in result.get("perturbations", {}).values()) else []),
+          if any(v not in (None, False, 0.0) for v in result["perturbations"].values()) else []),
+        "Each controller's closed loop linearised at the reference at rest (forward-mode derivatives, in the paper's "
+        "error coordinates): the table's linearised rate is its slowest mode; the largest distance of its eigenvalues "
+        "from the paper's controller's: " + ", ".join(f"{c} {g:.1e}" for c, g in result["linearisation_gap"].items())
+        + ".",
+        "",
         f"Linearised error system of the paper's controller at 0_TQ: eigenvalues {eig}; predicted decay rate "
         f"{result['predicted_decay_rate']:.3f} 1/s (the slowest mode), against the measured median rate in the table "
         f"(the modal norm of the errors falling from 1e-2 to 1e-5, exact on an oscillating slowest mode).",

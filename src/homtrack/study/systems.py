@@ -63,6 +63,25 @@ class System(abc.ABC):
     def linearised_eigenvalues(self) -> np.ndarray:
         """Eigenvalues of the paper's error system linearised at ``0_TQ``."""
 
+    @abc.abstractmethod
+    def closed_loop_field(self, controller: str) -> tuple[Callable[[Array], Array], int]:
+        """``(field, d)``: ``controller``'s closed loop with the reference frozen at rest at its
+        initial configuration, as ``x_dot = field(x)`` for ``x = (e, e_dot) (2d,)`` in error
+        coordinates about the reference; ``x = 0`` is the reference."""
+
+    def closed_loop_matrix(self, controller: str) -> np.ndarray:
+        """``A (2d, 2d)``: the Jacobian of :meth:`closed_loop_field` at the reference (exact
+        forward-mode derivatives; the tests check them against finite differences). A baseline's
+        linearisation along a moving reference may vary with time; at rest it is a property of
+        its gains, which is what a fair comparison matches."""
+        field, d = self.closed_loop_field(controller)
+        return np.asarray(jax.jacfwd(field)(jnp.zeros(2 * d)))
+
+    def controller_eigenvalues(self, controller: str) -> np.ndarray:
+        """Eigenvalues of :meth:`closed_loop_matrix`, sorted by real part then imaginary part."""
+        eig = np.linalg.eigvals(self.closed_loop_matrix(controller))
+        return eig[np.lexsort((eig.imag, eig.real))]
+
     @property
     def rate_form(self) -> tuple[float, float]:
         """The modal norm's coefficients for the decay rate (:func:`homtrack.study.metrics.rate_form`)."""
@@ -158,6 +177,26 @@ class SphereSystem(System):
     @property
     def model_dim(self):
         return 1
+
+    def closed_loop_field(self, controller):
+        """In gnomonic coordinates ``a`` about ``q_d`` (``q = (q_d + B a) / |q_d + B a|``, ``B``
+        an orthonormal basis of ``T_{q_d} S^2``) and ``b = a_dot``: to first order ``q_dot = B b``
+        and ``b_dot = B^T q_ddot``, which is all a Jacobian at ``(0, 0)`` sees."""
+        q_d = self.reference(jnp.asarray(0.0))[0]
+        R0 = lifts.default_initial(q_d)
+        B = R0[:, :2]  # R0 e_3 = q_d, so its first columns span the tangent plane
+        zero3, zero33 = jnp.zeros(3), jnp.zeros((3, 3))
+        force = self._force(controller)
+        lift, ref = (R0, zero33, zero33), (q_d, zero3, zero3)
+
+        def field(x):
+            a, b = x[:2], x[2:]
+            q = (q_d + B @ a) / jnp.linalg.norm(q_d + B @ a)
+            qdot = B @ b - jnp.dot(q, B @ b) * q
+            qddot = sphere_acceleration(q, qdot, force(q, qdot, lift, ref), self.mass)
+            return jnp.concatenate([b, B.T @ qddot])
+
+        return field, 2
 
     def measure(self, y, key, sigma):
         """A noisy measurement of one state ``(q (3,), q_dot (3,))``: ``q + n`` re-projected, ``n``
@@ -257,10 +296,20 @@ class GroupSystem(System):
     omnidirectional aerial robot under gravity on R^3 x SO(3) (:class:`FlippingHelix`).
 
     The paper's controller uses ``P`` (``SO3Trace(K)`` [+ ``QuadraticRn(Kx)``]), damping ``D`` and
-    the body inertia. The baselines replace the attitude part with the same linearisation:
-    Lee's scalar ``kR`` is the mean stiffness eigenvalue of ``P`` and ``kW`` the mean of ``D``;
-    Maithripala's unit-metric error system is scaled by the mean inertia; the Euler-angle PD uses
-    ``J^-1`` times the stiffness and damping. The position part (aerial) is the same for all.
+    the body inertia. Each baseline's gains are mapped so that its closed loop has the paper's
+    linearisation at a reference at rest (:meth:`closed_loop_matrix` checks it per controller):
+
+    * Lee-Leok-McClamroch with the weighted error ``G = 2 K``, ``kR = 1``, ``kW = D``: the same
+      torque but for the gyroscopic term ``(J xi_e) x xi_e``, quadratic in the velocity error;
+    * Maithripala's unit-metric spatial error system ``eta_dot = -zeta_K'(E) - D' eta`` with
+      ``D' = J^-1 D`` and ``K'`` such that its stiffness ``tr(K') I - K'`` is ``J^-1 H``
+      (``H = tr(K) I - K``): the same spectrum, with the modes in the spatial frame (rotated by
+      ``R_d`` from the paper's body-frame error coordinates);
+    * the Euler-angle PD with ``J^-1 H`` and ``J^-1 D``.
+
+    ``J``, ``K`` and ``D`` are diagonal, so the mapped gains are too; ``K'`` must be positive
+    (``J^-1 H`` satisfying the triangle inequality), which these defaults do. The position part
+    (aerial) is the paper's for every controller.
     """
 
     aerial: bool = False
@@ -335,11 +384,13 @@ class GroupSystem(System):
 
         if controller == "homtrack":
             return paper
+        Hu = np.diag(np.diag(H) / np.asarray(self.J))  # J^-1 H: the unit-metric stiffness
+        Du = jnp.asarray(np.diag(np.asarray(self.D) / np.asarray(self.J)))
+        Ku = np.trace(Hu) / 2 * np.eye(3) - Hu  # tr(Ku) I - Ku = Hu
         attitude = {
-            "lee": lambda R, W, r: baselines.lee_so3(R, W, r, J, float(np.mean(np.linalg.eigvalsh(H))), float(np.mean(self.D))),
-            "maithripala": lambda R, W, r: baselines.maithripala_so3(R, W, r, J, K / np.mean(self.J), Da / np.mean(self.J)),
-            "euler_angles": lambda R, W, r: baselines.euler_angles_so3(
-                R, W, r, J, jnp.asarray(np.linalg.solve(np.diag(self.J), H)), jnp.asarray(np.diag(np.asarray(self.D) / np.asarray(self.J)))),
+            "lee": lambda R, W, r: baselines.lee_so3(R, W, r, J, 1.0, Da, G=2.0 * K),
+            "maithripala": lambda R, W, r: baselines.maithripala_so3(R, W, r, J, jnp.asarray(Ku), Du),
+            "euler_angles": lambda R, W, r: baselines.euler_angles_so3(R, W, r, J, jnp.asarray(Hu), Du),
         }[controller]
         if not self.aerial:
             return attitude
@@ -358,6 +409,21 @@ class GroupSystem(System):
     @property
     def model_dim(self):
         return 4 if self.aerial else 3
+
+    def closed_loop_field(self, controller):
+        """In the paper's coordinates ``g = g_d exp(a)``, ``xi_e = xi = b`` (the reference at rest),
+        to first order ``a_dot = b``; ``b_dot`` is the plant's response to the controller."""
+        g_d = self.reference(jnp.asarray(0.0))[0]
+        d = self.group.dim
+        torque, plant, group = self._torque(controller), self.plant, self.group
+        ref = (g_d, jnp.zeros(d), jnp.zeros(d))
+
+        def field(x):
+            a, b = x[:d], x[d:]
+            g = group.retract(g_d, a)
+            return jnp.concatenate([b, plant.acceleration(g, b, torque(g, b, ref))])
+
+        return field, d
 
     def measure(self, y, key, sigma):
         """A noisy measurement of one state ``(g, xi (dim,))``: ``g exp(n)`` and ``xi + n'`` with
