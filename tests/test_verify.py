@@ -266,14 +266,26 @@ def test_study_report_and_replay(tmp_path):
     assert main(["verify", "--replay", str(tmp_path / "antipode.json")]) == 1
 
 
-@pytest.mark.parametrize("name", ["sphere", "so3", "aerial"])
+def _gyroscopic_eigenvalues(system):
+    """The spinning satellite's bearing without the cancellation, linearised at rest by hand:
+    J1 a'' = -kp a - kd a' + J3 s S a' with S the quarter turn of the tangent plane."""
+    S = np.array([[0.0, -1.0], [1.0, 0.0]])
+    A = np.block([[np.zeros((2, 2)), np.eye(2)],
+                  [-system.kp / system.J1 * np.eye(2), (-system.kd * np.eye(2) + system.J3 * system.spin * S) / system.J1]])
+    return np.linalg.eigvals(A)
+
+
+@pytest.mark.parametrize("name", ["sphere", "so3", "aerial", "satellite", "satellite_spin"])
 def test_every_baseline_has_the_papers_linearisation_at_the_reference(name):
     """The fair comparison: each controller's closed loop, linearised at the reference at rest,
     has the eigenvalues of the paper's error system (analytic, from the gains), and the
-    forward-mode Jacobian is the central finite difference of the closed loop."""
+    forward-mode Jacobian is the central finite difference of the closed loop. The one
+    exception is by design: the spinning satellite without Remark 1's cancellation, whose
+    gyroscopic coupling the hand linearisation gives."""
     system = V.SYSTEMS[name]()
-    analytic = np.asarray(system.linearised_eigenvalues())
     for c in system.controllers:
+        analytic = np.asarray(_gyroscopic_eigenvalues(system) if (name, c) == ("satellite_spin", "homtrack_uncancelled")
+                              else system.linearised_eigenvalues())
         field, d = system.closed_loop_field(c)
         A = system.closed_loop_matrix(c)
         h = 1e-6
@@ -308,3 +320,24 @@ def test_lee_with_the_weighted_error_is_corollary_2_but_the_gyroscopic_term():
 
     lee, expected = jax.vmap(both)(R, W, refs)
     np.testing.assert_allclose(lee, expected, atol=1e-12 * float(np.abs(expected).max()))
+
+
+def test_the_satellite_study_measures_the_full_bodys_bearing():
+    """The study's satellite rollout is :func:`homtrack.satellite.simulate`'s (same full body, same
+    RKMK4 steps): the bearing errors at the horizon agree; with spin, the uncancelled law does not
+    converge and the paper's (with Remark 1) does."""
+    import homtrack.satellite as sat
+
+    system = V.SYSTEMS["satellite_spin"]()
+    settings = V.Settings(t_final=6.0, dt=1e-2, chunk=16)
+    R0, Om0 = system.sample(jax.random.key(13), 16, 1.0)
+    for c, cancel in (("homtrack", True), ("homtrack_uncancelled", False)):
+        m = V.run_cell(system, c, settings, (R0, Om0), progress=False)
+        out = sat.simulate(system.reference, R0, Om0, J1=system.J1, J3=system.J3, kp=system.kp, kd=system.kd,
+                           t_final=6.0, dt=1e-2, save_every=600, spin_compensation=cancel)
+        np.testing.assert_allclose(m["final_error"], np.asarray(out.position_error[-1]), rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(m["final_velocity_error"], np.asarray(out.velocity_error[-1]), rtol=1e-9, atol=1e-12)
+    long = V.Settings(t_final=20.0, dt=1e-2, chunk=16)
+    paper = V.summarise(V.run_cell(system, "homtrack", long, (R0, Om0), progress=False), long)
+    bare = V.summarise(V.run_cell(system, "homtrack_uncancelled", long, (R0, Om0), progress=False), long)
+    assert paper["counts"]["converged"] == 16 and bare["counts"]["converged"] == 0

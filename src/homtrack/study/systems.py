@@ -24,6 +24,8 @@ import numpy as np
 from homtrack.core.driver import stage_row, stage_times
 from homtrack.core.integrators import RK4, rk_step
 from homtrack.core.shapes import Array
+from homtrack.core.so import hat
+from homtrack import satellite
 from homtrack.lie.aerial import AerialRobot
 from homtrack.lie.closed_loop import EulerPoincare, Plant
 from homtrack.lie.control import errors as group_errors
@@ -37,7 +39,7 @@ from homtrack.sphere import lift as lifts
 from homtrack.sphere.closed_loop import lift_table
 from homtrack.sphere.control import tracking_force as corollary1
 from homtrack.sphere.plant import acceleration as sphere_acceleration
-from homtrack.sphere.references import FigureEight
+from homtrack.sphere.references import FigureEight, Loxodrome
 from homtrack.sphere.space import project_state, random_states
 from homtrack.study import baselines
 from homtrack.study.metrics import Settings, modal_norm, rate_form, scan_with_metrics, track
@@ -507,8 +509,162 @@ def _group_run(system: GroupSystem, controller, settings: Settings, perturbation
     return _per_state_scan(step_one, table, (draws, memory, g0, xi0), errors, settings)
 
 
+# --- the axisymmetric satellite: output tracking on S^2 through the full body ------------------
+SATELLITE_CONTROLLERS = {
+    "homtrack": "Corollary 1 on the bearing (m = J1) with Remark 1's spin cancellation (Welde & Kumar 2024)",
+    "homtrack_uncancelled": "Corollary 1 on the bearing without the spin cancellation (the paper's s = 0 law as is)",
+    "bullo_lewis": "PD + feedforward on the bearing (Bullo & Lewis 2004), with the same spin cancellation",
+    "lee": "e_q = q_d x q on the bearing (Bullo & Murray 1999; Lee 2016), with the same spin cancellation",
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class SatelliteSystem(System):
+    """The axisymmetric satellite (:mod:`homtrack.satellite`): the full rigid body ``diag(J1, J1,
+    J3)`` on SO(3), torque about ``e1, e2`` only, spinning at ``spin`` (rad/s) about ``e3``, whose
+    bearing ``y = R e3`` tracks a :class:`Loxodrome`. Every controller computes a force on S^2 for
+    the bearing (``m = J1``, gains ``kp, kd``: the same linearisation) that the torque map
+    realises; the errors are the bearing's, ``|y - y_d|`` and ``|y_dot - y_d_dot|``. A
+    disturbance acts on the two torque channels; a mismatch scales ``J1`` (both transverse
+    moments) and ``J3``."""
+
+    spin: float = 0.0
+    J1: float = 1.0
+    J3: float = 0.6
+    kp: float = 4.0
+    kd: float = 4.0
+    reference: Any = Loxodrome(max_latitude=1.45, bearing=1.35, omega=0.25)
+
+    @property
+    def name(self) -> str:
+        return "satellite_spin" if self.spin else "satellite"
+
+    @property
+    def controllers(self):
+        return SATELLITE_CONTROLLERS
+
+    def sample(self, key, num, speed):
+        """Haar-uniform attitudes; transverse rates ``N(0, speed^2)``, axial rate ``spin``."""
+        return satellite.random_states(key, num, rate_std=speed, spin=self.spin)
+
+    def linearised_eigenvalues(self):
+        return np.roots([self.J1, self.kd, self.kp])
+
+    @property
+    def force_dim(self):
+        return 2
+
+    @property
+    def model_dim(self):
+        return 2
+
+    def valid_model(self, scales):
+        return self.J3 * scales[:, 1] <= 2.0 * self.J1 * scales[:, 0]
+
+    def measure(self, y, key, sigma):
+        """``R exp(n)``, ``Omega + n'``, ``n, n'`` i.i.d. ``N(0, sigma^2)`` per coordinate."""
+        R, Om = y
+        kg, kv = jax.random.split(key)
+        return SO3().retract(R, sigma * jax.random.normal(kg, (3,))), Om + sigma * jax.random.normal(kv, (3,))
+
+    def _torque(self, controller):
+        """``(R, Omega, lift, ref) -> (tau_1, tau_2)``: the controller's force on S^2 for the bearing,
+        the spin cancellation (all but ``homtrack_uncancelled``), the torque map."""
+        kp, kd, J1, J3 = self.kp, self.kd, self.J1, self.J3
+        if controller in ("homtrack", "homtrack_uncancelled"):
+            cancel = controller == "homtrack"
+            return lambda R, Om, lift, ref: satellite.transverse_torque(R, Om, *lift, J1, J3, kp, kd, cancel)
+        fn = {"bullo_lewis": baselines.bullo_lewis_sphere, "lee": baselines.lee_sphere}[controller]
+
+        def torque(R, Om, lift, ref):
+            y, ydot = satellite.bearing(R, Om)
+            f = fn(y, ydot, ref, kp, kd, J1) - J3 * Om[2] * jnp.cross(y, ydot)
+            fb = R.T @ f
+            return jnp.stack([-fb[1], fb[0]])
+
+        return torque
+
+    def closed_loop_field(self, controller):
+        """In gnomonic coordinates of the bearing about ``y_d`` (as :class:`SphereSystem`); the body
+        is the minimal rotation taking ``y_d`` to ``y`` after the lift's attitude, its transverse
+        rates those giving ``y_dot``, its axial rate the spin."""
+        q_d = self.reference(jnp.asarray(0.0))[0]
+        R0 = lifts.default_initial(q_d)
+        B = R0[:, :2]
+        zero3, zero33 = jnp.zeros(3), jnp.zeros((3, 3))
+        torque = self._torque(controller)
+        lift, ref = (R0, zero33, zero33), (q_d, zero3, zero3)
+        e3 = jnp.array([0.0, 0.0, 1.0])
+
+        def field(x):
+            a, b = x[:2], x[2:]
+            y = (q_d + B @ a) / jnp.linalg.norm(q_d + B @ a)
+            ydot = B @ b - jnp.dot(y, B @ b) * y
+            v = hat(jnp.cross(q_d, y))
+            R = (jnp.eye(3) + v + v @ v / (1.0 + jnp.dot(q_d, y))) @ R0  # R e3 = y
+            w = R.T @ jnp.cross(y, ydot)
+            Om = jnp.array([w[0], w[1], self.spin])
+            Om_dot = satellite.acceleration(Om, torque(R, Om, lift, ref), self.J1, self.J3)
+            yddot = R @ (jnp.cross(Om, jnp.cross(Om, e3)) + jnp.cross(Om_dot, e3))
+            return jnp.concatenate([b, B.T @ yddot])
+
+        return field, 2
+
+    def _run(self, controller, settings, perturbations, state, draws):
+        R0 = lifts.default_initial(self.reference(jnp.asarray(0.0))[0])
+        return _satellite_run(self, controller, settings, perturbations, R0, *state, draws)
+
+
+@functools.partial(jax.jit, static_argnames=("system", "controller", "settings", "perturbations"))
+def _satellite_run(system: SatelliteSystem, controller, settings: Settings, perturbations: Perturbations, Rd0, R0,
+                   Om0, draws):
+    ref, dt, G = system.reference, settings.dt, SO3()
+    torque = system._torque(controller)
+    lift, _ = lift_table(ref, Rd0, jnp.asarray(0.0), jnp.asarray(dt), settings.num_steps)
+    table = (lift, jax.vmap(jax.vmap(ref))(stage_times(jnp.asarray(0.0), jnp.asarray(dt), settings.num_steps)))
+
+    def control(ctx, y):
+        return perturbations.saturate(torque(*y, *ctx))
+
+    def respond(y, u, w, scale):
+        return satellite.acceleration(y[1], u + w, system.J1 * scale[0], system.J3 * scale[1])
+
+    form = system.rate_form
+
+    def measure_errors(R, Om, y_d, yd_dot):
+        y, ydot = satellite.bearing(R, Om)
+        e, e_dot = y - y_d, ydot - yd_dot
+        return jnp.linalg.norm(e, axis=-1), jnp.linalg.norm(e_dot, axis=-1), modal_norm(e, e_dot, form)
+
+    def errors(t, R, Om):
+        y_d, yd_dot, _ = ref(t)
+        return measure_errors(R, Om, y_d, yd_dot)
+
+    def loop(draw):
+        return sampled_loop(perturbations, dt, control,
+                            lambda c, s, v: respond(s, v, draw["disturbance"], draw["model"]),
+                            lambda y, key: system.measure(y, key, perturbations.noise))
+
+    def step_one(ctx, k, y, metrics):
+        draw, memory, R, Om = y
+        context = functools.partial(stage_row, ctx)
+        _, actuate, vector_field = loop(draw)
+        u, saturated, memory = actuate(k, context(0.0), (R, Om), memory, draw["noise"])
+        field = vector_field(u)
+        R, Om = rkmk_step(RK4, G, lambda c, a, b: field(c, (a, b)), context, R, Om, dt)
+        _, (y_d, yd_dot, _) = context(1.0)
+        err, verr, z = measure_errors(R, Om, y_d, yd_dot)
+        return (draw, memory, R, Om), track(metrics, (k + 1) * dt, err, verr, z, jnp.linalg.norm(u, axis=-1),
+                                            settings, saturated)
+
+    memory = jax.vmap(lambda d, y, u: loop(d)[0](y, u))(draws, (R0, Om0), jnp.zeros(Om0.shape[:-1] + (2,)))
+    return _per_state_scan(step_one, table, (draws, memory, R0, Om0), errors, settings)
+
+
 SYSTEMS: dict[str, Callable[[], System]] = {
     "sphere": SphereSystem,
     "so3": GroupSystem,
     "aerial": functools.partial(GroupSystem, aerial=True),
+    "satellite": SatelliteSystem,
+    "satellite_spin": functools.partial(SatelliteSystem, spin=2.0),
 }
