@@ -199,7 +199,7 @@ def test_closed_loop_error_matches_an_independent_integration_of_the_error_syste
     error system alone, which knows nothing of the reference, the lift or the plant."""
     from scipy.integrate import solve_ivp
 
-    from homtrack.demos.general import PROBLEMS, random_states
+    from homtrack.general.problems import PROBLEMS, random_states
     from homtrack.general.closed_loop import simulate
 
     p = PROBLEMS[case]()
@@ -235,7 +235,7 @@ def test_closed_loop_error_matches_an_independent_integration_of_the_error_syste
 def test_error_dynamics_identity_through_remark_1(rng, case):
     """The actual (non-invariant, forced) plant driven by feedback_transformation(Theorem 1's
     force) obeys the invariant error dynamics pointwise, at random states and lift jets."""
-    from homtrack.demos.general import PROBLEMS
+    from homtrack.general.problems import PROBLEMS
 
     p = PROBLEMS[case]()
     sp, design, actual = p.space, p.design, p.actual
@@ -332,7 +332,7 @@ def test_the_general_closed_loop_calls_no_lapack(case):
     # Batched LAPACK LU can deadlock on a 2-thread pool (homtrack.core.linalg); the general loop,
     # whose metric solves are batched over the states, uses the elimination in core.linalg instead.
     from homtrack.core.linalg import solve
-    from homtrack.demos.general import PROBLEMS
+    from homtrack.general.problems import PROBLEMS
     from homtrack.general import closed_loop as cl
 
     p = PROBLEMS[case]()

@@ -183,3 +183,24 @@ def test_bad_perturbations_are_refused_naming_the_argument():
                    draws={"model": np.ones((4, 2))})
     with pytest.raises(ValueError, match="settle_tol must be finite and > 0"):
         V.Settings(settle_tol=0.0)
+
+
+@pytest.mark.slow
+def test_verify_runs_a_user_defined_space_and_sweeps_a_perturbation(tmp_path):
+    import json
+
+    from homtrack.cli import main
+
+    out = tmp_path / "pendulum"
+    assert main(["verify", "--system", "general:spherical_pendulum", "--n", "8", "--speeds", "1", "--t-final", "12",
+                 "--dt", "0.02", "--out", str(out)]) == 0
+    report = json.loads((out / "report.json").read_text())
+    assert report["cells"]["homtrack@1"]["counts"]["converged"] == 8 and report["system"] == "general:spherical_pendulum"
+    swept = tmp_path / "noise"
+    rc = main(["verify", "--system", "so3", "--n", "8", "--speeds", "1", "--t-final", "4", "--controllers", "homtrack",
+               "--control-rate", "50", "--noise", "0.001,0.01", "--out", str(swept)])
+    sweep = json.loads((swept / "sweep_noise.json").read_text())
+    medians = [u["median"] for u in sweep["ultimate_error"]["homtrack@1"]]
+    assert rc in (0, 1) and medians[1] > 3 * medians[0], medians  # the bound grows with the noise
+    assert (swept / "sweep_so3_noise.png").stat().st_size > 1000
+    assert main(["verify", "--system", "so3", "--delay", "0.1,0.2", "--noise", "0.1,0.2", "--out", str(swept)]) == 2

@@ -275,7 +275,7 @@ def _gyroscopic_eigenvalues(system):
     return np.linalg.eigvals(A)
 
 
-@pytest.mark.parametrize("name", ["sphere", "so3", "aerial", "satellite", "satellite_spin"])
+@pytest.mark.parametrize("name", ["sphere", "so3", "aerial", "satellite", "satellite_spin", "general:spherical_pendulum"])
 def test_every_baseline_has_the_papers_linearisation_at_the_reference(name):
     """The fair comparison: each controller's closed loop, linearised at the reference at rest,
     has the eigenvalues of the paper's error system (analytic, from the gains), and the
@@ -286,6 +286,8 @@ def test_every_baseline_has_the_papers_linearisation_at_the_reference(name):
     for c in system.controllers:
         analytic = np.asarray(_gyroscopic_eigenvalues(system) if (name, c) == ("satellite_spin", "homtrack_uncancelled")
                               else system.linearised_eigenvalues())
+        if name == "general:spherical_pendulum":  # Remark 1 makes it the unit S^2: s^2 + kd s + kp
+            analytic = np.roots([1.0, 4.0, 6.0])
         field, d = system.closed_loop_field(c)
         A = system.closed_loop_matrix(c)
         h = 1e-6
@@ -341,3 +343,24 @@ def test_the_satellite_study_measures_the_full_bodys_bearing():
     paper = V.summarise(V.run_cell(system, "homtrack", long, (R0, Om0), progress=False), long)
     bare = V.summarise(V.run_cell(system, "homtrack_uncancelled", long, (R0, Om0), progress=False), long)
     assert paper["counts"]["converged"] == 16 and bare["counts"]["converged"] == 0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("problem", ["stiefel", "double_pendulum"])
+def test_the_general_study_is_general_simulate(problem):
+    """The study's rollout on a user-defined space (V_2(R^4); S^2 x S^2 under gravity through
+    Remark 1) is :func:`homtrack.general.simulate`'s: the same errors at the horizon."""
+    from homtrack.general import simulate
+
+    system = V.SYSTEMS[f"general:{problem}"]()
+    settings = V.Settings(t_final=2.0, dt=2e-2, chunk=8)
+    q0, qd0 = system.sample(jax.random.key(14), 8, 1.0)
+    m = V.run_cell(system, "homtrack", settings, (q0, qd0), progress=False)
+    spec = system.spec
+    out = simulate(spec.space, spec.design, spec.reference, q0, qd0, t_final=2.0, dt=2e-2, save_every=100,
+                   actual=spec.actual)
+    err = np.linalg.norm(np.asarray(out.q[-1]) - np.asarray(out.q_d[-1]), axis=-1)
+    verr = np.linalg.norm(np.asarray(out.qdot[-1]) - np.asarray(out.qd_dot[-1]), axis=-1)
+    np.testing.assert_allclose(m["final_error"], err, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(m["final_velocity_error"], verr, rtol=1e-9, atol=1e-12)
+    assert m["initial_error"].max() > 0.5  # the states start far from the reference

@@ -104,6 +104,33 @@ def _run(space, design, actual, reference, carry, dt, t0, *, num_samples, save_e
     return end, samples, sample(carry)
 
 
+def lift_table(space: HomogeneousSpace, reference, g0: Array, t0: Array, dt: Array, num_steps: int):
+    """The general lift along ``reference`` at the RK4 stage nodes of ``num_steps`` steps from
+    ``(t0, g0)``, shared by every state: ``(g_d, Xi, Xi_dot)`` with leaves ``(num_steps, 3, ...)``
+    at ``t0 + (k + c) dt``, ``c`` in :data:`homtrack.core.driver.NODES` (the same lift steps as
+    :func:`simulate`, one sequential chain)."""
+    offsets = jnp.asarray([0.0, 0.25, 0.5, 1.0])
+    per_step = jnp.asarray([[0, 1, 2], [0, 2, 3]])
+
+    def step(g, k):
+        t = t0 + k * dt
+        jets = jax.vmap(reference)(t + dt * offsets)
+        g_new = jax.lax.map(lambda x: control.lift_step_sampled(space, g, x[0], x[1]),
+                            (dt * jnp.asarray([0.5, 1.0]), jax.tree_util.tree_map(lambda x: x[per_step], jets)))
+        gs = jnp.concatenate([g[None], g_new])
+        at_nodes = jax.tree_util.tree_map(lambda x: x[jnp.asarray([0, 2, 3])], jets)
+        Xi, Xi_dot = jax.lax.map(lambda x: control.lift_velocity(space, *x), (gs, *at_nodes))
+        return gs[2], (gs, Xi, Xi_dot)
+
+    _, rows = jax.lax.scan(step, g0, jnp.arange(num_steps, dtype=dt.dtype))
+    return rows
+
+
+def initial_lift(space: HomogeneousSpace, reference, t0: Array) -> Array:
+    """The default lift at ``t0``: the identity corrected onto the fiber over ``q_d(t0)``."""
+    return control.correct_fiber(space, jnp.eye(space.group_size), reference(t0)[0], iterations=8)
+
+
 @functools.partial(jax.jit, static_argnames=("space", "reference"))
 def _constraint_residuals(space, reference, q0, qdot0, times):
     """``|c(q0)|``, the tangency defect of ``qdot0`` and the same for the reference at ``times``."""
@@ -153,8 +180,7 @@ def _start(space, reference, q0, qdot0, t0):
     """The initial states projected onto TQ and the default lift at ``t0`` (one compiled call:
     op-by-op, these would compile dozens of small programs)."""
     q, qdot = jax.vmap(space.project_state)(q0, qdot0)
-    g0 = control.correct_fiber(space, jnp.eye(space.group_size), reference(t0)[0], iterations=8)
-    return q, qdot, g0
+    return q, qdot, initial_lift(space, reference, t0)
 
 
 def simulate(space: HomogeneousSpace, design: control.TrackingDesign, reference, q0, qdot0, *, t_final: float, dt: float,

@@ -26,6 +26,10 @@ from homtrack.core.integrators import RK4, rk_step
 from homtrack.core.shapes import Array
 from homtrack.core.so import hat
 from homtrack import satellite
+from homtrack.general import control as general_control
+from homtrack.general.closed_loop import initial_lift
+from homtrack.general.closed_loop import lift_table as general_lift_table
+from homtrack.general.problems import PROBLEMS, Problem, random_states as general_random_states
 from homtrack.lie.aerial import AerialRobot
 from homtrack.lie.closed_loop import EulerPoincare, Plant
 from homtrack.lie.control import errors as group_errors
@@ -77,7 +81,7 @@ class System(abc.ABC):
         linearisation along a moving reference may vary with time; at rest it is a property of
         its gains, which is what a fair comparison matches."""
         field, d = self.closed_loop_field(controller)
-        return np.asarray(jax.jacfwd(field)(jnp.zeros(2 * d)))
+        return np.asarray(jax.jit(jax.jacfwd(field))(jnp.zeros(2 * d)))
 
     def controller_eigenvalues(self, controller: str) -> np.ndarray:
         """Eigenvalues of :meth:`closed_loop_matrix`, sorted by real part then imaginary part."""
@@ -661,10 +665,145 @@ def _satellite_run(system: SatelliteSystem, controller, settings: Settings, pert
     return _per_state_scan(step_one, table, (draws, memory, R0, Om0), errors, settings)
 
 
+# --- user-defined spaces: Theorem 1 through homtrack.general ------------------------------------
+@dataclasses.dataclass(frozen=True)
+class GeneralSystem(System):
+    """A tracking problem of :mod:`homtrack.general.problems` (a user-defined space, its design,
+    reference and, for Remark 1, the actual system) under Theorem 1, the one controller there is
+    on such a space. The errors are ambient, ``|q - q_d|`` and ``|q_dot - q_d_dot|``; the
+    linearisation is computed (:meth:`closed_loop_matrix`), there being no closed form for a
+    space given by its constraint and action. A disturbance is an ambient covector (its tangent
+    part acts); a mismatch scales the plant's kinetic energy by one factor (gravity's
+    acceleration is unchanged: the force scales with the masses); the noise is an ambient
+    Gaussian step projected onto the tangent space, then re-projected onto the manifold."""
+
+    problem: str = "stiefel"
+
+    def __post_init__(self) -> None:
+        if self.problem not in PROBLEMS:
+            raise ValueError(f"problem must be one of {sorted(PROBLEMS)}, got {self.problem!r}")
+
+    @functools.cached_property
+    def spec(self) -> Problem:
+        return PROBLEMS[self.problem]()
+
+    @property
+    def name(self) -> str:
+        return f"general:{self.problem}"
+
+    @property
+    def controllers(self):
+        via = " through Remark 1's feedback transformation" if self.spec.actual is not None else ""
+        return {"homtrack": f"Theorem 1 by automatic differentiation on {self.spec.space.name}{via} (Welde & Kumar 2024)"}
+
+    def sample(self, key, num, speed):
+        return general_random_states(self.spec.space, key, num, speed, self.spec.spread)
+
+    @functools.cached_property
+    def _eigenvalues(self) -> np.ndarray:
+        return self.controller_eigenvalues("homtrack")
+
+    def linearised_eigenvalues(self):
+        return self._eigenvalues
+
+    @property
+    def force_dim(self):
+        return self.spec.space.ambient_dim
+
+    @property
+    def model_dim(self):
+        return 1
+
+    def measure(self, y, key, sigma):
+        space = self.spec.space
+        q, qdot = y
+        kq, kv = jax.random.split(key)
+        step = space.project(q, sigma * jax.random.normal(kq, q.shape))
+        return space.project_state(q + step, qdot + sigma * jax.random.normal(kv, qdot.shape))
+
+    def _acceleration(self, q, qdot, f, w, scale):
+        """The plant's ``q_ddot`` under the controller's force ``f`` (a virtual force on the
+        invariant system: through Remark 1 for an actual system) and a disturbance ``w`` on the
+        applied force, its kinetic energy ``scale`` times the model's."""
+        space, actual = self.spec.space, self.spec.actual
+        if actual is None:
+            return space.acceleration(q, qdot, space.sharp(q, (f + w) / scale))
+        u = general_control.feedback_transformation(space, actual, q, qdot, f)
+        return general_control.actual_acceleration(space, actual, q, qdot, (u + w) / scale)
+
+    def closed_loop_field(self, controller):
+        """In coordinates ``a`` of an orthonormal basis ``B`` of ``T_{q_d} Q`` (ambient), ``q`` the
+        retraction of ``q_d + B a``, ``q_dot`` the projection of ``B b``, ``b_dot = B^T q_ddot``:
+        first-order exact, so the Jacobian at ``(0, 0)`` is the linearisation."""
+        space, design = self.spec.space, self.spec.design
+        q_d = self.spec.reference(jnp.asarray(0.0))[0]
+        g_d = initial_lift(space, self.spec.reference, jnp.asarray(0.0))
+        C = np.asarray(space.constraint_jacobian(q_d)).reshape(-1, space.ambient_dim)
+        B = jnp.asarray(np.linalg.svd(C)[2][C.shape[0]:].T if C.shape[0] else np.eye(space.ambient_dim))
+        zero = jnp.zeros((space.group_size, space.group_size))
+        d = B.shape[1]
+
+        def field(x):
+            a, b = x[:d], x[d:]
+            q, qdot = space.project_state(q_d + B @ a, B @ b)
+            f = general_control.tracking_force(space, design, q, qdot, g_d, zero, zero)
+            return jnp.concatenate([b, B.T @ self._acceleration(q, qdot, f, 0.0, 1.0)])
+
+        return field, d
+
+    def _run(self, controller, settings, perturbations, state, draws):
+        return _general_run(self, settings, perturbations, *state, draws)
+
+
+@functools.partial(jax.jit, static_argnames=("system", "settings", "perturbations"))
+def _general_run(system: GeneralSystem, settings: Settings, perturbations: Perturbations, q0, qdot0, draws):
+    space, design, ref, dt = system.spec.space, system.spec.design, system.spec.reference, settings.dt
+    t0 = jnp.asarray(0.0)
+    lift = general_lift_table(space, ref, initial_lift(space, ref, t0), t0, jnp.asarray(dt), settings.num_steps)
+    table = (lift, jax.vmap(jax.vmap(ref))(stage_times(t0, jnp.asarray(dt), settings.num_steps)))
+    q0, qdot0 = jax.vmap(space.project_state)(q0, qdot0)
+
+    def control(ctx, y):
+        (g_d, Xi, Xi_dot), _ = ctx
+        return perturbations.saturate(general_control.tracking_force(space, design, *y, g_d, Xi, Xi_dot), norm=True)
+
+    form = system.rate_form
+
+    def measure_errors(q, qdot, q_d, qd_dot):
+        e, e_dot = q - q_d, qdot - qd_dot
+        return jnp.linalg.norm(e, axis=-1), jnp.linalg.norm(e_dot, axis=-1), modal_norm(e, e_dot, form)
+
+    def errors(t, q, qdot):
+        q_d, qd_dot, _ = ref(t)
+        return measure_errors(q, qdot, q_d, qd_dot)
+
+    def loop(draw):
+        def plant(c, y, u):
+            q, qdot = y
+            return qdot, system._acceleration(q, qdot, u, draw["disturbance"], draw["model"][0])
+
+        return sampled_loop(perturbations, dt, control, plant, lambda y, key: system.measure(y, key, perturbations.noise))
+
+    def step_one(ctx, k, y, metrics):
+        draw, memory, q, qdot = y
+        context = functools.partial(stage_row, ctx)
+        _, actuate, vector_field = loop(draw)
+        u, saturated, memory = actuate(k, context(0.0), (q, qdot), memory, draw["noise"])
+        q, qdot = space.project_state(*rk_step(RK4, vector_field(u), context, (q, qdot), dt, unroll=False))
+        _, (q_d, qd_dot, _) = context(1.0)
+        err, verr, z = measure_errors(q, qdot, q_d, qd_dot)
+        return (draw, memory, q, qdot), track(metrics, (k + 1) * dt, err, verr, z, jnp.linalg.norm(u, axis=-1),
+                                              settings, saturated)
+
+    memory = jax.vmap(lambda d, y, u: loop(d)[0](y, u))(draws, (q0, qdot0), jnp.zeros_like(q0))
+    return _per_state_scan(step_one, table, (draws, memory, q0, qdot0), errors, settings)
+
+
 SYSTEMS: dict[str, Callable[[], System]] = {
     "sphere": SphereSystem,
     "so3": GroupSystem,
     "aerial": functools.partial(GroupSystem, aerial=True),
     "satellite": SatelliteSystem,
     "satellite_spin": functools.partial(SatelliteSystem, spin=2.0),
+    **{f"general:{name}": functools.partial(GeneralSystem, problem=name) for name in PROBLEMS},
 }
