@@ -324,6 +324,7 @@ def test_lee_with_the_weighted_error_is_corollary_2_but_the_gyroscopic_term():
     np.testing.assert_allclose(lee, expected, atol=1e-12 * float(np.abs(expected).max()))
 
 
+@pytest.mark.slow
 def test_the_satellite_study_measures_the_full_bodys_bearing():
     """The study's satellite rollout is :func:`homtrack.satellite.simulate`'s (same full body, same
     RKMK4 steps): the bearing errors at the horizon agree; with spin, the uncancelled law does not

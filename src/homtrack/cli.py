@@ -190,7 +190,8 @@ def _verify(args) -> int:
         print(f"| cell | {' | '.join(f'{v:g}' for v in values)} | fitted order |")
         print("|---|" + "---|" * (len(values) + 1))
         for cell, u in swept["ultimate_error"].items():
-            print(f"| {cell} | " + " | ".join(f"{x['max']:.3g}" for x in u) + f" | {swept['order'][cell]:.2f} |")
+            order = swept["order"][cell]
+            print(f"| {cell} | " + " | ".join(f"{x['max']:.3g}" for x in u) + (f" | {order:.2f} |" if order == order else " | - |"))
         print(f"worst ultimate error per state against {name}; wrote {swept['figure']} and one study per value in "
               f"{args.out}")
         settled = [f for cell, fs in swept["fraction_settled"].items() if cell.startswith("homtrack@") for f in fs]

@@ -341,13 +341,15 @@ def sweep_figure(result: dict, path: str | Path) -> Path:
         color = f"C{i}"
         med = np.array([x["median"] for x in u])
         worst = np.array([x["max"] for x in u])
-        ax.plot(values, worst, "o-", color=color, label=f"{cell}: max (order {result['order'][cell]:.2f})")
+        order = result["order"][cell]
+        ax.plot(values, worst, "o-", color=color,
+                label=f"{cell}: max" + (f" (order {order:.2f})" if np.isfinite(order) else ""))
         ax.plot(values, med, "s--", color=color, alpha=0.6, lw=1.0, label=f"{cell}: median")
         bx.plot(values, 100 * np.asarray(result["fraction_settled"][cell]), "o-", color=color, label=cell)
     for a in (ax, bx):
         a.set_xlabel(unit.get(name, name))
         a.grid(True, which="both", alpha=0.3)
-        if (values > 0).all():
+        if (values > 0).all() and name != "saturation":
             a.set_xscale("log")
     ax.set_yscale("log")
     ax.set_ylabel("ultimate error (last 10% of the horizon)")

@@ -10,6 +10,8 @@
 * :mod:`~homtrack.general.closed_loop`: the batch closed loop;
 * :mod:`~homtrack.general.spaces`: shipped spaces (S^n, SO(3), Stiefel, H^2, S^2 x S^2,
   R^3 x S^2) and Remark 1 systems (spherical pendulums, the heavy top).
+* :mod:`~homtrack.general.problems`: tracking problems on those spaces (space, design, reference,
+  actual system) with a sampler of initial states, for demos, tests and the study.
 """
 
 from homtrack.general.closed_loop import GeneralRollout, simulate

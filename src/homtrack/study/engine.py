@@ -218,7 +218,12 @@ def sweep(system_name: str, parameter: str, values: tuple[float, ...], *, base: 
     vals = np.asarray(values, dtype=float)
     logs = np.log(np.where(vals > 0, vals, 1.0))
     result["order"] = {}
+    # a power law is what a rate, delay, mismatch, noise or disturbance is expected to give; a
+    # saturation level is judged by the settled fraction instead
     for c in cells:
+        if parameter == "saturation":
+            result["order"][c] = float("nan")
+            continue
         worst = np.array([u["max"] for u in result["ultimate_error"][c]])
         ok = np.isfinite(worst) & (worst > 0) & (vals > 0)
         slope = np.polyfit(logs[ok], np.log(worst[ok]), 1)[0] if ok.sum() >= 2 else float("nan")
