@@ -181,9 +181,9 @@ def test_s2_paper_converges_from_all_10k_states_and_the_baselines_failures_are_r
     # coordinates near a pole (about a quarter).
     first = jax.tree_util.tree_map(lambda a: a[:4000], state)
     _, bl = _cell(system, "bullo_lewis", first, settings)
-    assert (bl == 3).sum() >= 3
+    assert (bl >= 2).sum() >= 3  # blown up: run off (diverged) or non-finite
     _, sph = _cell(system, "spherical_angles", first, settings)
-    assert (sph == 3).sum() >= 400
+    assert (sph >= 2).sum() >= 400
 
 
 @pytest.mark.slow
@@ -220,7 +220,7 @@ def test_so3_paper_converges_from_all_10k_states_and_euler_angles_fail_at_gimbal
     # and the Maithripala-style design converge (no failure of theirs found in 10^5 either).
     small = jax.tree_util.tree_map(lambda a: a[:512], state)
     _, euler = _cell(system, "euler_angles", small, settings)
-    assert (euler == 3).sum() >= 50
+    assert (euler >= 2).sum() >= 50  # run off at gimbal lock, then overflowed
     for c in ("lee", "maithripala"):
         assert (_cell(system, c, small, settings)[1] == 0).all()
 
