@@ -96,6 +96,10 @@ nav:
       - S^2: verification/sphere/report.md
       - SO(3): verification/so3/report.md
       - Aerial robot: verification/aerial/report.md
+      - Satellite: verification/satellite/report.md
+      - Satellite with spin: verification/satellite_spin/report.md
+      - "V_2(R^4)": verification/general_stiefel/report.md
+      - Double pendulum: verification/general_double_pendulum/report.md
       - Robustness: verification/robustness.md
   - Performance: performance.md
   - Math <-> Code: math_code.md

@@ -251,6 +251,7 @@ def verify_figures(result: dict, raw: dict, outdir: str | Path) -> dict[str, str
     convergence-time histograms, and (on S^2) where on the sphere the failures start."""
     outdir = Path(outdir)
     system, speeds, ctrls = result["system"], result["speeds"], result["controllers"]
+    stem = system.replace(":", "_")  # general:<problem>: no colon in a file name (a URL scheme)
     figs = {}
 
     # 1. Outcomes per cell; failure fractions are tiny, so the axis is the fraction *not* converged.
@@ -276,7 +277,7 @@ def verify_figures(result: dict, raw: dict, outdir: str | Path) -> dict[str, str
     ax.set_xlabel(f"fraction of {result['num']} states not converged (whisker: 95% CI)")
     ax.set_xlim(0, max(0.05, 1.25 * max(1 - cl["fraction_converged"] for cl in result["cells"].values())))
     ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.2), ncol=3)
-    figs["outcomes"] = str(_save(fig, outdir / f"verify_{system}_outcomes.png", f"{system}: outcomes by controller and speed"))
+    figs["outcomes"] = str(_save(fig, outdir / f"verify_{stem}_outcomes.png", f"{system}: outcomes by controller and speed"))
 
     # 2. Convergence times of the converged states, at every speed.
     fig = Figure(figsize=(3.6 * len(speeds), 3.0))
@@ -293,7 +294,7 @@ def verify_figures(result: dict, raw: dict, outdir: str | Path) -> dict[str, str
             ax.legend(fontsize=7)
         else:  # a held or disturbed loop converges nowhere: the practical table says how it settles
             ax.text(0.5, 0.5, "no state converged to tol", ha="center", va="center", transform=ax.transAxes)
-    figs["convergence_times"] = str(_save(fig, outdir / f"verify_{system}_times.png", f"{system}: convergence times"))
+    figs["convergence_times"] = str(_save(fig, outdir / f"verify_{stem}_times.png", f"{system}: convergence times"))
 
     # 3. On S^2: initial configurations of the failures, front and back hemispheres.
     if system == "sphere":
@@ -322,7 +323,7 @@ def verify_figures(result: dict, raw: dict, outdir: str | Path) -> dict[str, str
                 ax.axis("off")
                 if r == 0:
                     ax.set_title(f"{c}\n{int((outcome != 0).sum())} failed", fontsize=8)
-        figs["basins"] = str(_save(fig, outdir / f"verify_{system}_basins.png",
+        figs["basins"] = str(_save(fig, outdir / f"verify_{stem}_basins.png",
                                    f"S^2: initial positions, speed {s:g}: green converged, black NaN, red diverged, orange not converged (top: front, bottom: back; areas in proportion, rare outcomes enlarged)"))
     return figs
 

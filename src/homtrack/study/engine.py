@@ -232,7 +232,7 @@ def sweep(system_name: str, parameter: str, values: tuple[float, ...], *, base: 
         from homtrack import plot
 
         Path(out).mkdir(parents=True, exist_ok=True)
-        result["figure"] = str(plot.sweep_figure(result, Path(out) / f"sweep_{system_name}_{parameter}.png"))
+        result["figure"] = str(plot.sweep_figure(result, Path(out) / f"sweep_{system_name.replace(':', '_')}_{parameter}.png"))
         (Path(out) / f"sweep_{parameter}.json").write_text(json.dumps(
             {k: v for k, v in result.items() if k != "studies"}, indent=2))
     return result
