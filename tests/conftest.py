@@ -7,9 +7,13 @@ from pathlib import Path
 # start (demos, examples, doc snippets, the benchmark smoke) compile many of the same programs,
 # eager primitives included; the second to need a program loads it instead of compiling it. The
 # cache is keyed by the program, compiler options, JAX version and device, so it cannot serve
-# a stale result; set JAX_COMPILATION_CACHE_DIR="" to measure without it.
+# a stale result; set JAX_COMPILATION_CACHE_DIR="" to measure without it. Only programs that
+# take a second or more to compile are written: jaxlib 0.10.2's CPU executable serialisation
+# aborted the process twice in full runs here (Fatal Python error: Aborted in
+# compilation_cache.put_executable_and_time, not reproducible in isolation), and writing every
+# eager primitive (about 3700 entries a run) multiplied the chances for little gain.
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(Path(__file__).resolve().parents[1] / ".cache" / "jax"))
-os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "1.0")
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
 
 import jax  # noqa: E402
