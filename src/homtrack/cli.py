@@ -117,7 +117,9 @@ def build_parser() -> argparse.ArgumentParser:
         "figures and replay files of the worst states. Exit status 1 if the paper's controller fails anywhere.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
-    v.add_argument("--system", default="sphere", help="sphere, so3, aerial, satellite (spin 0) or satellite_spin (2 rad/s)")
+    v.add_argument("--system", default="sphere",
+                   help="sphere, so3, aerial, satellite (spin 0), satellite_spin (2 rad/s) or general:PROBLEM "
+                   "(a problem of homtrack.general.problems: stiefel, double_pendulum, ...)")
     v.add_argument("--controllers", default=None, help="comma-separated (default: all for the system)")
     v.add_argument("--n", dest="num", type=int, default=10_000, help="initial states per cell")
     v.add_argument("--speeds", default="1,10", help="comma-separated velocity scales (std per component)")
