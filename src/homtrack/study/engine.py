@@ -113,9 +113,10 @@ def study(system_name: str, *, controllers: tuple[str, ...] | None = None, speed
         "controller_eigenvalues": {}, "linearised_rate": {}, "linearisation_gap": {}, "cells": {},
     }
     # each controller's own linearisation at the reference at rest, beside the paper's
-    paper = system.controller_eigenvalues("homtrack")
+    eigs = {c: system.controller_eigenvalues(c) for c in dict.fromkeys((*controllers, "homtrack"))}
+    paper = eigs["homtrack"]
     for c in controllers:
-        eig_c = system.controller_eigenvalues(c)
+        eig_c = eigs[c]
         result["controller_eigenvalues"][c] = [[float(z.real), float(z.imag)] for z in eig_c]
         result["linearised_rate"][c] = float(-np.max(eig_c.real))
         result["linearisation_gap"][c] = float(np.max(np.abs(eig_c - paper)))

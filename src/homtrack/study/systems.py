@@ -239,6 +239,36 @@ def _per_state_scan(step_one, table, state, errors_one, settings: Settings):
     return scan_with_metrics(body, soa, errors, settings, xs=(ks, table))
 
 
+def _perturbed_scan(perturbations: Perturbations, settings: Settings, table, draws, y0, u0, *, control, field,
+                    noisy, advance, measure, effort, errors):
+    """The per-state loop every system's study rollout shares: the perturbations' actuation
+    (:func:`homtrack.study.perturbations.sampled_loop`), one integrator step, the metrics.
+
+    For one state ``y = (config, velocity)`` and its ``draw`` (a row of ``draws``):
+    ``control(ctx, y) -> (u, saturated)``; ``field(draw) -> (ctx, y, u) -> y_dot``, the true
+    plant; ``noisy(y, key) -> y``; ``advance(vector_field, context, y) -> y`` one step;
+    ``measure(ctx, y) -> (err, verr, z)`` the errors against the table row's node ``1.0``;
+    ``effort(y, u)`` of the step from ``y``. ``y0 (N, ...)``, ``u0 (N, k)`` the held output
+    before the first sample; ``errors(t, *y)`` as :func:`_per_state_scan`'s."""
+    dt = settings.dt
+
+    def loop(draw):
+        return sampled_loop(perturbations, dt, control, field(draw), noisy)
+
+    def step_one(ctx, k, c, metrics):
+        draw, memory, *y = c
+        y = tuple(y)
+        context = functools.partial(stage_row, ctx)
+        _, actuate, vector_field = loop(draw)
+        u, saturated, memory = actuate(k, context(0.0), y, memory, draw["noise"])
+        y_next = advance(vector_field(u), context, y)
+        err, verr, z = measure(context(1.0), y_next)
+        return (draw, memory, *y_next), track(metrics, (k + 1) * dt, err, verr, z, effort(y, u), settings, saturated)
+
+    memory = jax.vmap(lambda d, y, u: loop(d)[0](y, u))(draws, y0, u0)
+    return _per_state_scan(step_one, table, (draws, memory, *y0), errors, settings)
+
+
 @functools.partial(jax.jit, static_argnames=("system", "controller", "settings", "perturbations"))
 def _sphere_run(system: SphereSystem, controller, settings: Settings, perturbations: Perturbations, R0, q0, qdot0,
                 draws):
@@ -268,23 +298,19 @@ def _sphere_run(system: SphereSystem, controller, settings: Settings, perturbati
         q_d, qd_dot, _ = ref(t)
         return measure(q, qdot, q_d, qd_dot)
 
-    def loop(draw):
-        return sampled_loop(perturbations, dt, control,
-                            lambda c, s, v: plant(c, s, v, draw["disturbance"], m * draw["model"][0]), noisy)
+    def field(draw):
+        return lambda c, s, v: plant(c, s, v, draw["disturbance"], m * draw["model"][0])
 
-    def step_one(ctx, k, y, metrics):
-        draw, memory, q, qdot = y
-        context = functools.partial(stage_row, ctx)
-        _, actuate, vector_field = loop(draw)
-        u, saturated, memory = actuate(k, context(0.0), (q, qdot), memory, draw["noise"])
-        q, qdot = project_state(*rk_step(RK4, vector_field(u), context, (q, qdot), dt))
-        _, (q_d, qd_dot, _) = context(1.0)
-        err, verr, z = measure(q, qdot, q_d, qd_dot)
-        return (draw, memory, q, qdot), track(metrics, (k + 1) * dt, err, verr, z, jnp.linalg.norm(u, axis=-1),
-                                              settings, saturated)
+    def advance(vector_field, context, y):
+        return project_state(*rk_step(RK4, vector_field, context, y, dt))
 
-    memory = jax.vmap(lambda d, y, u: loop(d)[0](y, u))(draws, (q0, qdot0), jnp.zeros_like(q0))
-    return _per_state_scan(step_one, table, (draws, memory, q0, qdot0), errors, settings)
+    def measure_row(ctx, y):
+        _, (q_d, qd_dot, _) = ctx
+        return measure(*y, q_d, qd_dot)
+
+    return _perturbed_scan(perturbations, settings, table, draws, (q0, qdot0), jnp.zeros_like(q0), control=control,
+                           field=field, noisy=noisy, advance=advance, measure=measure_row,
+                           effort=lambda y, u: jnp.linalg.norm(u, axis=-1), errors=errors)
 
 
 # --- Lie groups: SO(3) and the aerial robot --------------------------------------------------------
@@ -490,27 +516,24 @@ def _group_run(system: GroupSystem, controller, settings: Settings, perturbation
         log_e = group.log(e)
         return jnp.linalg.norm(log_e, axis=-1), jnp.linalg.norm(xi_e, axis=-1), modal_norm(log_e, xi_e, form)
 
-    def loop(draw):
-        return sampled_loop(perturbations, dt, control,
-                            lambda c, s, v: respond(*s, v + draw["disturbance"], draw["model"]), noisy)
+    def field(draw):
+        return lambda c, s, v: respond(*s, v + draw["disturbance"], draw["model"])
 
-    def step_one(ctx, k, y, metrics):
-        draw, memory, g, xi = y
-        context = functools.partial(stage_row, ctx)
-        _, actuate, vector_field = loop(draw)
-        u, saturated, memory = actuate(k, context(0.0), (g, xi), memory, draw["noise"])
-        field = vector_field(u)
-        g, xi = rkmk_step(RK4, group, lambda c, a, b: field(c, (a, b)), context, g, xi, dt)
-        err, verr, z = errors_at(context(1.0), g, xi)
+    def advance(vector_field, context, y):
+        return rkmk_step(RK4, group, lambda c, a, b: vector_field(c, (a, b)), context, *y, dt)
+
+    def measure(ctx, y):
+        err, verr, z = errors_at(ctx, *y)
         if system.aerial:  # off to infinity in R^3 counts as divergence, like a runaway speed
             verr = jnp.maximum(verr, jnp.where(err > settings.diverge, err, 0.0))
-        return (draw, memory, g, xi), track(metrics, (k + 1) * dt, err, verr, z, effort(y[2], u), settings, saturated)
+        return err, verr, z
 
     def errors(t, g, xi):
         return errors_at(ref(t), g, xi)
 
-    memory = jax.vmap(lambda d, y, u: loop(d)[0](y, u))(draws, (g0, xi0), jnp.zeros_like(xi0))
-    return _per_state_scan(step_one, table, (draws, memory, g0, xi0), errors, settings)
+    return _perturbed_scan(perturbations, settings, table, draws, (g0, xi0), jnp.zeros_like(xi0), control=control,
+                           field=field, noisy=noisy, advance=advance, measure=measure,
+                           effort=lambda y, u: effort(y[0], u), errors=errors)
 
 
 # --- the axisymmetric satellite: output tracking on S^2 through the full body ------------------
@@ -644,25 +667,20 @@ def _satellite_run(system: SatelliteSystem, controller, settings: Settings, pert
         y_d, yd_dot, _ = ref(t)
         return measure_errors(R, Om, y_d, yd_dot)
 
-    def loop(draw):
-        return sampled_loop(perturbations, dt, control,
-                            lambda c, s, v: respond(s, v, draw["disturbance"], draw["model"]),
-                            lambda y, key: system.measure(y, key, perturbations.noise))
+    def field(draw):
+        return lambda c, s, v: respond(s, v, draw["disturbance"], draw["model"])
 
-    def step_one(ctx, k, y, metrics):
-        draw, memory, R, Om = y
-        context = functools.partial(stage_row, ctx)
-        _, actuate, vector_field = loop(draw)
-        u, saturated, memory = actuate(k, context(0.0), (R, Om), memory, draw["noise"])
-        field = vector_field(u)
-        R, Om = rkmk_step(RK4, G, lambda c, a, b: field(c, (a, b)), context, R, Om, dt)
-        _, (y_d, yd_dot, _) = context(1.0)
-        err, verr, z = measure_errors(R, Om, y_d, yd_dot)
-        return (draw, memory, R, Om), track(metrics, (k + 1) * dt, err, verr, z, jnp.linalg.norm(u, axis=-1),
-                                            settings, saturated)
+    def advance(vector_field, context, y):
+        return rkmk_step(RK4, G, lambda c, a, b: vector_field(c, (a, b)), context, *y, dt)
 
-    memory = jax.vmap(lambda d, y, u: loop(d)[0](y, u))(draws, (R0, Om0), jnp.zeros(Om0.shape[:-1] + (2,)))
-    return _per_state_scan(step_one, table, (draws, memory, R0, Om0), errors, settings)
+    def measure(ctx, y):
+        _, (y_d, yd_dot, _) = ctx
+        return measure_errors(*y, y_d, yd_dot)
+
+    return _perturbed_scan(perturbations, settings, table, draws, (R0, Om0), jnp.zeros(Om0.shape[:-1] + (2,)),
+                           control=control, field=field, noisy=lambda y, key: system.measure(y, key, perturbations.noise),
+                           advance=advance, measure=measure, effort=lambda y, u: jnp.linalg.norm(u, axis=-1),
+                           errors=errors)
 
 
 # --- user-defined spaces: Theorem 1 through homtrack.general ------------------------------------
@@ -777,26 +795,24 @@ def _general_run(system: GeneralSystem, settings: Settings, perturbations: Pertu
         q_d, qd_dot, _ = ref(t)
         return measure_errors(q, qdot, q_d, qd_dot)
 
-    def loop(draw):
+    def field(draw):
         def plant(c, y, u):
             q, qdot = y
             return qdot, system._acceleration(q, qdot, u, draw["disturbance"], draw["model"][0])
 
-        return sampled_loop(perturbations, dt, control, plant, lambda y, key: system.measure(y, key, perturbations.noise))
+        return plant
 
-    def step_one(ctx, k, y, metrics):
-        draw, memory, q, qdot = y
-        context = functools.partial(stage_row, ctx)
-        _, actuate, vector_field = loop(draw)
-        u, saturated, memory = actuate(k, context(0.0), (q, qdot), memory, draw["noise"])
-        q, qdot = space.project_state(*rk_step(RK4, vector_field(u), context, (q, qdot), dt, unroll=False))
-        _, (q_d, qd_dot, _) = context(1.0)
-        err, verr, z = measure_errors(q, qdot, q_d, qd_dot)
-        return (draw, memory, q, qdot), track(metrics, (k + 1) * dt, err, verr, z, jnp.linalg.norm(u, axis=-1),
-                                              settings, saturated)
+    def advance(vector_field, context, y):
+        return space.project_state(*rk_step(RK4, vector_field, context, y, dt, unroll=False))
 
-    memory = jax.vmap(lambda d, y, u: loop(d)[0](y, u))(draws, (q0, qdot0), jnp.zeros_like(q0))
-    return _per_state_scan(step_one, table, (draws, memory, q0, qdot0), errors, settings)
+    def measure(ctx, y):
+        _, (q_d, qd_dot, _) = ctx
+        return measure_errors(*y, q_d, qd_dot)
+
+    return _perturbed_scan(perturbations, settings, table, draws, (q0, qdot0), jnp.zeros_like(q0), control=control,
+                           field=field, noisy=lambda y, key: system.measure(y, key, perturbations.noise),
+                           advance=advance, measure=measure, effort=lambda y, u: jnp.linalg.norm(u, axis=-1),
+                           errors=errors)
 
 
 SYSTEMS: dict[str, Callable[[], System]] = {
