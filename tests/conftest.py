@@ -1,21 +1,12 @@
 """Shared test set-up: float64 everywhere, seeded randomness, hypothesis profile."""
 
 import os
-from pathlib import Path
 
-# One on-disk XLA cache for the whole run: the two xdist workers and every subprocess the tests
-# start (demos, examples, doc snippets, the benchmark smoke) compile many of the same programs,
-# eager primitives included; the second to need a program loads it instead of compiling it. The
-# cache is keyed by the program, compiler options, JAX version and device, so it cannot serve
-# a stale result; set JAX_COMPILATION_CACHE_DIR="" to measure without it. Only programs that
-# take a second or more to compile are written: jaxlib 0.10.2's CPU executable serialisation
-# aborted the process twice in full runs here (Fatal Python error: Aborted in
-# compilation_cache.put_executable_and_time, not reproducible in isolation), and writing every
-# eager primitive (about 3700 entries a run) multiplied the chances for little gain.
-os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(Path(__file__).resolve().parents[1] / ".cache" / "jax"))
-os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "1.0")
-os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
-
+# No on-disk XLA cache: with jaxlib 0.10.2 it crashed three full runs here over two sessions,
+# each in a different test and none reproducible in isolation (two crashes while writing an
+# entry, in compilation_cache.put_executable_and_time; one segmentation fault while reading one,
+# in get_executable_and_time). A run that saves minutes and fails at random is worse than a
+# slower one that does not.
 import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
