@@ -6,6 +6,12 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.homtrack-installed
 PYTEST_WORKERS ?= 2
+# jaxlib 0.10.2 (the newest on the index) segfaults at random in a long-lived process that has
+# compiled many programs: four full runs of this suite lost one test each that way, every time in a
+# different test and never in isolation. A test whose worker crashes is run once more on a fresh
+# worker; a test that *fails* (an assertion, an exception) is never rerun: --only-rerun names a
+# message no exception has, and crashes bypass it. --dist load because worksteal cannot reschedule.
+PYTEST_RUN := $(PY) -m pytest -n $(PYTEST_WORKERS) --dist load --reruns 1 --only-rerun '^only a crashed worker is rerun$$'
 
 .PHONY: install demo test test-fast docs bench clean
 
@@ -24,11 +30,11 @@ demo: install
 
 # The whole suite (what CI runs): run it before you push.
 test: install
-	$(PY) -m pytest -n $(PYTEST_WORKERS) --dist worksteal --durations=15
+	$(PYTEST_RUN) --durations=15
 
 # The inner loop: every module exercised, the Monte-Carlo and benchmark-smoke tests left out.
 test-fast: install
-	$(PY) -m pytest -n $(PYTEST_WORKERS) --dist worksteal -m "not slow" --durations=10
+	$(PYTEST_RUN) -m "not slow" --durations=10
 
 # The documentation site, built strictly (a broken cross-reference fails) into site/.
 docs: install
