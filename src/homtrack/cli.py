@@ -1,5 +1,6 @@
-"""The ``homtrack`` command line: ``homtrack demo {sphere,aerial,satellite,general,waypoints,mujoco}`` and
-``homtrack verify`` (Monte-Carlo comparison with the baselines, :mod:`homtrack.study`)."""
+"""The ``homtrack`` command line: ``homtrack demo {sphere,aerial,satellite,general,waypoints,mujoco}``,
+``homtrack verify`` (Monte-Carlo comparison with the baselines, :mod:`homtrack.study`) and
+``homtrack sweep`` (the study over a grid of gains)."""
 
 from __future__ import annotations
 
@@ -92,6 +93,53 @@ def _config_class(name: str):
     return getattr(importlib.import_module(f"homtrack.demos.{module}"), cls)
 
 
+def _study_options(p: argparse.ArgumentParser, *, sweepable: bool, num: int = 10_000) -> None:
+    """The options ``verify`` and ``sweep`` share: the system, the sample, the settings, the
+    perturbations and where the shards run."""
+    p.add_argument("--system", default="sphere",
+                   help="sphere, so3, aerial, satellite (spin 0), satellite_spin (2 rad/s) or general:PROBLEM "
+                   "(a problem of homtrack.general.problems: stiefel, double_pendulum, ...)")
+    p.add_argument("--controllers", default=None, help="comma-separated (default: all for the system)")
+    p.add_argument("--n", dest="num", type=int, default=num, help="initial states per cell")
+    p.add_argument("--speeds", default="1,10" if sweepable else "1", help="comma-separated velocity scales (std per component)")
+    p.add_argument("--seed", type=int, default=0, help="random seed")
+    p.add_argument("--t-final", dest="t_final", type=float, default=15.0, help="horizon (s)")
+    p.add_argument("--dt", type=float, default=None,
+                   help="RK4 step (s); default 1e-2, or a tenth of the control period with --control-rate")
+    p.add_argument("--tol", type=float, default=1e-6, help="convergence tolerance on both errors")
+    p.add_argument("--settle-tol", dest="settle_tol", type=float, default=0.02,
+                   help="practical bound on both errors for the settled fraction (rad or length unit, and per s)")
+    each = (" This and each perturbation below take comma-separated values to sweep it (one at a time): one study "
+            "per value, and the ultimate bound and settled fraction against it") if sweepable else ""
+    p.add_argument("--control-rate", dest="control_rate", default=None,
+                   help="sample the controller at this rate (Hz) and hold its output (zero-order hold)." + each)
+    p.add_argument("--delay", default=None,
+                   help="the controller sees the measurement this old (s): whole control periods (plant steps "
+                   "without --control-rate)")
+    p.add_argument("--mismatch", default=None,
+                   help="the plant's mass and principal moments are the model's times factors uniform in "
+                   "[1 - FRAC, 1 + FRAC], drawn per state")
+    p.add_argument("--saturation", default=None,
+                   help="clip each actuator channel (body force/torque component) at this level; on S^2 the force norm")
+    p.add_argument("--saturation-norm", dest="saturation_norm", action="store_true",
+                   help="clip the norm of the actuation instead of each channel")
+    p.add_argument("--noise", default=None,
+                   help="measurement noise std per coordinate on configuration (re-projected) and velocity, per sample")
+    p.add_argument("--disturbance", default=None,
+                   help="a constant unknown force/torque of this size, in a seeded direction per state")
+    p.add_argument("--shard-size", dest="shard_size", type=int, default=4096,
+                   help="states per shard: the unit of work, of checkpoints and of the random draws (the states of a "
+                   "seed depend on it, not on where the shards run)")
+    p.add_argument("--dask", default=None,
+                   help="run the shards on Dask: local:K (a LocalCluster of K worker processes) or tcp://HOST:PORT "
+                   "(a running scheduler); needs homtrack[dask]")
+    p.add_argument("--devices", default=None,
+                   help="run the shards on several JAX devices of this process: 'all' or a count")
+    p.add_argument("--checkpoint", default=None,
+                   help="keep finished shards in this folder; a rerun of the same study skips them (a different "
+                   "study is refused)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="homtrack",
@@ -114,43 +162,72 @@ def build_parser() -> argparse.ArgumentParser:
         description="Sample N initial states (configurations uniform, velocity components N(0, speed^2)), roll "
         "out every controller on the same plant and reference, classify each rollout (converged / not converged "
         "/ diverged / NaN), print the table with Clopper-Pearson intervals and write report.md, report.json, "
-        "figures and replay files of the worst states. Exit status 1 if the paper's controller fails anywhere.",
+        "metrics.npz, figures and replay files of the worst states. Exit status 1 if the paper's controller fails "
+        "anywhere.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
-    v.add_argument("--system", default="sphere",
-                   help="sphere, so3, aerial, satellite (spin 0), satellite_spin (2 rad/s) or general:PROBLEM "
-                   "(a problem of homtrack.general.problems: stiefel, double_pendulum, ...)")
-    v.add_argument("--controllers", default=None, help="comma-separated (default: all for the system)")
-    v.add_argument("--n", dest="num", type=int, default=10_000, help="initial states per cell")
-    v.add_argument("--speeds", default="1,10", help="comma-separated velocity scales (std per component)")
-    v.add_argument("--seed", type=int, default=0, help="random seed")
-    v.add_argument("--t-final", dest="t_final", type=float, default=15.0, help="horizon (s)")
-    v.add_argument("--dt", type=float, default=None,
-                   help="RK4 step (s); default 1e-2, or a tenth of the control period with --control-rate")
-    v.add_argument("--tol", type=float, default=1e-6, help="convergence tolerance on both errors")
-    v.add_argument("--settle-tol", dest="settle_tol", type=float, default=0.02,
-                   help="practical bound on both errors for the settled fraction (rad or length unit, and per s)")
-    v.add_argument("--control-rate", dest="control_rate", default=None,
-                   help="sample the controller at this rate (Hz) and hold its output (zero-order hold). This and "
-                   "each perturbation below take comma-separated values to sweep it (one at a time): one study "
-                   "per value, and the ultimate bound and settled fraction against it")
-    v.add_argument("--delay", default=None,
-                   help="the controller sees the measurement this old (s): whole control periods (plant steps "
-                   "without --control-rate)")
-    v.add_argument("--mismatch", default=None,
-                   help="the plant's mass and principal moments are the model's times factors uniform in "
-                   "[1 - FRAC, 1 + FRAC], drawn per state")
-    v.add_argument("--saturation", default=None,
-                   help="clip each actuator channel (body force/torque component) at this level; on S^2 the force norm")
-    v.add_argument("--saturation-norm", dest="saturation_norm", action="store_true",
-                   help="clip the norm of the actuation instead of each channel")
-    v.add_argument("--noise", default=None,
-                   help="measurement noise std per coordinate on configuration (re-projected) and velocity, per sample")
-    v.add_argument("--disturbance", default=None,
-                   help="a constant unknown force/torque of this size, in a seeded direction per state")
+    _study_options(v, sweepable=True)
     v.add_argument("--out", default="out/verify", help="output folder")
     v.add_argument("--replay", default=None, help="re-run the states of a replay_*.json file instead")
+    w = sub.add_parser(
+        "sweep", help="gain sweep: the study at every (kp, kd) of a grid, tables and heatmaps",
+        description="Run the verification study of one system at every point of a kp x kd grid, on the same "
+        "initial states, and write sweep.md (per controller and speed: the converged fraction, or settled under a "
+        "perturbation, and the median time to converge over the grid), sweep.json and heatmaps. On S^2 and the "
+        "satellite kp and kd are the gains; on so3 and aerial, factors on the default diagonal gains K (Kx) and D "
+        "(Dx). Exit status 1 if the paper's controller fails at some grid point.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    w.add_argument("--kp", required=True, help="comma-separated potential gains (or factors)")
+    w.add_argument("--kd", required=True, help="comma-separated damping gains (or factors)")
+    _study_options(w, sweepable=False, num=1024)
+    w.add_argument("--out", default="out/sweep", help="output folder")
     return parser
+
+
+def _floats(text: str, flag: str) -> tuple[float, ...]:
+    try:
+        return tuple(float(x) for x in text.split(","))
+    except ValueError:
+        raise ValueError(f"{flag} must be a number or comma-separated numbers, got {text!r}") from None
+
+
+def _perturbation_values(args) -> dict[str, list[float]]:
+    given = {}
+    for name in ("control_rate", "delay", "mismatch", "saturation", "noise", "disturbance"):
+        text = getattr(args, name)
+        if text is not None:
+            given[name] = list(_floats(text, f"--{name.replace('_', '-')}"))
+    return given
+
+
+def _where(args) -> dict:
+    """Where the shards run and are kept (the options every study command shares)."""
+    return dict(shard_size=args.shard_size, dask=args.dask, devices=args.devices, checkpoint=args.checkpoint)
+
+
+def _sweep(args) -> int:
+    from homtrack import study as verify
+
+    given = _perturbation_values(args)
+    many = [name for name, vals in given.items() if len(vals) > 1]
+    if many:
+        raise ValueError(f"a gain sweep takes one value per perturbation, got several for {', '.join(many)} "
+                         "(sweep a perturbation with homtrack verify)")
+    perturbations = verify.Perturbations(saturation_norm=args.saturation_norm,
+                                         **{name: vals[0] for name, vals in given.items()})
+    rate = perturbations.control_rate
+    dt = args.dt if args.dt is not None else (0.1 / rate if rate else 1e-2)
+    settings = verify.Settings(t_final=args.t_final, dt=dt, tol=args.tol, settle_tol=args.settle_tol)
+    result = verify.sweep_gains(args.system, _floats(args.kp, "--kp"), _floats(args.kd, "--kd"),
+                                controllers=tuple(args.controllers.split(",")) if args.controllers else None,
+                                speeds=_floats(args.speeds, "--speeds"), num=args.num, seed=args.seed,
+                                settings=settings, perturbations=perturbations, out=args.out, **_where(args))
+    print(verify.markdown_sweep(result))
+    print(f"wrote {args.out}/sweep.md, sweep.json and {result['figure']}")
+    paper = [f for key, cell in result["cells"].items() if key.startswith("homtrack@")
+             for row in cell[result["measure"]] for f in row]
+    return 0 if all(f == 1.0 for f in paper) else 1
 
 
 def _verify(args) -> int:
@@ -165,14 +242,7 @@ def _verify(args) -> int:
         # as the study: exit 1 when the paper's controller fails on any replayed state
         paper = results.get("homtrack")
         return 1 if paper is not None and set(paper["outcomes"]) != {"converged"} else 0
-    given = {}
-    for name in ("control_rate", "delay", "mismatch", "saturation", "noise", "disturbance"):
-        text = getattr(args, name)
-        if text is not None:
-            try:
-                given[name] = [float(x) for x in text.split(",")]
-            except ValueError:
-                raise ValueError(f"--{name.replace('_', '-')} must be a number or comma-separated numbers, got {text!r}") from None
+    given = _perturbation_values(args)
     swept_names = [name for name, vals in given.items() if len(vals) > 1]
     if len(swept_names) > 1:
         raise ValueError(f"sweep one perturbation at a time, got several values for {', '.join(swept_names)}")
@@ -182,7 +252,7 @@ def _verify(args) -> int:
     dt = args.dt if args.dt is not None else (0.1 / rate if rate else 1e-2)
     settings = verify.Settings(t_final=args.t_final, dt=dt, tol=args.tol, settle_tol=args.settle_tol)
     common = dict(controllers=tuple(args.controllers.split(",")) if args.controllers else None,
-                  speeds=tuple(float(s) for s in args.speeds.split(",")), num=args.num, seed=args.seed)
+                  speeds=_floats(args.speeds, "--speeds"), num=args.num, seed=args.seed, **_where(args))
     if swept_names:
         name = swept_names[0]
         values = tuple(given[name])
@@ -213,12 +283,12 @@ def _verify(args) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    if args.command == "verify" and args.num < 1:
+    if args.command in ("verify", "sweep") and args.num < 1:
         print(f"homtrack: error: --n must be >= 1, got {args.num}", file=sys.stderr)
         return 2
-    if args.command == "verify":
+    if args.command in ("verify", "sweep"):
         try:
-            return _verify(args)
+            return (_verify if args.command == "verify" else _sweep)(args)
         except ValueError as err:
             print(f"homtrack: error: {err}", file=sys.stderr)
             return 2

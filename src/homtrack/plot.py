@@ -359,3 +359,34 @@ def sweep_figure(result: dict, path: str | Path) -> Path:
     bx.set_ylim(-3, 103)
     bx.legend(fontsize=6)
     return _save(fig, path, f"{result['system']}: ultimate bound and settled fraction against {name.replace('_', ' ')}")
+
+
+def gain_sweep_figure(result: dict, path: str | Path) -> Path:
+    """Heatmaps over the ``kp`` x ``kd`` grid of :func:`homtrack.study.grid.sweep_gains`: per
+    cell (controller @ speed, one column each), the judged fraction (converged, or settled under
+    perturbations; top) and the median time to converge (bottom), the value written in each
+    square."""
+    cells = list(result["cells"])
+    kp, kd = result["kp"], result["kd"]
+    what = "settled" if result["measure"] == "fraction_settled" else "converged"
+    fig = Figure(figsize=(max(3.2 * len(cells), 4.0), 6.4), dpi=130)
+    for j, key in enumerate(cells):
+        cell = result["cells"][key]
+        for r, (field, label, cmap, vmin, vmax) in enumerate((
+                (result["measure"], f"% {what}", "RdYlGn", 0.0, 100.0),
+                ("median_time_to_converge", "median t_conv (s)", "viridis_r", None, None))):
+            ax = fig.add_subplot(2, len(cells), r * len(cells) + j + 1)
+            z = np.asarray(cell[field], dtype=float) * (100.0 if r == 0 else 1.0)
+            im = ax.imshow(np.ma.masked_invalid(z), origin="lower", cmap=cmap, vmin=vmin, vmax=vmax, aspect="auto")
+            for a in range(len(kp)):
+                for b in range(len(kd)):
+                    text = "-" if not np.isfinite(z[a, b]) else (f"{z[a, b]:.0f}" if r == 0 else f"{z[a, b]:.2g}")
+                    ax.text(b, a, text, ha="center", va="center", fontsize=7)
+            ax.set_xticks(range(len(kd)), [f"{v:g}" for v in kd], fontsize=7)
+            ax.set_yticks(range(len(kp)), [f"{v:g}" for v in kp], fontsize=7)
+            ax.set_xlabel("kd", fontsize=8)
+            ax.set_ylabel("kp", fontsize=8)
+            ax.set_title(f"{key}: {label}", fontsize=8)
+            fig.colorbar(im, ax=ax, shrink=0.8)
+    return _save(fig, path, f"{result['system']}: gain sweep ({result['num']} states per point; kp, kd are "
+                 f"{result['gain_meaning']})")

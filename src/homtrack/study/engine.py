@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import concurrent.futures
 import dataclasses
+import functools
 import json
 import math
 import os
@@ -25,19 +26,21 @@ from homtrack.core.driver import Progress
 from homtrack.study.metrics import OUTCOMES, Settings, classify, summarise
 from homtrack.study.perturbations import Perturbations, fingerprint
 from homtrack.study.report import markdown_report
+from homtrack.study.shards import SHARD_SIZE, Checkpoint, Plan, Tally, _system, gather, run_plans, states_at
 from homtrack.study.systems import SYSTEMS, GroupSystem, System
 
 
 def run_cell(system: System, controller: str, settings: Settings, state, *, progress: bool = True,
              label: str = "", perturbations: Perturbations = Perturbations(),
-             draws: dict | None = None) -> dict[str, np.ndarray]:
+             draws: dict | None = None, threads: int | None = None, device=None) -> dict[str, np.ndarray]:
     """All metrics for ``state`` (N states) under ``controller``, in chunks of ``settings.chunk``,
     with ``perturbations`` and their per-state ``draws`` (:meth:`Perturbations.draws`; any
     missing entry is the nominal one: no disturbance, the model's plant).
 
     Every chunk has ``settings.chunk`` states (a short one is padded by repeating its first
     state), so a (system, controller, settings) compiles once whatever N: a replay of a few
-    saved states reuses the study's compilation."""
+    saved states reuses the study's compilation. The chunks after the first run on ``threads``
+    threads (default one per CPU); with ``device``, on that device."""
     g, xi = state
     n = xi.shape[0]
     draws = {**system.nominal_draws(n), **(draws or {})}
@@ -53,6 +56,8 @@ def run_cell(system: System, controller: str, settings: Settings, state, *, prog
         chunks.append((chunk, m))
 
     def run(chunk):
+        if device is not None:
+            chunk = jax.device_put(chunk, device)
         return system.run(controller, settings, chunk[:2], perturbations=perturbations, draws=chunk[2])
 
     # The first chunk compiles; the rest run on one thread per CPU (XLA runs each call on its
@@ -60,7 +65,10 @@ def run_cell(system: System, controller: str, settings: Settings, state, *, prog
     pieces = [run(chunks[0][0])]
     if bar is not None:
         bar.update(chunks[0][1])
-    with concurrent.futures.ThreadPoolExecutor(os.cpu_count() or 1) as pool:
+    if (threads or os.cpu_count() or 1) == 1:
+        pieces += [run(c) for c, _ in chunks[1:]]
+        return {k: np.concatenate([p[k][:m] for p, (_, m) in zip(pieces, chunks)]) for k in pieces[0]}
+    with concurrent.futures.ThreadPoolExecutor(threads or os.cpu_count() or 1) as pool:
         done = chunks[0][1]
         for out, (_, m) in zip(pool.map(lambda c: run(c[0]), chunks[1:]), chunks[1:]):
             pieces.append(out)
@@ -68,6 +76,22 @@ def run_cell(system: System, controller: str, settings: Settings, state, *, prog
             if bar is not None:
                 bar.update(done)
     return {k: np.concatenate([p[k][:m] for p, (_, m) in zip(pieces, chunks)]) for k in pieces[0]}
+
+
+class _LazyStates:
+    """The initial states of one speed scale, regenerated from their shards when a figure needs
+    them (the S^2 basins): the shards return metrics, not states."""
+
+    def __init__(self, plan: Plan, si: int) -> None:
+        self.plan, self.si = plan, si
+
+    @functools.cached_property
+    def value(self):
+        parts = [self.plan.shard_inputs(self.si, s)[0] for s in range(self.plan.shards_per_speed)]
+        return jax.tree_util.tree_map(lambda *xs: np.concatenate([np.asarray(x) for x in xs]), *parts)
+
+    def __getitem__(self, i):
+        return self.value[i]
 
 
 def _state_to_json(state, idx) -> dict:
@@ -83,9 +107,18 @@ def _state_from_json(d: dict, system: System):
 
 def study(system_name: str, *, controllers: tuple[str, ...] | None = None, speeds: tuple[float, ...] = (1.0, 10.0),
           num: int = 10_000, seed: int = 0, settings: Settings = Settings(), out: str | None = None,
-          progress: bool = True, keep_worst: int = 8, perturbations: Perturbations = Perturbations()) -> dict:
+          progress: bool = True, keep_worst: int = 8, perturbations: Perturbations = Perturbations(),
+          shard_size: int = SHARD_SIZE, dask=None, devices=None, checkpoint: str | None = None,
+          gains: tuple[float, float] | None = None) -> dict:
     """Run every controller at every speed scale on the same seeded states, under the same
     ``perturbations`` (the same draws for every controller); return the summary.
+
+    The states are drawn and run in shards of ``shard_size`` (:mod:`homtrack.study.shards`): the
+    report does not depend on where they run, in-process (default), on ``devices`` (``"all"``
+    or a count) or on a Dask cluster (``dask="local:K"``, ``"tcp://HOST:PORT"`` or a
+    ``distributed.Client``). With ``checkpoint`` (a folder), finished shards are kept there and a
+    rerun of the same study computes only the others. ``gains=(kp, kd)`` replaces the system's
+    gains (:meth:`System.with_gains`).
 
     With ``out``, writes ``report.json`` (every number), ``report.md`` (the table and figures),
     figures, and ``replay_<controller>_v<speed>.json`` holding the worst initial states (those that
@@ -93,25 +126,33 @@ def study(system_name: str, *, controllers: tuple[str, ...] | None = None, speed
     """
     if system_name not in SYSTEMS:
         raise ValueError(f"system must be one of {sorted(SYSTEMS)}, got {system_name!r}")
-    system = SYSTEMS[system_name]()
-    controllers = tuple(controllers or system.controllers)
-    unknown = [c for c in controllers if c not in system.controllers]
-    if unknown:
-        raise ValueError(f"controllers must be among {sorted(system.controllers)} for {system_name}, got {unknown}")
-    if num < 1:
-        raise ValueError(f"num must be >= 1, got {num}")
-    if not speeds or any(not (math.isfinite(s) and s >= 0) for s in speeds):
-        raise ValueError(f"speeds must be finite and >= 0, got {speeds}")
     perturbations.hold_steps(settings.dt)  # dt must divide the control period
+    plan = Plan(system_name, tuple(controllers or _system(system_name, gains).controllers), tuple(speeds), num, seed,
+                settings, perturbations, shard_size, None if gains is None else tuple(map(float, gains)))
+    ck = None if checkpoint is None else Checkpoint(checkpoint, plan)
+    (shards,), tally = run_plans([plan], checkpoints=[ck], dask=dask, devices=devices, progress=progress,
+                                 label=f"{system_name} ({len(plan.controllers)} controllers x {len(speeds)} speeds)")
+    return reduce_plan(plan, shards, tally, out=out, keep_worst=keep_worst)
+
+
+def reduce_plan(plan: Plan, shards: dict, tally: Tally | None = None, *, out: str | None = None,
+                keep_worst: int = 8) -> dict:
+    """The study's report from its shards' results (:func:`homtrack.study.shards.run_plans`);
+    with ``out``, the files :func:`study` writes, and ``metrics.npz`` holding every state's metrics
+    (``"<controller>@<speed>/<metric>"``, ``(num,)`` each)."""
+    system, controllers, settings, perturbations = plan.system_object(), plan.controllers, plan.settings, plan.perturbations
     eig = system.linearised_eigenvalues()
     result = {
-        "system": system_name, "num": num, "seed": seed, "speeds": list(speeds), "controllers": list(controllers),
-        "descriptions": {c: system.controllers[c] for c in controllers},
+        "system": plan.system, "num": plan.num, "seed": plan.seed, "speeds": list(plan.speeds),
+        "controllers": list(controllers), "descriptions": {c: system.controllers[c] for c in controllers},
         "settings": dataclasses.asdict(settings), "outcomes": list(OUTCOMES),
         "linearised_eigenvalues": [[float(z.real), float(z.imag)] for z in eig],
         "predicted_decay_rate": float(-np.max(eig.real)), "perturbations": dataclasses.asdict(perturbations),
+        "shard_size": plan.shard_size, "gains": None if plan.gains is None else list(plan.gains),
         "controller_eigenvalues": {}, "linearised_rate": {}, "linearisation_gap": {}, "cells": {},
     }
+    if tally is not None:
+        result["shards"] = dataclasses.asdict(tally)
     # each controller's own linearisation at the reference at rest, beside the paper's
     eigs = {c: system.controller_eigenvalues(c) for c in dict.fromkeys((*controllers, "homtrack"))}
     paper = eigs["homtrack"]
@@ -125,29 +166,27 @@ def study(system_name: str, *, controllers: tuple[str, ...] | None = None, speed
     if out is not None:
         outdir = Path(out)
         outdir.mkdir(parents=True, exist_ok=True)
-    for si, speed in enumerate(speeds):
-        state = system.sample(jax.random.fold_in(jax.random.key(seed), si), num, speed)
-        # a stream of its own, so the states do not change with the perturbations
-        draws = perturbations.draws(jax.random.fold_in(jax.random.key(seed), 10_000 + si), num, system)
+    for si, speed in enumerate(plan.speeds):
+        draws = gather(plan, shards, si, "draws")
         for c in controllers:
-            metrics = run_cell(system, c, settings, state, progress=progress, label=f"{system_name} {c} v={speed:g}",
-                               perturbations=perturbations, draws=draws)
+            metrics = gather(plan, shards, si, c)
             cell = summarise(metrics, settings)
             # a fingerprint of the draws this cell ran under: equal across its controllers
             cell["draws_fingerprint"] = fingerprint(draws)
             outcome = classify(metrics, settings)
             failed = np.flatnonzero(outcome != 0)
-            order = failed if failed.size else np.argsort(-metrics["time_to_converge"])
+            order = failed if failed.size else np.argsort(-metrics["time_to_converge"], kind="stable")
             worst = np.asarray(order[:keep_worst])
             cell["worst_indices"] = worst.tolist()
             key = f"{c}@{speed:g}"
             result["cells"][key] = cell
-            raw[key] = (state, metrics, outcome)
+            raw[key] = (_LazyStates(plan, si), metrics, outcome)
             if outdir is not None:
                 replay_file = outdir / f"replay_{c}_v{speed:g}.json"
                 replay_file.write_text(json.dumps({
-                    "system": system_name, "controller": c, "speed": speed, "seed": seed, "indices": worst.tolist(),
-                    "settings": dataclasses.asdict(settings), "states": _state_to_json(state, worst),
+                    "system": plan.system, "controller": c, "speed": speed, "seed": plan.seed, "indices": worst.tolist(),
+                    "gains": result["gains"], "settings": dataclasses.asdict(settings),
+                    "states": _state_to_json(states_at(plan, si, worst), slice(None)),
                     "perturbations": dataclasses.asdict(perturbations),
                     "draws": {k: np.asarray(v)[worst].tolist() for k, v in draws.items()},
                 }))
@@ -157,6 +196,9 @@ def study(system_name: str, *, controllers: tuple[str, ...] | None = None, speed
 
         figures = plot.verify_figures(result, raw, outdir)
         result["figures"] = figures
+        # every state's metrics, compact, for analyses of one's own (and exact comparisons)
+        np.savez_compressed(outdir / "metrics.npz", **{f"{key}/{k}": v for key, (_, m, _) in raw.items() for k, v in m.items()})
+        result["metrics"] = "metrics.npz"
         (outdir / "report.json").write_text(json.dumps(result, indent=2))
         (outdir / "report.md").write_text(markdown_report(result))
     return result
@@ -174,7 +216,9 @@ def replay(path: str, controllers: tuple[str, ...] | None = None, progress: bool
         raise ValueError(f"replay file {path!r} is not JSON: {err}") from None
     if not isinstance(d, dict) or not {"system", "settings", "states", "controller"} <= set(d):
         raise ValueError(f"replay file {path!r} is not a homtrack replay file (needs system, settings, states, controller)")
-    system = SYSTEMS[d["system"]]()
+    if d["system"] not in SYSTEMS:
+        raise ValueError(f"replay file {path!r} names an unknown system {d['system']!r}")
+    system = _system(d["system"], None if d.get("gains") is None else tuple(d["gains"]))
     settings = Settings(**d["settings"])
     state = _state_from_json(d["states"], system)
     # the perturbations and the states' own draws, so a replay reproduces the study's rollouts
@@ -198,7 +242,8 @@ def sweep(system_name: str, parameter: str, values: tuple[float, ...], *, base: 
 
     ``settings_for(value) -> Settings`` gives each study its settings (default: the study's own,
     with ``dt`` a tenth of the control period when sweeping ``control_rate``). With ``out``,
-    each study writes into ``out/<parameter>_<value>/`` and the sweep's figure into ``out``."""
+    each study writes into ``out/<parameter>_<value>/`` and the sweep's figure into ``out``; with a
+    ``checkpoint`` folder, each study keeps its shards in ``checkpoint/<parameter>_<value>/``."""
     if parameter not in {f.name for f in dataclasses.fields(Perturbations)}:
         raise ValueError(f"parameter must be a field of Perturbations, got {parameter!r}")
     if len(values) < 2:
@@ -211,6 +256,8 @@ def sweep(system_name: str, parameter: str, values: tuple[float, ...], *, base: 
         elif parameter == "control_rate":
             kwargs["settings"] = dataclasses.replace(study_kwargs.get("settings", Settings()), dt=0.1 / v)
         sub = None if out is None else str(Path(out) / f"{parameter}_{v:g}")
+        if study_kwargs.get("checkpoint") is not None:  # one folder per study, as for the outputs
+            kwargs["checkpoint"] = str(Path(study_kwargs["checkpoint"]) / f"{parameter}_{v:g}")
         studies.append(study(system_name, out=sub, perturbations=dataclasses.replace(base, **{parameter: v}), **kwargs))
     cells = list(studies[0]["cells"])
     result = {"system": system_name, "parameter": parameter, "values": list(values), "studies": studies,

@@ -88,6 +88,16 @@ class System(abc.ABC):
         eig = np.linalg.eigvals(self.closed_loop_matrix(controller))
         return eig[np.lexsort((eig.imag, eig.real))]
 
+    def with_gains(self, kp: float, kd: float) -> "System":
+        """This system with potential gain ``kp`` and damping gain ``kd`` (what a gain sweep
+        varies; every controller's gains follow, by the system's fair mapping)."""
+        raise ValueError(f"the gains of {self.name} are not swept here (a general problem's gains live in its design)")
+
+    def _check_gains(self, kp: float, kd: float) -> None:
+        for name, v in (("kp", kp), ("kd", kd)):
+            if not (np.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be finite and > 0, got {v}")
+
     @property
     def rate_form(self) -> tuple[float, float]:
         """The modal norm's coefficients for the decay rate (:func:`homtrack.study.metrics.rate_form`)."""
@@ -157,6 +167,10 @@ class SphereSystem(System):
     mass: float = 1.0
     reference: Any = FigureEight()
     name: str = "sphere"
+
+    def with_gains(self, kp, kd):
+        self._check_gains(kp, kd)
+        return dataclasses.replace(self, kp=float(kp), kd=float(kd))
 
     @property
     def controllers(self):
@@ -356,6 +370,14 @@ class GroupSystem(System):
     @property
     def name(self) -> str:
         return "aerial" if self.aerial else "so3"
+
+    def with_gains(self, kp, kd):
+        """Here ``kp`` and ``kd`` are *factors* on the default ``K`` (and ``Kx``) and ``D`` (and
+        ``Dx``): the gains are diagonal matrices (scaling ``K`` keeps Maithripala's ``K'`` positive)."""
+        self._check_gains(kp, kd)
+        scale = lambda v, f: tuple(float(f) * x for x in v)  # noqa: E731
+        return dataclasses.replace(self, K=scale(self.K, kp), Kx=scale(self.Kx, kp), D=scale(self.D, kd),
+                                   Dx=scale(self.Dx, kd))
 
     @property
     def controllers(self):
@@ -565,6 +587,10 @@ class SatelliteSystem(System):
     @property
     def name(self) -> str:
         return "satellite_spin" if self.spin else "satellite"
+
+    def with_gains(self, kp, kd):
+        self._check_gains(kp, kd)
+        return dataclasses.replace(self, kp=float(kp), kd=float(kd))
 
     @property
     def controllers(self):
