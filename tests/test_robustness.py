@@ -137,8 +137,8 @@ def test_a_replay_reruns_the_studys_perturbed_rollouts(tmp_path):
     V.study("so3", controllers=("homtrack",), speeds=(1.0,), num=16, seed=3, settings=settings, progress=False,
             perturbations=p, out=str(tmp_path), keep_worst=4)
     system = V.GroupSystem()
-    state = system.sample(jax.random.fold_in(jax.random.key(3), 0), 16, 1.0)
-    draws = p.draws(jax.random.fold_in(jax.random.key(3), 10_000), 16, system)
+    # the study's states and draws: shard 0 of its plan
+    state, draws = V.Plan("so3", ("homtrack",), (1.0,), 16, 3, settings, p).shard_inputs(0, 0)
     full = V.run_cell(system, "homtrack", settings, state, progress=False, perturbations=p, draws=draws)
     plain = V.run_cell(system, "homtrack", settings, state, progress=False)
     import json

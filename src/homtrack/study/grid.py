@@ -9,6 +9,7 @@ of the compiled program), which a large grid amortises over its states.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -30,8 +31,8 @@ def sweep_gains(system_name: str, kp: tuple[float, ...], kd: tuple[float, ...], 
     diagonal gains, :meth:`System.with_gains`).
 
     Returns ``{"system", "kp", "kd", "speeds", "controllers", "num", "measure", "cells": {cell:
-    {"fraction_converged", "fraction_settled", "median_time_to_converge", "not_converged",
-    "diverged", "nan"}}, "studies"}`` where each cell's entries are ``(len(kp), len(kd))`` nested
+    {"fraction_converged", "fraction_settled", "median_time_to_converge", "decay_rate_median",
+    "not_converged", "diverged", "nan"}}, "studies"}`` where each cell's entries are ``(len(kp), len(kd))`` nested
     lists and ``measure`` is the fraction a cell is judged by (settled under perturbations,
     converged otherwise). With ``checkpoint``, each grid point keeps its shards in
     ``checkpoint/kp<kp>_kd<kd>``; with ``out``, writes ``sweep.json``, ``sweep.md`` and the
@@ -59,12 +60,13 @@ def sweep_gains(system_name: str, kp: tuple[float, ...], kd: tuple[float, ...], 
             "fraction_converged": grid(lambda c: c["fraction_converged"]),
             "fraction_settled": grid(lambda c: c["fraction_settled"]),
             "median_time_to_converge": grid(lambda c: c["time_to_converge_s"]["median"]),
+            "decay_rate_median": grid(lambda c: c["decay_rate_median"]),
             **{k: grid(lambda c, k=k: c["counts"][k]) for k in ("not_converged", "diverged", "nan")},
         }
     result = {"system": system_name, "kp": list(kp), "kd": list(kd), "speeds": list(speeds),
               "controllers": list(controllers), "num": num, "seed": seed, "measure": measure,
               "gain_meaning": "factors on the default K, Kx and D, Dx" if system_name in ("so3", "aerial") else "gains",
-              "shards": tally.__dict__, "cells": cells, "studies": studies}
+              "shards": dataclasses.asdict(tally), "cells": cells, "studies": studies}
     if out is not None:
         from homtrack import plot
 

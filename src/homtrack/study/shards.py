@@ -67,7 +67,8 @@ WORKER_ENV = {
 class Plan:
     """Everything a worker needs to compute any shard of a study: plain data, picklable.
 
-    ``gains`` is ``None`` (the system's own) or ``(kp, kd)`` for :meth:`System.with_gains`."""
+    ``gains`` is ``None`` (the system's own) or ``(kp, kd)`` for :meth:`System.with_gains`. A
+    ``shard_size`` below ``settings.chunk`` becomes the chunk (one compiled chunk per shard)."""
 
     system: str
     controllers: tuple[str, ...]
@@ -86,6 +87,13 @@ class Plan:
             raise ValueError(f"num must be >= 1, got {self.num}")
         if not (isinstance(self.shard_size, int) and self.shard_size >= 1):
             raise ValueError(f"shard_size must be an integer >= 1, got {self.shard_size!r}")
+        # A shard is run in compiled chunks of settings.chunk states: a smaller shard is one chunk
+        # of its own size (not padded to a larger one), a larger one whole chunks.
+        if self.shard_size < self.settings.chunk:
+            object.__setattr__(self, "settings", dataclasses.replace(self.settings, chunk=self.shard_size))
+        elif self.shard_size % self.settings.chunk:
+            raise ValueError(f"shard_size must be a multiple of settings.chunk ({self.settings.chunk}) or smaller than "
+                             f"it, got {self.shard_size}")
         if not self.speeds or any(not (math.isfinite(s) and s >= 0) for s in self.speeds):
             raise ValueError(f"speeds must be finite and >= 0, got {self.speeds}")
         known = self.system_object().controllers
@@ -270,6 +278,8 @@ class Tally:
     total: int = 0
     computed: int = 0
     from_checkpoint: int = 0
+    placement: dict[str, int] = dataclasses.field(default_factory=dict)
+    """Shards computed per device (``"cpu:0"``, ...), when the shards ran on ``devices``."""
 
 
 def run_plans(plans: list[Plan], *, checkpoints: list[Checkpoint | None] | None = None, dask=None, devices=None,
@@ -322,7 +332,7 @@ def run_plans(plans: list[Plan], *, checkpoints: list[Checkpoint | None] | None 
                 if cluster is not None:
                     cluster.close()
         return results, tally
-    guard = _CompileOnce()
+    guard, lock = _CompileOnce(), threading.Lock()
     pool_devices: queue.Queue = queue.Queue()
     for d in devs or [None] * (os.cpu_count() or 1):
         pool_devices.put(d)
@@ -331,7 +341,12 @@ def run_plans(plans: list[Plan], *, checkpoints: list[Checkpoint | None] | None 
         p, si, s = task
         device = pool_devices.get()
         try:
-            return compute_shard(plans[p], si, s, device=device, guard=guard)
+            out = compute_shard(plans[p], si, s, device=device, guard=guard)
+            if device is not None:
+                with lock:
+                    name = f"{device.platform}:{device.id}"
+                    tally.placement[name] = tally.placement.get(name, 0) + 1
+            return out
         finally:
             pool_devices.put(device)
 
