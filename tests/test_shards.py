@@ -31,10 +31,11 @@ def _metrics(folder) -> dict[str, np.ndarray]:
 
 
 def _assert_same_study(a, b):
-    """Reports equal but for where they ran, and every state's metrics bitwise equal."""
+    """Reports equal but for where they ran and were written, and every state's metrics bitwise equal."""
     ra, rb = (json.loads((Path(f) / "report.json").read_text()) for f in (a, b))
     for r in (ra, rb):
         r.pop("shards", None)
+        r["figures"] = {k: Path(v).name for k, v in r["figures"].items()}
     assert ra == rb
     ma, mb = _metrics(a), _metrics(b)
     assert ma.keys() == mb.keys() and ma
@@ -99,7 +100,7 @@ def test_a_study_killed_outright_resumes_from_its_checkpoint_recomputing_only_th
     assert 2 <= done < 16, f"the study was not killed mid-way: {done} of 16 shards finished"
     assert main([*args, "--checkpoint", str(ck), "--out", str(tmp_path / "resumed")]) == 0
     report = json.loads((tmp_path / "resumed" / "report.json").read_text())
-    assert report["shards"] == {"total": 16, "computed": 16 - done, "from_checkpoint": done}
+    assert report["shards"] == {"total": 16, "computed": 16 - done, "from_checkpoint": done, "placement": {}}
     assert main([*args, "--out", str(tmp_path / "whole")]) == 0
     _assert_same_study(tmp_path / "resumed", tmp_path / "whole")
     # a third run finds every shard in the checkpoint and computes nothing
