@@ -80,8 +80,7 @@ class System(abc.ABC):
         forward-mode derivatives; the tests check them against finite differences). A baseline's
         linearisation along a moving reference may vary with time; at rest it is a property of
         its gains, which is what a fair comparison matches."""
-        field, d = self.closed_loop_field(controller)
-        return np.asarray(jax.jit(jax.jacfwd(field))(jnp.zeros(2 * d)))
+        return _closed_loop_matrix(self, controller).copy()
 
     def controller_eigenvalues(self, controller: str) -> np.ndarray:
         """Eigenvalues of :meth:`closed_loop_matrix`, sorted by real part then imaginary part."""
@@ -146,6 +145,13 @@ class System(abc.ABC):
         perturbations.hold_steps(settings.dt)  # dt must divide the control period, the delay be whole samples
         out = self._run(controller, settings, perturbations, state, {k: jnp.asarray(v) for k, v in draws.items()})
         return {k: np.asarray(v) for k, v in out.items()}
+
+
+@functools.lru_cache(maxsize=256)
+def _closed_loop_matrix(system: System, controller: str) -> np.ndarray:
+    # once per (system, controller) and process: every study reports it, and it compiles
+    field, d = system.closed_loop_field(controller)
+    return np.asarray(jax.jit(jax.jacfwd(field))(jnp.zeros(2 * d)))
 
 
 # --- S^2 -------------------------------------------------------------------------------------------
