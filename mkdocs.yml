@@ -101,6 +101,7 @@ nav:
       - "V_2(R^4)": verification/general_stiefel/report.md
       - Double pendulum: verification/general_double_pendulum/report.md
       - Robustness: verification/robustness.md
+      - "Shards, Dask, sweeps": verification/distributed.md
   - Performance: performance.md
   - Math <-> Code: math_code.md
   - API reference:
