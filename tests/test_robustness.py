@@ -3,7 +3,6 @@ saturation, measurement noise, a constant disturbance; what each does is a prope
 closed loop that the tests check."""
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 

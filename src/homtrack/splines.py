@@ -54,7 +54,7 @@ import numpy as np
 from homtrack.core import validation
 from homtrack.core.shapes import Array
 from homtrack.core.so import quat_to_matrix, rodrigues_coefficients
-from homtrack.lie.groups import SE3, SO2, SO3, LieGroup, Product, Rn
+from homtrack.lie.groups import SE3, SO2, SO3, LieGroup, Product
 from homtrack.lie.references import GroupCurve
 from homtrack.sphere.references import SphereCurve
 

@@ -9,7 +9,6 @@ checked once, time monotone, cheap per-call checks, or streamed samples from a p
 
 from __future__ import annotations
 
-import functools
 from typing import Any, Callable
 
 import jax

@@ -22,7 +22,6 @@ satellite: a ball joint with two transverse torque actuators, driven by
 
 from __future__ import annotations
 
-import functools
 from typing import Any, Callable
 
 import jax

@@ -17,11 +17,9 @@ Two ways to apply the controller, both MuJoCo's own integration of the model:
 from __future__ import annotations
 
 import dataclasses
-import math
 import os
 from typing import Any
 
-import jax
 import numpy as np
 
 from homtrack.core import validation

@@ -14,7 +14,6 @@ import concurrent.futures
 import dataclasses
 import functools
 import json
-import math
 import os
 from pathlib import Path
 
@@ -26,7 +25,7 @@ from homtrack.core.driver import Progress
 from homtrack.study.metrics import OUTCOMES, Settings, classify, summarise
 from homtrack.study.perturbations import Perturbations, fingerprint
 from homtrack.study.report import markdown_report
-from homtrack.study.shards import SHARD_SIZE, Checkpoint, Plan, Tally, _system, gather, run_plans, states_at
+from homtrack.study.shards import SHARD_SIZE, Checkpoint, Plan, Tally, gather, run_plans, states_at, system_for
 from homtrack.study.systems import SYSTEMS, GroupSystem, System
 
 
@@ -127,7 +126,7 @@ def study(system_name: str, *, controllers: tuple[str, ...] | None = None, speed
     if system_name not in SYSTEMS:
         raise ValueError(f"system must be one of {sorted(SYSTEMS)}, got {system_name!r}")
     perturbations.hold_steps(settings.dt)  # dt must divide the control period
-    plan = Plan(system_name, tuple(controllers or _system(system_name, gains).controllers), tuple(speeds), num, seed,
+    plan = Plan(system_name, tuple(controllers or system_for(system_name, gains).controllers), tuple(speeds), num, seed,
                 settings, perturbations, shard_size, None if gains is None else tuple(map(float, gains)))
     ck = None if checkpoint is None else Checkpoint(checkpoint, plan)
     (shards,), tally = run_plans([plan], checkpoints=[ck], dask=dask, devices=devices, progress=progress,
@@ -218,7 +217,7 @@ def replay(path: str, controllers: tuple[str, ...] | None = None, progress: bool
         raise ValueError(f"replay file {path!r} is not a homtrack replay file (needs system, settings, states, controller)")
     if d["system"] not in SYSTEMS:
         raise ValueError(f"replay file {path!r} names an unknown system {d['system']!r}")
-    system = _system(d["system"], None if d.get("gains") is None else tuple(d["gains"]))
+    system = system_for(d["system"], None if d.get("gains") is None else tuple(d["gains"]))
     settings = Settings(**d["settings"])
     state = _state_from_json(d["states"], system)
     # the perturbations and the states' own draws, so a replay reproduces the study's rollouts

@@ -17,7 +17,7 @@ import numpy as np
 
 from homtrack.study.metrics import Settings
 from homtrack.study.perturbations import Perturbations
-from homtrack.study.shards import SHARD_SIZE, Checkpoint, Plan, _system, run_plans
+from homtrack.study.shards import SHARD_SIZE, Checkpoint, Plan, run_plans, system_for
 from homtrack.study.systems import SYSTEMS
 
 
@@ -44,7 +44,7 @@ def sweep_gains(system_name: str, kp: tuple[float, ...], kd: tuple[float, ...], 
         raise ValueError(f"kp and kd must each hold at least one gain, got kp={kp}, kd={kd}")
     if system_name not in SYSTEMS:
         raise ValueError(f"system must be one of {sorted(SYSTEMS)}, got {system_name!r}")
-    controllers = tuple(controllers or _system(system_name, None).controllers)
+    controllers = tuple(controllers or system_for(system_name, None).controllers)
     plans = [Plan(system_name, controllers, tuple(speeds), num, seed, settings, perturbations, shard_size, (a, b))
              for a in kp for b in kd]
     checkpoints = [None if checkpoint is None else Checkpoint(Path(checkpoint) / f"kp{a:g}_kd{b:g}", plan)

@@ -102,7 +102,7 @@ class Plan:
             raise ValueError(f"controllers must be among {sorted(known)} for {self.system}, got {list(self.controllers)}")
 
     def system_object(self) -> System:
-        return _system(self.system, self.gains)
+        return system_for(self.system, self.gains)
 
     @property
     def shards_per_speed(self) -> int:
@@ -133,7 +133,9 @@ class Plan:
 
 
 @functools.lru_cache(maxsize=64)
-def _system(name: str, gains: tuple[float, float] | None) -> System:
+def system_for(name: str, gains: tuple[float, float] | None = None) -> System:
+    """The system ``name`` of :data:`SYSTEMS` with ``gains`` (``None``: its own), built once per
+    process (a worker reuses it, and with it the compiled rollouts, across shards)."""
     system = SYSTEMS[name]()
     return system if gains is None else system.with_gains(*gains)
 
