@@ -102,6 +102,7 @@ nav:
       - Double pendulum: verification/general_double_pendulum/report.md
       - Robustness: verification/robustness.md
       - "Shards, Dask, sweeps": verification/distributed.md
+      - "Gain sweep on S^2": verification/sweep/sweep.md
   - Performance: performance.md
   - Math <-> Code: math_code.md
   - API reference:
