@@ -110,23 +110,22 @@ def test_a_study_killed_outright_resumes_from_its_checkpoint_recomputing_only_th
 
 @pytest.mark.slow
 def test_the_report_is_the_same_on_a_dask_cluster_even_when_a_worker_is_killed(tmp_path):
-    kw = dict(controllers=("homtrack", "lee"), speeds=(1.0, 4.0), num=384, seed=2, settings=SETTINGS,
-              shard_size=64, progress=False)
-    V.study("sphere", out=str(tmp_path / "here"), **kw)
+    args = ["verify", "--system", "sphere", "--controllers", "homtrack,lee", "--n", "384", "--shard-size", "64",
+            "--speeds", "1,4", "--t-final", "20", "--dt", "2e-3", "--seed", "2"]
+    assert main([*args, "--out", str(tmp_path / "here")]) == 0
+    # --dask local:2 starts (and stops) a LocalCluster of its own
+    assert main([*args, "--dask", "local:2", "--out", str(tmp_path / "local2")]) == 0
+    _assert_same_study(tmp_path / "here", tmp_path / "local2")
+
+    # A running scheduler, reached by its address (--dask tcp://...); one of its worker processes
+    # is killed while the study runs, and Dask reschedules that worker's shards.
     cluster = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
                                        env=dict(V.shards.WORKER_ENV), silence_logs=40)
     client = distributed.Client(cluster)
     try:
         # one XLA thread per worker, set before the worker imported JAX
         assert set(client.run(lambda: os.environ["XLA_FLAGS"]).values()) == {V.shards.WORKER_ENV["XLA_FLAGS"]}
-        V.study("sphere", out=str(tmp_path / "dask"), dask=client, **kw)
-        _assert_same_study(tmp_path / "here", tmp_path / "dask")
-        ran = client.run(lambda dask_worker: dask_worker.state.executed_count)
-        assert len(ran) == 2 and all(n > 0 for n in ran.values()), ran  # both workers took shards
-
-        # Now kill one worker process while the study runs: Dask reschedules its shards.
-        pids = client.run(os.getpid)
-        victim = sorted(pids.values())[0]
+        victim = sorted(client.run(os.getpid).values())[0]
         ck = tmp_path / "ck"
         seen = {}
 
@@ -138,10 +137,11 @@ def test_the_report_is_the_same_on_a_dask_cluster_even_when_a_worker_is_killed(t
 
         killer = threading.Thread(target=kill_when_running, daemon=True)
         killer.start()
-        V.study("sphere", out=str(tmp_path / "killed"), dask=client, checkpoint=str(ck), **kw)
+        assert main([*args, "--dask", cluster.scheduler_address, "--checkpoint", str(ck),
+                     "--out", str(tmp_path / "killed")]) == 0
         killer.join(5)
         assert 1 <= seen["done_at_kill"] < 12, seen
-        assert victim not in client.run(os.getpid).values()
+        assert victim not in client.run(os.getpid).values()  # the nanny started a new worker process
         _assert_same_study(tmp_path / "here", tmp_path / "killed")
     finally:
         client.close()

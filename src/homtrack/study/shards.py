@@ -10,8 +10,8 @@ and its draws; the report is reduced from them exactly (counts, intervals, quant
 
 Where the shards run (:func:`run_plans`):
 
-* in-process: a thread per CPU over ``(shard, controller)`` work, each controller compiled once
-  (XLA runs a call on its calling thread);
+* in-process: a thread per CPU over shards, each controller compiled once and one compilation
+  at a time (XLA runs a call on its calling thread);
 * ``devices``: one thread per device, each running whole shards with its inputs committed to
   that device (the compiled shapes, and so the results, do not change);
 * ``dask``: ``"local:K"`` (a ``distributed.LocalCluster`` of K single-threaded worker processes,
@@ -28,7 +28,6 @@ the shards in flight.
 
 from __future__ import annotations
 
-import collections
 import concurrent.futures
 import contextlib
 import dataclasses
@@ -144,8 +143,8 @@ def compute_shard(plan: Plan, si: int, s: int, *, device=None, guard=None) -> di
     """Shard ``s`` at speed index ``si``: ``{"<controller>/<metric>": (m,), "draws/<name>": (m, ...)}``.
 
     Controllers run in an order rotated by the shard index, so threads that start on different
-    shards compile different controllers; ``guard(controller, device)`` (a context manager) may
-    serialise a controller's first, compiling, run."""
+    shards want different programs first; ``guard(plan, controller, device)`` (a context
+    manager) may serialise each program's first, compiling, run."""
     from homtrack.study.engine import run_cell
 
     system = plan.system_object()
@@ -154,7 +153,7 @@ def compute_shard(plan: Plan, si: int, s: int, *, device=None, guard=None) -> di
     cs = plan.controllers
     for j in range(len(cs)):
         c = cs[(s + j) % len(cs)]
-        with guard(c, device) if guard is not None else contextlib.nullcontext():
+        with guard(plan, c, device) if guard is not None else contextlib.nullcontext():
             metrics = run_cell(system, c, plan.settings, state, progress=False, perturbations=plan.perturbations,
                                draws=draws, threads=1, device=device)
         out.update({f"{c}/{k}": v for k, v in metrics.items()})
@@ -215,23 +214,23 @@ def _atomic_write(path: Path, data: bytes) -> None:
 
 
 class _CompileOnce:
-    """``guard(controller, device)``: the first run of each (controller, device) holds a lock, so
-    two threads do not compile the same program twice."""
+    """``guard(plan, controller, device)``: the first run of each program (system, gains,
+    settings, perturbations, controller, device), which compiles,
+    holds one lock shared by all of them, so two threads never compile the same program twice
+    and at most one thread compiles at a time (jaxlib 0.10.2 has aborted in compilation on
+    this machine, once in a pool thread: a suspected, not a proven, thread-safety problem)."""
 
     def __init__(self) -> None:
         self.done: set = set()
-        self.locks: dict = collections.defaultdict(threading.Lock)
-        self.meta = threading.Lock()
+        self.lock = threading.Lock()
 
     @contextlib.contextmanager
-    def __call__(self, controller: str, device) -> Iterator[None]:
-        key = (controller, device)
+    def __call__(self, plan: Plan, controller: str, device) -> Iterator[None]:
+        key = (plan.system, plan.gains, plan.settings, plan.perturbations, controller, device)
         if key in self.done:
             yield
             return
-        with self.meta:
-            lock = self.locks[key]
-        with lock:
+        with self.lock:
             yield
             self.done.add(key)
 
