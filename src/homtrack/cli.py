@@ -206,6 +206,18 @@ def _where(args) -> dict:
     return dict(shard_size=args.shard_size, dask=args.dask, devices=args.devices, checkpoint=args.checkpoint)
 
 
+def _loop(args, given: dict[str, list[float]]):
+    """The perturbations (the first value of each given one) and the settings: ``--dt`` defaults
+    to a tenth of the control period under ``--control-rate``, else 1e-2."""
+    from homtrack import study as verify
+
+    perturbations = verify.Perturbations(saturation_norm=args.saturation_norm,
+                                         **{name: vals[0] for name, vals in given.items()})
+    rate = perturbations.control_rate
+    dt = args.dt if args.dt is not None else (0.1 / rate if rate else 1e-2)
+    return perturbations, verify.Settings(t_final=args.t_final, dt=dt, tol=args.tol, settle_tol=args.settle_tol)
+
+
 def _sweep(args) -> int:
     from homtrack import study as verify
 
@@ -214,11 +226,7 @@ def _sweep(args) -> int:
     if many:
         raise ValueError(f"a gain sweep takes one value per perturbation, got several for {', '.join(many)} "
                          "(sweep a perturbation with homtrack verify)")
-    perturbations = verify.Perturbations(saturation_norm=args.saturation_norm,
-                                         **{name: vals[0] for name, vals in given.items()})
-    rate = perturbations.control_rate
-    dt = args.dt if args.dt is not None else (0.1 / rate if rate else 1e-2)
-    settings = verify.Settings(t_final=args.t_final, dt=dt, tol=args.tol, settle_tol=args.settle_tol)
+    perturbations, settings = _loop(args, given)
     result = verify.sweep_gains(args.system, _floats(args.kp, "--kp"), _floats(args.kd, "--kd"),
                                 controllers=tuple(args.controllers.split(",")) if args.controllers else None,
                                 speeds=_floats(args.speeds, "--speeds"), num=args.num, seed=args.seed,
@@ -246,11 +254,7 @@ def _verify(args) -> int:
     swept_names = [name for name, vals in given.items() if len(vals) > 1]
     if len(swept_names) > 1:
         raise ValueError(f"sweep one perturbation at a time, got several values for {', '.join(swept_names)}")
-    perturbations = verify.Perturbations(saturation_norm=args.saturation_norm,
-                                         **{name: vals[0] for name, vals in given.items()})
-    rate = perturbations.control_rate
-    dt = args.dt if args.dt is not None else (0.1 / rate if rate else 1e-2)
-    settings = verify.Settings(t_final=args.t_final, dt=dt, tol=args.tol, settle_tol=args.settle_tol)
+    perturbations, settings = _loop(args, given)
     common = dict(controllers=tuple(args.controllers.split(",")) if args.controllers else None,
                   speeds=_floats(args.speeds, "--speeds"), num=args.num, seed=args.seed, **_where(args))
     if swept_names:

@@ -302,8 +302,11 @@ def run_plans(plans: list[Plan], *, checkpoints: list[Checkpoint | None] | None 
                 tally.from_checkpoint += 1
             else:
                 todo.append((p, si, s))
+    if not todo:
+        return results, tally
+    client, owned = dask_client(dask) if dask is not None else (None, False)  # a bad spec fails here
     states = sum(plans[p].shard_len(s) * len(plans[p].controllers) for p, _, s in todo)
-    bar = Progress(states, label or plans[0].system) if progress and todo else None
+    bar = Progress(states, label or plans[0].system) if progress else None
     finished = 0
 
     def store(p, si, s, result):
@@ -316,12 +319,9 @@ def run_plans(plans: list[Plan], *, checkpoints: list[Checkpoint | None] | None 
         if bar is not None:
             bar.update(finished)
 
-    if not todo:
-        return results, tally
-    if dask is not None:
+    if client is not None:
         import distributed
 
-        client, owned = dask_client(dask)
         try:
             futures = {client.submit(compute_shard, plans[p], si, s, pure=False): (p, si, s) for p, si, s in todo}
             for fut in distributed.as_completed(futures):
