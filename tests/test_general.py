@@ -337,11 +337,14 @@ def test_the_general_closed_loop_calls_no_lapack(case):
 
     p = PROBLEMS[case]()
     sp = p.space
-    q0 = jnp.stack([jnp.asarray(sp.origin)] * 3)
+    q0 = jnp.stack([jnp.asarray(sp.origin)] * 3, axis=-1)  # structure-of-arrays, as the driver stores a chunk
     g0 = jnp.eye(sp.group_size)
-    carry = (jnp.asarray(0), g0, q0, jnp.zeros_like(q0))
-    jaxpr = jax.make_jaxpr(lambda c: cl._run.__wrapped__(sp, p.design, p.actual, p.reference, c, 0.01, 0.0,
-                                                         num_samples=1, save_every=1))(carry)
+    dt = jnp.asarray(0.01)
+    table, _ = cl.lift_table(sp, p.reference, g0, jnp.asarray(0.0), dt, 1)
+    chunk = jax.make_jaxpr(lambda tb, q: cl._run_chunk.__wrapped__(sp, p.design, p.actual, dt, tb, q, jnp.zeros_like(q),
+                                                                   save_every=1))(table, q0)
+    lift = jax.make_jaxpr(lambda g: cl._table_block.__wrapped__(sp, p.reference, g, jnp.asarray(0.0), dt, num_steps=2,
+                                                                save_every=1))(g0)
     prims = set()
 
     def walk(j):
@@ -352,7 +355,9 @@ def test_the_general_closed_loop_calls_no_lapack(case):
                 if inner is not None:
                     walk(getattr(inner, "jaxpr", inner))
 
-    walk(jaxpr.jaxpr)
+    walk(chunk.jaxpr)
+    walk(lift.jaxpr)
+    assert "dot_general" in prims and "scan" in prims  # the walk reached the loop body
     assert not prims & {"lu", "lu_pivots_to_permutation", "custom_linear_solve", "svd", "eigh"}, prims
     A = np.array([[0.0, 2.0, 1.0], [1.0, 0.0, 3.0], [4.0, 1.0, 0.0]])  # zero diagonal: needs pivoting
     np.testing.assert_allclose(solve(A, np.eye(3)), np.linalg.inv(A), atol=1e-14)
@@ -367,3 +372,42 @@ def test_a_constant_metric_is_detected_and_solves_as_the_elimination_does(rng):
     assert sp.metric_inverse is not None and so3.metric_inverse is None
     q, B = jnp.asarray(sp.origin), jnp.asarray(rng.standard_normal((6, 2)))
     np.testing.assert_allclose(sp.metric_solve(q, B), solve(sp.metric(q), B), atol=1e-14)
+
+
+def test_positive_definite_solves_skip_pivoting_and_agree_with_lapack(rng):
+    from homtrack.core.linalg import solve
+
+    for n in (1, 2, 5, 9):
+        A = rng.standard_normal((4, n, n))
+        spd = A @ np.swapaxes(A, -1, -2) + 0.1 * np.eye(n)
+        B = rng.standard_normal((4, n, 3))
+        np.testing.assert_allclose(solve(spd, B, pivot=False), np.linalg.solve(spd, B), rtol=1e-9, atol=1e-12)
+    # A codimension-1 Gram "matrix" of an indefinite metric (H^2) is negative: a division either way.
+    np.testing.assert_allclose(solve(np.array([[-4.0]]), np.array([2.0]), pivot=False), [-0.5])
+    # What each shipped space was found to have: SPD ambient metrics are solved without pivoting.
+    h2, so3 = S.hyperbolic_plane(), S.so3_space(np.diag([1.0, 2.0, 3.0]))
+    assert not h2.metric_spd and h2.metric_constant
+    assert so3.metric_spd and not so3.metric_constant
+    assert S.sphere_space(2).metric_spd and S.sphere_space(2).metric_constant
+
+
+@pytest.mark.parametrize("name", ["S2", "V2R4", "H2", "S2xS2", "R3xS2", "SO3", "heavy_top"])
+def test_force_acceleration_is_the_acceleration_of_the_sharp_force(rng, name):
+    # force_acceleration solves M q_ddot = f - M Gamma(qdot, qdot) + C^T lam in one elimination;
+    # it must equal the two-step form acceleration(q, qdot, sharp(q, f)) on every kind of metric:
+    # constant, indefinite (H^2), varying (SO(3) in R^9) and an actual system's (Remark 1).
+    if name == "SO3":
+        sp = S.so3_space(np.array([[1.0, 0.1, 0.0], [0.1, 2.0, 0.2], [0.0, 0.2, 3.0]]))
+    elif name == "heavy_top":
+        sp = gc._with_metric(S.so3_space(np.eye(3)), S.so3_metric(np.diag([0.3, 0.5, 0.7])))
+    else:
+        sp = space(name)
+    one = jax.jit(lambda q, v, f: (sp.force_acceleration(q, v, f), sp.acceleration(q, v, sp.sharp(q, f))))
+    for _ in range(3):
+        q, qdot = _random_state(sp, rng)
+        fast, slow = one(q, qdot, rng.standard_normal(q.size))
+        np.testing.assert_allclose(fast, slow, rtol=1e-10, atol=1e-10)
+        # and the constraint's second derivative holds: C q_ddot + dC[qdot] qdot = 0
+        c2 = jax.jvp(lambda s: jax.jvp(sp.constraint, (q + s * qdot + 0.5 * s * s * fast,), (qdot + s * fast,))[1],
+                     (0.0,), (1.0,))[1]
+        np.testing.assert_allclose(c2, 0.0, atol=1e-9)

@@ -17,27 +17,40 @@ import jax.numpy as jnp
 from homtrack.core.shapes import Array
 
 
-def solve(A: Array, B: Array) -> Array:
+def solve(A: Array, B: Array, *, pivot: bool = True) -> Array:
     """``A^-1 B`` for ``A (*batch, n, n)`` and ``B (*batch, n)`` or ``(*batch, n, k)`` (as
-    ``jnp.linalg.solve``), by Gauss-Jordan elimination with partial pivoting (row swaps),
-    unrolled over the ``n`` columns. ``A`` must be nonsingular."""
+    ``jnp.linalg.solve``), by Gauss-Jordan elimination unrolled over the ``n`` columns. ``A``
+    must be nonsingular.
+
+    ``pivot=True``: partial pivoting (row swaps). ``pivot=False`` (for a symmetric positive-
+    definite ``A``, whose elimination is stable without swaps, as Cholesky's is): no argmax and
+    no row gathers, so the elimination fuses into a few elementwise kernels. ``n = 1`` is a
+    division either way."""
     A = jnp.asarray(A)
     B = jnp.asarray(B)
+    kernel = _solve if pivot else _solve_unpivoted
     if B.ndim == A.ndim - 1:
-        return jnp.vectorize(_solve, signature="(n,n),(n)->(n)")(A, B)
-    return jnp.vectorize(_solve, signature="(n,n),(n,k)->(n,k)")(A, B)
+        return jnp.vectorize(kernel, signature="(n,n),(n)->(n)")(A, B)
+    return jnp.vectorize(kernel, signature="(n,n),(n,k)->(n,k)")(A, B)
 
 
-def _solve(A: Array, B: Array) -> Array:
+def _solve_unpivoted(A: Array, B: Array) -> Array:
+    return _solve(A, B, pivot=False)
+
+
+def _solve(A: Array, B: Array, pivot: bool = True) -> Array:
     vector = B.ndim == 1
-    M = jnp.concatenate([A, B[:, None] if vector else B], axis=1)
     n = A.shape[0]
+    if n == 1:
+        return B / A[0, 0]
+    M = jnp.concatenate([A, B[:, None] if vector else B], axis=1)
     rows = jnp.arange(n)
     for k in range(n):
-        # Swap row k with the row of the largest |entry| in column k at or below k.
-        p = k + jnp.argmax(jnp.abs(M[k:, k]))
-        order = jnp.where(rows == k, p, jnp.where(rows == p, k, rows))
-        M = M[order]
+        if pivot:
+            # Swap row k with the row of the largest |entry| in column k at or below k.
+            p = k + jnp.argmax(jnp.abs(M[k:, k]))
+            order = jnp.where(rows == k, p, jnp.where(rows == p, k, rows))
+            M = M[order]
         pivot_row = M[k] / M[k, k]
         M = M - M[:, k : k + 1] * pivot_row[None, :]
         M = M.at[k].set(pivot_row)
@@ -45,7 +58,7 @@ def _solve(A: Array, B: Array) -> Array:
     return X[:, 0] if vector else X
 
 
-def inv(A: Array) -> Array:
+def inv(A: Array, *, pivot: bool = True) -> Array:
     """``A^-1`` for ``A (*batch, n, n)`` (:func:`solve` against the identity)."""
     A = jnp.asarray(A)
-    return solve(A, jnp.broadcast_to(jnp.eye(A.shape[-1], dtype=A.dtype), A.shape))
+    return solve(A, jnp.broadcast_to(jnp.eye(A.shape[-1], dtype=A.dtype), A.shape), pivot=pivot)

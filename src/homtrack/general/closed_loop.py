@@ -1,9 +1,12 @@
 """Batch closed-loop simulation on a user-defined homogeneous space under Theorem 1.
 
 State ``(q, qdot)`` in the embedding, RK4 then projection back onto TQ (Gauss-Newton on the
-constraint, kappa-orthogonal velocity projection); the general lift is advanced alongside, once
-per RK stage for all states. With ``actual`` given, the plant is that (non-invariant, forced)
-system and the controller's output passes through Remark 1's feedback transformation.
+constraint, kappa-orthogonal velocity projection). The general lift is tabulated at the RK stage
+times once per block of steps for all states (:func:`lift_table`), and the states advance
+through the table in the corollaries' layout (:func:`homtrack.core.driver.run_blocks`: chunks
+stored structure-of-arrays, one thread per CPU). With ``actual`` given, the plant is that
+(non-invariant, forced) system and the controller's output passes through Remark 1's feedback
+transformation.
 """
 
 from __future__ import annotations
@@ -15,7 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from homtrack.core.driver import Progress, block_sizes
+from homtrack.core.driver import run_blocks, scan_table, stage_row
 from homtrack.core.integrators import RK4, rk_step
 from homtrack.core.shapes import Array
 from homtrack.core.validation import finite_rollouts
@@ -40,90 +43,86 @@ class GeneralRollout:
         return finite_rollouts(self.q, self.qdot)
 
 
-def _closed_loop(space, design, actual):
-    def one(ctx, y):
+def _closed_loop_field(space, design, actual):
+    """The vector field of one state ``(q, qdot)`` under Theorem 1, for the stage's lift 2-jet
+    ``ctx = (g_d, Xi, Xi_dot)``: the invariant plant, or ``actual`` through Remark 1."""
+    def field(ctx, y):
         g_d, Xi, Xi_dot = ctx
         q, qdot = y
         f = control.tracking_force(space, design, q, qdot, g_d, Xi, Xi_dot)
         if actual is None:
-            return qdot, space.acceleration(q, qdot, space.sharp(q, f))
+            return qdot, space.force_acceleration(q, qdot, f)
         u = control.feedback_transformation(space, actual, q, qdot, f)
         return qdot, control.actual_acceleration(space, actual, q, qdot, u)
 
-    return jax.vmap(one, in_axes=(None, 0))
+    return field
 
 
-@functools.partial(jax.jit, static_argnames=("space", "design", "actual", "reference", "num_samples", "save_every"))
-def _run(space, design, actual, reference, carry, dt, t0, *, num_samples, save_every):
-    field = _closed_loop(space, design, actual)
-    project = jax.vmap(space.project_state)
+def _closed_loop(space, design, actual):
+    """:func:`_closed_loop_field` over a batch of states ``(N, ambient)`` (one context for all)."""
+    return jax.vmap(_closed_loop_field(space, design, actual), in_axes=(None, 0))
 
-    # The RK4 stages need the lift's 2-jet at t, t + dt/2 and t + dt. The lifts at t + dt/2 and
-    # t + dt are two lift steps from (t, g), taken as one batched step, and every reference value
-    # they and the contexts use comes from one batched evaluation at t + dt * (0, 1/4, 1/2, 1):
-    # each expensive graph is traced once per time step instead of up to 13 times.
-    offsets = jnp.asarray([0.0, 0.25, 0.5, 1.0])
-    per_step = jnp.asarray([[0, 1, 2], [0, 2, 3]])  # the offsets each lift step (dt/2, dt) samples
-    # lax.map, not vmap: one traced copy either way, but vmap would batch the lift's matrix
-    # inverses into one batched LAPACK LU, which jaxlib splits over the intra-op thread pool and
-    # which can deadlock when two run at once (see homtrack.core.so.expm_skew).
-    def lift_steps(g, hs, jets):
-        return jax.lax.map(lambda x: control.lift_step_sampled(space, g, x[0], x[1]), (hs, jets))
 
-    def velocities(gs, q, v, a):
-        return jax.lax.map(lambda x: control.lift_velocity(space, *x), (gs, q, v, a))
+# An RK4 stage of Theorem 1 by autodiff is a large graph: traced once and looped over the four
+# stages (lax.scan), compilation is about four times cheaper than unrolled, for the same arithmetic.
+UNROLL_STAGES = False
+CHUNK = 1024  # states per chunk, as for the corollaries
 
-    def step(c, _):
-        k, g, q, qdot = c
-        t = t0 + k * dt
-        jets = jax.vmap(reference)(t + dt * offsets)
-        g_new = lift_steps(g, dt * jnp.asarray([0.5, 1.0]), jax.tree_util.tree_map(lambda x: x[per_step], jets))
-        gs = jnp.concatenate([g[None], g_new])  # the lift at t, t + dt/2, t + dt
-        at_nodes = jax.tree_util.tree_map(lambda x: x[jnp.asarray([0, 2, 3])], jets)
-        Xi, Xi_dot = velocities(gs, *at_nodes)
-        table = {0.0: 0, 0.5: 1, 1.0: 2}
 
-        def context(cc):
-            i = table[cc]
-            return gs[i], Xi[i], Xi_dot[i]
+def _state_step(space, design, actual, dt, ctx, y):
+    """One RK4 step of one state ``y = (q, qdot)`` (``(ambient,)`` each) with the lift's 2-jet at
+    the stage nodes ``ctx`` (leaves ``(len(NODES), ...)``), then the projection onto TQ."""
+    field = _closed_loop_field(space, design, actual)
+    return space.project_state(*rk_step(RK4, field, functools.partial(stage_row, ctx), y, dt,
+                                        unroll=UNROLL_STAGES))
 
-        q, qdot = project(*rk_step(RK4, field, context, (q, qdot), dt, unroll=False))
-        return (k + 1, gs[2], q, qdot), None
 
-    def sample(c):
-        k, g, q, qdot = c
-        t = t0 + k * dt
-        qd, qd_dot, _ = reference(t)
-        return t, q, qdot, qd, qd_dot, g
+@functools.partial(jax.jit, static_argnames=("space", "design", "actual", "save_every"))
+def _run_chunk(space, design, actual, dt, table, q, qdot, *, save_every: int):
+    """Advance one chunk of states, stored structure-of-arrays ``(ambient, C)``, through a block
+    of the lift table (leaves ``(m save_every, len(NODES), ...)``); returns the final states and
+    ``m`` saved samples ``(m, ambient, C)``. The state axis is last, as for the corollaries: each
+    coordinate is a contiguous vector, so the vmapped arithmetic fills SIMD lanes."""
+    step = jax.vmap(functools.partial(_state_step, space, design, actual, dt), in_axes=(None, -1), out_axes=-1)
+    return scan_table(step, (q, qdot), table, save_every)
 
-    def outer(c, _):
-        c, _ = jax.lax.scan(step, c, None, length=save_every)
-        return c, sample(c)
 
-    end, samples = jax.lax.scan(outer, carry, None, length=num_samples)
-    return end, samples, sample(carry)
+@functools.partial(jax.jit, static_argnames=("space", "reference", "num_steps", "save_every"))
+def _table_block(space, reference, g0, t0, dt, *, num_steps: int, save_every: int):
+    """The lift table of one time block, the lift at its end and the reference at its save times."""
+    table, g_end = lift_table(space, reference, g0, t0, dt, num_steps)
+    t_s = t0 + dt * save_every * jnp.arange(1, num_steps // save_every + 1, dtype=dt.dtype)
+    g_s = jnp.concatenate([table[0][save_every::save_every, 0], g_end[None]])
+    qd, qd_dot, _ = jax.vmap(reference)(t_s)
+    return table, g_end, (t_s, qd, qd_dot, g_s)
 
 
 def lift_table(space: HomogeneousSpace, reference, g0: Array, t0: Array, dt: Array, num_steps: int):
     """The general lift along ``reference`` at the RK4 stage nodes of ``num_steps`` steps from
-    ``(t0, g0)``, shared by every state: ``(g_d, Xi, Xi_dot)`` with leaves ``(num_steps, 3, ...)``
-    at ``t0 + (k + c) dt``, ``c`` in :data:`homtrack.core.driver.NODES` (the same lift steps as
-    :func:`simulate`, one sequential chain)."""
-    offsets = jnp.asarray([0.0, 0.25, 0.5, 1.0])
-    per_step = jnp.asarray([[0, 1, 2], [0, 2, 3]])
+    ``(t0, g0)``, shared by every state: ``((g_d, Xi, Xi_dot), g_end)``, the table's leaves
+    ``(num_steps, 3, ...)`` at ``t0 + (k + c) dt`` for ``c`` in :data:`homtrack.core.driver.NODES`,
+    and the lift at ``t0 + num_steps dt``.
 
+    Each step takes the lift to ``t + dt/2`` and ``t + dt`` as one batched lift step from ``(t, g)``;
+    every reference value they and the stage contexts use comes from one batched evaluation at
+    ``t + dt * (0, 1/4, 1/2, 1)``, so each expensive graph is traced once per step."""
+    offsets = jnp.asarray([0.0, 0.25, 0.5, 1.0])
+    per_step = jnp.asarray([[0, 1, 2], [0, 2, 3]])  # the offsets each lift step (dt/2, dt) samples
+
+    # lax.map, not vmap: one traced copy either way, but vmap would batch the lift's matrix
+    # inverses into one batched elimination over the intra-op pool (see homtrack.core.linalg).
     def step(g, k):
         t = t0 + k * dt
         jets = jax.vmap(reference)(t + dt * offsets)
         g_new = jax.lax.map(lambda x: control.lift_step_sampled(space, g, x[0], x[1]),
                             (dt * jnp.asarray([0.5, 1.0]), jax.tree_util.tree_map(lambda x: x[per_step], jets)))
-        gs = jnp.concatenate([g[None], g_new])
+        gs = jnp.concatenate([g[None], g_new])  # the lift at t, t + dt/2, t + dt
         at_nodes = jax.tree_util.tree_map(lambda x: x[jnp.asarray([0, 2, 3])], jets)
         Xi, Xi_dot = jax.lax.map(lambda x: control.lift_velocity(space, *x), (gs, *at_nodes))
         return gs[2], (gs, Xi, Xi_dot)
 
-    _, rows = jax.lax.scan(step, g0, jnp.arange(num_steps, dtype=dt.dtype))
-    return rows
+    g_end, rows = jax.lax.scan(step, g0, jnp.arange(num_steps, dtype=dt.dtype))
+    return rows, g_end
 
 
 def initial_lift(space: HomogeneousSpace, reference, t0: Array) -> Array:
@@ -175,6 +174,12 @@ def _check_on_space(space, design, reference, q0, qdot0, t0, t1):
             raise ValueError(f"design.dissipation must be positive definite on T Q: {err}") from err
 
 
+@functools.partial(jax.jit, static_argnames=("reference",))
+def _reference_sample(reference, t):
+    qd, qd_dot, _ = reference(t)
+    return t, qd, qd_dot
+
+
 @functools.partial(jax.jit, static_argnames=("space", "reference"))
 def _start(space, reference, q0, qdot0, t0):
     """The initial states projected onto TQ and the default lift at ``t0`` (one compiled call:
@@ -190,8 +195,10 @@ def simulate(space: HomogeneousSpace, design: control.TrackingDesign, reference,
     Theorem 1, tracking ``reference(t) -> (q_d, q_d_dot, q_d_ddot)`` (ambient vectors).
 
     ``q0, qdot0 (N, ambient)`` are projected onto TQ first; ``g0`` is the lift at ``t0``
-    (default: the identity corrected onto the fiber over ``q_d(t0)``). Time runs in equal blocks
-    of about ``BLOCK_STEPS`` steps (one compilation), with a progress bar on stderr if asked."""
+    (default: the identity corrected onto the fiber over ``q_d(t0)``). The layout is the
+    corollaries' (:func:`homtrack.core.driver.run_blocks`): time in equal blocks of about
+    ``BLOCK_STEPS`` steps, the lift tabulated once per block for all states, the states in chunks
+    stored structure-of-arrays on one thread per CPU, with a progress bar on stderr if asked."""
     from homtrack.core import validation as check
 
     if not isinstance(space, HomogeneousSpace):
@@ -217,21 +224,20 @@ def simulate(space: HomogeneousSpace, design: control.TrackingDesign, reference,
     with user_code("the space, design or reference"):
         _check_on_space(space, design, reference, q0_, qd0_, float(t0), float(t0) + t_final)
     q, qdot, g_start = _start(space, reference, jnp.asarray(q0_), jnp.asarray(qd0_), jnp.asarray(t0, dtype=float))
-    carry = (jnp.asarray(0, dtype=jnp.int64), g_start if g0 is None else jnp.asarray(g0), q, qdot)
-    num_samples = num // save_every
-    num_blocks, m = block_sizes(num_samples, save_every)
-    bar = Progress(num_samples, "simulating") if progress else None
-    blocks, first = [], None
-    for b in range(num_blocks):
-        carry, block, start = _run(space, design, actual, reference, carry, jnp.asarray(dt), jnp.asarray(t0),
-                                   num_samples=m, save_every=save_every)
-        first = start if first is None else first
-        blocks.append(block)
-        if bar is not None:
-            jax.block_until_ready(carry)
-            bar.update(min((b + 1) * m, num_samples))
-    samples = [jnp.concatenate(parts)[:num_samples] for parts in zip(*blocks)]
-    out = GeneralRollout(*(jnp.concatenate([f[None], s]) for f, s in zip(first, samples)))
+    g = g_start if g0 is None else jnp.asarray(g0, dtype=float)
+    t_start, h = jnp.asarray(t0, dtype=float), jnp.asarray(dt, dtype=float)
+    first = (*_reference_sample(reference, t_start), g)
+
+    def block(done: int, m: int):
+        nonlocal g
+        table, g, ref_samples = _table_block(space, reference, g, t_start + h * (done * save_every), h,
+                                             num_steps=m * save_every, save_every=save_every)
+        return (lambda y: _run_chunk(space, design, actual, h, table, *y, save_every=save_every)), ref_samples
+
+    (q, qdot), ref = run_blocks(block, (q, qdot), num_samples=num // save_every, save_every=save_every,
+                                chunk=CHUNK, workers=None, progress=progress)
+    t, qd, qd_dot, g_d = (jnp.concatenate([f[None], x]) for f, x in zip(first, ref))
+    out = GeneralRollout(t=t, q=q, qdot=qdot, q_d=qd, qd_dot=qd_dot, g_d=g_d)
     check.warn_nonfinite("homtrack.general.simulate", out.t, (out.q, out.qdot), reference=reference,
                          steps=(t0, dt, num))
     return out

@@ -18,7 +18,7 @@ import numpy as np
 
 from homtrack.core import linalg
 from homtrack.core.shapes import Array
-from homtrack.general.space import HomogeneousSpace, expm
+from homtrack.general.space import HomogeneousSpace, expm, metric_facts
 
 Potential = Callable[[Array], Array]
 MetricField = Callable[[Array], Array]
@@ -167,8 +167,10 @@ def _with_metric(space: HomogeneousSpace, metric: MetricField) -> HomogeneousSpa
     # A copy, not dataclasses.replace: this runs while tracing, where __post_init__'s numpy
     # set-up cannot, and the group data are unchanged.
     other = copy.copy(space)
+    inverse, spd = metric_facts(space, metric)
     object.__setattr__(other, "metric", metric)
-    object.__setattr__(other, "metric_inverse", None)  # not known to be constant: solve each time
+    object.__setattr__(other, "metric_inverse", inverse)
+    object.__setattr__(other, "metric_spd", spd)
     return other
 
 
@@ -202,7 +204,7 @@ def actual_acceleration(space: HomogeneousSpace, actual: ActualSystem, q, qdot, 
     """Ambient ``q_ddot`` of the actual system ``nabla~_qdot qdot = kappa~^sharp(f + F)``."""
     other = _with_metric(space, actual.metric)
     F = jnp.zeros_like(q) if actual.force is None else actual.force(q, qdot)
-    return other.acceleration(q, qdot, other.sharp(q, f + F))
+    return other.force_acceleration(q, qdot, f + F)
 
 
 def check_navigation(space: HomogeneousSpace, potential: Potential, *, num: int = 64, seed: int = 0,

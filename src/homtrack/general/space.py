@@ -88,6 +88,7 @@ class HomogeneousSpace:
     complement_action: np.ndarray = dataclasses.field(init=False, repr=False)
     complement_action_pinv: np.ndarray = dataclasses.field(init=False, repr=False)
     metric_inverse: np.ndarray | None = dataclasses.field(init=False, repr=False)
+    metric_spd: bool = dataclasses.field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         basis = np.asarray(self.basis, dtype=float)
@@ -106,9 +107,11 @@ class HomogeneousSpace:
         with user_code(f"{self.name}: the action"):
             A = self._complement_action()
         object.__setattr__(self, "complement_action", A)
-        with user_code(f"{self.name}: the metric"):
-            object.__setattr__(self, "metric_inverse", self._constant_metric_inverse())
         object.__setattr__(self, "complement_action_pinv", np.linalg.pinv(A) if A.size else A.T)
+        with user_code(f"{self.name}: the metric"):
+            inverse, spd = metric_facts(self, self.metric)
+        object.__setattr__(self, "metric_inverse", inverse)
+        object.__setattr__(self, "metric_spd", spd)
 
     # --- sizes -------------------------------------------------------------------------------
     @property
@@ -142,19 +145,6 @@ class HomogeneousSpace:
         cols = [jax.jvp(lambda g: self.action(g, q), (eye,), (jnp.asarray(B),))[1] for B in self.basis]
         return jnp.stack(cols, -1)
 
-    def _constant_metric_inverse(self) -> np.ndarray | None:
-        """``M^-1`` if ``metric`` returns the same matrix at the origin and at random points of
-        the ambient space (a metric that varies differs there almost surely), else None."""
-        o = np.asarray(self.origin)
-        M0 = np.asarray(self.metric(jnp.asarray(o)), dtype=float)
-        rng = np.random.default_rng(0)
-        for _ in range(3):
-            if not np.array_equal(np.asarray(self.metric(jnp.asarray(o + rng.standard_normal(o.shape)))), M0):
-                return None
-        if M0.shape != (o.size, o.size) or np.linalg.matrix_rank(M0) < o.size:
-            return None
-        return np.linalg.inv(M0)
-
     def _complement_action(self) -> np.ndarray:
         """``(N, m_q)``: column i is ``d/ds Phi(exp(s Q_i), 0_Q)`` for the complement basis ``Q_i``."""
         o, eye = jnp.asarray(self.origin), jnp.eye(self.group_size)
@@ -171,10 +161,23 @@ class HomogeneousSpace:
         return np.einsum("ij,jkl->ikl", Vt[:rank], self.basis)
 
     # --- geometry ----------------------------------------------------------------------------
+    # Derived once per space, at trace time: a constant metric has no Christoffel symbols (its
+    # jvp and grad are never traced); a positive-definite metric (and a constraint Gram matrix
+    # built from one) is solved without pivoting (no argmax, no row gathers); the kappa-
+    # projection onto T_q Q and M^-1 share one elimination with several right-hand sides.
+    @property
+    def metric_constant(self) -> bool:
+        """Whether the ambient metric is one constant matrix (detected once, at construction)."""
+        return self.metric_inverse is not None
+
     def constraint_jacobian(self, q: Array) -> Array:
         if self.codim == 0:
             return jnp.zeros((0, self.ambient_dim))
-        return jax.jacfwd(self.constraint)(q)
+        return jax.jacrev(self.constraint)(q)
+
+    def _gram_solve(self, G: Array, b: Array) -> Array:
+        # C M^-1 C^T is positive definite when M is; a codimension-1 Gram "matrix" is a division.
+        return linalg.solve(G, b, pivot=not self.metric_spd)
 
     def project(self, q: Array, v: Array) -> Array:
         """kappa-orthogonal projection of ``v`` onto ``T_q Q``."""
@@ -182,22 +185,34 @@ class HomogeneousSpace:
             return v
         C = self.constraint_jacobian(q)
         Minv_Ct = self.metric_solve(q, C.T)
-        lam = linalg.solve(C @ Minv_Ct, C @ v)
+        lam = self._gram_solve(C @ Minv_Ct, C @ v)
         return v - Minv_Ct @ lam
 
     def metric_solve(self, q: Array, B: Array) -> Array:
         """``M(q)^-1 B``: one matrix product when the ambient metric is constant (detected once,
-        at construction), else :func:`homtrack.core.linalg.solve`."""
+        at construction), else :func:`homtrack.core.linalg.solve` (unpivoted when ``M`` is
+        positive definite)."""
         if self.metric_inverse is not None:
             return jnp.asarray(self.metric_inverse) @ B
-        return linalg.solve(self.metric(q), B)
+        return linalg.solve(self.metric(q), B, pivot=not self.metric_spd)
 
     def christoffel(self, q: Array, u: Array, w: Array) -> Array:
-        """Ambient ``Gamma(u, w)^k = M^{kl} (dM[u]_{lj} w^j + dM[w]_{li} u^i - d_l (u^T M w)) / 2``."""
+        """Ambient ``Gamma(u, w)^k = M^{kl} (dM[u]_{lj} w^j + dM[w]_{li} u^i - d_l (u^T M w)) / 2``
+        (zero, without tracing a derivative, for a constant metric)."""
+        if self.metric_constant:
+            return jnp.zeros_like(u)
+        return self.metric_solve(q, self._christoffel_lowered(q, u, w))
+
+    def _christoffel_lowered(self, q: Array, u: Array, w: Array) -> Array:
+        """``M Gamma(u, w)``, the covector ``(dM[u] w + dM[w] u - d(u^T M w)) / 2``."""
+        if self.metric_constant:
+            return jnp.zeros_like(u)
         dMu = jax.jvp(self.metric, (q,), (u,))[1]
+        if u is w:
+            return dMu @ u - 0.5 * jax.grad(lambda x: u @ self.metric(x) @ u)(q)
         dMw = jax.jvp(self.metric, (q,), (w,))[1]
         grad = jax.grad(lambda x: u @ self.metric(x) @ w)(q)
-        return self.metric_solve(q, 0.5 * (dMu @ w + dMw @ u - grad))
+        return 0.5 * (dMu @ w + dMw @ u - grad)
 
     def covariant_derivative(self, curve: Callable[[Array], Array], field: Callable[[Array], Array], r: Array) -> Array:
         """``(nabla_{gamma'} Y)(r)`` for a curve ``gamma = curve`` in Q and a field ``Y`` along it."""
@@ -213,16 +228,37 @@ class HomogeneousSpace:
         """``kappa^sharp(f)``: the tangent vector ``P_kappa(M^-1 f)`` (annihilator of T_q Q ignored)."""
         return self.project(q, self.metric_solve(q, f))
 
-    def acceleration(self, q: Array, qdot: Array, a: Array) -> Array:
-        """Ambient ``q_ddot`` of the curve with ``nabla_qdot qdot = a`` (a tangent): the covariant
-        equation plus the normal acceleration that keeps the constraint, ``C q_ddot = -dC[qdot] qdot``."""
-        base = a - self.christoffel(q, qdot, qdot)
+    def _constraint_curvature(self, q: Array, qdot: Array) -> Array:
+        """``dC[qdot] qdot = d^2/ds^2 c(q + s qdot)``: one second-order directional derivative,
+        not the Jacobian's (N columns) derivative."""
+        return jax.jvp(lambda x: jax.jvp(self.constraint, (x,), (qdot,))[1], (q,), (qdot,))[1]
+
+    def _constrained(self, q: Array, qdot: Array, base: Array) -> Array:
+        """``base + M^-1 C^T lam`` with ``lam`` such that ``C q_ddot = -dC[qdot] qdot``."""
         if self.codim == 0:
             return base
         C = self.constraint_jacobian(q)
-        dCq = jax.jvp(self.constraint_jacobian, (q,), (qdot,))[1] @ qdot
         Minv_Ct = self.metric_solve(q, C.T)
-        lam = linalg.solve(C @ Minv_Ct, -dCq - C @ base)
+        lam = self._gram_solve(C @ Minv_Ct, -self._constraint_curvature(q, qdot) - C @ base)
+        return base + Minv_Ct @ lam
+
+    def acceleration(self, q: Array, qdot: Array, a: Array) -> Array:
+        """Ambient ``q_ddot`` of the curve with ``nabla_qdot qdot = a`` (a tangent): the covariant
+        equation plus the normal acceleration that keeps the constraint, ``C q_ddot = -dC[qdot] qdot``."""
+        return self._constrained(q, qdot, a - self.christoffel(q, qdot, qdot))
+
+    def force_acceleration(self, q: Array, qdot: Array, f: Array) -> Array:
+        """Ambient ``q_ddot`` of ``nabla_qdot qdot = kappa^sharp(f)`` for a covector ``f (N,)``:
+        ``acceleration(q, qdot, sharp(q, f))`` in one elimination. The kappa-projection in
+        ``sharp`` only removes a component along ``M^-1 C^T``, which the constraint's multiplier
+        absorbs, so ``M q_ddot = f - M Gamma(qdot, qdot) + C^T lam`` is solved directly."""
+        w = f - self._christoffel_lowered(q, qdot, qdot)
+        if self.codim == 0:
+            return self.metric_solve(q, w)
+        C = self.constraint_jacobian(q)
+        X = self.metric_solve(q, jnp.concatenate([w[:, None], C.T], axis=1))
+        base, Minv_Ct = X[:, 0], X[:, 1:]
+        lam = self._gram_solve(C @ Minv_Ct, -self._constraint_curvature(q, qdot) - C @ base)
         return base + Minv_Ct @ lam
 
     def retract(self, q: Array, iterations: int = 3) -> Array:
@@ -231,7 +267,7 @@ class HomogeneousSpace:
             return q
         for _ in range(iterations):
             C = self.constraint_jacobian(q)
-            q = q - C.T @ linalg.solve(C @ C.T, self.constraint(q))
+            q = q - C.T @ linalg.solve(C @ C.T, self.constraint(q), pivot=False)
         return q
 
     def project_state(self, q: Array, qdot: Array) -> tuple[Array, Array]:
@@ -323,6 +359,48 @@ class HomogeneousSpace:
 
 
 _VALIDATED: "weakref.WeakSet[HomogeneousSpace]" = weakref.WeakSet()
+_FACTS: "weakref.WeakKeyDictionary[Callable, dict]" = weakref.WeakKeyDictionary()
+
+
+def metric_facts(space: HomogeneousSpace, metric: Callable[[Array], Array]) -> tuple[np.ndarray | None, bool]:
+    """``(M^-1 or None, spd)`` for an ambient ``metric`` on ``space``'s embedding, derived once
+    per (callable, space) and evaluated eagerly even while a caller is being traced:
+
+    * ``M^-1`` if ``metric`` returns the same nonsingular matrix at the origin and at random
+      points of the ambient space (a metric that varies differs there almost surely): its
+      Christoffel symbols vanish and its solves are one product;
+    * ``spd``: whether it is symmetric positive definite on all of R^N at the origin and at random
+      points of Q, so that its solves (and the constraint's Gram matrices) need no pivoting.
+    """
+    try:
+        per_space = _FACTS.setdefault(metric, {})
+    except TypeError:  # not weak-referenceable: derived again each time
+        per_space = {}
+    if id(space) in per_space:
+        return per_space[id(space)]
+    with jax.ensure_compile_time_eval():
+        o = np.asarray(space.origin)
+        rng = np.random.default_rng(0)
+        M0 = np.asarray(metric(jnp.asarray(o)), dtype=float)
+        inverse = None
+        if M0.shape == (o.size, o.size) and np.linalg.matrix_rank(M0) == o.size and all(
+                np.array_equal(np.asarray(metric(jnp.asarray(o + rng.standard_normal(o.shape)))), M0) for _ in range(3)):
+            inverse = np.linalg.inv(M0)
+        keys = jax.random.split(jax.random.key(0), 4)
+        points = [jnp.asarray(o)] + [space.action(space.group_exp(space.algebra(jax.random.normal(k, (space.basis.shape[0],)))),
+                                                  jnp.asarray(o)) for k in keys]
+        spd = True
+        for x in points:
+            M = np.asarray(metric(x), dtype=float)
+            if M.shape != (o.size, o.size) or not np.allclose(M, M.T, rtol=1e-12, atol=1e-14):
+                spd = False
+                break
+            eig = np.linalg.eigvalsh(M)
+            if eig.min() <= 1e-10 * max(1.0, np.abs(eig).max()):
+                spd = False
+                break
+    per_space[id(space)] = (inverse, spd)
+    return inverse, spd
 
 
 @functools.partial(jax.jit, static_argnums=0)

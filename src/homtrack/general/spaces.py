@@ -65,8 +65,10 @@ def so3_metric(inertia):
     I = jnp.asarray(np.asarray(inertia, dtype=float))
     basis = np.eye(9).reshape(9, 3, 3)
 
+    # R^T, not R^-1: they agree on SO(3) with their first derivatives along it, which is all the
+    # connection on Q sees, and a transpose costs no elimination (differentiated, every stage).
     def metric(q):
-        A = jnp.einsum("ij,kjl->kil", linalg.inv(q.reshape(3, 3)), jnp.asarray(basis))
+        A = jnp.einsum("ji,kjl->kil", q.reshape(3, 3), jnp.asarray(basis))
         W = 0.5 * jnp.stack([A[:, 2, 1] - A[:, 1, 2], A[:, 0, 2] - A[:, 2, 0], A[:, 1, 0] - A[:, 0, 1]], -1)
         Sym = 0.5 * (A + jnp.swapaxes(A, -1, -2)).reshape(9, 9)
         return W @ I @ W.T + Sym @ Sym.T

@@ -777,7 +777,7 @@ class GeneralSystem(System):
         applied force, its kinetic energy ``scale`` times the model's."""
         space, actual = self.spec.space, self.spec.actual
         if actual is None:
-            return space.acceleration(q, qdot, space.sharp(q, (f + w) / scale))
+            return space.force_acceleration(q, qdot, (f + w) / scale)
         u = general_control.feedback_transformation(space, actual, q, qdot, f)
         return general_control.actual_acceleration(space, actual, q, qdot, (u + w) / scale)
 
@@ -809,7 +809,7 @@ class GeneralSystem(System):
 def _general_run(system: GeneralSystem, settings: Settings, perturbations: Perturbations, q0, qdot0, draws):
     space, design, ref, dt = system.spec.space, system.spec.design, system.spec.reference, settings.dt
     t0 = jnp.asarray(0.0)
-    lift = general_lift_table(space, ref, initial_lift(space, ref, t0), t0, jnp.asarray(dt), settings.num_steps)
+    lift, _ = general_lift_table(space, ref, initial_lift(space, ref, t0), t0, jnp.asarray(dt), settings.num_steps)
     table = (lift, jax.vmap(jax.vmap(ref))(stage_times(t0, jnp.asarray(dt), settings.num_steps)))
     q0, qdot0 = jax.vmap(space.project_state)(q0, qdot0)
 
