@@ -147,12 +147,12 @@ class HomogeneousSpace:
 
     def _complement_action(self) -> np.ndarray:
         """``(N, m_q)``: column i is ``d/ds Phi(exp(s Q_i), 0_Q)`` for the complement basis ``Q_i``."""
-        o, eye = jnp.asarray(self.origin), jnp.eye(self.group_size)
-        cols = [np.asarray(jax.jvp(lambda g: self.action(g, o), (eye,), (jnp.asarray(X),))[1]) for X in self.complement]
-        return np.stack(cols, -1) if cols else np.zeros((o.size, 0))
+        if not len(self.complement):
+            return np.zeros((self.origin.size, 0))
+        return np.asarray(_complement_action_at(self, jnp.asarray(self.complement)))
 
     def _complement(self) -> np.ndarray:
-        A = np.asarray(self.infinitesimal_action(jnp.asarray(self.origin)))
+        A = np.asarray(_infinitesimal_action_at(self, jnp.asarray(self.origin)))
         _, s, Vt = np.linalg.svd(A)
         rank = int(np.sum(s > 1e-9 * max(1.0, s.max())))
         # Rows of Vt beyond the rank span ker dPhi^0 (coefficients of the stabilizer algebra).
@@ -289,11 +289,10 @@ class HomogeneousSpace:
 
     def _validate(self, *, trials: int, seed: int, tol: float) -> "HomogeneousSpace":
         o = jnp.asarray(self.origin)
-        c0 = np.abs(np.asarray(self.constraint(o))).max(initial=0.0)
+        c_o, A, C, M = (np.asarray(x) for x in _origin_data(self))
+        c0 = np.abs(c_o).max(initial=0.0)
         if c0 > tol:
             raise ValueError(f"{self.name}: the origin does not satisfy the constraint (|c(0_Q)| = {c0:.3g})")
-        A = np.asarray(self.infinitesimal_action(o))
-        C = np.asarray(self.constraint_jacobian(o))
         if C.size and np.abs(C @ A).max() > tol * max(1.0, np.abs(A).max()):
             raise ValueError(f"{self.name}: the action does not preserve Q (its generators leave T_0 Q)")
         rank = np.linalg.matrix_rank(A, tol=1e-9 * max(1.0, np.abs(A).max()))
@@ -313,7 +312,7 @@ class HomogeneousSpace:
                 resid = br - Qflat @ np.linalg.lstsq(Qflat, br, rcond=None)[0]
                 if np.abs(resid).max() > 1e-8 * max(1.0, np.abs(br).max()):
                     raise ValueError(f"{self.name}: the complement q is not Ad_F-invariant ([f, q] leaves q)")
-        self._check_metric_positive(o, "the origin")
+        self._check_metric_positive(o, "the origin", data=(C, M))
         rng = np.random.default_rng(seed)
         m = self.basis.shape[0]
         draws = [jnp.asarray(rng.standard_normal((trials, size))) for size in (m, m, m, o.size, o.size)]
@@ -330,16 +329,16 @@ class HomogeneousSpace:
         _VALIDATED.add(self)
         return self
 
-    def _check_metric_positive(self, q: Array, where: str) -> None:
+    def _check_metric_positive(self, q: Array, where: str, data=None) -> None:
         """kappa restricted to ``T_q Q`` must be positive definite (an indefinite ambient metric,
-        like H^2's Minkowski form, is fine as long as its restriction is)."""
-        C = np.asarray(self.constraint_jacobian(q))
+        like H^2's Minkowski form, is fine as long as its restriction is). ``data``: ``(C, M)``
+        at ``q`` if already computed."""
+        C, M = (np.asarray(x) for x in (data if data is not None else _jacobian_and_metric(self, q)))
         if C.size:
             _, s, Vt = np.linalg.svd(C)
             B = Vt[int(np.sum(s > 1e-12 * max(1.0, s.max()))):].T
         else:
             B = np.eye(self.ambient_dim)
-        M = np.asarray(self.metric(q))
         eig = np.linalg.eigvalsh(0.5 * (B.T @ (M + M.T) @ B))
         if eig.min() <= 1e-12 * max(1.0, np.abs(eig).max()):
             raise ValueError(
@@ -378,29 +377,63 @@ def metric_facts(space: HomogeneousSpace, metric: Callable[[Array], Array]) -> t
         per_space = {}
     if id(space) in per_space:
         return per_space[id(space)]
+    o = np.asarray(space.origin)
+    rng = np.random.default_rng(0)
+    ambient = o + np.concatenate([np.zeros((1, o.size)), rng.standard_normal((3, o.size))])
+    coeffs = rng.standard_normal((4, space.basis.shape[0]))
     with jax.ensure_compile_time_eval():
-        o = np.asarray(space.origin)
-        rng = np.random.default_rng(0)
-        M0 = np.asarray(metric(jnp.asarray(o)), dtype=float)
-        inverse = None
-        if M0.shape == (o.size, o.size) and np.linalg.matrix_rank(M0) == o.size and all(
-                np.array_equal(np.asarray(metric(jnp.asarray(o + rng.standard_normal(o.shape)))), M0) for _ in range(3)):
-            inverse = np.linalg.inv(M0)
-        keys = jax.random.split(jax.random.key(0), 4)
-        points = [jnp.asarray(o)] + [space.action(space.group_exp(space.algebra(jax.random.normal(k, (space.basis.shape[0],)))),
-                                                  jnp.asarray(o)) for k in keys]
-        spd = True
-        for x in points:
-            M = np.asarray(metric(x), dtype=float)
-            if M.shape != (o.size, o.size) or not np.allclose(M, M.T, rtol=1e-12, atol=1e-14):
-                spd = False
-                break
-            eig = np.linalg.eigvalsh(M)
-            if eig.min() <= 1e-10 * max(1.0, np.abs(eig).max()):
-                spd = False
-                break
+        M_ambient, M_on_Q = (np.asarray(x, dtype=float) for x in _metric_samples(space, metric, ambient, coeffs))
+    M0 = M_ambient[0]
+    inverse = None
+    if M0.shape == (o.size, o.size) and np.linalg.matrix_rank(M0) == o.size and all(
+            np.array_equal(M, M0) for M in M_ambient[1:]):
+        inverse = np.linalg.inv(M0)
+    spd = True
+    for M in (M0, *M_on_Q):
+        if M.shape != (o.size, o.size) or not np.allclose(M, M.T, rtol=1e-12, atol=1e-14):
+            spd = False
+            break
+        eig = np.linalg.eigvalsh(M)
+        if eig.min() <= 1e-10 * max(1.0, np.abs(eig).max()):
+            spd = False
+            break
     per_space[id(space)] = (inverse, spd)
     return inverse, spd
+
+
+# Construction and validation evaluate a handful of small functions at the origin and at random
+# points: compiled as a few programs, not op by op (which compiles every primitive once: seconds).
+@functools.partial(jax.jit, static_argnums=(0, 1))
+def _metric_samples(space: HomogeneousSpace, metric, ambient, coeffs):
+    """``metric`` at the ambient points ``ambient (k, N)`` and at ``Phi(expm(c . B), 0_Q)`` for
+    each row ``c`` of ``coeffs``."""
+    o = jnp.asarray(space.origin)
+    on_Q = jax.vmap(lambda c: space.action(space.group_exp(space.algebra(c)), o))(coeffs)
+    return jax.vmap(metric)(ambient), jax.vmap(metric)(on_Q)
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _infinitesimal_action_at(space: HomogeneousSpace, q):
+    return space.infinitesimal_action(q)
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _complement_action_at(space: HomogeneousSpace, complement):
+    o, eye = jnp.asarray(space.origin), jnp.eye(space.group_size)
+    return jax.vmap(lambda X: jax.jvp(lambda g: space.action(g, o), (eye,), (X,))[1], out_axes=-1)(complement)
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _jacobian_and_metric(space: HomogeneousSpace, q):
+    return space.constraint_jacobian(q), space.metric(q)
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _origin_data(space: HomogeneousSpace):
+    """``c(0_Q)``, ``dPhi^{0_Q}``, ``C(0_Q)`` and ``M(0_Q)``."""
+    o = jnp.asarray(space.origin)
+    return (jnp.atleast_1d(space.constraint(o)), space.infinitesimal_action(o), space.constraint_jacobian(o),
+            space.metric(o))
 
 
 @functools.partial(jax.jit, static_argnums=0)
