@@ -18,7 +18,9 @@ What is measured (all float64, RK4 with fixed dt = 1e-3 unless stated):
    with numpy inputs, against the plain numpy formula;
 4. peak RSS of an N = 1e6 S^2 run in a subprocess (and of SO(3) at N = 1e6), compile time;
 5. the float32 mode against float64 (speed and accuracy);
-6. XLA's FLOP count per state-step and the machine's dgemm rate (the FLOP floor).
+6. XLA's FLOP count per state-step and the machine's dgemm rate (the FLOP floor);
+7. Theorem 1 on user-defined spaces against the corollaries on the same problems, and the compile
+   time and cost of every shipped general problem (``bench/general_spaces.py``).
 
 numba is optional: without it the numba baseline is recorded as skipped.
 """
@@ -807,6 +809,9 @@ def report(res: dict) -> str:
     L += ["", f"FLOP floor: XLA counts {fl['flops_per_state_step_xla']:.0f} FLOPs per S^2 state-step; numpy dgemm "
               f"runs at {fl['dgemm_gflops']:.1f} GFLOP/s here, so the floor is {fl['floor_ns_per_state_step']:.1f} ns per "
               f"state-step; homtrack at N = 1e4 reaches {100 * fl['floor_ns_per_state_step'] / s_ns:.0f}% of it"]
+    import general_spaces
+
+    L += [""] + general_spaces.report(res["general"])
     L += ["", f"total wall time {res['total_wall_s']:.1f} s"]
     return "\n".join(L)
 
@@ -860,6 +865,9 @@ def main(argv: list[str] | None = None) -> dict:
     res["compile"] = dict(N=n_c, first_call_s=row["first_call_s"], compile_s=row["first_call_s"] - row["median_s"])
     res["float32"] = bench_float32(cfg, cache)
     res["flops"] = bench_flops(cfg)
+    import general_spaces
+
+    res["general"] = general_spaces.bench_general(cfg["quick"], progress=_progress)
     res["total_wall_s"] = time.perf_counter() - t_start
     print(report(res))
     args.out.parent.mkdir(parents=True, exist_ok=True)

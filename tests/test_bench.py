@@ -31,7 +31,7 @@ def test_bench_quick(tmp_path):
     res = json.loads(out.read_text())
 
     for key in ("mode", "machine", "sphere", "so3", "r3xso3", "baselines", "latency", "own_loop", "mujoco", "memory",
-                "compile", "float32", "total_wall_s"):
+                "compile", "float32", "general", "total_wall_s"):
         assert key in res, key
     assert res["mode"] == "quick"
     assert res["machine"]["cpu_count"] >= 1
@@ -53,6 +53,11 @@ def test_bench_quick(tmp_path):
         assert _positive_finite(b[name]["speedup_homtrack"]), name
         assert b[name]["max_q_diff"] <= tol, (name, b[name]["max_q_diff"])
     assert _positive_finite(b["solve_ivp"]["ns_per_state_step"])
+
+    # Theorem 1 through sphere_space(2) is Corollary 1: the same RK4 trajectories to round-off.
+    (g,) = res["general"]["sphere"]
+    assert g["max_q_diff"] < 1e-10 and _positive_finite(g["ratio"]), g
+    assert "Theorem 1 on user-defined spaces" in proc.stdout
 
     lat = res["latency"]
     for name in ("homtrack.sphere.tracking_force", "numpy formula", "homtrack.lie.tracking_torque (SO3)"):

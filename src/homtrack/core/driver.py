@@ -102,6 +102,13 @@ class Progress:
         sys.stderr.flush()
 
 
+def chunk_size(N: int, chunk: int, workers: int | None = None) -> int:
+    """The chunk :func:`run_blocks` uses for ``N`` states: at most ``chunk``, and small enough to
+    keep every worker busy, but not so small that dispatch dominates (at least 128)."""
+    workers = workers or os.cpu_count() or 1
+    return min(chunk, N, max(128, -(-N // workers)))
+
+
 def run_blocks(block, states, *, num_samples: int, save_every: int, chunk: int, workers: int | None,
                progress: bool):
     """The simulation layer's driver: time in blocks, states in chunks on threads.
@@ -122,8 +129,7 @@ def run_blocks(block, states, *, num_samples: int, save_every: int, chunk: int, 
     leaves, treedef = jax.tree_util.tree_flatten(states)
     N = leaves[0].shape[0]
     workers = workers or os.cpu_count() or 1
-    # Enough chunks to keep every worker busy, but not so small that dispatch dominates.
-    chunk = min(chunk, N, max(128, -(-N // workers)))
+    chunk = chunk_size(N, chunk, workers)
     num_chunks = -(-N // chunk)
     pad = num_chunks * chunk - N
 

@@ -55,13 +55,16 @@ def expm(X: Array, squarings: int = 10, order: int = 10) -> Array:
     """
     Y = X / (2.0**squarings)
     eye = jnp.broadcast_to(jnp.eye(X.shape[-1], dtype=X.dtype), X.shape)
-    term, out = eye, eye
-    for k in range(1, order + 1):
-        term = term @ Y / k
-        out = out + term
-    for _ in range(squarings):
-        out = out @ out
-    return out
+
+    # Horner's form of the Taylor polynomial, then the squarings, as loops with static trip
+    # counts: the lift table traces about twenty of these per step, and unrolled they dominated
+    # its compilation. Static bounds lower to scans, which reverse-mode differentiates.
+    def horner(i, out):
+        k = order - i
+        return eye + (out @ Y) / k
+
+    out = jax.lax.fori_loop(0, order, horner, eye)
+    return jax.lax.fori_loop(0, squarings, lambda _, m: m @ m, out)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
