@@ -192,7 +192,8 @@ def test_bad_definitions_are_refused_naming_the_property():
 
 
 @pytest.mark.parametrize("case", ["stiefel", *(pytest.param(c, marks=pytest.mark.slow) for c in
-                                               ("hyperbolic", "pointing", "double_pendulum", "spherical_pendulum"))])
+                                               ("hyperbolic", "pointing", "sphere_pair", "double_pendulum",
+                                                "spherical_pendulum", "heavy_top"))])
 def test_closed_loop_error_matches_an_independent_integration_of_the_error_system(case):
     """The strongest test (DESIGN.md): e(t) = Phi(g_d(t)^-1, q(t)) from the simulated closed loop
     (with Remark 1's transformation where the plant is not invariant) against solve_ivp of the

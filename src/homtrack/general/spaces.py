@@ -60,18 +60,23 @@ def sphere_navigation(n: int, kp: float) -> callable:
 
 def so3_metric(inertia):
     """Ambient metric on R^9 restricting to the left-invariant metric of ``inertia`` on SO(3):
-    ``kappa(R A, R B) = vee(A) . I vee(B)``, plus ``|sym(R^-1 v)|^2`` off the tangent space so that
-    it is positive definite (only its restriction to T SO(3) affects the connection on Q)."""
-    I = jnp.asarray(np.asarray(inertia, dtype=float))
-    basis = np.eye(9).reshape(9, 3, 3)
+    ``kappa(R A, R B) = vee(A) . I vee(B)``, plus ``|sym(R^T v)|^2`` off the tangent space so that
+    it is positive definite (only its restriction to T SO(3) affects the connection on Q).
 
-    # R^T, not R^-1: they agree on SO(3) with their first derivatives along it, which is all the
-    # connection on Q sees, and a transpose costs no elimination (differentiated, every stage).
+    With ``A = R^T V`` the form is a constant one, ``K0``, on A: ``M(R) = P^T K0 P`` for the map
+    ``P: vec V -> vec(R^T V)``. ``R^T``, not ``R^-1``: they agree on SO(3) with their first
+    derivatives along it, which is all the connection on Q sees, and a transpose costs no
+    elimination. Written as ``M[(k,j),(l,m)] = sum R_ki K0[(i,j),(n,m)] R_ln``: two small
+    contractions (about 1k FLOPs) instead of two 9 x 9 products, in every stage's derivatives."""
+    I = np.asarray(inertia, dtype=float)
+    E = np.eye(9).reshape(9, 3, 3)  # A = E_k for the k-th coordinate of vec A
+    W = 0.5 * np.stack([E[:, 2, 1] - E[:, 1, 2], E[:, 0, 2] - E[:, 2, 0], E[:, 1, 0] - E[:, 0, 1]], -1)
+    Sym = 0.5 * (E + np.swapaxes(E, -1, -2)).reshape(9, 9)
+    K0 = jnp.asarray((W @ I @ W.T + Sym @ Sym.T).reshape(3, 3, 3, 3))
+
     def metric(q):
-        A = jnp.einsum("ji,kjl->kil", q.reshape(3, 3), jnp.asarray(basis))
-        W = 0.5 * jnp.stack([A[:, 2, 1] - A[:, 1, 2], A[:, 0, 2] - A[:, 2, 0], A[:, 1, 0] - A[:, 0, 1]], -1)
-        Sym = 0.5 * (A + jnp.swapaxes(A, -1, -2)).reshape(9, 9)
-        return W @ I @ W.T + Sym @ Sym.T
+        R = q.reshape(3, 3)
+        return jnp.einsum("ki,ijnm,ln->kjlm", R, K0, R).reshape(9, 9)
 
     return metric
 
