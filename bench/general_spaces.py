@@ -175,5 +175,18 @@ def report(res: dict) -> list[str]:
 
 
 if __name__ == "__main__":
-    quick = "--quick" in sys.argv
-    print("\n".join(report(bench_general(quick, progress=lambda m: print(m, file=sys.stderr, flush=True)))))
+    import argparse
+    import json
+    from pathlib import Path
+
+    parser = argparse.ArgumentParser(description="Theorem 1 on user-defined spaces against the corollaries")
+    parser.add_argument("--quick", action="store_true", help="S^2 at N = 100 only (a smoke test)")
+    parser.add_argument("--merge", type=Path, help="replace the 'general' section of this results.json")
+    args = parser.parse_args()
+    res = bench_general(args.quick, progress=lambda m: print(m, file=sys.stderr, flush=True))
+    print("\n".join(report(res)))
+    if args.merge:
+        full = json.loads(args.merge.read_text())
+        full["general"] = res
+        args.merge.write_text(json.dumps(full, indent=2))
+        print(f"updated the 'general' section of {args.merge}")
