@@ -58,11 +58,6 @@ def _closed_loop_field(space, design, actual):
     return field
 
 
-def _closed_loop(space, design, actual):
-    """:func:`_closed_loop_field` over a batch of states ``(N, ambient)`` (one context for all)."""
-    return jax.vmap(_closed_loop_field(space, design, actual), in_axes=(None, 0))
-
-
 # An RK4 stage of Theorem 1 by autodiff is a large graph: traced once and looped over the four
 # stages (lax.scan), compilation is about four times cheaper than unrolled, for the same arithmetic.
 UNROLL_STAGES = False

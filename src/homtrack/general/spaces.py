@@ -12,7 +12,6 @@ import math
 import jax.numpy as jnp
 import numpy as np
 
-from homtrack.core import linalg
 from homtrack.general.space import HomogeneousSpace
 
 
