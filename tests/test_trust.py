@@ -158,10 +158,10 @@ def test_a_numpy_written_space_gets_the_jax_numpy_hint():
     # Refused when the space is defined (its complement is computed by tracing the action).
     with pytest.raises(ValueError, match=r"S\^2\?: the action must be written with jax.numpy"):
         _sphere_like(action=lambda g, q: np.asarray(g) @ np.asarray(q))
-    # A numpy metric passes construction (it is not traced there) and is refused by validate.
-    sp = _sphere_like(metric=lambda q: np.eye(3) * float(q @ q))
-    with pytest.raises(ValueError, match=r"must be written with jax.numpy"):
-        _simulate(sp=sp)
+    # So is a numpy metric: construction evaluates it (traced, vmapped over sample points) to find
+    # out whether it is constant and positive definite.
+    with pytest.raises(ValueError, match=r"S\^2\?: the metric must be written with jax.numpy"):
+        _sphere_like(metric=lambda q: np.eye(3) * float(q @ q))
 
 
 # --- complete boundary checks ---------------------------------------------------------------------
