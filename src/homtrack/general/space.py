@@ -211,7 +211,7 @@ class HomogeneousSpace:
         if self.metric_constant:
             return jnp.zeros_like(u)
         dMu = jax.jvp(self.metric, (q,), (u,))[1]
-        if u is w:
+        if u is w:  # Gamma(v, v), as the plant asks: one jvp and one gradient
             return dMu @ u - 0.5 * jax.grad(lambda x: u @ self.metric(x) @ u)(q)
         dMw = jax.jvp(self.metric, (q,), (w,))[1]
         grad = jax.grad(lambda x: u @ self.metric(x) @ w)(q)
@@ -236,19 +236,19 @@ class HomogeneousSpace:
         not the Jacobian's (N columns) derivative."""
         return jax.jvp(lambda x: jax.jvp(self.constraint, (x,), (qdot,))[1], (q,), (qdot,))[1]
 
-    def _constrained(self, q: Array, qdot: Array, base: Array) -> Array:
+    def _constrained(self, q: Array, qdot: Array, C: Array, base: Array, Minv_Ct: Array) -> Array:
         """``base + M^-1 C^T lam`` with ``lam`` such that ``C q_ddot = -dC[qdot] qdot``."""
-        if self.codim == 0:
-            return base
-        C = self.constraint_jacobian(q)
-        Minv_Ct = self.metric_solve(q, C.T)
         lam = self._gram_solve(C @ Minv_Ct, -self._constraint_curvature(q, qdot) - C @ base)
         return base + Minv_Ct @ lam
 
     def acceleration(self, q: Array, qdot: Array, a: Array) -> Array:
         """Ambient ``q_ddot`` of the curve with ``nabla_qdot qdot = a`` (a tangent): the covariant
         equation plus the normal acceleration that keeps the constraint, ``C q_ddot = -dC[qdot] qdot``."""
-        return self._constrained(q, qdot, a - self.christoffel(q, qdot, qdot))
+        base = a - self.christoffel(q, qdot, qdot)
+        if self.codim == 0:
+            return base
+        C = self.constraint_jacobian(q)
+        return self._constrained(q, qdot, C, base, self.metric_solve(q, C.T))
 
     def force_acceleration(self, q: Array, qdot: Array, f: Array) -> Array:
         """Ambient ``q_ddot`` of ``nabla_qdot qdot = kappa^sharp(f)`` for a covector ``f (N,)``:
@@ -260,9 +260,7 @@ class HomogeneousSpace:
             return self.metric_solve(q, w)
         C = self.constraint_jacobian(q)
         X = self.metric_solve(q, jnp.concatenate([w[:, None], C.T], axis=1))
-        base, Minv_Ct = X[:, 0], X[:, 1:]
-        lam = self._gram_solve(C @ Minv_Ct, -self._constraint_curvature(q, qdot) - C @ base)
-        return base + Minv_Ct @ lam
+        return self._constrained(q, qdot, C, X[:, 0], X[:, 1:])
 
     def retract(self, q: Array, iterations: int = 3) -> Array:
         """Nearest point of Q by Gauss-Newton on the constraint (quadratic convergence)."""
@@ -361,7 +359,7 @@ class HomogeneousSpace:
 
 
 _VALIDATED: "weakref.WeakSet[HomogeneousSpace]" = weakref.WeakSet()
-_FACTS: "weakref.WeakKeyDictionary[Callable, dict]" = weakref.WeakKeyDictionary()
+_FACTS: "weakref.WeakKeyDictionary[Callable, weakref.WeakKeyDictionary]" = weakref.WeakKeyDictionary()
 
 
 def metric_facts(space: HomogeneousSpace, metric: Callable[[Array], Array]) -> tuple[np.ndarray | None, bool]:
@@ -375,11 +373,11 @@ def metric_facts(space: HomogeneousSpace, metric: Callable[[Array], Array]) -> t
       points of Q, so that its solves (and the constraint's Gram matrices) need no pivoting.
     """
     try:
-        per_space = _FACTS.setdefault(metric, {})
+        per_space = _FACTS.setdefault(metric, weakref.WeakKeyDictionary())
     except TypeError:  # not weak-referenceable: derived again each time
-        per_space = {}
-    if id(space) in per_space:
-        return per_space[id(space)]
+        per_space = weakref.WeakKeyDictionary()
+    if space in per_space:
+        return per_space[space]
     o = np.asarray(space.origin)
     rng = np.random.default_rng(0)
     ambient = o + np.concatenate([np.zeros((1, o.size)), rng.standard_normal((3, o.size))])
@@ -400,7 +398,7 @@ def metric_facts(space: HomogeneousSpace, metric: Callable[[Array], Array]) -> t
         if eig.min() <= 1e-10 * max(1.0, np.abs(eig).max()):
             spd = False
             break
-    per_space[id(space)] = (inverse, spd)
+    per_space[space] = (inverse, spd)
     return inverse, spd
 
 
