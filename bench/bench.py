@@ -20,7 +20,9 @@ What is measured (all float64, RK4 with fixed dt = 1e-3 unless stated):
 5. the float32 mode against float64 (speed and accuracy);
 6. XLA's FLOP count per state-step and the machine's dgemm rate (the FLOP floor);
 7. Theorem 1 on user-defined spaces against the corollaries on the same problems, and the compile
-   time and cost of every shipped general problem (``bench/general_spaces.py``).
+   time and cost of every shipped general problem (``bench/general_spaces.py``);
+8. the SO(3) loop against a hand-fused numba RKMK4 kernel, and a profile of the Lie-group loops
+   (``bench/lie_loop.py``).
 
 numba is optional: without it the numba baseline is recorded as skipped.
 """
@@ -28,6 +30,7 @@ numba is optional: without it the numba baseline is recorded as skipped.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import os
@@ -93,6 +96,7 @@ QUICK = dict(
 )
 MAX_SECONDS_PER_RUN = 3.0  # a size whose estimated run time exceeds this is skipped
 MEMORY_LIMIT_MIB = 2048.0
+MEMORY_TARGET_RATIO = 3.0  # peak above the compiled baseline / (state arrays + saved samples)
 
 SO3_KW = dict(
     inertia=np.diag([0.03, 0.05, 0.04]),
@@ -561,23 +565,66 @@ def bench_mujoco(cfg: dict) -> dict:
 # 4. memory and compile time
 
 
+def _rss_mib(field: str = "VmRSS:") -> float:
+    with open("/proc/self/status") as fh:
+        for line in fh:
+            if line.startswith(field):
+                return int(line.split()[1]) / 1024.0
+    raise OSError(f"{field} not in /proc/self/status")
+
+
+def _reset_peak_rss() -> bool:
+    """Reset VmHWM to the current RSS (Linux >= 4.0, ``clear_refs`` 5); False if not possible."""
+    try:
+        with open("/proc/self/clear_refs", "w") as fh:
+            fh.write("5")
+        return True
+    except OSError:
+        return False
+
+
 def _child_main(kind: str, N: int, steps: int, repeats: int) -> None:
-    """Entry point of the memory subprocess: one problem at size N, prints a JSON line."""
+    """Entry point of the memory subprocess: one problem at size N, prints a JSON line.
+
+    The baseline is the RSS after import and after compiling every program of the run (a
+    warm-up at 4096 states: the chunk and table programs do not depend on N). The peak is then
+    measured over making the N states and one run (VmHWM, reset at the baseline), and compared
+    with the state arrays plus the saved samples (issue 18's target: at most 3x)."""
     rss_import = _peak_rss_mib()
-    if kind == "sphere":
-        q0, qd0 = sphere_states(N)
-        jax.block_until_ready((q0, qd0))
-        fn = lambda: sphere_run(q0, qd0, steps)  # noqa: E731
-    else:
-        group, ref, g0, xi0, kw = group_problem(kind, N)
-        jax.block_until_ready((g0, xi0))
-        fn = lambda: group_run(group, ref, g0, xi0, kw, steps)  # noqa: E731
-    rss_states = _peak_rss_mib()
-    r = _timed(fn, repeats)
-    r.pop("result")
-    print(json.dumps(dict(kind=kind, N=N, steps=steps, **r, throughput=N * steps / r["median_s"],
-                          rss_after_import_mib=rss_import, rss_after_states_mib=rss_states,
-                          peak_rss_mib=_peak_rss_mib())))
+
+    def problem(n):
+        if kind == "sphere":
+            q0, qd0 = sphere_states(n)
+            return (q0, qd0), lambda: sphere_run(q0, qd0, steps)
+        group, ref, g0, xi0, kw = group_problem(kind, n)
+        return (g0, xi0), lambda: group_run(group, ref, g0, xi0, kw, steps)
+
+    _, warm = problem(4096)
+    t = time.perf_counter()
+    warm()
+    warm_s = time.perf_counter() - t
+    del warm
+    baseline = _rss_mib()
+    reset = _reset_peak_rss()
+    states, fn = problem(N)
+    jax.block_until_ready(states)
+    rss_states = _rss_mib()
+    t = time.perf_counter()
+    result = fn()
+    first = time.perf_counter() - t
+    peak = _rss_mib("VmHWM:")
+    state_mib = sum(x.nbytes for x in jax.tree_util.tree_leaves(states)) / 2**20
+    sample_mib = sum(x.nbytes for x in jax.tree_util.tree_leaves([getattr(result, f.name) for f in dataclasses.fields(result)])
+                     if hasattr(x, "nbytes") and x.ndim >= 2 and N in x.shape) / 2**20
+    del result
+    r = _timed(fn, repeats - 1) if repeats > 1 else dict(median_s=first, runs_s=[first])
+    r.pop("result", None)
+    print(json.dumps(dict(kind=kind, N=N, steps=steps, first_call_s=first, warmup_compile_s=warm_s, **r,
+                          throughput=N * steps / r["median_s"], rss_after_import_mib=rss_import,
+                          baseline_rss_mib=baseline, peak_reset=reset, rss_after_states_mib=rss_states,
+                          peak_rss_mib=peak, peak_above_baseline_mib=peak - baseline,
+                          state_arrays_mib=state_mib, saved_samples_mib=sample_mib,
+                          ratio_to_states_and_samples=(peak - baseline) / (state_mib + sample_mib))))
 
 
 def _child(kind: str, N: int, steps: int, repeats: int) -> dict:
@@ -599,20 +646,23 @@ def _child(kind: str, N: int, steps: int, repeats: int) -> dict:
 
 
 def bench_memory(cfg: dict) -> dict:
-    """Peak RSS of a fresh process that runs the N = 1e6 S^2 simulation (two samples saved)."""
+    """Peak RSS of fresh processes that run the N = 1e6 S^2 simulation (two samples saved) over
+    20 and 200 steps, above their baseline after import and compilation, against 3x the state
+    arrays plus the saved samples (issue 18)."""
     if not cfg["memory"]:
         return dict(skipped="quick mode")
     N = 1_000_000
     res = _child("sphere", N, cfg["sphere"].get(N, 2), 1)
-    state_bytes = 2 * N * 3 * 8
-    res["state_arrays_mib"] = state_bytes / 2**20
+    res["target_ratio"] = MEMORY_TARGET_RATIO
     # O(N), not O(N T): the same N over 10x the horizon (two samples saved either way), also
     # the per-state cost once dispatch and assembly are amortised over more steps.
     longer = _child("sphere", N, 10 * res["steps"], 1) if "error" not in res else dict(error="skipped")
     if "error" not in longer:
         res["longer_horizon"] = dict(steps=longer["steps"], peak_rss_mib=longer["peak_rss_mib"],
+                                     peak_above_baseline_mib=longer["peak_above_baseline_mib"],
+                                     ratio_to_states_and_samples=longer["ratio_to_states_and_samples"],
                                      median_s=longer["median_s"], ns_per_state_step=1e9 / longer["throughput"])
-    _progress(f"memory: peak RSS {res.get('peak_rss_mib', float('nan')):.0f} MiB")
+    _progress(f"memory: peak RSS {res.get('peak_above_baseline_mib', float('nan')):.0f} MiB above the compiled baseline")
     return res
 
 
@@ -783,15 +833,18 @@ def report(res: dict) -> str:
     elif "error" in mem:
         L.append(f"  memory: subprocess failed: {mem['error']}")
     else:
-        L.append(f"  S^2 N = {mem['N']}, {mem['steps']} steps in a fresh process: peak RSS {mem['peak_rss_mib']:.0f} MiB "
-                 f"(after imports {mem['rss_after_import_mib']:.0f}, after making states {mem['rss_after_states_mib']:.0f}; "
-                 f"q, qdot themselves {mem['state_arrays_mib']:.0f} MiB)")
+        def line(r, steps):
+            ok = "met" if r["ratio_to_states_and_samples"] <= mem["target_ratio"] else "not met"
+            return (f"  S^2 N = {mem['N']}, {steps} steps, fresh process: peak RSS {r['peak_above_baseline_mib']:.0f} MiB "
+                    f"above the compiled baseline = {r['ratio_to_states_and_samples']:.2f}x the states + samples "
+                    f"(target <= {mem['target_ratio']:g}x, {ok})")
+        L.append(line(mem, mem["steps"]))
+        L.append(f"    baseline after import + compile {mem['baseline_rss_mib']:.0f} MiB (import alone "
+                 f"{mem['rss_after_import_mib']:.0f}); states {mem['state_arrays_mib']:.0f} MiB, saved samples "
+                 f"{mem['saved_samples_mib']:.0f} MiB; absolute peak {mem['peak_rss_mib']:.0f} MiB")
         if "longer_horizon" in mem:
             lh = mem["longer_horizon"]
-            L.append(f"  same N over {lh['steps']} steps: peak RSS {lh['peak_rss_mib']:.0f} MiB (memory O(N), not O(N T)); "
-                     f"{lh['ns_per_state_step']:.1f} ns per state-step there")
-        L.append(f"  (RUSAGE_CHILDREN ru_maxrss reads {mem['ru_maxrss_children_mib']:.0f} MiB: it includes the parent's "
-                 f"pages at fork, the parent's peak being {mem['parent_peak_rss_mib']:.0f} MiB; VmHWM of the child is used)")
+            L.append(line(lh, lh["steps"]) + f"; {lh['ns_per_state_step']:.1f} ns per state-step there")
     c = res["compile"]
     L.append(f"  S^2 first call at N = {c['N']}: {c['first_call_s']:.2f} s, i.e. about {c['compile_s']:.2f} s "
              "of tracing + compilation beyond one run")
@@ -812,6 +865,9 @@ def report(res: dict) -> str:
     import general_spaces
 
     L += [""] + general_spaces.report(res["general"])
+    import lie_loop
+
+    L += [""] + lie_loop.report(res["lie_loop"])
     L += ["", f"total wall time {res['total_wall_s']:.1f} s"]
     return "\n".join(L)
 
@@ -868,6 +924,9 @@ def main(argv: list[str] | None = None) -> dict:
     import general_spaces
 
     res["general"] = general_spaces.bench_general(cfg["quick"], progress=_progress)
+    import lie_loop
+
+    res["lie_loop"] = lie_loop.bench_lie_loop(cfg["quick"], progress=_progress)
     res["total_wall_s"] = time.perf_counter() - t_start
     print(report(res))
     args.out.parent.mkdir(parents=True, exist_ok=True)

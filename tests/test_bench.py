@@ -31,7 +31,7 @@ def test_bench_quick(tmp_path):
     res = json.loads(out.read_text())
 
     for key in ("mode", "machine", "sphere", "so3", "r3xso3", "baselines", "latency", "own_loop", "mujoco", "memory",
-                "compile", "float32", "general", "total_wall_s"):
+                "compile", "float32", "general", "lie_loop", "total_wall_s"):
         assert key in res, key
     assert res["mode"] == "quick"
     assert res["machine"]["cpu_count"] >= 1
@@ -58,6 +58,15 @@ def test_bench_quick(tmp_path):
     (g,) = res["general"]["sphere"]
     assert g["max_q_diff"] < 1e-10 and _positive_finite(g["ratio"]), g
     assert "Theorem 1 on user-defined spaces" in proc.stdout
+
+    # The numba RKMK4 kernel on SO(3) runs homtrack's loop: the same final states to round-off.
+    lo = res["lie_loop"]
+    if "skipped" in lo:
+        assert lo["skipped"] == "numba not installed"
+    else:
+        (r,) = lo["so3_vs_numba"]
+        assert r["max_R_diff"] < 1e-12 and r["max_w_diff"] < 1e-12 and r["max_orthogonality_error"] < 1e-12, r
+        assert _positive_finite(r["ratio"])
 
     lat = res["latency"]
     for name in ("homtrack.sphere.tracking_force", "numpy formula", "homtrack.lie.tracking_torque (SO3)"):

@@ -180,6 +180,10 @@ def test_chunks_threads_and_time_blocks_change_nothing_but_the_layout(monkeypatc
     ref, q0, qd0, R0, (q_direct, Rd_end) = plain_loop
     out = S.rollout(ref, q0, qd0, R0, t0=0.0, chunk=chunk, workers=workers, **LAYOUT_KW)
     assert out.q.shape == (11, 37, 3) and out.t.shape == (11,)
+    # the loop consumes (donates) its own chunks, never the caller's states
+    assert not (q0.is_deleted() or qd0.is_deleted())
+    np.testing.assert_array_equal(out.q[0], q0)
+    np.testing.assert_array_equal(out.qdot[0], qd0)
     np.testing.assert_allclose(out.q, q_direct, atol=1e-13)
     np.testing.assert_allclose(out.Rd[-1], Rd_end, atol=1e-14)
     np.testing.assert_allclose(out.t, 0.04 * np.arange(11), atol=1e-14)

@@ -185,7 +185,8 @@ class SatelliteRollout:
         return self.y_d
 
 
-@functools.partial(jax.jit, static_argnames=("save_every", "spin_compensation"))
+# The chunk's states are donated: the driver replaces them by the result, which reuses their buffers.
+@functools.partial(jax.jit, static_argnames=("save_every", "spin_compensation"), donate_argnames=("R", "Om"))
 def _run_chunk(params, table, R, Om, *, save_every: int, spin_compensation: bool):
     """One chunk of satellites, structure-of-arrays (``R (3, 3, C)``, ``Om (3, C)``), through a
     block of the lift table; returns the final states and the samples every ``save_every`` steps."""

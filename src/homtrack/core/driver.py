@@ -12,6 +12,7 @@ scan, so memory is O(N) plus the saved samples.
 from __future__ import annotations
 
 import concurrent.futures
+import functools
 import os
 import sys
 import time
@@ -109,6 +110,28 @@ def chunk_size(N: int, chunk: int, workers: int | None = None) -> int:
     return min(chunk, N, max(128, -(-N // workers)))
 
 
+@functools.partial(jax.jit, static_argnames=("chunk",))
+def _take_chunk(x: Array, lo: Array, *, chunk: int) -> Array:
+    """States ``lo .. lo + chunk`` of ``x (N, *s)``, structure-of-arrays: ``(*s, chunk)``."""
+    return jnp.moveaxis(jax.lax.dynamic_slice_in_dim(x, lo, chunk, 0), 0, -1)
+
+
+@functools.partial(jax.jit, static_argnames=("num_samples",))
+def _sample_buffer(x0: Array, *, num_samples: int) -> Array:
+    """``(num_samples + 1, N, *s)`` with the initial states ``x0 (N, *s)`` as sample 0."""
+    return jnp.zeros((num_samples + 1,) + x0.shape, x0.dtype).at[0].set(x0)
+
+
+@functools.partial(jax.jit, static_argnames=("keep", "n"), donate_argnums=(0,))
+def _write_samples(out: Array, samples: Array, row: Array, lo: Array, *, keep: int, n: int) -> Array:
+    """Write a chunk's first ``keep`` samples of its first ``n`` states (``samples (m, *s,
+    chunk)``) into rows ``row ..`` and states ``lo ..`` of ``out (T, N, *s)``, in place (the
+    buffer is donated, so no copy of ``out`` is made)."""
+    part = jnp.moveaxis(samples[:keep, ..., :n], -1, 1)
+    start = (row, lo) + (0,) * (out.ndim - 2)
+    return jax.lax.dynamic_update_slice(out, part, start)
+
+
 def run_blocks(block, states, *, num_samples: int, save_every: int, chunk: int, workers: int | None,
                progress: bool):
     """The simulation layer's driver: time in blocks, states in chunks on threads.
@@ -121,7 +144,12 @@ def run_blocks(block, states, *, num_samples: int, save_every: int, chunk: int, 
     then dropped, so that any horizon compiles one block. For each block, ``block(done, m)`` returns
     ``(advance, shared)``: ``advance(chunk_states) -> (chunk_states, samples)`` with samples'
     leaves ``(m, ..., chunk)``, and ``shared``, the block's reference samples (leaves ``(m, ...)``).
-    The chunks of a block run ``workers`` at a time on threads (default: one per CPU).
+    ``advance`` may donate (consume) the chunk states it is given. The chunks of a block run
+    ``workers`` at a time on threads (default: one per CPU).
+
+    Memory: the chunks hold one copy of the states; each chunk's samples are written into the
+    preallocated result in place as soon as the chunk is done, so the peak is about the states,
+    the result and ``workers`` chunks' samples (measured in ``make bench``).
 
     Returns the samples with leaves ``(T, N, ...)`` (the initial states first) and the shared
     samples concatenated over blocks (``(T - 1, ...)``).
@@ -131,41 +159,49 @@ def run_blocks(block, states, *, num_samples: int, save_every: int, chunk: int, 
     workers = workers or os.cpu_count() or 1
     chunk = chunk_size(N, chunk, workers)
     num_chunks = -(-N // chunk)
-    pad = num_chunks * chunk - N
+    starts = [i * chunk for i in range(num_chunks)]
+    sizes = [min(chunk, N - lo) for lo in starts]
 
-    def soa(x):  # (N, *s) -> (num_chunks, *s, chunk)
-        x = jnp.concatenate([x, jnp.repeat(x[:1], pad, 0)]).reshape((num_chunks, chunk) + x.shape[1:])
-        return jnp.moveaxis(x, 1, -1)
+    def cut(x, lo, n):  # the last chunk is padded with copies of state 0
+        if n == chunk:
+            return _take_chunk(x, lo, chunk=chunk)
+        return jnp.moveaxis(jnp.concatenate([x[lo:], jnp.repeat(x[:1], chunk - n, 0)]), 0, -1)
 
-    cut = [soa(x) for x in leaves]
-    chunks = [jax.tree_util.tree_unflatten(treedef, [x[i] for x in cut]) for i in range(num_chunks)]
+    chunks = [jax.tree_util.tree_unflatten(treedef, [cut(x, lo, n) for x in leaves]) for lo, n in zip(starts, sizes)]
+    out = [_sample_buffer(x, num_samples=num_samples) for x in leaves]
     num_blocks, m = block_sizes(num_samples, save_every)
     bar = Progress(num_samples, "simulating") if progress else None
     pool = concurrent.futures.ThreadPoolExecutor(min(workers, num_chunks)) if workers > 1 and num_chunks > 1 else None
-    shared, saved, done = [], [], 0
+    shared, done = [], 0
+
+    def write(i, samples):
+        keep = min(m, num_samples - done)
+        for k, s in enumerate(jax.tree_util.tree_leaves(samples)):
+            out[k] = _write_samples(out[k], s, 1 + done, starts[i], keep=keep, n=sizes[i])
+
     try:
         for _ in range(num_blocks):
             advance, ref_samples = block(done, m)
             if pool is None:
-                outs = [advance(y) for y in chunks]
+                for i in range(num_chunks):
+                    chunks[i], samples = advance(chunks[i])
+                    write(i, samples)
             else:
-                outs = list(pool.map(lambda y: jax.block_until_ready(advance(y)), chunks))
-            chunks = [o[0] for o in outs]
+                futures = {pool.submit(lambda y: jax.block_until_ready(advance(y)), chunks[i]): i
+                           for i in range(num_chunks)}
+                for f in concurrent.futures.as_completed(futures):
+                    i = futures.pop(f)
+                    chunks[i], samples = f.result()
+                    write(i, samples)
+                    del f, samples
             shared.append(ref_samples)
-            saved.append([jax.tree_util.tree_leaves(o[1]) for o in outs])
             done += m
             if bar is not None:
-                jax.block_until_ready(chunks)
+                jax.block_until_ready(out)
                 bar.update(min(done, num_samples))
     finally:
         if pool is not None:
             pool.shutdown()
 
-    def assemble(k, x0):  # (T, N, *s) from per-block, per-chunk samples (m, *s, chunk)
-        per_block_k = [jnp.concatenate([c[k] for c in per_chunk], axis=-1) for per_chunk in saved]
-        xs = jnp.moveaxis(jnp.concatenate(per_block_k), -1, 1)[:num_samples, :N]
-        return jnp.concatenate([x0[None], xs])
-
-    samples = jax.tree_util.tree_unflatten(treedef, [assemble(k, x0) for k, x0 in enumerate(leaves)])
     shared = jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs)[:num_samples], *shared)
-    return samples, shared
+    return jax.tree_util.tree_unflatten(treedef, out), shared

@@ -72,7 +72,9 @@ def _state_step(space, design, actual, dt, ctx, y):
                                         unroll=UNROLL_STAGES))
 
 
-@functools.partial(jax.jit, static_argnames=("space", "design", "actual", "save_every"))
+# The chunk's states are donated: the driver replaces them by the result, which reuses their buffers.
+@functools.partial(jax.jit, static_argnames=("space", "design", "actual", "save_every"),
+                   donate_argnames=("q", "qdot"))
 def _run_chunk(space, design, actual, dt, table, q, qdot, *, save_every: int):
     """Advance one chunk of states, stored structure-of-arrays ``(ambient, C)``, through a block
     of the lift table (leaves ``(m save_every, len(NODES), ...)``); returns the final states and

@@ -129,7 +129,8 @@ def _reference_table(reference, t0, dt, *, num_steps: int, save_every: int):
     return table, (t_s, g_d, xi_d)
 
 
-@functools.partial(jax.jit, static_argnames=("group", "plant", "gains", "save_every"))
+# The chunk's states are donated: the driver replaces them by the result, which reuses their buffers.
+@functools.partial(jax.jit, static_argnames=("group", "plant", "gains", "save_every"), donate_argnames=("g", "xi"))
 def _run_chunk(group, plant, gains, table, dt, g, xi, *, save_every: int):
     """One chunk of states, structure-of-arrays (state axis last), through a block of the
     reference table; returns the final states and the samples every ``save_every`` steps."""

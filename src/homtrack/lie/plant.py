@@ -52,10 +52,14 @@ def rkmk_step(
     the tableau's. ``g`` and ``xi`` may carry leading batch axes that ``field`` broadcasts over.
     """
 
+    u0 = jnp.zeros_like(xi)
+
     def vf(ctx, y):
         u, v = y
+        if u is u0:  # the first stage sits at the chart's origin: exp(0) = I, dexp^-1_0 = id
+            return v, field(ctx, g, v)
         gi = group.retract(g, u)
         return dexpinv_neg(group, u, v), field(ctx, gi, v)
 
-    u1, xi1 = rk_step(tableau, vf, stage_context, (jnp.zeros_like(xi), xi), h)
+    u1, xi1 = rk_step(tableau, vf, stage_context, (u0, xi), h)
     return group.retract(g, u1), xi1

@@ -15,6 +15,8 @@ Shapes follow :mod:`homtrack.core.shapes`.
 
 from __future__ import annotations
 
+import functools
+
 import math
 from typing import Callable
 
@@ -151,6 +153,12 @@ def horizontal_lift(
     return lifts.build_lift(reference, t0, h, num, R_start)
 
 
+@functools.partial(jax.jit, static_argnames=("dtype",))
+def _projected(q, qd, *, dtype):
+    """The nearest point of TS^n to each ``(q, qd)``, in ``dtype``."""
+    return tuple(x.astype(dtype) for x in project_state(q, qd))
+
+
 def simulate(
     reference: Reference,
     q0: ArrayLike,
@@ -201,13 +209,17 @@ def simulate(
         raise ValueError(f"q0 must have shape (N, n+1) with N >= 1 and n >= 1, got {q.shape}")
     if qd.shape != q.shape:
         raise ValueError(f"qdot0 must have the shape of q0 {q.shape}, got {qd.shape}")
-    q, qd = check.project_sphere_state("q0", q, "qdot0", qd)
+    check.unit_vectors("q0", q)
+    check.tangent_vectors("qdot0", q, qd, "q0")
     n = q.shape[1] - 1
     check.sphere_reference(reference, (t0, t0 + t_final), n)
     num_steps = check.num_steps(t_final, dt, save_every)
     R_start = _check_initial_lift(R0, np.asarray(check.reference_at(reference, jnp.asarray(t0))[0], dtype=float))
     dtype = check.float_dtype("dtype", dtype)
-    qj, qdj = (x.astype(dtype) for x in project_state(jnp.asarray(q), jnp.asarray(qd)))
+    # Projected once, in one compiled program: the only copy of the states the loop keeps
+    # besides its chunks (memory at N = 1e6 is measured in make bench).
+    qj, qdj = _projected(q, qd, dtype=dtype)
+    del q, qd
     out = rollout(
         reference, qj, qdj, R_start, kp=kp, kd=kd, mass=mass, t0=t0, dt=dt,
         num_steps=num_steps, save_every=save_every, progress=progress,

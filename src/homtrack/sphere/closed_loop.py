@@ -150,7 +150,8 @@ def _state_step(params, ctx, y):
     return project_state(*rk_step(RK4, field, functools.partial(stage_row, ctx), y, dt))
 
 
-@functools.partial(jax.jit, static_argnames=("save_every",))
+# The chunk's states are donated: the driver replaces them by the result, which reuses their buffers.
+@functools.partial(jax.jit, static_argnames=("save_every",), donate_argnames=("q", "qdot"))
 def _run_chunk(params, table, q, qdot, *, save_every: int):
     """Advance one chunk of states, stored structure-of-arrays ``(n+1, C)``, through a block of
     the lift table (``(m save_every, nodes, n+1, n+1)`` leaves); returns the final states and the
