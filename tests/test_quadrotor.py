@@ -1,0 +1,162 @@
+"""The quadrotor cascade: the flatness map, flying the flat outputs (hover, a flip), the inner
+loop's exact S^2 error system, and recovery from uniformly random attitudes with rotor limits."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+import homtrack.quadrotor as Q
+from homtrack.core.so import hat
+from homtrack.sphere import control as sphere_control
+from homtrack.sphere.lift import default_initial, derivatives
+
+QUAD = Q.hummingbird()
+REFS = [Q.Hover(), Q.Circle(radius=1.5, rate=1.2, yaw_rate=0.7), Q.Loop()]
+
+
+def _flat(ref, t):
+    return Q.flat_state(QUAD, ref(jnp.asarray(t)))
+
+
+def _fd(ref, key, t, h=1e-3):
+    """Fourth-order central difference of the flat state's ``key`` at ``t`` (error O(h^4))."""
+    f = lambda s: np.asarray(_flat(ref, s)[key])  # noqa: E731
+    return (f(t - 2 * h) - 8 * f(t - h) + 8 * f(t + h) - f(t + 2 * h)) / (12 * h)
+
+
+@pytest.mark.parametrize("ref", REFS[1:], ids=["circle", "loop"])
+def test_flatness_map_against_finite_differences_of_the_reference(ref):
+    for t in (0.13, 0.9, 1.7):
+        fs = _flat(ref, t)
+        (x, v, a, j, s), psi = ref(jnp.asarray(t))
+        # Newton: m (a + g e3) = f b3, and R e3 = b3 with R on SO(3)
+        np.testing.assert_allclose(QUAD.mass * (a + QUAD.gravity * np.array([0, 0, 1.0])), fs["thrust"] * fs["b3"],
+                                   atol=1e-12)
+        np.testing.assert_allclose(fs["R"].T @ fs["R"], np.eye(3), atol=1e-13)
+        np.testing.assert_allclose(fs["R"][:, 2], fs["b3"], atol=1e-14)
+        # the heading: b1 in the plane of (cos psi, sin psi, 0) and b3
+        heading = np.array([np.cos(psi[0]), np.sin(psi[0]), 0.0])
+        assert abs(np.cross(fs["b3"], heading) @ fs["R"][:, 0]) < 1e-12
+        # every derivative against finite differences of the map itself
+        np.testing.assert_allclose(fs["b3_dot"], _fd(ref, "b3", t), atol=1e-8)
+        np.testing.assert_allclose(fs["b3_ddot"], _fd(ref, "b3_dot", t), atol=1e-7)
+        np.testing.assert_allclose(fs["R"] @ hat(fs["Omega"]), _fd(ref, "R", t), atol=1e-8)
+        np.testing.assert_allclose(fs["Omega_dot"], _fd(ref, "Omega", t), atol=1e-7)
+        J = np.asarray(QUAD.J)
+        np.testing.assert_allclose(fs["torque"], J * fs["Omega_dot"] + np.cross(fs["Omega"], J * fs["Omega"]),
+                                   atol=1e-12)
+
+
+def test_the_flatness_map_of_hover_and_of_the_top_of_a_loop():
+    fs = _flat(Q.Hover(heading=0.4), 0.0)
+    np.testing.assert_allclose(fs["thrust"], QUAD.mass * QUAD.gravity, rtol=1e-14)
+    np.testing.assert_allclose(fs["R"], np.asarray(jax.scipy.linalg.expm(hat(np.array([0, 0, 0.4])))), atol=1e-14)
+    np.testing.assert_allclose(fs["Omega"], 0.0, atol=1e-14)
+    loop = Q.Loop(radius=1.0, rate=4.0)
+    top = _flat(loop, np.pi / 4.0)  # half a revolution: the top, centripetal 16 m/s^2 > g down
+    np.testing.assert_allclose(top["b3"], [0, 0, -1.0], atol=1e-12)
+    np.testing.assert_allclose(top["thrust"], QUAD.mass * (16.0 - QUAD.gravity), rtol=1e-12)
+    # b3 = R_x(theta) e3 with theta = atan2(A sin(w t), A cos(w t) + g), A = r w^2: at the top
+    # theta_dot = w A / (A - g), faster than the loop itself
+    A = 16.0
+    np.testing.assert_allclose(top["Omega"], [4.0 * A / (A - QUAD.gravity), 0, 0], atol=1e-12)
+
+
+@pytest.mark.parametrize("controller", ["homtrack", "lee"])
+@pytest.mark.parametrize("ref", REFS, ids=["hover", "circle", "loop"])
+def test_both_controllers_fly_the_flat_outputs_exactly_including_a_flip(ref, controller):
+    fs = _flat(ref, 0.0)
+    (x, v, *_), _ = ref(jnp.asarray(0.0))
+    out = Q.simulate(ref, x[None], v[None], fs["R"][None], fs["Omega"][None], controller=controller, t_final=2.0,
+                     dt=2e-3, save_every=10)
+    assert float(out.position_error.max()) < 1e-8
+    assert float(out.attitude_error.max()) < 1e-6
+    np.testing.assert_allclose(np.einsum("tnji,tnjk->tnik", out.R, out.R), np.broadcast_to(np.eye(3), out.R.shape),
+                               atol=1e-12)
+    if isinstance(ref, Q.Loop):  # upside down at the top, twice in 2 s
+        assert float(out.R[:, 0, 2, 2].min()) < -0.98
+
+
+def test_thrust_direction_force_is_corollary_1_with_the_horizontal_lift(rng):
+    # The lift-free formula against homtrack.sphere's Corollary 1 with a lift through any R_d
+    # over q_d (the formula reads only R_d e3, R_d R_d_dot^T and R_d R_d_ddot^T).
+    for _ in range(20):
+        qd = rng.standard_normal(3)
+        qd /= np.linalg.norm(qd)
+        qd_dot = np.cross(rng.standard_normal(3), qd)
+        qd_ddot = rng.standard_normal(3)
+        qd_ddot -= (qd_ddot @ qd + qd_dot @ qd_dot) * qd  # d^2/dt^2 |q_d|^2 = 0
+        q = rng.standard_normal(3)
+        q /= np.linalg.norm(q)
+        qdot = np.cross(rng.standard_normal(3), q)
+        Rd = np.asarray(default_initial(jnp.asarray(qd)))
+        Rd_dot, Rd_ddot = derivatives(jnp.asarray(Rd), jnp.asarray(qd_dot), jnp.asarray(qd_ddot))
+        ref_force = sphere_control.tracking_force(q, qdot, Rd, Rd_dot, Rd_ddot, 7.0, 3.0)
+        force = Q.thrust_direction_force(q, qdot, qd, np.cross(qd, qd_dot), np.cross(qd, qd_ddot), 7.0, 3.0)
+        np.testing.assert_allclose(force, ref_force, atol=1e-12)
+
+
+def test_the_thrust_direction_obeys_corollary_1s_error_system_when_the_outer_loop_is_frozen():
+    # kx = kv = 0: F_d = m (a_d + g e3), so b3_c(t) is the reference's own thrust direction, a
+    # curve fixed in advance. The inner loop (kp, kd) makes b3 the S^2 mechanical system under
+    # Corollary 1: e = R_d^T b3 (R_d the horizontal lift of b3_c) obeys the autonomous error
+    # system, integrated here on its own by solve_ivp together with the lift.
+    kp, kd = 60.0, 12.0
+    gains = Q.CascadeGains(kx=(0.0, 0.0, 0.0), kv=(0.0, 0.0, 0.0), kp=kp, kd=kd)
+    ref = Q.Circle(radius=1.0, rate=1.5, yaw_rate=0.0)
+    fs0 = _flat(ref, 0.0)
+    tilt = np.asarray(jax.scipy.linalg.expm(hat(np.array([0.5, -0.3, 0.2]))))
+    R0 = fs0["R"] @ tilt
+    Om0 = np.array([0.6, -0.8, 0.1])
+    (x, v, *_), _ = ref(jnp.asarray(0.0))
+    T, every = 3.0, 25
+    out = Q.simulate(ref, x[None], v[None], R0[None], Om0[None], controller="homtrack", gains=gains, t_final=T,
+                     dt=1e-3, save_every=every)
+    b3 = np.asarray(out.R[:, 0, :, 2])
+
+    flat = jax.jit(lambda t: Q.flat_state(QUAD, ref(t)))
+
+    def lift_rhs(t):
+        f = flat(t)
+        return np.asarray(f["b3"]), np.asarray(f["b3_dot"]), np.asarray(f["b3_ddot"])
+
+    def rhs(t, z):
+        # the lift R_d_dot = hat(b3_c x b3_c_dot) R_d, and the error system written out in numpy:
+        # e_ddot = -|e_dot|^2 e + kp (e3 - e_3 e) - kd e_dot
+        Rd, e, edot = z[:9].reshape(3, 3), z[9:12], z[12:]
+        qd, qd1, _ = lift_rhs(t)
+        w = np.cross(qd, qd1)
+        eddot = -(edot @ edot) * e + kp * (np.array([0, 0, 1.0]) - e[2] * e) - kd * edot
+        return np.concatenate([(np.cross(w, Rd.T).T).ravel(), edot, eddot])
+
+    qd, qd1, _ = lift_rhs(0.0)
+    Rd0 = np.asarray(default_initial(jnp.asarray(qd)))
+    b30, b3dot0 = R0[:, 2], np.cross(R0 @ Om0, R0[:, 2])
+    e0, edot0 = Rd0.T @ b30, Rd0.T @ (b3dot0 - np.cross(np.cross(qd, qd1), b30))
+    sol = solve_ivp(rhs, (0.0, T), np.concatenate([Rd0.ravel(), e0, edot0]), t_eval=np.asarray(out.t),
+                    rtol=1e-11, atol=1e-12, method="DOP853")
+    predicted = np.einsum("ijt,jt->ti", sol.y[:9].reshape(3, 3, -1), sol.y[9:12])
+    assert np.abs(predicted - b3).max() < 1e-7
+    # and the error decays: the inner loop converges to b3_c
+    assert np.arccos(np.clip(predicted[0] @ b30, -1, 1)) < 1e-12 and np.linalg.norm(sol.y[9:12, -1] - [0, 0, 1]) < 1e-3
+
+
+@pytest.mark.slow
+def test_1000_random_attitudes_recover_with_rotor_limits_on():
+    # Attitudes uniform on SO(3) (upside down included), 0.5 m / 0.5 m/s / 1 rad/s spreads, the
+    # Hummingbird's rotor limits (0-1500 rad/s) on. "Recover": position error < 0.02 m and
+    # attitude error < 0.02 rad from t = 10 s to the end (12 s). Lee 2010 runs the same states.
+    x0, v0, R0, Om0 = Q.random_states(jax.random.key(0), 1000)
+    recovered = {}
+    for controller in ("homtrack", "lee"):
+        out = Q.simulate(Q.Hover(), x0, v0, R0, Om0, controller=controller, t_final=12.0, dt=4e-3, save_every=25)
+        late = np.asarray(out.t) >= 10.0 - 1e-9
+        pe, ae = np.asarray(out.position_error)[late], np.asarray(out.attitude_error)[late]
+        recovered[controller] = (pe < 0.02).all(0) & (ae < 0.02).all(0)
+        assert np.isfinite(pe).all() and np.isfinite(ae).all()
+    failed = np.where(~recovered["homtrack"])[0]
+    assert failed.size == 0, (failed, np.asarray(R0)[failed][:, :, 2])
+    assert (np.asarray(R0)[:, 2, 2] < -0.9).sum() > 30  # the draw does include upside-down starts
+    assert recovered["lee"].mean() > 0.9
