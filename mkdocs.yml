@@ -88,6 +88,7 @@ nav:
   - S^n: sphere.md
   - Lie groups and the aerial robot: lie.md
   - The satellite: satellite.md
+  - The quadrotor: quadrotor.md
   - MuJoCo models: mujoco.md
   - References from waypoints: splines.md
   - Define your own space: tutorial_new_space.md
@@ -110,6 +111,7 @@ nav:
       - homtrack.sphere: api/sphere.md
       - homtrack.lie: api/lie.md
       - homtrack.satellite: api/satellite.md
+      - homtrack.quadrotor: api/quadrotor.md
       - homtrack.mujoco: api/mujoco.md
       - homtrack.splines: api/splines.md
       - homtrack.general: api/general.md

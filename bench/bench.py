@@ -619,6 +619,7 @@ def _child_main(kind: str, N: int, steps: int, repeats: int) -> None:
     del result
     r = _timed(fn, repeats - 1) if repeats > 1 else dict(median_s=first, runs_s=[first])
     r.pop("result", None)
+    r.pop("first_call_s", None)  # the first call at this N is ``first`` above
     print(json.dumps(dict(kind=kind, N=N, steps=steps, first_call_s=first, warmup_compile_s=warm_s, **r,
                           throughput=N * steps / r["median_s"], rss_after_import_mib=rss_import,
                           baseline_rss_mib=baseline, peak_reset=reset, rss_after_states_mib=rss_states,
