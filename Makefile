@@ -15,12 +15,12 @@ PYTEST_RUN := $(PY) -m pytest -n $(PYTEST_WORKERS) --dist load --reruns 1 --only
 
 .PHONY: install demo test test-fast docs bench clean
 
-# The test suite builds the docs site, drives MuJoCo and starts a Dask LocalCluster, so the docs,
-# mujoco and dask extras are part of every install.
+# The test suite builds the docs site, drives MuJoCo and rotorpy and starts a Dask LocalCluster,
+# so the docs, mujoco, rotorpy and dask extras are part of every install.
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e ".[dev,docs,mujoco,dask]"
+	$(PY) -m pip install --quiet -e ".[dev,docs,mujoco,dask,rotorpy]"
 	touch $(STAMP)
 
 install: $(STAMP)
