@@ -174,19 +174,30 @@ def report(res: dict) -> list[str]:
     return L
 
 
-if __name__ == "__main__":
-    import argparse
+def merge_section(path, key: str, res: dict) -> None:
+    """Replace the ``key`` section of the results file ``path`` (JSON) by ``res``."""
     import json
+
+    full = json.loads(path.read_text())
+    full[key] = res
+    path.write_text(json.dumps(full, indent=2))
+    print(f"updated the '{key}' section of {path}")
+
+
+def section_main(description: str, key: str, bench, report_lines) -> None:
+    """The command line of a ``make bench`` section run alone: ``[--quick] [--merge results.json]``."""
+    import argparse
     from pathlib import Path
 
-    parser = argparse.ArgumentParser(description="Theorem 1 on user-defined spaces against the corollaries")
-    parser.add_argument("--quick", action="store_true", help="S^2 at N = 100 only (a smoke test)")
-    parser.add_argument("--merge", type=Path, help="replace the 'general' section of this results.json")
+    parser = argparse.ArgumentParser(description=description)
+    parser.add_argument("--quick", action="store_true", help="tiny sizes (a smoke test)")
+    parser.add_argument("--merge", type=Path, help=f"replace the '{key}' section of this results.json")
     args = parser.parse_args()
-    res = bench_general(args.quick, progress=lambda m: print(m, file=sys.stderr, flush=True))
-    print("\n".join(report(res)))
+    res = bench(args.quick, progress=lambda m: print(m, file=sys.stderr, flush=True))
+    print("\n".join(report_lines(res)))
     if args.merge:
-        full = json.loads(args.merge.read_text())
-        full["general"] = res
-        args.merge.write_text(json.dumps(full, indent=2))
-        print(f"updated the 'general' section of {args.merge}")
+        merge_section(args.merge, key, res)
+
+
+if __name__ == "__main__":
+    section_main("Theorem 1 on user-defined spaces against the corollaries", "general", bench_general, report)

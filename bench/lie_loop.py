@@ -38,6 +38,8 @@ from homtrack.lie import closed_loop as L
 from homtrack.lie.plant import rkmk_step
 from homtrack.lie.references import FlippingHelix, TumblingAttitude
 
+from general_spaces import _side_by_side, section_main  # noqa: E402 (bench/ is on the path)
+
 try:  # optional baseline
     import numba
 except ImportError:  # pragma: no cover - depends on the environment
@@ -219,20 +221,6 @@ def reference_table(steps: int):
     return tuple(np.ascontiguousarray(np.asarray(x)) for x in (Rd, wd, ad))
 
 
-def _side_by_side(runs: dict, repeats: int):
-    first, times, results = {}, {k: [] for k in runs}, {}
-    for k, f in runs.items():
-        t = time.perf_counter()
-        results[k] = jax.block_until_ready(f())
-        first[k] = time.perf_counter() - t
-    for _ in range(repeats):
-        for k, f in runs.items():
-            t = time.perf_counter()
-            jax.block_until_ready(f())
-            times[k].append(time.perf_counter() - t)
-    return {k: dict(first_call_s=first[k], median_s=statistics.median(times[k]), runs_s=times[k]) for k in runs}, results
-
-
 def so3_vs_numba(N: int, steps: int, repeats: int, kernel) -> dict:
     _, g0, xi0 = so3_problem(N)
     table = reference_table(steps)
@@ -364,18 +352,4 @@ def report(res: dict) -> list[str]:
 
 
 if __name__ == "__main__":
-    import argparse
-    import json
-    from pathlib import Path
-
-    parser = argparse.ArgumentParser(description="the Lie-group loop against a numba kernel; its profile")
-    parser.add_argument("--quick", action="store_true", help="tiny sizes (a smoke test)")
-    parser.add_argument("--merge", type=Path, help="replace the 'lie_loop' section of this results.json")
-    args = parser.parse_args()
-    res = bench_lie_loop(args.quick, progress=lambda m: print(m, file=sys.stderr, flush=True))
-    print("\n".join(report(res)))
-    if args.merge:
-        full = json.loads(args.merge.read_text())
-        full["lie_loop"] = res
-        args.merge.write_text(json.dumps(full, indent=2))
-        print(f"updated the 'lie_loop' section of {args.merge}")
+    section_main("the Lie-group loop against a numba kernel; its profile", "lie_loop", bench_lie_loop, report)

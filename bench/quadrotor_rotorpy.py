@@ -15,29 +15,16 @@ import collections
 import jax
 import numpy as np
 from rotorpy.controllers.quadrotor_control import SE3Control
-from rotorpy.environments import Environment
-from rotorpy.trajectories.hover_traj import HoverTraj
 from rotorpy.vehicles.hummingbird_params import quad_params
-from rotorpy.vehicles.multirotor import Multirotor
-from rotorpy.world import World
-from scipy.spatial.transform import Rotation
 
 import homtrack.quadrotor as Q
-from homtrack.quadrotor_rotorpy import RotorpyController
+from homtrack.quadrotor_rotorpy import RotorpyController, hover_flight
 
 
-def fly(controller, R0, Omega0, x0, t_final=6.0):
-    np.random.seed(7)
-    init = dict(x=np.asarray(x0, dtype=float), v=np.zeros(3), q=Rotation.from_matrix(R0).as_quat(),
-                w=np.asarray(Omega0, dtype=float), wind=np.zeros(3), rotor_speeds=np.full(4, 1788.53))
-    env = Environment(vehicle=Multirotor(quad_params, initial_state=init), controller=controller,
-                      trajectory=HoverTraj(x0=np.array([0.0, 0.0, 2.0])), sim_rate=500,
-                      world=World.empty((-30, 30, -30, 30, -30, 30)), safety_margin=0.1)
-    res = env.run(t_final=t_final, terminate=False)
-    pe = np.linalg.norm(res["state"]["x"] - res["flat"]["x"], axis=1)
-    tilt = np.arccos(np.clip(Rotation.from_quat(res["state"]["q"]).as_matrix()[:, 2, 2], -1, 1))
-    ok = len(pe) > 500 and pe[-1] < 0.02 and tilt[-1] < 0.02 and np.all(pe[-500:] < 0.02)
-    return ok, res["exit"].name
+def fly(controller, R0, Omega0, x0):
+    out = hover_flight(controller, R0, Omega0, x0)
+    pe, tilt = out["position_error"], out["tilt"]
+    return len(pe) > 500 and pe[-1] < 0.02 and tilt[-1] < 0.02 and bool(np.all(pe[-500:] < 0.02)), out["exit"]
 
 
 def main() -> None:

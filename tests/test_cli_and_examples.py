@@ -18,7 +18,7 @@ def _run(*args, cwd=ROOT):
 
 
 @pytest.mark.parametrize("argv", [["--help"], ["demo", "--help"], ["demo", "sphere", "--help"], ["demo", "aerial", "--help"],
-                                  ["demo", "satellite", "--help"], ["demo", "general", "--help"],
+                                  ["demo", "satellite", "--help"], ["demo", "quadrotor", "--help"], ["demo", "general", "--help"],
                                   ["demo", "waypoints", "--help"], ["--version"]])
 def test_every_subcommand_has_help(argv):
     res = _run("-m", "homtrack.cli", *argv)
@@ -80,6 +80,20 @@ def test_waypoints_demo_tracks_both_splines_and_writes_figures(tmp_path):
         assert (tmp_path / name).stat().st_size > 20_000
     summary = json.loads((tmp_path / "waypoints_summary.json").read_text())
     assert summary["worst_final_bearing_error"] < 1e-6 and summary["worst_final_aerial_log_error"] < 1e-6
+
+
+@pytest.mark.slow
+def test_quadrotor_demo_small_run_recovers_from_upside_down_and_writes_figures(tmp_path):
+    res = _run("-m", "homtrack.cli", "demo", "quadrotor", "--n", "8", "--t-final", "8", "--save-every", "10",
+               "--out", str(tmp_path))
+    assert res.returncode == 0, res.stdout + res.stderr
+    summary = json.loads((tmp_path / "quadrotor_summary.json").read_text())
+    assert summary["upside_down"] >= 1
+    hover = summary["cases"]["hover/homtrack"]
+    assert hover["fraction_recovered"] == 1.0 and hover["fraction_recovered_upside_down"] == 1.0
+    assert summary["cases"]["loop/homtrack"]["min_b3_z_along_the_flights"] < -0.9  # the loop does flip them
+    for name in ("quadrotor_flights.png", "quadrotor_thrust_direction_error.png"):
+        assert (tmp_path / name).stat().st_size > 20_000
 
 
 @pytest.mark.slow

@@ -133,7 +133,7 @@ KEY_PAGES = {
     "api/lie/index.html": ['id="homtrack.lie.api.tracking_torque"', 'id="homtrack.lie.aerial.AerialRobot"',
                            'id="homtrack.lie.navigation.SO3Trace"'],
     "api/satellite/index.html": ['id="homtrack.satellite.simulate"', 'id="homtrack.satellite.torque"'],
-    "api/quadrotor/index.html": ['id="homtrack.quadrotor.simulate"', 'id="homtrack.quadrotor.flat_state"'],
+    "api/quadrotor/index.html": ['id="homtrack.quadrotor_rotorpy.RotorpyController"', 'id="homtrack.quadrotor.simulate"', 'id="homtrack.quadrotor.flat_state"'],
     "api/general/index.html": ['id="homtrack.general.space.HomogeneousSpace"', 'id="homtrack.general.closed_loop.simulate"'],
     "api/study/index.html": ['id="homtrack.study.engine.study"', 'id="homtrack.study.metrics.clopper_pearson"'],
     "api/core/index.html": ['id="homtrack.core.driver.run_blocks"', 'id="homtrack.core.so.so3_exp"',

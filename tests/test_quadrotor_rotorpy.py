@@ -11,14 +11,11 @@ from scipy.spatial.transform import Rotation
 
 pytest.importorskip("rotorpy", reason="the rotorpy extra: make test installs it")
 
-from rotorpy.environments import Environment  # noqa: E402
-from rotorpy.trajectories.hover_traj import HoverTraj  # noqa: E402
 from rotorpy.vehicles.hummingbird_params import quad_params  # noqa: E402
 from rotorpy.vehicles.multirotor import Multirotor  # noqa: E402
-from rotorpy.world import World  # noqa: E402
 
 import homtrack.quadrotor as Q  # noqa: E402
-from homtrack.quadrotor_rotorpy import RotorpyController, vehicle_from_params  # noqa: E402
+from homtrack.quadrotor_rotorpy import RotorpyController, hover_flight, vehicle_from_params  # noqa: E402
 
 
 def test_rotorpys_hummingbird_is_homtracks_default_vehicle():
@@ -48,18 +45,9 @@ def test_the_plant_agrees_with_rotorpys_under_the_same_rotor_speeds(rng):
         np.testing.assert_allclose(s_dot[16:], 0.0)
 
 
-def _fly(controller, R0, Omega0, x0, t_final=6.0):
-    """One flight of rotorpy's full Multirotor (motor dynamics, drag, motor noise) at 500 Hz."""
-    np.random.seed(7)  # rotorpy draws its motor noise from numpy's global generator
-    init = dict(x=np.asarray(x0, dtype=float), v=np.zeros(3), q=Rotation.from_matrix(R0).as_quat(),
-                w=np.asarray(Omega0, dtype=float), wind=np.zeros(3), rotor_speeds=np.full(4, 1788.53))
-    env = Environment(vehicle=Multirotor(quad_params, initial_state=init), controller=controller,
-                      trajectory=HoverTraj(x0=np.array([0.0, 0.0, 2.0])), sim_rate=500,
-                      world=World.empty((-30, 30, -30, 30, -30, 30)), safety_margin=0.1)
-    res = env.run(t_final=t_final, terminate=False)
-    R = Rotation.from_quat(res["state"]["q"]).as_matrix()
-    return (np.linalg.norm(res["state"]["x"] - res["flat"]["x"], axis=1),
-            np.arccos(np.clip(R[:, 2, 2], -1.0, 1.0)))  # b3's angle from vertical (the hover's b3)
+def _fly(controller, R0, Omega0, x0):
+    out = hover_flight(controller, R0, Omega0, x0)
+    return out["position_error"], out["tilt"]
 
 
 @pytest.mark.slow

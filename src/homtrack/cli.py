@@ -1,4 +1,4 @@
-"""The ``homtrack`` command line: ``homtrack demo {sphere,aerial,satellite,general,waypoints,mujoco}``,
+"""The ``homtrack`` command line: ``homtrack demo {sphere,aerial,satellite,quadrotor,general,waypoints,mujoco}``,
 ``homtrack verify`` (Monte-Carlo comparison with the baselines, :mod:`homtrack.study`) and
 ``homtrack sweep`` (the study over a grid of gains)."""
 
@@ -43,6 +43,14 @@ _DEMOS = {
          ("--J3", "J3", float, "axial moment of inertia (kg m^2)"),
          ("--kp", "kp", float, "potential gain"), ("--kd", "kd", float, "damping gain"),
          ("--gif-frames", "gif_frames", int, "frames of the animated GIF")],
+    ),
+    "quadrotor": (
+        "quadrotor", "QuadrotorDemoConfig",
+        "the quadrotor: a cascade whose thrust-direction loop is Corollary 1 on S^2, beside Lee 2010",
+        "N Hummingbirds (rotor limits on) from attitudes uniform on SO(3), about half upside down, recover to a "
+        "hover and onto a vertical loop that flips them, under homtrack's cascade and under Lee 2010 on the same "
+        "outer loop; prints the recovered fractions; writes the flights in 3D and the thrust-direction error.",
+        [],
     ),
     "general": (
         "general", "GeneralDemoConfig",

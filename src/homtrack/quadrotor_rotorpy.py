@@ -82,3 +82,31 @@ class RotorpyController:
         return dict(cmd_motor_speeds=w, cmd_motor_thrusts=self.quad.k_eta * w**2, cmd_thrust=float(out[4]),
                     cmd_moment=out[5:8], cmd_q=np.array([0.0, 0.0, 0.0, 1.0]), cmd_w=np.zeros(3),
                     cmd_v=np.zeros(3), cmd_acc=np.zeros(3))
+
+
+def hover_flight(controller, R0, Omega0, x0, *, hover=(0.0, 0.0, 2.0), t_final: float = 6.0, rate: float = 500.0,
+                 seed: int | None = 7, quad_params: dict | None = None) -> dict:
+    """One flight of rotorpy's full ``Multirotor`` (motor dynamics, drag, motor noise) in rotorpy's
+    ``Environment`` at ``rate`` Hz, from ``(x0 (3,) m, R0 (3, 3), Omega0 (3,) rad/s)`` at rest, to a
+    hover at ``hover``; ``controller`` is anything with rotorpy's ``update`` (a
+    :class:`RotorpyController`, rotorpy's ``SE3Control``). ``seed`` seeds numpy's global generator,
+    from which rotorpy draws its motor noise. Returns ``t (T,)``, ``position_error (T,)`` (m),
+    ``tilt (T,)`` (rad, the angle of ``b3`` from vertical, the hover's thrust direction) and
+    rotorpy's ``exit`` status name."""
+    from rotorpy.environments import Environment
+    from rotorpy.trajectories.hover_traj import HoverTraj
+    from rotorpy.vehicles.hummingbird_params import quad_params as hummingbird
+    from rotorpy.vehicles.multirotor import Multirotor
+    from rotorpy.world import World
+
+    if seed is not None:
+        np.random.seed(seed)
+    init = dict(x=np.asarray(x0, dtype=float), v=np.zeros(3), q=Rotation.from_matrix(np.asarray(R0)).as_quat(),
+                w=np.asarray(Omega0, dtype=float), wind=np.zeros(3), rotor_speeds=np.full(4, 1788.53))
+    env = Environment(vehicle=Multirotor(quad_params or hummingbird, initial_state=init), controller=controller,
+                      trajectory=HoverTraj(x0=np.asarray(hover, dtype=float)), sim_rate=rate,
+                      world=World.empty((-30, 30, -30, 30, -30, 30)), safety_margin=0.1)
+    res = env.run(t_final=t_final, terminate=False)
+    R = Rotation.from_quat(res["state"]["q"]).as_matrix()
+    return dict(t=np.asarray(res["time"]), position_error=np.linalg.norm(res["state"]["x"] - res["flat"]["x"], axis=1),
+                tilt=np.arccos(np.clip(R[:, 2, 2], -1.0, 1.0)), exit=res["exit"].name)
