@@ -160,3 +160,24 @@ def test_1000_random_attitudes_recover_with_rotor_limits_on():
     assert failed.size == 0, (failed, np.asarray(R0)[failed][:, :, 2])
     assert (np.asarray(R0)[:, 2, 2] < -0.9).sum() > 30  # the draw does include upside-down starts
     assert recovered["lee"].mean() > 0.9
+
+
+def test_bad_input_names_the_argument():
+    x0, v0, R0, Om0 = (np.asarray(a) for a in Q.random_states(jax.random.key(1), 2))
+    for kwargs, message in [(dict(controller="pid"), "controller must be one of"),
+                            (dict(controller="lee", gains=Q.CascadeGains()), "gains must be a LeeGains"),
+                            (dict(dt=-1.0), "dt must be finite and > 0")]:
+        with pytest.raises(ValueError, match=message):
+            Q.simulate(Q.Hover(), x0, v0, R0, Om0, t_final=1.0, **kwargs)
+    with pytest.raises(ValueError, match="R0 must have shape"):
+        Q.simulate(Q.Hover(), x0, v0, R0[:1], Om0, t_final=1.0)
+    with pytest.raises(ValueError, match="Omega0 must have shape"):
+        Q.simulate(Q.Hover(), x0, v0, R0, Om0[:1], t_final=1.0)
+    with pytest.raises(ValueError, match="R0"):  # not a rotation, beyond the projection's tolerance
+        Q.simulate(Q.Hover(), x0, v0, 1.1 * R0, Om0, t_final=1.0)
+    with pytest.raises(ValueError, match="reference must be"):
+        Q.simulate(lambda t: t, x0, v0, R0, Om0, t_final=1.0)
+    with pytest.raises(ValueError, match="mass must be"):
+        Q.Quadrotor(mass=-0.5)
+    with pytest.raises(ValueError, match="cannot lift the weight"):
+        Q.Quadrotor(mass=10.0)
