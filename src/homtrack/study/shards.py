@@ -351,16 +351,6 @@ def run_plans(plans: list[Plan], *, checkpoints: list[Checkpoint | None] | None 
         finally:
             pool_devices.put(device)
 
-    # Each plan's first shard runs here, on the calling thread, before any pool thread starts:
-    # it compiles that plan's programs. jaxlib 0.10.2 aborted inside a compilation on a pool
-    # thread in every full run of the suite before this (4 of 4, the same test), never on the
-    # main thread; equal shards then reuse the compiled programs.
-    first = {}
-    for t in todo:
-        first.setdefault(t[0], t)
-    for t in first.values():
-        store(*t, work(t))
-    todo = [t for t in todo if t not in first.values()]
     with concurrent.futures.ThreadPoolExecutor(pool_devices.qsize()) as pool:
         futures = {pool.submit(work, t): t for t in todo}
         for fut in concurrent.futures.as_completed(futures):
