@@ -6,9 +6,11 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.homtrack-installed
 PYTEST_WORKERS ?= 2
-# jaxlib 0.10.2 (the newest on the index) segfaults at random in a long-lived process that has
-# compiled many programs: four full runs of this suite lost one test each that way, every time in a
-# different test and never in isolation. A test whose worker crashes is run once more on a fresh
+# jaxlib 0.10.2 (the newest on the index) aborts at random in a long-lived process that has
+# compiled many programs: nearly every full run of this suite loses one test that way, never in
+# isolation. The last five were all inside XLA's compilation of the study's perturbed Lie-group
+# run (study/systems.py, _group_run), four on a shard pool thread and one on the main thread, so
+# the thread is not the cause. A test whose worker crashes is run once more on a fresh
 # worker; a test that *fails* (an assertion, an exception) is never rerun: --only-rerun names a
 # message no exception has, and crashes bypass it. --dist load because worksteal cannot reschedule.
 PYTEST_RUN := $(PY) -m pytest -n $(PYTEST_WORKERS) --dist load --reruns 1 --only-rerun '^only a crashed worker is rerun$$'
