@@ -127,16 +127,20 @@ def _timed(fn, repeats: int) -> dict:
     return dict(first_call_s=first, runs_s=runs, median_s=statistics.median(runs), result=result)
 
 
+def _rss_mib(field: str = "VmRSS:") -> float:
+    with open("/proc/self/status") as fh:
+        for line in fh:
+            if line.startswith(field):
+                return int(line.split()[1]) / 1024.0
+    raise OSError(f"{field} not in /proc/self/status")
+
+
 def _peak_rss_mib() -> float:
     """Peak resident set size of this process (VmHWM), MiB."""
     try:
-        with open("/proc/self/status") as fh:
-            for line in fh:
-                if line.startswith("VmHWM:"):
-                    return int(line.split()[1]) / 1024.0
+        return _rss_mib("VmHWM:")
     except OSError:
-        pass
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
 def sphere_states(N: int):
@@ -563,14 +567,6 @@ def bench_mujoco(cfg: dict) -> dict:
 
 # --------------------------------------------------------------------------------------------
 # 4. memory and compile time
-
-
-def _rss_mib(field: str = "VmRSS:") -> float:
-    with open("/proc/self/status") as fh:
-        for line in fh:
-            if line.startswith(field):
-                return int(line.split()[1]) / 1024.0
-    raise OSError(f"{field} not in /proc/self/status")
 
 
 def _reset_peak_rss() -> bool:

@@ -283,6 +283,16 @@ def _frame_jets(b3j, hj):
     return fr, fr1, fr2
 
 
+def _attitude_jets(b3j, hj) -> tuple[Array, Array, Array]:
+    """``(R, Omega, Omega_dot)`` of the frame ``[b1, b2, b3]`` built on ``b3`` and the heading, from
+    their jets (``R^T R_ddot = hat(Omega_dot) + hat(Omega)^2``, whose skew part is ``hat(Omega_dot)``)."""
+    (b1, b2), (b11, b21), (b12, b22) = _frame_jets(b3j, hj)
+    R = jnp.stack([b1, b2, b3j[0]], axis=1)
+    R1 = jnp.stack([b11, b21, b3j[1]], axis=1)
+    R2 = jnp.stack([b12, b22, b3j[2]], axis=1)
+    return R, vee(R.T @ R1), vee(R.T @ R2)
+
+
 def flat_state(quad: Quadrotor, jets) -> dict[str, Array]:
     """The flatness map (Mellinger & Kumar 2011): the reference's jets ``((x, v, a, jerk, snap),
     (psi, psi_dot, psi_ddot))`` give the thrust direction ``b3 (3,)`` and its two derivatives,
@@ -293,12 +303,7 @@ def flat_state(quad: Quadrotor, jets) -> dict[str, Array]:
     m, g0 = quad.mass, quad.gravity
     F = m * (a + g0 * jnp.asarray(E3))
     b3, b31, b32 = _unit_jets(F, m * j, m * s)
-    (b1, b2), (b11, b21), (b12, b22) = _frame_jets((b3, b31, b32), _heading_jets(psi))
-    R = jnp.stack([b1, b2, b3], axis=1)
-    R1 = jnp.stack([b11, b21, b31], axis=1)
-    R2 = jnp.stack([b12, b22, b32], axis=1)
-    Om = vee(R.T @ R1)
-    Om1 = vee(R.T @ R2)  # R^T R_ddot = hat(Omega_dot) + hat(Omega)^2, whose skew part is hat(Omega_dot)
+    R, Om, Om1 = _attitude_jets((b3, b31, b32), _heading_jets(psi))
     J = jnp.asarray(quad.J)
     return dict(b3=b3, b3_dot=b31, b3_ddot=b32, thrust=jnp.sqrt(F @ F), R=R, Omega=Om, Omega_dot=Om1,
                 torque=J * Om1 + jnp.cross(Om, J * Om))
@@ -414,11 +419,7 @@ def lee_wrench(quad: Quadrotor, gains: LeeGains, g, xi: Array, jets) -> tuple[Ar
     (F, F1, F2), f, _, _, _ = _outer_loop(quad, gains.kx, gains.kv, g, xi, jets)
     _, R = g
     b3j = _unit_jets(F, F1, F2)
-    (b1, b2), (b11, b21), (b12, b22) = _frame_jets(b3j, _heading_jets(jets[1]))
-    Rc = jnp.stack([b1, b2, b3j[0]], axis=1)
-    Rc1 = jnp.stack([b11, b21, b3j[1]], axis=1)
-    Rc2 = jnp.stack([b12, b22, b3j[2]], axis=1)
-    Om_c, Om_c_dot = vee(Rc.T @ Rc1), vee(Rc.T @ Rc2)
+    Rc, Om_c, Om_c_dot = _attitude_jets(b3j, _heading_jets(jets[1]))
     Om = xi[3:]
     J = jnp.asarray(quad.J)
     eR = 0.5 * vee(Rc.T @ R - R.T @ Rc)
