@@ -181,3 +181,91 @@ def test_bad_input_names_the_argument():
         Q.Quadrotor(mass=-0.5)
     with pytest.raises(ValueError, match="cannot lift the weight"):
         Q.Quadrotor(mass=10.0)
+
+
+# --------------------------------------------------------------------------------------------
+# the study: homtrack verify --system quadrotor
+
+
+def _study_system():
+    from homtrack.study.systems import QuadrotorSystem
+
+    return QuadrotorSystem()
+
+
+def test_the_study_matches_lees_position_and_tilt_modes_at_hover_and_keeps_its_own_yaw():
+    system = _study_system()
+    field, d = system.closed_loop_field("homtrack")
+    A = system.closed_loop_matrix("homtrack")
+    jitted, h = jax.jit(field), 1e-6
+    fd = np.stack([(np.asarray(jitted(jnp.zeros(2 * d).at[i].set(h))) - np.asarray(jitted(jnp.zeros(2 * d).at[i].set(-h))))
+                   / (2 * h) for i in range(2 * d)], 1)
+    np.testing.assert_allclose(A, fd, atol=1e-6)
+    lee, lee_yaw = system.closed_loop_matrix("lee"), system.closed_loop_matrix("homtrack_lee_yaw")
+    np.testing.assert_allclose(lee_yaw, lee, atol=1e-9)  # with Lee's gains on yaw: Lee's linearisation
+    # at hover the body z axis is the world's, so yaw is row 11 (Omega_z_dot) alone: everything
+    # else is Lee's, and the yaw row is the S^1 pendulum's -k_psi phi - k_psi_d phi_dot
+    rows = np.arange(12) != 11
+    np.testing.assert_allclose(A[rows], lee[rows], atol=1e-9)
+    yaw_row = np.zeros(12)
+    yaw_row[5], yaw_row[11] = -100.0, -20.0
+    np.testing.assert_allclose(A[11], yaw_row, atol=1e-9)
+    lee_row = np.zeros(12)
+    lee_row[5], lee_row[11] = -544.0, -46.64
+    np.testing.assert_allclose(lee[11], lee_row, atol=1e-9)
+    # the cascade is triangular at first order: its modes are those of its loops, each a PD
+    loops = [(4.0, 6.5)] * 2 + [(9.0, 15.0)] + [(46.64, 544.0)] * 2 + [(20.0, 100.0)]  # x, y, z, tilt x2, yaw
+    expected = np.concatenate([np.roots([1.0, c, k]) for c, k in loops])
+    key = lambda z: np.lexsort((z.imag.round(6), z.real.round(6)))  # noqa: E731
+    eig = system.linearised_eigenvalues()
+    np.testing.assert_allclose(eig[key(eig)], expected[key(expected)], atol=1e-6)
+
+
+@pytest.mark.slow
+def test_the_quadrotor_study_recovers_from_upside_down_and_high_rates_and_is_the_plant_of_simulate(tmp_path):
+    import json
+
+    from homtrack import study as V
+
+    # tol 1e-5: at dt = 1e-2 RK4 leaves a floor of 2.5e-6 on the velocity error (5e-3: 1.4e-7)
+    settings = V.Settings(t_final=15.0, dt=1e-2, tol=1e-5, chunk=256)
+    result = V.study("quadrotor", controllers=("homtrack", "lee"), speeds=(1.0, 10.0), num=256, seed=2,
+                     settings=settings, progress=False, out=str(tmp_path), keep_worst=4)
+    cells = result["cells"]
+    for speed in ("1", "10"):
+        assert cells[f"homtrack@{speed}"]["fraction_converged"] == 1.0, cells[f"homtrack@{speed}"]["counts"]
+        assert cells[f"homtrack@{speed}"]["draws_fingerprint"] == cells[f"lee@{speed}"]["draws_fingerprint"]
+    (x, R), xi = V.Plan("quadrotor", ("homtrack", "lee"), (1.0, 10.0), 256, 2, settings).shard_inputs(1, 0)[0]
+    assert (np.asarray(R)[:, 2, 2] < 0).sum() > 100  # half the attitudes start upside down
+    assert np.median(np.abs(np.asarray(xi)[:, 3:])) > 5.0  # and the rates are high (rad/s)
+    # the study's plant is homtrack.quadrotor.simulate's: the same errors (after 3 s, where they
+    # are still large enough to compare relatively)
+    early = V.Settings(t_final=3.0, dt=1e-2, tol=1e-5, chunk=256)
+    metrics = V.run_cell(_study_system(), "homtrack", early, ((x[:4], R[:4]), xi[:4]), progress=False)
+    out = Q.simulate(Q.Circle(), x[:4], xi[:4, :3], R[:4], xi[:4, 3:], gains=_study_system().gains["homtrack"],
+                     t_final=3.0, dt=1e-2, save_every=300)
+    np.testing.assert_allclose(metrics["final_error"], np.hypot(out.position_error[-1], out.attitude_error[-1]),
+                               rtol=1e-9)
+    # a replay file of the tuple configuration (x, R) reproduces the study
+    saved = json.loads((tmp_path / "replay_homtrack_v10.json").read_text())
+    again = V.replay(str(tmp_path / "replay_homtrack_v10.json"), ("homtrack",))["homtrack"]
+    assert set(again["outcomes"]) == {"converged"} and len(again["outcomes"]) == len(saved["indices"]) == 4
+
+
+@pytest.mark.slow
+def test_a_rotor_limit_holds_every_rotor_within_it_and_saturates():
+    from homtrack import study as V
+
+    system = _study_system()
+    settings = V.Settings(t_final=3.0, dt=1e-2, chunk=64)
+    state = system.sample(jax.random.key(5), 64, 1.0)
+    limit = 1.8  # N per rotor: thrust-to-weight 1.47 instead of the Hummingbird's 10.2
+    capped = system.run("homtrack", settings, state, perturbations=V.Perturbations(saturation=limit))
+    free = system.run("homtrack", settings, state)
+    # the effort is |T| over the four rotors: within 2 * limit, which the free vehicle exceeds
+    assert capped["peak_effort"].max() <= 2 * limit * (1 + 1e-12) < free["peak_effort"].max()
+    # some rotor sits at a limit (0 N included: a recovery turns over on one side's rotors) most
+    # of the capped recovery, against a sixth of the free one's
+    assert capped["saturation_duty"].mean() > 0.5 > 0.3 > free["saturation_duty"].mean() > 0.0
+    with pytest.raises(ValueError, match="saturation .* must exceed a quarter of the weight"):
+        system.run("homtrack", settings, state, perturbations=V.Perturbations(saturation=1.0))

@@ -146,15 +146,24 @@ class Quadrotor:
         c = jnp.clip(f, c_lo, jnp.maximum(c_lo, c_hi))
         return d * (c + s * a)
 
-    def acceleration(self, g, xi: Array, T: Array) -> Array:
+    def acceleration(self, g, xi: Array, T: Array, *, mass: Array | None = None, J: Array | None = None,
+                     disturbance: Array | None = None) -> Array:
         """``(x_ddot, Omega_dot)`` as ``(6,)`` for one state under rotor thrust commands ``T (4,)``,
-        which the rotors realise up to their limits (clipped)."""
+        which the rotors realise up to their limits (clipped).
+
+        ``mass`` (kg) and ``J (3,)`` (kg m^2) replace the vehicle's (a plant that differs from the
+        controller's model); ``disturbance (6,)`` adds a world force (N) and a body torque (N m)."""
         _, R = g
         lo, hi = self.thrust_limits
         W = jnp.asarray(self.allocation()) @ jnp.clip(T, lo, hi)
-        J = jnp.asarray(self.J)
+        m = self.mass if mass is None else mass
+        J = jnp.asarray(self.J) if J is None else J
+        if disturbance is not None:
+            W = W + jnp.concatenate([jnp.zeros(1), disturbance[3:]])
         Om = xi[3:]
-        acc = W[0] / self.mass * R[:, 2] - self.gravity * jnp.asarray(E3)
+        acc = W[0] / m * R[:, 2] - self.gravity * jnp.asarray(E3)
+        if disturbance is not None:
+            acc = acc + disturbance[:3] / m
         return jnp.concatenate([acc, (W[1:] - jnp.cross(Om, J * Om)) / J])
 
 

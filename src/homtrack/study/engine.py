@@ -26,7 +26,7 @@ from homtrack.study.metrics import OUTCOMES, Settings, classify, summarise
 from homtrack.study.perturbations import Perturbations, fingerprint
 from homtrack.study.report import markdown_report
 from homtrack.study.shards import SHARD_SIZE, Checkpoint, Plan, Tally, gather, run_plans, states_at, system_for
-from homtrack.study.systems import SYSTEMS, GroupSystem, System
+from homtrack.study.systems import SYSTEMS, System
 
 
 def run_cell(system: System, controller: str, settings: Settings, state, *, progress: bool = True,
@@ -99,9 +99,7 @@ def _state_to_json(state, idx) -> dict:
 
 
 def _state_from_json(d: dict, system: System):
-    g = d["g"]
-    g = tuple(jnp.asarray(x) for x in g) if isinstance(system, GroupSystem) and system.aerial else jnp.asarray(g)
-    return g, jnp.asarray(d["xi"])
+    return system.config_from_lists(d["g"]), jnp.asarray(d["xi"])
 
 
 def study(system_name: str, *, controllers: tuple[str, ...] | None = None, speeds: tuple[float, ...] = (1.0, 10.0),

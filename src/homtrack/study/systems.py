@@ -3,7 +3,11 @@
 * :class:`SphereSystem`: a point mass on S^2 tracking the figure-eight; Corollary 1 against
   Bullo & Lewis, Lee and spherical angles;
 * :class:`GroupSystem`: a rigid body on SO(3), or the omnidirectional aerial robot under gravity
-  on R^3 x SO(3); Corollary 2 against Lee-Leok-McClamroch, Maithripala and Euler angles.
+  on R^3 x SO(3); Corollary 2 against Lee-Leok-McClamroch, Maithripala and Euler angles;
+* :class:`SatelliteSystem`: the axisymmetric satellite's bearing on S^2 (Remark 1's example);
+* :class:`QuadrotorSystem`: the quadrotor, homtrack's cascade (Corollary 1 on the thrust
+  direction) against Lee 2010's SE(3) controller, rotor limits on;
+* :class:`GeneralSystem`: Theorem 1 on a user-defined space of :mod:`homtrack.general.problems`.
 
 Every controller of a system shares its plant, reference, integrator and gains' linearisation;
 the errors are the same measure for all: on S^2 ``|q - q_d|`` and ``|q_dot - q_d_dot|``, on groups
@@ -15,6 +19,7 @@ from __future__ import annotations
 import abc
 import dataclasses
 import functools
+import math
 from typing import Any, Callable
 
 import jax
@@ -39,6 +44,8 @@ from homtrack.lie.navigation import ProductSum, QuadraticRn, SO3Trace
 from homtrack.lie.plant import acceleration as rigid_body_acceleration
 from homtrack.lie.plant import rkmk_step
 from homtrack.lie.references import FlippingHelix, TumblingAttitude
+from homtrack.quadrotor import GROUP as QUADROTOR_GROUP
+from homtrack.quadrotor import CascadeGains, Circle, LeeGains, Quadrotor, cascade_wrench, flat_state, lee_wrench
 from homtrack.sphere import lift as lifts
 from homtrack.sphere.closed_loop import lift_table
 from homtrack.sphere.control import tracking_force as corollary1
@@ -120,6 +127,10 @@ class System(abc.ABC):
     @abc.abstractmethod
     def measure(self, y: tuple[Any, Array], key: Array, sigma: float) -> tuple[Any, Array]:
         """A noisy measurement of one state (on the manifold), noise ``sigma`` per coordinate."""
+
+    def config_from_lists(self, g) -> Any:
+        """A configuration (a batch of them) from the nested lists a replay file holds."""
+        return jnp.asarray(g)
 
     def nominal_draws(self, num: int) -> dict[str, Array]:
         """The draws of an unperturbed cell: no disturbance, the model's plant, unused noise keys."""
@@ -496,6 +507,9 @@ class GroupSystem(System):
         J = np.asarray(self.J) * scales[:, -3:]
         return np.all(J.sum(-1, keepdims=True) - 2 * J > 0, axis=-1)
 
+    def config_from_lists(self, g):
+        return tuple(jnp.asarray(x) for x in g) if self.aerial else jnp.asarray(g)
+
     def _run(self, controller, settings, perturbations, state, draws):
         return _group_run(self, controller, settings, perturbations, *state, draws)
 
@@ -715,6 +729,167 @@ def _satellite_run(system: SatelliteSystem, controller, settings: Settings, pert
                            errors=errors)
 
 
+# --- the quadrotor: a cascade through the thrust direction on S^2 --------------------------------
+QUADROTOR_CONTROLLERS = {
+    "homtrack": "cascade: Lee's thrust, Corollary 1 on the thrust direction in S^2, yaw on S^1 (Welde & Kumar 2024)",
+    "lee": "geometric SE(3) controller, rotorpy SE3Control's gains (Lee, Leok & McClamroch 2010)",
+    "homtrack_lee_yaw": "the cascade with Lee's attitude gains on its yaw loop too (the same linearisation as lee)",
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class QuadrotorSystem(System):
+    """The quadrotor of :mod:`homtrack.quadrotor` (the Hummingbird, rotor limits always on)
+    tracking a :class:`~homtrack.quadrotor.Circle`: homtrack's cascade against Lee 2010 on the
+    same plant and outer loop.
+
+    Every controller has Lee's position gains (rotorpy ``SE3Control``), and the cascade's
+    thrust-direction loop Lee's attitude gains (``kp = kR``, ``kd = kOmega``), so the position
+    and tilt modes of the linearisation at hover are the same (:meth:`closed_loop_matrix`; the
+    tests check it). The cascade's yaw loop keeps its own gains (``k_psi, k_psi_d = 100, 20``:
+    a double mode at -10 1/s, against Lee's -23.3 on yaw); ``homtrack_lee_yaw`` gives it Lee's,
+    which makes the whole linearisation Lee's. The errors are on
+    R^3 x SO(3): ``|(x - x_d, log(R_d^T R))|`` and ``|(v - v_d, Omega - R^T R_d Omega_d)|``, with
+    ``R_d, Omega_d`` the flatness map's. A disturbance is a world force (N) and a body torque
+    (N m), six channels; a mismatch scales the mass and the three moments; ``saturation`` is
+    the rotors' thrust limit (N per rotor, the vehicle's own by default), which the mixer knows;
+    the saturation duty counts the steps where a rotor sits at a limit.
+    """
+
+    reference: Any = Circle()
+    quad: Quadrotor = Quadrotor()
+    lee_gains: LeeGains = LeeGains()
+    position_spread: float = 0.5
+    name: str = "quadrotor"
+
+    @property
+    def controllers(self):
+        return QUADROTOR_CONTROLLERS
+
+    @property
+    def gains(self) -> dict[str, Any]:
+        """Each controller's gains: Lee's position and attitude gains for all, the cascade's own
+        yaw loop (:class:`~homtrack.quadrotor.CascadeGains`) or Lee's attitude gains on yaw."""
+        lee = self.lee_gains
+        shared = dict(kx=lee.kx, kv=lee.kv, kp=lee.kR, kd=lee.kOmega)
+        return {"homtrack": CascadeGains(**shared), "lee": lee,
+                "homtrack_lee_yaw": CascadeGains(**shared, k_psi=lee.kR, k_psi_d=lee.kOmega)}
+
+    def sample(self, key, num, speed):
+        """Positions ``x_d(0) + N(0, position_spread^2)`` (m), attitudes uniform on SO(3) (upside
+        down included), velocities (m/s) and body rates (rad/s) ``N(0, speed^2)`` per component."""
+        kx, kg, kv = jax.random.split(key, 3)
+        x0 = self.reference.position(jnp.asarray(0.0))
+        x = x0 + self.position_spread * jax.random.normal(kx, (num, 3))
+        return (x, SO3().random(kg, (num,))), speed * jax.random.normal(kv, (num, 6))
+
+    @functools.cached_property
+    def _eigenvalues(self) -> np.ndarray:
+        return self.controller_eigenvalues("homtrack")
+
+    def linearised_eigenvalues(self):
+        """Of the cascade's closed loop at hover (computed: the position loop through the tilt
+        has no closed form here)."""
+        return self._eigenvalues
+
+    @property
+    def force_dim(self):
+        return 6
+
+    @property
+    def model_dim(self):
+        return 4
+
+    def valid_model(self, scales):
+        J = np.asarray(self.quad.J) * scales[:, -3:]
+        return np.all(J.sum(-1, keepdims=True) - 2 * J > 0, axis=-1)
+
+    def config_from_lists(self, g):
+        return tuple(jnp.asarray(x) for x in g)
+
+    def vehicle(self, perturbations: Perturbations) -> Quadrotor:
+        """The vehicle under ``perturbations.saturation`` (N per rotor) if set."""
+        if perturbations.saturation is None:
+            return self.quad
+        weight = self.quad.mass * self.quad.gravity / 4.0
+        if perturbations.saturation <= weight:
+            raise ValueError(f"saturation (the rotors' thrust limit, N per rotor) must exceed a quarter of the weight, "
+                             f"{weight:.4g} N, for {self.name}, got {perturbations.saturation}")
+        return dataclasses.replace(self.quad, speed_limits=(self.quad.speed_limits[0],
+                                                            math.sqrt(perturbations.saturation / self.quad.k_eta)))
+
+    def _thrusts(self, controller, quad):
+        wrench, gains = QUADROTOR_WRENCH[controller], self.gains[controller]
+        return lambda g, xi, jets: quad.mix(*wrench(quad, gains, g, xi, jets))
+
+    def closed_loop_field(self, controller):
+        """Hovering at the reference's initial point and yaw (its jets frozen): ``g = (x_d + a_x,
+        R_d exp(a_R))``, ``xi = b``; to first order ``a_dot = b``."""
+        t0 = jnp.asarray(0.0)
+        jets = ((self.reference.position(t0),) + (jnp.zeros(3),) * 4, (self.reference.yaw(t0), 0.0 * t0, 0.0 * t0))
+        R_d = flat_state(self.quad, jets)["R"]
+        thrusts = self._thrusts(controller, self.quad)
+
+        def field(x):
+            a, b = x[:6], x[6:]
+            g = (jets[0][0] + a[:3], SO3().retract(R_d, a[3:]))
+            return jnp.concatenate([b, self.quad.acceleration(g, b, thrusts(g, b, jets))])
+
+        return field, 6
+
+    def measure(self, y, key, sigma):
+        """``(x + n_x, R exp(n_R))`` and ``xi + n'``, every ``n`` i.i.d. ``N(0, sigma^2)``."""
+        (x, R), xi = y
+        kx, kg, kv = jax.random.split(key, 3)
+        return ((x + sigma * jax.random.normal(kx, (3,)), SO3().retract(R, sigma * jax.random.normal(kg, (3,)))),
+                xi + sigma * jax.random.normal(kv, (6,)))
+
+    def _run(self, controller, settings, perturbations, state, draws):
+        return _quadrotor_run(self, controller, settings, perturbations, self.vehicle(perturbations), *state, draws)
+
+
+QUADROTOR_WRENCH = {"homtrack": cascade_wrench, "lee": lee_wrench, "homtrack_lee_yaw": cascade_wrench}
+
+
+@functools.partial(jax.jit, static_argnames=("system", "controller", "settings", "perturbations", "quad"))
+def _quadrotor_run(system: QuadrotorSystem, controller, settings: Settings, perturbations: Perturbations,
+                   quad: Quadrotor, g0, xi0, draws):
+    ref, dt = system.reference, settings.dt
+    thrusts = system._thrusts(controller, quad)
+    lo, hi = quad.thrust_limits
+    table = jax.vmap(jax.vmap(ref))(stage_times(jnp.asarray(0.0), jnp.asarray(dt), settings.num_steps))
+    J = jnp.asarray(quad.J)
+
+    def control(ctx, y):
+        T = thrusts(*y, ctx)
+        return T, jnp.any((T <= lo + 1e-9 * hi) | (T >= hi * (1.0 - 1e-9)))
+
+    def field(draw):
+        scale = draw["model"]
+        return lambda c, s, T: quad.acceleration(*s, T, mass=quad.mass * scale[0], J=J * scale[1:],
+                                                 disturbance=draw["disturbance"])
+
+    form = system.rate_form
+
+    def errors_at(jets, g, xi):
+        flat = flat_state(system.quad, jets)
+        g_d, xi_d = (jets[0][0], flat["R"]), jnp.concatenate([jets[0][1], flat["Omega"]])
+        e, xi_e = group_errors(QUADROTOR_GROUP, g, xi, g_d, xi_d)
+        log_e = QUADROTOR_GROUP.log(e)
+        err = jnp.linalg.norm(log_e, axis=-1)
+        verr = jnp.linalg.norm(xi_e, axis=-1)
+        # off to infinity in R^3 counts as divergence, like a runaway speed
+        return err, jnp.maximum(verr, jnp.where(err > settings.diverge, err, 0.0)), modal_norm(log_e, xi_e, form)
+
+    def advance(vector_field, context, y):
+        return rkmk_step(RK4, QUADROTOR_GROUP, lambda c, a, b: vector_field(c, (a, b)), context, *y, dt)
+
+    return _perturbed_scan(perturbations, settings, table, draws, (g0, xi0), jnp.zeros(xi0.shape[:-1] + (4,)),
+                           control=control, field=field, noisy=lambda y, key: system.measure(y, key, perturbations.noise),
+                           advance=advance, measure=lambda ctx, y: errors_at(ctx, *y),
+                           effort=lambda y, u: jnp.linalg.norm(u, axis=-1), errors=lambda t, g, xi: errors_at(ref(t), g, xi))
+
+
 # --- user-defined spaces: Theorem 1 through homtrack.general ------------------------------------
 @dataclasses.dataclass(frozen=True)
 class GeneralSystem(System):
@@ -853,5 +1028,6 @@ SYSTEMS: dict[str, Callable[[], System]] = {
     "aerial": functools.partial(GroupSystem, aerial=True),
     "satellite": SatelliteSystem,
     "satellite_spin": functools.partial(SatelliteSystem, spin=2.0),
+    "quadrotor": QuadrotorSystem,
     **{f"general:{name}": functools.partial(GeneralSystem, problem=name) for name in PROBLEMS},
 }
