@@ -99,6 +99,7 @@ nav:
       - Aerial robot: verification/aerial/report.md
       - Satellite: verification/satellite/report.md
       - Satellite with spin: verification/satellite_spin/report.md
+      - Quadrotor: verification/quadrotor/report.md
       - "V_2(R^4)": verification/general_stiefel/report.md
       - Double pendulum: verification/general_double_pendulum/report.md
       - Robustness: verification/robustness.md

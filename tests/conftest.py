@@ -25,6 +25,38 @@ settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 import homtrack  # noqa: E402,F401  (also enables x64; imported here to fail fast)
 
 
+# HOMTRACK_COMPILE_LOG=FILE: each test's seconds of tracing, lowering and XLA compilation are
+# appended to FILE as JSON lines (one per test and worker), to find what the suite's time is.
+_COMPILE_LOG = os.environ.get("HOMTRACK_COMPILE_LOG")
+_COMPILE_EVENTS = {"/jax/core/compile/jaxpr_trace_duration": "trace",
+                   "/jax/core/compile/jaxpr_to_mlir_module_duration": "lower",
+                   "/jax/core/compile/backend_compile_duration": "compile"}
+_compile_seconds: dict[str, float] = {}
+if _COMPILE_LOG:
+    from jax import monitoring
+
+    def _record(event: str, duration: float, **_) -> None:
+        if event in _COMPILE_EVENTS:
+            key = _COMPILE_EVENTS[event]
+            _compile_seconds[key] = _compile_seconds.get(key, 0.0) + duration
+            _compile_seconds[key + "_count"] = _compile_seconds.get(key + "_count", 0) + 1
+
+    monitoring.register_event_duration_secs_listener(_record)
+
+    @pytest.hookimpl(hookwrapper=True)
+    def pytest_runtest_protocol(item, nextitem):
+        import json
+        import time
+
+        _compile_seconds.clear()
+        start = time.perf_counter()
+        yield
+        row = {"test": item.nodeid, "wall": time.perf_counter() - start, **_compile_seconds,
+               "worker": os.environ.get("PYTEST_XDIST_WORKER", "main")}
+        with open(_COMPILE_LOG, "a") as fh:
+            fh.write(json.dumps(row) + "\n")
+
+
 @pytest.fixture
 def rng() -> np.random.Generator:
     return np.random.default_rng(20240601)

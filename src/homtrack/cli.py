@@ -105,7 +105,8 @@ def _study_options(p: argparse.ArgumentParser, *, sweepable: bool, num: int = 10
     """The options ``verify`` and ``sweep`` share: the system, the sample, the settings, the
     perturbations and where the shards run."""
     p.add_argument("--system", default="sphere",
-                   help="sphere, so3, aerial, satellite (spin 0), satellite_spin (2 rad/s) or general:PROBLEM "
+                   help="sphere, so3, aerial, satellite (spin 0), satellite_spin (2 rad/s), quadrotor (the cascade "
+                   "against Lee 2010; --saturation is the rotors' thrust limit, N per rotor) or general:PROBLEM "
                    "(a problem of homtrack.general.problems: stiefel, double_pendulum, ...)")
     p.add_argument("--controllers", default=None, help="comma-separated (default: all for the system)")
     p.add_argument("--n", dest="num", type=int, default=num, help="initial states per cell")
