@@ -57,6 +57,32 @@ if _COMPILE_LOG:
             fh.write(json.dumps(row) + "\n")
 
 
+# HOMTRACK_MODULE_LOG=FILE: the homtrack functions that ran (entered at least once) are appended
+# to FILE, one "module:function" per line and worker: which modules a tier of tests exercises.
+_MODULE_LOG = os.environ.get("HOMTRACK_MODULE_LOG")
+if _MODULE_LOG:
+    import sys
+    import threading
+
+    _SRC = os.sep + os.path.join("src", "homtrack") + os.sep
+    _entered: set = set()
+
+    def _profile(frame, event, arg, _src=_SRC):
+        if event == "call":
+            code = frame.f_code
+            if _src in code.co_filename and code.co_name != "<module>":
+                _entered.add((code.co_filename.split(_src, 1)[1], code.co_name))
+
+    sys.setprofile(_profile)
+    threading.setprofile(_profile)
+
+    def pytest_sessionfinish(session, exitstatus):
+        sys.setprofile(None)
+        threading.setprofile(None)
+        with open(_MODULE_LOG, "a") as fh:
+            fh.writelines(f"{path}:{name}\n" for path, name in sorted(_entered))
+
+
 @pytest.fixture
 def rng() -> np.random.Generator:
     return np.random.default_rng(20240601)
@@ -70,3 +96,19 @@ def random_rotation(rng: np.random.Generator, d: int, size: tuple[int, ...] = ()
     det = np.linalg.det(Q)
     Q[..., :, 0] *= np.sign(det)[..., None]
     return Q
+
+
+def fast_first(cases, ids=None, *, several: bool = False):
+    """Parametrisation ``cases`` of which only the first runs in ``make test-fast``: the others
+    are marked ``slow`` (``make test`` runs them all). With ``several``, each case is a tuple of
+    the arguments; a case that is already a ``pytest.param`` keeps its own id and marks."""
+    cases = list(cases)
+    ids = list(ids) if ids is not None else [None] * len(cases)
+
+    def param(case, id_, slow):
+        marks = (pytest.mark.slow,) if slow else ()
+        if isinstance(case, type(pytest.param(None))):
+            return pytest.param(*case.values, id=case.id if id_ is None else id_, marks=(*case.marks, *marks))
+        return pytest.param(*(case if several else (case,)), id=id_, marks=marks)
+
+    return [param(c, i, k > 0) for k, (c, i) in enumerate(zip(cases, ids))]

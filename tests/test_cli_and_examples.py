@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import fast_first
 
 ROOT = Path(__file__).resolve().parents[1]
 ENV = {**os.environ, "MPLBACKEND": "Agg"}
@@ -17,15 +18,16 @@ def _run(*args, cwd=ROOT):
     return subprocess.run([sys.executable, *args], cwd=cwd, env=ENV, capture_output=True, text=True, timeout=600)
 
 
-@pytest.mark.parametrize("argv", [["--help"], ["demo", "--help"], ["demo", "sphere", "--help"], ["demo", "aerial", "--help"],
+@pytest.mark.parametrize("argv", fast_first([["--help"], ["demo", "--help"], ["demo", "sphere", "--help"], ["demo", "aerial", "--help"],
                                   ["demo", "satellite", "--help"], ["demo", "quadrotor", "--help"], ["demo", "general", "--help"],
-                                  ["demo", "waypoints", "--help"], ["--version"]])
+                                  ["demo", "waypoints", "--help"], ["--version"]]))
 def test_every_subcommand_has_help(argv):
     res = _run("-m", "homtrack.cli", *argv)
     assert res.returncode == 0, res.stderr
     assert "homtrack" in res.stdout
 
 
+@pytest.mark.slow
 def test_sphere_demo_small_run_writes_figures_and_summary(tmp_path):
     res = _run("-m", "homtrack.cli", "demo", "sphere", "--n", "24", "--t-final", "16", "--save-every", "100",
                "--out", str(tmp_path))

@@ -5,7 +5,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import random_rotation
+from conftest import fast_first, random_rotation
 
 import homtrack.sphere as hs
 from homtrack.core.so import expm_skew, skew
@@ -31,9 +31,9 @@ def _random_case(rng, n, batch, speed=3.0):
     return q, qdot, Rd, Rd @ xi, Rd @ (xi @ xi + xi_dot), xi, xi_dot
 
 
-@pytest.mark.parametrize("n", DIMS)
-@pytest.mark.parametrize("batch", BATCHES)
-@pytest.mark.parametrize("mass", [1.0, 0.37])
+@pytest.mark.parametrize("n", fast_first(DIMS))
+@pytest.mark.parametrize("batch", fast_first(BATCHES))
+@pytest.mark.parametrize("mass", fast_first([1.0, 0.37]))
 def test_closed_loop_error_obeys_the_autonomous_error_system(rng, n, batch, mass):
     kp, kd = 2.3, 1.7
     q, qdot, Rd, Rd_dot, Rd_ddot, _, _ = _random_case(rng, n, batch)
@@ -83,7 +83,7 @@ def _theorem1_force(q, qdot, Rd, xi, xi_dot, kp, kd, mass):
     return -(Rd @ covector_at_e)
 
 
-@pytest.mark.parametrize("n", DIMS)
+@pytest.mark.parametrize("n", fast_first(DIMS))
 def test_corollary_1_equals_theorem_1_from_its_definitions(rng, n):
     kp, kd, mass = 3.1, 0.9, 1.7
     for _ in range(10):

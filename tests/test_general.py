@@ -7,7 +7,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import random_rotation
+from conftest import fast_first, random_rotation
 
 from homtrack.core.so import hat, skew, vee
 from homtrack.general import control as gc
@@ -59,7 +59,7 @@ def _random_state(sp, rng):
     return q, qdot
 
 
-@pytest.mark.parametrize("n", [1, 2, 3])
+@pytest.mark.parametrize("n", fast_first([1, 2, 3]))
 def test_theorem1_reduces_to_corollary1_on_spheres(rng, n):
     sp = space(f"S{n}")
     design = gc.TrackingDesign(S.sphere_navigation(n, 2.0), kd=1.3 / 0.7)  # nu = kD rho = (kD/m) kappa
@@ -112,7 +112,7 @@ def _identity_gap(sp, design, q, qdot, qddot, g, Xi, Xi_dot):
     return sp.covariant_derivative(e_curve, e_dot_curve, r0) - gc.error_dynamics(sp, design, e_curve(r0), e_dot_curve(r0))
 
 
-@pytest.mark.parametrize("name", ["S2", "V2R4", "H2", "S2xS2", "R3xS2"])
+@pytest.mark.parametrize("name", fast_first(["S2", "V2R4", "H2", "S2xS2", "R3xS2"]))
 def test_error_dynamics_identity_on_every_space(rng, name):
     sp = space(name)
     design = gc.TrackingDesign(NAV[name], kd=0.8)
@@ -128,7 +128,7 @@ def test_error_dynamics_identity_on_every_space(rng, name):
         np.testing.assert_allclose(gap(q, qdot, g, Xi, Xi_dot), 0.0, atol=1e-9)
 
 
-@pytest.mark.parametrize("name", ["S2", "V2R4", "H2"])
+@pytest.mark.parametrize("name", fast_first(["S2", "V2R4", "H2"]))
 def test_general_lift_is_exact_and_horizontal(rng, name):
     sp = space(name)
     # A reference: the orbit of the origin under a fixed one-parameter subgroup, reparametrised.
@@ -155,6 +155,7 @@ def test_general_lift_is_exact_and_horizontal(rng, name):
         np.testing.assert_allclose(lifted, target, atol=1e-12)
 
 
+@pytest.mark.slow
 def test_feedback_transformation_makes_the_double_pendulum_the_invariant_system(rng):
     sp = space("S2xS2")
     m1, m2, l1, l2, grav = 1.0, 0.5, 1.0, 0.8, 9.81
@@ -191,9 +192,10 @@ def test_bad_definitions_are_refused_naming_the_property():
                          origin=np.array([0, 0, 2.0]), action=lambda g, q: g @ q, metric=lambda q: jnp.eye(3)).validate()
 
 
-@pytest.mark.parametrize("case", ["stiefel", *(pytest.param(c, marks=pytest.mark.slow) for c in
+@pytest.mark.slow
+@pytest.mark.parametrize("case", fast_first(["stiefel", *(pytest.param(c, marks=pytest.mark.slow) for c in
                                                ("hyperbolic", "pointing", "sphere_pair", "double_pendulum",
-                                                "spherical_pendulum", "heavy_top"))])
+                                                "spherical_pendulum", "heavy_top"))]))
 def test_closed_loop_error_matches_an_independent_integration_of_the_error_system(case):
     """The strongest test (DESIGN.md): e(t) = Phi(g_d(t)^-1, q(t)) from the simulated closed loop
     (with Remark 1's transformation where the plant is not invariant) against solve_ivp of the
@@ -232,7 +234,7 @@ def test_closed_loop_error_matches_an_independent_integration_of_the_error_syste
     np.testing.assert_allclose(jax.vmap(jax.vmap(sp.constraint))(out.q), 0.0, atol=1e-12)
 
 
-@pytest.mark.parametrize("case", ["spherical_pendulum", "double_pendulum", pytest.param("heavy_top", marks=pytest.mark.slow)])
+@pytest.mark.parametrize("case", fast_first(["spherical_pendulum", "double_pendulum", pytest.param("heavy_top", marks=pytest.mark.slow)]))
 def test_error_dynamics_identity_through_remark_1(rng, case):
     """The actual (non-invariant, forced) plant driven by feedback_transformation(Theorem 1's
     force) obeys the invariant error dynamics pointwise, at random states and lift jets."""
@@ -252,6 +254,7 @@ def test_error_dynamics_identity_through_remark_1(rng, case):
         np.testing.assert_allclose(gap(q, qdot, *_random_jet(sp, rng)), 0.0, atol=1e-9)
 
 
+@pytest.mark.slow
 def test_heavy_top_plant_is_euler_equations_with_gravity(rng):
     """The general plant of Remark 1's actual system (autodiff Levi-Civita connection of the
     left-invariant metric J in R^9) against the classical heavy top:
@@ -328,7 +331,8 @@ def test_a_potential_with_a_second_local_minimum_is_refused():
 
 
 
-@pytest.mark.parametrize("case", ["stiefel", "heavy_top"])
+@pytest.mark.slow
+@pytest.mark.parametrize("case", fast_first(["stiefel", "heavy_top"]))
 def test_the_general_closed_loop_calls_no_lapack(case):
     # Batched LAPACK LU can deadlock on a 2-thread pool (homtrack.core.linalg); the general loop,
     # whose metric solves are batched over the states, uses the elimination in core.linalg instead.
@@ -375,6 +379,7 @@ def test_a_constant_metric_is_detected_and_solves_as_the_elimination_does(rng):
     np.testing.assert_allclose(sp.metric_solve(q, B), solve(sp.metric(q), B), atol=1e-14)
 
 
+@pytest.mark.slow
 def test_positive_definite_solves_skip_pivoting_and_agree_with_lapack(rng):
     from homtrack.core.linalg import solve
 
@@ -392,7 +397,7 @@ def test_positive_definite_solves_skip_pivoting_and_agree_with_lapack(rng):
     assert S.sphere_space(2).metric_spd and S.sphere_space(2).metric_constant
 
 
-@pytest.mark.parametrize("name", ["S2", "V2R4", "H2", "S2xS2", "R3xS2", "SO3", "heavy_top"])
+@pytest.mark.parametrize("name", fast_first(["S2", "V2R4", "H2", "S2xS2", "R3xS2", "SO3", "heavy_top"]))
 def test_force_acceleration_is_the_acceleration_of_the_sharp_force(rng, name):
     # force_acceleration solves M q_ddot = f - M Gamma(qdot, qdot) + C^T lam in one elimination;
     # it must equal the two-step form acceleration(q, qdot, sharp(q, f)) on every kind of metric:

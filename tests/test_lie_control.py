@@ -17,6 +17,7 @@ from homtrack.lie.navigation import (
     SO3Trace,
 )
 from homtrack.lie.plant import acceleration
+from conftest import fast_first
 
 CASES = {
     "SO3": (SO3(), SO3Trace((0.5, 1.0, 2.0))),
@@ -33,7 +34,7 @@ def _spd(rng, d):
     return A @ A.T + d * np.eye(d)  # non-isotropic, with off-diagonal coupling
 
 
-@pytest.mark.parametrize("name", CASES)
+@pytest.mark.parametrize("name", fast_first(CASES))
 def test_error_obeys_the_autonomous_error_system(rng, name):
     G, nav = CASES[name]
     d = G.dim

@@ -12,6 +12,7 @@ from scipy.spatial.transform import Rotation
 
 from homtrack.core.so import hat, vee
 from homtrack.lie import SE2, SE3, SO2, SO3, Product, Rn, matrix_to_quat, quat_to_matrix
+from conftest import fast_first
 
 MATRIX_GROUPS = {"SO2": SO2(), "SO3": SO3(), "SE2": SE2(), "SE3": SE3()}
 GROUPS = {**MATRIX_GROUPS, "R3": Rn(3), "R3xSO3": Product(Rn(3), SO3()), "SE2xSO2": Product(SE2(), SO2())}
@@ -46,9 +47,9 @@ def _xi(rng, group, batch, regime):
     return 0.8 * x / max(1.0, np.abs(x).max() / 2.5)
 
 
-@pytest.mark.parametrize("name", GROUPS)
-@pytest.mark.parametrize("batch", BATCHES)
-@pytest.mark.parametrize("regime", ["identity", "near_identity", "uniform"])
+@pytest.mark.parametrize("name", fast_first(GROUPS))
+@pytest.mark.parametrize("batch", fast_first(BATCHES))
+@pytest.mark.parametrize("regime", fast_first(["identity", "near_identity", "uniform"]))
 def test_exp_log_round_trip(rng, name, batch, regime):
     G = GROUPS[name]
     xi = _xi(rng, G, batch, regime)
@@ -85,7 +86,7 @@ def test_Ad_and_ad_match_their_matrix_definitions(rng, name):
 vecs = arrays(np.float64, 6, elements=st.floats(-2, 2, allow_nan=False, allow_subnormal=False))
 
 
-@pytest.mark.parametrize("name", GROUPS)
+@pytest.mark.parametrize("name", fast_first(GROUPS))
 @given(a=vecs, b=vecs, c=vecs, mu=vecs)
 def test_algebraic_identities(name, a, b, c, mu):
     G = GROUPS[name]
@@ -157,8 +158,8 @@ def test_group_checks_refuse_bad_elements():
         Product(Rn(3), SO3()).check("g", (np.array([np.nan, 0, 0]), np.eye(3)))
 
 
-@pytest.mark.parametrize("name", GROUPS)
-@pytest.mark.parametrize("batch", BATCHES)
+@pytest.mark.parametrize("name", fast_first(GROUPS))
+@pytest.mark.parametrize("batch", fast_first(BATCHES))
 def test_matrix_free_operations_equal_their_matrix_definitions(rng, name, batch):
     # bracket, ad_star and Ad_inv_apply are overridden factor by factor (no dim x dim matrices):
     # they must equal ad(x) y, ad(x)^T mu and Ad(g^-1) xi.

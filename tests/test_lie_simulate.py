@@ -14,6 +14,7 @@ from homtrack.lie.aerial import AerialRobot
 from homtrack.lie.navigation import ProductSum, QuadraticRn, SE3Navigation, SO3Trace
 from homtrack.lie.plant import acceleration, rkmk_step
 from homtrack.lie.references import ConstantScrew, FlippingHelix, TumblingAttitude
+from conftest import fast_first
 
 
 def _hat(w):
@@ -86,8 +87,9 @@ def _flat(G, e, xi_e):
     return np.concatenate([np.asarray(e).ravel(), xi_e])
 
 
-@pytest.mark.parametrize("case", [pytest.param(SO3_CASE, id="SO3"), pytest.param(SE3_CASE, id="SE3", marks=pytest.mark.slow),
-                                  pytest.param(PROD_CASE, id="R3xSO3", marks=pytest.mark.slow)])
+@pytest.mark.slow
+@pytest.mark.parametrize("case", fast_first([pytest.param(SO3_CASE, id="SO3"), pytest.param(SE3_CASE, id="SE3", marks=pytest.mark.slow),
+                                  pytest.param(PROD_CASE, id="R3xSO3", marks=pytest.mark.slow)]))
 def test_error_matches_independent_integration_of_error_system(case):
     G, ref, nav, I, D = case
     N = 5
@@ -144,9 +146,8 @@ def test_rotation_stays_orthogonal_over_1e5_steps():
     assert np.abs(np.linalg.det(R) - 1).max() <= 1e-12
 
 
-@pytest.mark.parametrize("ref", [TumblingAttitude(), FlippingHelix(), FlippingHelix(on_se3=True),
-                                 ConstantScrew(SE3(), (0.5, 0.0, 0.2, 0.0, 0.3, 1.0), (1.0, 0, 0, 0.2, 0, 0))],
-                         ids=["tumbling", "helix", "helix_se3", "screw"])
+@pytest.mark.parametrize("ref", fast_first([TumblingAttitude(), FlippingHelix(), FlippingHelix(on_se3=True),
+                                 ConstantScrew(SE3(), (0.5, 0.0, 0.2, 0.0, 0.3, 1.0), (1.0, 0, 0, 0.2, 0, 0))], ids=["tumbling", "helix", "helix_se3", "screw"]))
 def test_group_references_velocities_match_finite_differences(ref):
     G = ref.group
     t = np.linspace(0.0, 9.0, 23)

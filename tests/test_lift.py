@@ -3,7 +3,7 @@
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import random_rotation
+from conftest import fast_first, random_rotation
 
 import homtrack.sphere as hs
 from homtrack.sphere import space as sphere
@@ -29,8 +29,8 @@ def _fblock(X):
     return X[..., :n, :n]
 
 
-@pytest.mark.parametrize("name", CASES)
-@pytest.mark.parametrize("dt", [1e-3, 0.1, 0.7])
+@pytest.mark.parametrize("name", fast_first(CASES))
+@pytest.mark.parametrize("dt", fast_first([1e-3, 0.1, 0.7]))
 def test_lift_is_exact_whatever_the_step(name, dt, rng):
     ref = CASES[name]
     lift = hs.horizontal_lift(ref, (0.0, 30.0), dt=dt)
@@ -46,7 +46,7 @@ def test_lift_is_exact_whatever_the_step(name, dt, rng):
     np.testing.assert_allclose(_fblock(xi), 0.0, atol=1e-14)
 
 
-@pytest.mark.parametrize("name", CASES)
+@pytest.mark.parametrize("name", fast_first(CASES))
 def test_lift_derivatives_and_horizontality_by_finite_differences(name):
     ref = CASES[name]
     lift = hs.horizontal_lift(ref, (0.0, 12.0), dt=1e-3)
@@ -62,7 +62,7 @@ def test_lift_derivatives_and_horizontality_by_finite_differences(name):
     np.testing.assert_allclose(_fblock(np.swapaxes(Rd, -1, -2) @ fd), 0.0, atol=1e-7)
 
 
-@pytest.mark.parametrize("name", ["S2_poles", "S3", "S5"])
+@pytest.mark.parametrize("name", fast_first(["S2_poles", "S3", "S5"]))
 def test_fiber_integration_converges_at_order_four(name):
     ref = CASES[name]
     t_end = 6.0
@@ -88,6 +88,7 @@ def test_lift_through_poles_is_continuous_and_uses_both_charts():
     assert jumps.max() < 2.0 * np.sqrt(2.0) * (t[1] - t[0])
 
 
+@pytest.mark.slow
 def test_just_in_time_agrees_with_grid_nodes():
     ref = FigureEight()
     lift = hs.horizontal_lift(ref, (0.0, 5.0), dt=0.01)
@@ -99,6 +100,7 @@ def test_just_in_time_agrees_with_grid_nodes():
     np.testing.assert_allclose(lift(2.345)[0], lift(np.array([2.345]))[0][0], atol=0)
 
 
+@pytest.mark.slow
 def test_right_translation_by_the_stabilizer_maps_lifts_to_lifts(rng):
     # q is Ad_F-invariant, so the horizontal lift through R0 F is the lift through R0, times F.
     ref = SphereSweep(n=3)

@@ -18,6 +18,7 @@ from homtrack.core.integrators import RK4
 from homtrack.demos.mujoco import design, random_states
 from homtrack.lie.references import GroupCurveFromPosition
 from homtrack.references import FigureEight
+from conftest import fast_first
 
 # A model the tests write: free, ball, hinge and slide joints in one chain under gravity, centres
 # of mass off the joint axes, so M(q) couples everything and changes with q.
@@ -126,7 +127,7 @@ def test_the_dense_mass_matrix_from_one_gather_is_mj_fullM(rng):
         np.testing.assert_array_equal(dense, hm.mass_matrix(model, data))
 
 
-@pytest.mark.parametrize("name", ["mixed", "double_pendulum", "gimbal", "aerial_robot"])
+@pytest.mark.parametrize("name", fast_first(["mixed", "double_pendulum", "gimbal", "aerial_robot"]))
 def test_mujoco_under_the_controller_moves_as_the_design_system(name, rng):
     """Remark 1 at random states: with qfrc_applied = qfrc(model, data), MuJoCo's own qacc is the
     design system's Euler-Poincare acceleration I^-1 (ad*_xi(I xi) + tau) of Corollary 2's tau."""
@@ -171,6 +172,7 @@ def test_a_spinning_satellite_converges_with_the_spin_cancellation(rng):
     np.testing.assert_allclose(out.qvel[:, 0, 2], 2.5, atol=1e-12)  # torque-free about e3: spin stays
 
 
+@pytest.mark.slow
 def test_the_error_trajectory_is_the_autonomous_error_system_on_two_ball_joints_under_gravity(rng):
     """Corollary 2 with the design metric: MuJoCo's (e, xi_e) follows an independent RKMK
     integration of I xi_e_dot = ad*_xi_e(I xi_e) - zeta(e) - D xi_e, e_dot = e xi_e."""

@@ -13,6 +13,7 @@ from homtrack.lie.navigation import (
     SO2Cosine,
     SO3Trace,
 )
+from conftest import fast_first
 
 NAVS = {
     "SO3": SO3Trace((0.5, 1.0, 2.0)),
@@ -25,7 +26,7 @@ NAVS = {
 }
 
 
-@pytest.mark.parametrize("name", NAVS)
+@pytest.mark.parametrize("name", fast_first(NAVS))
 def test_zeta_is_the_left_trivialised_differential(name):
     nav = NAVS[name]
     G = nav.group

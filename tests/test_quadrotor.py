@@ -11,6 +11,7 @@ import homtrack.quadrotor as Q
 from homtrack.core.so import hat
 from homtrack.sphere import control as sphere_control
 from homtrack.sphere.lift import default_initial, derivatives
+from conftest import fast_first
 
 QUAD = Q.hummingbird()
 REFS = [Q.Hover(), Q.Circle(radius=1.5, rate=1.2, yaw_rate=0.7), Q.Loop()]
@@ -26,7 +27,8 @@ def _fd(ref, key, t, h=1e-3):
     return (f(t - 2 * h) - 8 * f(t - h) + 8 * f(t + h) - f(t + 2 * h)) / (12 * h)
 
 
-@pytest.mark.parametrize("ref", REFS[1:], ids=["circle", "loop"])
+@pytest.mark.slow
+@pytest.mark.parametrize("ref", fast_first(REFS[1:], ids=["circle", "loop"]))
 def test_flatness_map_against_finite_differences_of_the_reference(ref):
     for t in (0.13, 0.9, 1.7):
         fs = _flat(ref, t)
@@ -64,8 +66,9 @@ def test_the_flatness_map_of_hover_and_of_the_top_of_a_loop():
     np.testing.assert_allclose(top["Omega"], [4.0 * A / (A - QUAD.gravity), 0, 0], atol=1e-12)
 
 
-@pytest.mark.parametrize("controller", ["homtrack", "lee"])
-@pytest.mark.parametrize("ref", REFS, ids=["hover", "circle", "loop"])
+@pytest.mark.slow
+@pytest.mark.parametrize("controller", fast_first(["homtrack", "lee"]))
+@pytest.mark.parametrize("ref", fast_first(REFS, ids=["hover", "circle", "loop"]))
 def test_both_controllers_fly_the_flat_outputs_exactly_including_a_flip(ref, controller):
     fs = _flat(ref, 0.0)
     (x, v, *_), _ = ref(jnp.asarray(0.0))
@@ -98,6 +101,7 @@ def test_thrust_direction_force_is_corollary_1_with_the_horizontal_lift(rng):
         np.testing.assert_allclose(force, ref_force, atol=1e-12)
 
 
+@pytest.mark.slow
 def test_the_thrust_direction_obeys_corollary_1s_error_system_when_the_outer_loop_is_frozen():
     # kx = kv = 0: F_d = m (a_d + g e3), so b3_c(t) is the reference's own thrust direction, a
     # curve fixed in advance. The inner loop (kp, kd) makes b3 the S^2 mechanical system under
@@ -193,6 +197,7 @@ def _study_system():
     return QuadrotorSystem()
 
 
+@pytest.mark.slow
 def test_the_study_matches_lees_position_and_tilt_modes_at_hover_and_keeps_its_own_yaw():
     system = _study_system()
     field, d = system.closed_loop_field("homtrack")
@@ -269,3 +274,7 @@ def test_a_rotor_limit_holds_every_rotor_within_it_and_saturates():
     assert capped["saturation_duty"].mean() > 0.5 > 0.3 > free["saturation_duty"].mean() > 0.0
     with pytest.raises(ValueError, match="saturation .* must exceed a quarter of the weight"):
         system.run("homtrack", settings, state, perturbations=V.Perturbations(saturation=1.0))
+    with pytest.raises(ValueError, match="saturation_norm does not apply to quadrotor"):
+        system.run("homtrack", settings, state, perturbations=V.Perturbations(saturation=2.0, saturation_norm=True))
+    with pytest.raises(ValueError, match="gains of quadrotor are not swept"):
+        system.with_gains(1.0, 1.0)

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from homtrack import study as V
+from conftest import fast_first
 
 
 def _ultimate(system, perturbations, settings, state, draws=None, controller="homtrack"):
@@ -14,7 +15,8 @@ def _ultimate(system, perturbations, settings, state, draws=None, controller="ho
     return m, V.summarise(m, settings)
 
 
-@pytest.mark.parametrize("name", ["sphere", "so3"])
+@pytest.mark.slow
+@pytest.mark.parametrize("name", fast_first(["sphere", "so3"]))
 def test_the_zero_order_hold_bound_is_first_order_in_the_period(name):
     """The held controller's ultimate bound halves with the period (first order), no NaN."""
     system = V.SYSTEMS[name]()
@@ -30,6 +32,7 @@ def test_the_zero_order_hold_bound_is_first_order_in_the_period(name):
     assert bounds[1] > 1e-6  # a real residual, not convergence
 
 
+@pytest.mark.slow
 def test_a_constant_disturbance_leaves_the_offset_of_the_error_systems_equilibrium():
     """Corollary 2's error system is autonomous, so a constant body torque d moves its
     equilibrium to grad P(e*) = d: |log e*| = |H^-1 d| to second order in |d| (H the stiffness),
@@ -46,6 +49,7 @@ def test_a_constant_disturbance_leaves_the_offset_of_the_error_systems_equilibri
     assert s["fraction_settled"] == 1.0 and s["counts"]["converged"] == 0
 
 
+@pytest.mark.slow
 def test_saturation_below_gravity_makes_the_aerial_robot_fall_and_above_it_does_not():
     system = V.SYSTEMS["aerial"]()
     settings = V.Settings(t_final=8.0, dt=1e-2, chunk=32)
@@ -63,6 +67,7 @@ def _paired_z(worse, better):
     return d.mean() / (d.std(ddof=1) / np.sqrt(d.size) + 1e-300)
 
 
+@pytest.mark.slow
 def test_a_delay_and_a_mismatch_leave_a_larger_bound_and_a_long_delay_diverges():
     """Against the same held loop with no delay and the exact model, on the same states: the
     bound grows by many standard errors; a delay of 6 periods of 20 Hz (0.3 s) destabilises the
@@ -84,7 +89,7 @@ def test_a_delay_and_a_mismatch_leave_a_larger_bound_and_a_long_delay_diverges()
     assert unstable["counts"]["diverged"] > 32 and unstable["counts"]["nan"] == 0, unstable["counts"]
 
 
-@pytest.mark.parametrize("name", ["sphere", "so3", "aerial"])
+@pytest.mark.parametrize("name", fast_first(["sphere", "so3", "aerial"]))
 def test_noisy_measurements_lie_on_the_manifold_with_the_stated_spread(name):
     system = V.SYSTEMS[name]()
     n, sigma = 20_000, 0.01
@@ -128,6 +133,7 @@ def test_mismatch_draws_are_rigid_bodies_in_the_stated_range():
     assert p.draws(jax.random.key(9), 4000, system)["model"].shape == (4000, 4)
 
 
+@pytest.mark.slow
 def test_a_replay_reruns_the_studys_perturbed_rollouts(tmp_path):
     """The replay file carries the perturbations and the saved states' own draws (noise keys,
     the mismatched plant), so it reproduces the study's rollouts exactly."""
@@ -148,6 +154,7 @@ def test_a_replay_reruns_the_studys_perturbed_rollouts(tmp_path):
     assert np.all(np.abs(full["final_error"][idx] - plain["final_error"][idx]) > 1e-6)
 
 
+@pytest.mark.slow
 def test_every_controller_of_a_cell_runs_under_the_same_draws():
     result = V.study("so3", controllers=("homtrack", "lee"), speeds=(1.0, 2.0), num=16, seed=4,
                      settings=V.Settings(t_final=2.0, dt=1e-2, chunk=16), progress=False,

@@ -10,6 +10,7 @@ import homtrack.satellite as sat
 import homtrack.sphere as hs
 from homtrack.core.so import hat
 from homtrack.sphere.references import FigureEight, Loxodrome, PoleToPole
+from conftest import fast_first
 
 J1, J3 = 1.3, 0.7
 
@@ -37,6 +38,7 @@ def test_reduced_dynamics_of_the_bearing(rng, spin):
         np.testing.assert_allclose(J1 * np.asarray(yddot), rhs, atol=1e-12)
 
 
+@pytest.mark.slow
 def test_torque_map_realises_the_tangential_force_and_has_no_e3_part(rng):
     R, Om = sat.random_states(jax.random.key(3), 50, spin=0.0)
     lift = hs.horizontal_lift(FigureEight(), (0.0, 5.0), dt=0.01)
@@ -51,7 +53,7 @@ def test_torque_map_realises_the_tangential_force_and_has_no_e3_part(rng):
     np.testing.assert_allclose(realised, f, atol=1e-12)
 
 
-@pytest.mark.parametrize("spin", [0.0, 2.5], ids=["spin0", "spin2.5_cancelled"])
+@pytest.mark.parametrize("spin", fast_first([0.0, 2.5], ids=["spin0", "spin2.5_cancelled"]))
 def test_full_body_bearing_error_matches_the_autonomous_sphere_error_system(spin):
     kp, kd = 3.0, 1.8
     R0, Om0 = sat.random_states(jax.random.key(7), 6, rate_std=1.5, spin=spin)

@@ -10,6 +10,7 @@ from scipy.integrate import solve_ivp
 import homtrack.sphere as hs
 from homtrack.core.integrators import EULER, MIDPOINT, RK4, rk_step
 from homtrack.sphere.references import FigureEight, Loxodrome, PoleToPole, SphereSweep
+from conftest import fast_first
 
 
 def _error_system(kp, kd, m):
@@ -35,7 +36,7 @@ CASES = [
 ]
 
 
-@pytest.mark.parametrize("n, ref", CASES, ids=[f"S{n}-{type(r).__name__}" for n, r in CASES])
+@pytest.mark.parametrize("n, ref", fast_first(CASES, ids=[f"S{n}-{type(r).__name__}" for n, r in CASES], several=True))
 def test_simulated_error_matches_independent_integration_of_error_system(n, ref):
     kp, kd, m = 3.0, 1.5, 0.8
     q0, qd0 = hs.random_states(jax.random.key(n), 6, n, speed_std=2.0)
@@ -51,6 +52,7 @@ def test_simulated_error_matches_independent_integration_of_error_system(n, ref)
         np.testing.assert_allclose(edot[:, i], sol.y[n + 1 :].T, atol=1e-9)
 
 
+@pytest.mark.slow
 def test_invariants_hold_to_round_off_over_1e5_steps():
     ref = PoleToPole(omega=0.9)
     q0, qd0 = hs.random_states(jax.random.key(11), 4, 2, speed_std=4.0)
@@ -124,6 +126,7 @@ def test_decimation_and_progress_chunks_do_not_change_the_result():
     assert float(full.t[0]) == 0.0
 
 
+@pytest.mark.slow
 def test_the_lift_advanced_alongside_matches_the_standalone_lift():
     ref = Loxodrome()
     q0, qd0 = hs.random_states(jax.random.key(8), 2, 2)
@@ -169,7 +172,8 @@ def plain_loop():
     return ref, q0, qd0, R0, _direct_rollout(ref, q0, qd0, R0, **LAYOUT_KW)
 
 
-@pytest.mark.parametrize("chunk, workers, block", [(1024, 1, 1024), (16, 1, 7), (16, 2, 7), (5, 2, 1024), (16, 3, 12)])
+@pytest.mark.slow
+@pytest.mark.parametrize("chunk, workers, block", fast_first([(1024, 1, 1024), (16, 1, 7), (16, 2, 7), (5, 2, 1024), (16, 3, 12)], several=True))
 def test_chunks_threads_and_time_blocks_change_nothing_but_the_layout(monkeypatch, plain_loop, chunk, workers, block):
     # 37 states: the last chunk is padded; block 7 with save_every 4 gives one sample per block,
     # block 12 three samples per block: 10 samples run as four equal blocks, two samples dropped.
@@ -190,6 +194,7 @@ def test_chunks_threads_and_time_blocks_change_nothing_but_the_layout(monkeypatc
     np.testing.assert_allclose(out.q_d, ref(out.t)[0], atol=1e-14)
 
 
+@pytest.mark.slow
 def test_lift_table_holds_the_stage_contexts_of_the_stepwise_lift():
     from homtrack.sphere import closed_loop as S
     from homtrack.sphere.lift import default_initial
@@ -214,6 +219,7 @@ def test_lift_table_holds_the_stage_contexts_of_the_stepwise_lift():
     np.testing.assert_allclose(R_end, Rd, atol=1e-13)
 
 
+@pytest.mark.slow
 def test_float32_states_run_the_loop_in_float32_at_float32_accuracy():
     # The arithmetic follows the states' dtype; the lift is computed in float64 and rounded once.
     ref = FigureEight()
@@ -243,6 +249,7 @@ def test_blocks_are_equal_cover_the_horizon_and_waste_less_than_one_sample_each(
     assert m * save_every <= max(BLOCK_STEPS, save_every)
 
 
+@pytest.mark.slow
 def test_a_horizon_that_is_not_a_multiple_of_the_block_compiles_one_block():
     # 2500 steps = three equal blocks of 834 (two steps past the horizon, dropped): one chunk
     # program and one table program, where unequal blocks (1024, 1024, 452) would compile two each.
@@ -261,6 +268,7 @@ def test_a_horizon_that_is_not_a_multiple_of_the_block_compiles_one_block():
     assert S._run_chunk._cache_size() == 1 and S._table_block._cache_size() == 1
 
 
+@pytest.mark.slow
 def test_force_at_samples_is_the_checked_force_with_the_horizontal_lift():
     # The effort the demo plots: recomputed from saved states, equal to Corollary 1's force with
     # the independently integrated horizontal lift (the force does not depend on the fibre point).
@@ -277,6 +285,7 @@ def test_force_at_samples_is_the_checked_force_with_the_horizontal_lift():
         np.testing.assert_allclose(F[k], f, atol=1e-10)
 
 
+@pytest.mark.slow
 def test_equal_references_reuse_the_compiled_loop_and_new_functions_do_not():
     from homtrack.sphere import closed_loop as S
     from homtrack.sphere.references import CurveFromPosition

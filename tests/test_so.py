@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 import scipy.linalg
-from conftest import random_rotation
+from conftest import fast_first, random_rotation
 from hypothesis import given
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
@@ -29,6 +29,7 @@ def test_vee_inverts_hat(w):
     np.testing.assert_array_equal(hat(w), -np.swapaxes(hat(w), -1, -2))
 
 
+@pytest.mark.slow
 @given(st.integers(2, 7), st.data())
 def test_skew_unskew_roundtrip(n, data):
     v = data.draw(arrays(np.float64, n * (n - 1) // 2, elements=finite))
@@ -101,7 +102,7 @@ def test_exp_jacobian_matches_finite_differences(rng):
         np.testing.assert_allclose(J, fd, atol=1e-9)
 
 
-@pytest.mark.parametrize("angle", [0.0, 1e-8, np.pi])
+@pytest.mark.parametrize("angle", fast_first([0.0, 1e-8, np.pi]))
 def test_gradients_are_finite_at_zero_and_pi(angle):
     w = angle * np.array([0.0, 0.0, 1.0])
     J_exp = np.asarray(jax.jacfwd(so3_exp)(w))
@@ -116,8 +117,8 @@ def test_gradients_are_finite_at_zero_and_pi(angle):
         np.testing.assert_allclose(jax.jacfwd(lambda x: so3_log(so3_exp(x)))(w), np.eye(3), atol=1e-8)
 
 
-@pytest.mark.parametrize("n", [1, 2, 3, 4, 5])
-@pytest.mark.parametrize("batch", BATCHES)
+@pytest.mark.parametrize("n", fast_first([1, 2, 3, 4, 5]))
+@pytest.mark.parametrize("batch", fast_first(BATCHES))
 def test_expm_skew_matches_scipy(rng, n, batch):
     k = n * (n - 1) // 2
     W = np.asarray(skew(rng.uniform(-2, 2, batch + (k,)), n))

@@ -3,7 +3,7 @@
 import jax
 import numpy as np
 import pytest
-from conftest import random_rotation
+from conftest import fast_first, random_rotation
 
 from homtrack.core.so import skew
 from homtrack.sphere import space as sphere
@@ -22,7 +22,7 @@ def _points(rng, n, num=200):
     return np.concatenate([q, [e, -e, near, -near]])
 
 
-@pytest.mark.parametrize("n", DIMS)
+@pytest.mark.parametrize("n", fast_first(DIMS))
 def test_sections_lift_points_to_rotations(rng, n):
     q = _points(rng, n)
     for chart in (0, 1):

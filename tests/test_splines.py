@@ -13,6 +13,7 @@ from scipy.spatial.transform import Rotation
 
 from homtrack.lie.groups import SE3, SO2, SO3, Product, Rn
 from homtrack.splines import GroupSpline, SphereSpline, clamped_knots, cumulative_coefficients, retime
+from conftest import fast_first
 
 TIMES = np.array([0.0, 0.7, 1.9, 2.4, 3.8])  # non-uniform
 
@@ -65,7 +66,7 @@ def _factors(group, g):
     return zip(group.factors, g) if isinstance(group, Product) else [(group, g)]
 
 
-GROUP_CASES = [("SO3", 3), ("SO3", 5), ("SE3", 3), ("R3xSO3", 3), ("R2", 5), ("SO2", 3)]
+GROUP_CASES = [("SO2", 3), ("SO3", 3), ("SO3", 5), ("SE3", 3), ("R3xSO3", 3), ("R2", 5)]
 SPHERE_CASES = [("S1", 3), ("S2", 3), ("S3", 5)]
 
 
@@ -83,7 +84,7 @@ def test_the_cumulative_coefficients_are_scipys_b_spline_basis_summed():
             np.testing.assert_allclose(ours, ref, atol=1e-12)
 
 
-@pytest.mark.parametrize("name,degree", GROUP_CASES)
+@pytest.mark.parametrize("name,degree", fast_first(GROUP_CASES, several=True))
 def test_a_group_spline_passes_through_every_waypoint_on_the_group_and_rests_at_the_ends(name, degree):
     sp = _spline(name, degree)
     group, _, W = _waypoints(name)
@@ -106,7 +107,8 @@ def test_a_group_spline_passes_through_every_waypoint_on_the_group_and_rests_at_
             np.testing.assert_allclose(np.linalg.det(R), 1.0, atol=1e-12)
 
 
-@pytest.mark.parametrize("name,degree", SPHERE_CASES)
+@pytest.mark.slow
+@pytest.mark.parametrize("name,degree", fast_first(SPHERE_CASES, several=True))
 def test_a_sphere_spline_passes_through_its_points_on_the_sphere_for_any_n(name, degree):
     sp = _spline(name, degree)
     pts = _sphere_points(int(name[1:]))
@@ -135,10 +137,10 @@ def _fd_velocity(sp, t, h):
 
 # (spline, number of derivatives): up to the 4th derivative of the position for degree 5 (its
 # C^4), the 3rd for a cubic. Continuity and finite differences share the shapes, so one program.
-JET_CASES = [("SO3", 5, 4), ("S3", 5, 4), ("R3xSO3", 3, 3), ("R2", 5, 5)]
+JET_CASES = [("R2", 5, 5), ("SO3", 5, 4), ("S3", 5, 4), ("R3xSO3", 3, 3)]
 
 
-@pytest.mark.parametrize("name,degree,order", JET_CASES)
+@pytest.mark.parametrize("name,degree,order", fast_first(JET_CASES, several=True))
 def test_the_velocity_and_its_derivatives_are_those_of_the_curve(name, degree, order):
     """The velocity against central differences of the position, each further derivative
     against central differences of the one before it, inside spans; the call's own
@@ -156,7 +158,7 @@ def test_the_velocity_and_its_derivatives_are_those_of_the_curve(name, degree, o
     np.testing.assert_allclose(a, jets[1], atol=1e-12)
 
 
-@pytest.mark.parametrize("name,degree,order", [("SO3", 3, 3), *JET_CASES[:2], ("R2", 5, 5)])
+@pytest.mark.parametrize("name,degree,order", fast_first([("R2", 5, 5), ("SO3", 3, 3), ("SO3", 5, 4), ("S3", 5, 4)], several=True))
 def test_derivatives_up_to_degree_minus_one_are_continuous_across_every_knot(name, degree, order):
     """One-sided limits at each interior knot: the position's first p - 1 derivatives agree
     (velocity and acceleration for a cubic, up to the 4th for degree 5); where ``order`` reaches
@@ -172,6 +174,7 @@ def test_derivatives_up_to_degree_minus_one_are_continuous_across_every_knot(nam
         assert float(jnp.abs(left[degree - 1] - right[degree - 1]).max()) > 1e-3
 
 
+@pytest.mark.slow
 def test_given_end_velocities_and_accelerations_are_met():
     rng = np.random.default_rng(4)
     v, a = rng.standard_normal((2, 3)), rng.standard_normal((2, 3))
@@ -192,6 +195,7 @@ def test_given_end_velocities_and_accelerations_are_met():
     np.testing.assert_allclose(qdd, np.stack(acc), atol=1e-9)  # tangential part given, normal -|v|^2 q
 
 
+@pytest.mark.slow
 def test_retime_meets_the_binding_limit_and_keeps_the_other():
     pts = _sphere_points(2)
     sp = retime(pts, max_speed=0.5, max_acceleration=0.2)
@@ -212,6 +216,7 @@ def test_retime_meets_the_binding_limit_and_keeps_the_other():
     assert max(ratios) == pytest.approx(1.0, abs=2e-3) and min(ratios) < 1.0 + 2e-3
 
 
+@pytest.mark.slow
 def test_bad_waypoints_are_refused_naming_the_argument():
     quat = _rotations(3, 1).as_quat()
     with pytest.raises(ValueError, match="at least 2 waypoints"):

@@ -13,6 +13,7 @@ from homtrack.lie.navigation import SO3Trace
 from homtrack.lie.references import TumblingAttitude
 from homtrack.sphere import tracker as T
 from homtrack.sphere.references import FigureEight, PoleToPole
+from conftest import fast_first
 
 
 def _states(k, n=2):
@@ -20,8 +21,9 @@ def _states(k, n=2):
     return np.asarray(q[0]), np.asarray(qd[0])
 
 
-@pytest.mark.parametrize("ref", [FigureEight(), PoleToPole(omega=1.3)], ids=["figure_eight", "pole_to_pole"])
-@pytest.mark.parametrize("streamed", [False, True])
+@pytest.mark.slow
+@pytest.mark.parametrize("ref", fast_first([FigureEight(), PoleToPole(omega=1.3)], ids=["figure_eight", "pole_to_pole"]))
+@pytest.mark.parametrize("streamed", fast_first([False, True]))
 def test_force_equals_the_checked_force_with_the_simulations_lift(ref, streamed):
     # Where the lift sits in the fibre does not change the force, so one rotation per call gives
     # the force of the Magnus-integrated horizontal lift to round-off (through both poles too).

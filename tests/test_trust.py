@@ -38,6 +38,7 @@ def _sphere_states(n=8, speed=1.0):
     return hs.random_states(jax.random.key(0), n, n=2, speed_std=speed)
 
 
+@pytest.mark.slow
 def test_a_reference_nan_between_the_probes_is_reported_with_its_stage_time():
     q0, qd0 = _sphere_states()
     with pytest.warns(RuntimeWarning, match=r"8 of 8 rollouts became NaN.*reference itself is NaN or infinite at "
@@ -46,6 +47,7 @@ def test_a_reference_nan_between_the_probes_is_reported_with_its_stage_time():
     assert out.finite.shape == (8,) and not out.finite.any()
 
 
+@pytest.mark.slow
 def test_huge_initial_speeds_are_reported_as_diverged_states():
     q0, qd0 = _sphere_states(speed=1e6)
     with pytest.warns(RuntimeWarning, match=r"rollouts became NaN or infinite.*finite at every stage time"):
@@ -64,6 +66,7 @@ def test_a_finite_run_warns_nothing_and_marks_every_rollout_finite():
     assert out.finite.all()
 
 
+@pytest.mark.slow
 def test_a_satellite_spinning_at_1e6_rad_s_is_reported():
     R0 = hl.SO3().random(jax.random.key(1), (4,))
     Om = jnp.asarray([[0.0, 0.0, 1e6]] * 4)
@@ -72,6 +75,7 @@ def test_a_satellite_spinning_at_1e6_rad_s_is_reported():
     assert not out.finite.any()
 
 
+@pytest.mark.slow
 def test_a_group_reference_nan_between_the_probes_is_reported():
     g0 = hl.SO3().random(jax.random.key(2), (3,))
     xi0 = jnp.zeros((3, 3))
@@ -220,6 +224,7 @@ def test_empty_batches_are_refused():
                     damping=np.eye(3), nav=SO3Trace((1.0, 2.0, 3.0)), t_final=0.1, dt=1e-2)
 
 
+@pytest.mark.slow
 def test_float32_states_and_slightly_off_rotations_are_projected_and_used():
     q0, qd0 = _sphere_states()
     out = hs.simulate(FigureEight(), np.asarray(q0, np.float32), np.asarray(qd0, np.float32), kp=4.0, kd=4.0,
@@ -259,6 +264,7 @@ def test_progress_says_compiling_at_once_and_estimates_from_measured_steps_only(
     assert capsys.readouterr().err.endswith("\n")
 
 
+@pytest.mark.slow
 def test_general_simulate_in_blocks_equals_one_block(monkeypatch):
     from homtrack.core import driver
     from homtrack.general.closed_loop import simulate

@@ -17,6 +17,7 @@ from homtrack.core.so import hat, vee
 from homtrack.lie.references import TumblingAttitude
 from homtrack.sphere.references import FigureEight
 from homtrack.study import baselines as B
+from conftest import fast_first
 
 KP, KD, M = 8.0, 6.0, 1.3
 
@@ -158,6 +159,7 @@ def _cell(system, controller, state, settings):
     return m, V.classify(m, settings)
 
 
+@pytest.mark.slow
 def test_the_decay_rate_of_an_underdamped_linearisation_is_its_real_part():
     """kd x 0.75 on S^2: roots of s^2 + 4.5 s + 8 are -2.25 +- 1.71i. The modal norm falls as
     exp(-2.25 t) exactly on that mode; hypot(|e|, |e_dot|) oscillated and read 2.68."""
@@ -275,7 +277,7 @@ def _gyroscopic_eigenvalues(system):
     return np.linalg.eigvals(A)
 
 
-@pytest.mark.parametrize("name", ["sphere", "so3", "aerial", "satellite", "satellite_spin", "general:spherical_pendulum"])
+@pytest.mark.parametrize("name", fast_first(["sphere", "so3", "aerial", "satellite", "satellite_spin", "general:spherical_pendulum"]))
 def test_every_baseline_has_the_papers_linearisation_at_the_reference(name):
     """The fair comparison: each controller's closed loop, linearised at the reference at rest,
     has the eigenvalues of the paper's error system (analytic, from the gains), and the

@@ -97,7 +97,8 @@ class System(abc.ABC):
     def with_gains(self, kp: float, kd: float) -> "System":
         """This system with potential gain ``kp`` and damping gain ``kd`` (what a gain sweep
         varies; every controller's gains follow, by the system's fair mapping)."""
-        raise ValueError(f"the gains of {self.name} are not swept here (a general problem's gains live in its design)")
+        raise ValueError(f"the gains of {self.name} are not swept here (they live in its definition: a general "
+                         f"problem's design, the quadrotor's LeeGains)")
 
     def _check_gains(self, kp: float, kd: float) -> None:
         for name, v in (("kp", kp), ("kd", kd)):
@@ -809,6 +810,8 @@ class QuadrotorSystem(System):
 
     def vehicle(self, perturbations: Perturbations) -> Quadrotor:
         """The vehicle under ``perturbations.saturation`` (N per rotor) if set."""
+        if perturbations.saturation_norm:
+            raise ValueError(f"saturation_norm does not apply to {self.name}: its saturation is a thrust limit per rotor")
         if perturbations.saturation is None:
             return self.quad
         weight = self.quad.mass * self.quad.gravity / 4.0
