@@ -34,7 +34,8 @@ demo: install
 test: install
 	$(PYTEST_RUN) --durations=15
 
-# The inner loop: every module exercised, the Monte-Carlo and benchmark-smoke tests left out.
+# The inner loop: every module exercised; the tests marked slow (Monte-Carlo, benchmark smoke,
+# whole demos, the heaviest tests and all but one case of each heavy parametrisation) left out.
 test-fast: install
 	$(PYTEST_RUN) -m "not slow" --durations=10
 

@@ -5,6 +5,7 @@ SO(3) and the aerial robot) while the documented failures of the baselines are r
 
 import dataclasses
 import json
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -367,3 +368,27 @@ def test_the_general_study_is_general_simulate(problem):
     np.testing.assert_allclose(m["final_error"], err, rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(m["final_velocity_error"], verr, rtol=1e-9, atol=1e-12)
     assert m["initial_error"].max() > 0.5  # the states start far from the reference
+
+
+def test_a_tiny_gain_sweep_writes_its_tables_and_figures_and_each_point_is_that_gains_study(tmp_path):
+    """The grid, report and figure layers in the fast tier: a 1 x 2 sweep of 8 states over 12
+    steps, and the study at one of its points, which must be the sweep's cell exactly."""
+    settings = V.Settings(t_final=0.6, dt=0.05, chunk=8)
+    sweep = V.sweep_gains("sphere", (8.0,), (2.0, 6.0), controllers=("homtrack",), num=8, seed=1, settings=settings,
+                          progress=False, out=str(tmp_path / "sweep"))
+    one = V.study("sphere", controllers=("homtrack",), speeds=(1.0,), num=8, seed=1, settings=settings,
+                  progress=False, gains=(8.0, 6.0), out=str(tmp_path / "study"))
+    cell, swept = one["cells"]["homtrack@1"], sweep["studies"][1]["cells"]["homtrack@1"]
+    for key in ("ultimate_error", "ultimate_velocity_error", "peak_effort", "counts", "fraction_settled"):
+        assert swept[key] == cell[key], key
+    # the two damping gains give different rollouts
+    assert sweep["studies"][0]["cells"]["homtrack@1"]["ultimate_error"] != cell["ultimate_error"]
+    # report.json, report.md and metrics.npz say the same
+    report = json.loads((tmp_path / "study" / "report.json").read_text())
+    metrics = np.load(tmp_path / "study" / "metrics.npz")
+    np.testing.assert_allclose(report["cells"]["homtrack@1"]["ultimate_error"]["max"],
+                               metrics["homtrack@1/ultimate_error"].max(), rtol=1e-12)
+    assert "| homtrack | 1 | 0/8 (0.000%)" in (tmp_path / "study" / "report.md").read_text()  # 0.6 s: none yet
+    assert "| 8 | " in (tmp_path / "sweep" / "sweep.md").read_text()
+    for png in [sweep["figure"], *report["figures"].values()]:
+        assert Path(png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -159,6 +159,13 @@ class System(abc.ABC):
         return {k: np.asarray(v) for k, v in out.items()}
 
 
+def _rigid_bodies(J, scales: np.ndarray) -> np.ndarray:
+    """``(N,)``: whether the moments ``J (3,)`` times ``scales (N, 3)`` satisfy the triangle
+    inequality ``J_i < J_j + J_k`` (a rigid body's principal moments)."""
+    moments = np.asarray(J) * scales
+    return np.all(moments.sum(-1, keepdims=True) - 2 * moments > 0, axis=-1)
+
+
 @functools.lru_cache(maxsize=256)
 def _closed_loop_matrix(system: System, controller: str) -> np.ndarray:
     # once per (system, controller) and process: every study reports it, and it compiles
@@ -505,8 +512,7 @@ class GroupSystem(System):
         return self.group.retract(g, sigma * jax.random.normal(kg, xi.shape)), xi + sigma * jax.random.normal(kv, xi.shape)
 
     def valid_model(self, scales):
-        J = np.asarray(self.J) * scales[:, -3:]
-        return np.all(J.sum(-1, keepdims=True) - 2 * J > 0, axis=-1)
+        return _rigid_bodies(self.J, scales[:, -3:])
 
     def config_from_lists(self, g):
         return tuple(jnp.asarray(x) for x in g) if self.aerial else jnp.asarray(g)
@@ -802,8 +808,7 @@ class QuadrotorSystem(System):
         return 4
 
     def valid_model(self, scales):
-        J = np.asarray(self.quad.J) * scales[:, -3:]
-        return np.all(J.sum(-1, keepdims=True) - 2 * J > 0, axis=-1)
+        return _rigid_bodies(self.quad.J, scales[:, -3:])
 
     def config_from_lists(self, g):
         return tuple(jnp.asarray(x) for x in g)
