@@ -76,6 +76,7 @@ def test_theorem1_reduces_to_corollary1_on_spheres(rng, n):
         np.testing.assert_allclose(P @ general, special, atol=1e-9)
 
 
+@pytest.mark.slow
 def test_theorem1_reduces_to_corollary2_on_so3(rng):
     I = np.array([[1.0, 0.1, 0.0], [0.1, 2.0, 0.2], [0.0, 0.2, 3.0]])
     D = np.diag([0.5, 0.7, 0.9])
@@ -303,6 +304,7 @@ def test_double_pendulum_under_gravity_converges_through_remark_1():
     assert summary["cases"]["double_pendulum"]["worst_final_error"] < 1e-6
 
 
+@pytest.mark.slow
 def test_stiefel_navigation_has_the_origin_as_its_only_minimum():
     # Gradient flow from random frames ends at the origin, or at saddles/maxima that a
     # perturbation leaves; no second local minimum.
@@ -370,6 +372,7 @@ def test_the_general_closed_loop_calls_no_lapack(case):
     np.testing.assert_allclose(solve(AA, b), np.linalg.solve(AA, b[..., None])[..., 0], atol=1e-14)
 
 
+@pytest.mark.slow
 def test_a_constant_metric_is_detected_and_solves_as_the_elimination_does(rng):
     from homtrack.core.linalg import solve
 
