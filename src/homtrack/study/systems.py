@@ -159,6 +159,14 @@ class System(abc.ABC):
         return {k: np.asarray(v) for k, v in out.items()}
 
 
+def _group_measure(group: LieGroup, y, key: Array, sigma: float):
+    """A noisy measurement of one state ``(g, xi (dim,))`` on a group: ``g exp(n)`` and ``xi + n'``
+    with ``n, n'`` i.i.d. ``N(0, sigma^2)`` per coordinate."""
+    g, xi = y
+    kg, kv = jax.random.split(key)
+    return group.retract(g, sigma * jax.random.normal(kg, xi.shape)), xi + sigma * jax.random.normal(kv, xi.shape)
+
+
 def _rigid_bodies(J, scales: np.ndarray) -> np.ndarray:
     """``(N,)``: whether the moments ``J (3,)`` times ``scales (N, 3)`` satisfy the triangle
     inequality ``J_i < J_j + J_k`` (a rigid body's principal moments)."""
@@ -507,9 +515,7 @@ class GroupSystem(System):
     def measure(self, y, key, sigma):
         """A noisy measurement of one state ``(g, xi (dim,))``: ``g exp(n)`` and ``xi + n'`` with
         ``n, n'`` i.i.d. ``N(0, sigma^2)`` per coordinate."""
-        g, xi = y
-        kg, kv = jax.random.split(key)
-        return self.group.retract(g, sigma * jax.random.normal(kg, xi.shape)), xi + sigma * jax.random.normal(kv, xi.shape)
+        return _group_measure(self.group, y, key, sigma)
 
     def valid_model(self, scales):
         return _rigid_bodies(self.J, scales[:, -3:])
@@ -827,7 +833,8 @@ class QuadrotorSystem(System):
                                                             math.sqrt(perturbations.saturation / self.quad.k_eta)))
 
     def _thrusts(self, controller, quad):
-        wrench, gains = QUADROTOR_WRENCH[controller], self.gains[controller]
+        gains = self.gains[controller]
+        wrench = cascade_wrench if isinstance(gains, CascadeGains) else lee_wrench
         return lambda g, xi, jets: quad.mix(*wrench(quad, gains, g, xi, jets))
 
     def closed_loop_field(self, controller):
@@ -840,23 +847,17 @@ class QuadrotorSystem(System):
 
         def field(x):
             a, b = x[:6], x[6:]
-            g = (jets[0][0] + a[:3], SO3().retract(R_d, a[3:]))
+            g = QUADROTOR_GROUP.retract((jets[0][0], R_d), a)
             return jnp.concatenate([b, self.quad.acceleration(g, b, thrusts(g, b, jets))])
 
         return field, 6
 
     def measure(self, y, key, sigma):
         """``(x + n_x, R exp(n_R))`` and ``xi + n'``, every ``n`` i.i.d. ``N(0, sigma^2)``."""
-        (x, R), xi = y
-        kx, kg, kv = jax.random.split(key, 3)
-        return ((x + sigma * jax.random.normal(kx, (3,)), SO3().retract(R, sigma * jax.random.normal(kg, (3,)))),
-                xi + sigma * jax.random.normal(kv, (6,)))
+        return _group_measure(QUADROTOR_GROUP, y, key, sigma)
 
     def _run(self, controller, settings, perturbations, state, draws):
         return _quadrotor_run(self, controller, settings, perturbations, self.vehicle(perturbations), *state, draws)
-
-
-QUADROTOR_WRENCH = {"homtrack": cascade_wrench, "lee": lee_wrench, "homtrack_lee_yaw": cascade_wrench}
 
 
 @functools.partial(jax.jit, static_argnames=("system", "controller", "settings", "perturbations", "quad"))
