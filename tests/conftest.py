@@ -7,6 +7,11 @@ import os
 # entry, in compilation_cache.put_executable_and_time; one segmentation fault while reading one,
 # in get_executable_and_time). A run that saves minutes and fails at random is worse than a
 # slower one that does not.
+# XLA's CPU fusion emitters off: measured side by side on five compile-heavy tests, XLA
+# compilation took 37 s instead of 47 s and the runtime-bound 10^4-state aerial test 25 s instead
+# of 27 s. Set before jax starts its backend; the suite's subprocesses inherit it.
+os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_cpu_use_fusion_emitters=false").strip()
+
 import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
@@ -35,11 +40,14 @@ _compile_seconds: dict[str, float] = {}
 if _COMPILE_LOG:
     from jax import monitoring
 
-    def _record(event: str, duration: float, **_) -> None:
+    def _record(event: str, duration: float, fun_name: str = "?", **_) -> None:
         if event in _COMPILE_EVENTS:
             key = _COMPILE_EVENTS[event]
             _compile_seconds[key] = _compile_seconds.get(key, 0.0) + duration
             _compile_seconds[key + "_count"] = _compile_seconds.get(key + "_count", 0) + 1
+            if key == "compile":
+                count, seconds = _compile_seconds.setdefault("programs", {}).get(fun_name, (0, 0.0))
+                _compile_seconds["programs"][fun_name] = (count + 1, seconds + duration)
 
     monitoring.register_event_duration_secs_listener(_record)
 
@@ -49,6 +57,7 @@ if _COMPILE_LOG:
         import time
 
         _compile_seconds.clear()
+        _compile_seconds["programs"] = {}
         start = time.perf_counter()
         yield
         row = {"test": item.nodeid, "wall": time.perf_counter() - start, **_compile_seconds,

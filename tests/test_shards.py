@@ -120,11 +120,14 @@ def test_the_report_is_the_same_on_a_dask_cluster_even_when_a_worker_is_killed(t
     # A running scheduler, reached by its address (--dask tcp://...); one of its worker processes
     # is killed while the study runs, and Dask reschedules that worker's shards.
     cluster = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
-                                       env=dict(V.shards.WORKER_ENV), silence_logs=40)
+                                       env=V.shards.worker_env(), silence_logs=40)
     client = distributed.Client(cluster)
     try:
-        # one XLA thread per worker, set before the worker imported JAX
-        assert set(client.run(lambda: os.environ["XLA_FLAGS"]).values()) == {V.shards.WORKER_ENV["XLA_FLAGS"]}
+        # one XLA thread per worker, set before the worker imported JAX, after this process's flags
+        flags = V.shards.worker_env()["XLA_FLAGS"]
+        assert flags.endswith("--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1")
+        assert flags.startswith(os.environ.get("XLA_FLAGS", "").strip())
+        assert set(client.run(lambda: os.environ["XLA_FLAGS"]).values()) == {flags}
         victim = sorted(client.run(os.getpid).values())[0]
         ck = tmp_path / "ck"
         seen = {}
@@ -153,7 +156,8 @@ def test_the_report_is_the_same_on_two_cpu_devices(tmp_path):
     args = ["verify", "--system", "so3", "--controllers", "homtrack,lee", "--n", "256", "--shard-size", "64",
             "--speeds", "1", "--t-final", "12", "--seed", "4"]
     assert main([*args, "--out", str(tmp_path / "here")]) == 0
-    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
+    # This process's XLA flags as well: the report is bit-identical only where both compile alike.
+    env = {**os.environ, "XLA_FLAGS": f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count=2"}
     code = ("import jax, sys; assert len(jax.devices()) == 2, jax.devices(); from homtrack.cli import main; "
             f"sys.exit(main({[*args, '--devices', 'all', '--out', str(tmp_path / 'two')]!r}))")
     done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=600)

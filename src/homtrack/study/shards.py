@@ -54,12 +54,23 @@ SHARD_SIZE = 4096
 """Default states per shard: large enough that a shard's run dwarfs its scheduling, small enough
 that a killed study loses little."""
 
-# One XLA thread per Dask worker process (set before the worker imports JAX): the cluster's
-# parallelism is its processes, and XLA's own pools would oversubscribe the cores.
-WORKER_ENV = {
+_WORKER_THREADS = {
     "XLA_FLAGS": "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1",
     "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
 }
+
+
+def worker_env() -> dict[str, str]:
+    """The environment of a Dask worker process (set before it imports JAX).
+
+    One XLA thread per worker: the cluster's parallelism is its processes, and XLA's own pools
+    would oversubscribe the cores. The worker's ``XLA_FLAGS`` start with this process's: a flag
+    that changes XLA's code generation (``--xla_cpu_use_fusion_emitters=false``, say) changes the
+    last bits of the results, and a study's report is the same wherever its shards ran only when
+    every process compiles alike. The threading flags change no result.
+    """
+    flags = f"{os.environ.get('XLA_FLAGS', '')} {_WORKER_THREADS['XLA_FLAGS']}".strip()
+    return {**_WORKER_THREADS, "XLA_FLAGS": flags}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -266,7 +277,7 @@ def dask_client(spec):
         if not k.isdigit() or int(k) < 1:
             raise ValueError(f"dask must be 'local:K' with K >= 1 worker processes, got {spec!r}")
         cluster = distributed.LocalCluster(n_workers=int(k), threads_per_worker=1, processes=True,
-                                           dashboard_address=None, env=dict(WORKER_ENV), silence_logs=40)
+                                           dashboard_address=None, env=worker_env(), silence_logs=40)
         return distributed.Client(cluster), True
     if isinstance(spec, str) and spec.startswith(("tcp://", "tls://")):
         return distributed.Client(spec), True
