@@ -8,7 +8,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import fast_first
 
 ROOT = Path(__file__).resolve().parents[1]
 ENV = {**os.environ, "MPLBACKEND": "Agg"}
@@ -18,13 +17,24 @@ def _run(*args, cwd=ROOT):
     return subprocess.run([sys.executable, *args], cwd=cwd, env=ENV, capture_output=True, text=True, timeout=600)
 
 
-@pytest.mark.parametrize("argv", fast_first([["--help"], ["demo", "--help"], ["demo", "sphere", "--help"], ["demo", "aerial", "--help"],
-                                  ["demo", "satellite", "--help"], ["demo", "quadrotor", "--help"], ["demo", "general", "--help"],
-                                  ["demo", "waypoints", "--help"], ["--version"]]))
-def test_every_subcommand_has_help(argv):
-    res = _run("-m", "homtrack.cli", *argv)
+def test_the_console_command_runs():
+    # The installed entry point, in a process of its own; the parser's pages are checked in-process.
+    res = subprocess.run([str(Path(sys.executable).with_name("homtrack")), "--version"], env=ENV,
+                         capture_output=True, text=True, timeout=120)
     assert res.returncode == 0, res.stderr
-    assert "homtrack" in res.stdout
+    assert res.stdout.startswith("homtrack ")
+
+
+@pytest.mark.parametrize("argv", [["--help"], ["demo", "--help"], ["demo", "sphere", "--help"], ["demo", "aerial", "--help"],
+                                  ["demo", "satellite", "--help"], ["demo", "quadrotor", "--help"], ["demo", "general", "--help"],
+                                  ["demo", "waypoints", "--help"], ["verify", "--help"], ["sweep", "--help"], ["--version"]])
+def test_every_subcommand_has_help(argv, capsys):
+    from homtrack.cli import main
+
+    with pytest.raises(SystemExit) as exit_:
+        main(argv)
+    assert exit_.value.code == 0
+    assert "homtrack" in capsys.readouterr().out
 
 
 @pytest.mark.slow
