@@ -112,17 +112,35 @@ def lift_stage_context(reference, Rd: Array, t: Array, dt: Array) -> Callable[[f
 
 
 def lift_table(reference: Reference, R0: Array, t0: Array, dt: Array, num_steps: int,
-               nodes: tuple[float, ...] = NODES):
+               nodes: tuple[float, ...] = NODES, extra_times: Array | None = None):
     """The lift data at the RK stage times of ``num_steps`` steps from ``(t0, R0)``, shared by
     every state: ``(Rd, Rd_dot, Rd_ddot)`` each ``(num_steps, len(nodes), n+1, n+1)`` at
     ``t0 + (k + c) dt``, and the lift at the end, ``(n+1, n+1)``.
 
     The same Magnus steps as :func:`lift_stage_context`, arranged so that only the chain
     ``R_{k+1} = apply_step(R_k, .)`` is sequential: the reference, the Magnus exponentials and the
-    derivatives are evaluated for all steps at once (``vmap`` over time).
+    derivatives are evaluated for all steps at once (``vmap`` over time). The reference is called
+    once, on every time the block reads it, so its program appears once in the block's (a spline
+    reference's is large: compiling one copy instead of about ten is most of the block's
+    compilation). ``extra_times`` (``(m,)``), if given, are evaluated in the same call and their
+    ``(q_d, qd_dot, qd_ddot)`` returned third.
     """
     times = t0 + dt * jnp.arange(num_steps, dtype=dt.dtype)
-    full = jax.vmap(lambda t: lifts.magnus_step(reference, t, dt))(times)
+    middle = [c for c in nodes if c not in (0.0, 1.0)]
+    # Per step: the Magnus times of the step, then those of each partial step to t + c dt.
+    stamps = [*lifts.magnus_times(times, dt)]
+    for c in middle:
+        stamps += lifts.magnus_times(times, c * dt)[1:]
+    T = jnp.stack(stamps, axis=1)
+    flat = T.reshape(-1) if extra_times is None else jnp.concatenate([T.reshape(-1), extra_times])
+    values = jax.vmap(reference)(flat)
+    q, qdot, qddot = (v[: T.size].reshape(*T.shape, -1) for v in values)
+
+    def at(*cols):  # the reference at the given stamp columns, (num_steps, len(cols), n+1) each
+        cols = jnp.asarray(cols)
+        return q[:, cols], qdot[:, cols]
+
+    full = jax.vmap(lifts.magnus_step_from, in_axes=(0, 0, None))(*at(0, 1, 2, 3), dt)
 
     def chain(R, step):
         R1 = lifts.apply_step(R, step)
@@ -132,14 +150,18 @@ def lift_table(reference: Reference, R0: Array, t0: Array, dt: Array, num_steps:
     per_node = []
     for c in nodes:
         if c == 0.0:
-            Rc = R_start
+            Rc, k = R_start, 0
         elif c == 1.0:
-            Rc = jnp.concatenate([R_start[1:], R_end[None]])
+            Rc, k = jnp.concatenate([R_start[1:], R_end[None]]), 3
         else:
-            Rc = jax.vmap(lambda R, t: lifts.advance(reference, R, t, c * dt))(R_start, times)
-        per_node.append(jax.vmap(lambda R, t: _lift_data(reference, R, t))(Rc, times + c * dt))
+            j = 4 + 3 * middle.index(c)
+            partial = jax.vmap(lifts.magnus_step_from, in_axes=(0, 0, None))(*at(0, j, j + 1, j + 2), c * dt)
+            Rc, k = jax.vmap(lifts.apply_step)(R_start, partial), j + 2
+        per_node.append((Rc, *lifts.derivatives(Rc, qdot[:, k], qddot[:, k])))
     table = tuple(jnp.stack(x, axis=1) for x in zip(*per_node))
-    return table, R_end
+    if extra_times is None:
+        return table, R_end
+    return table, R_end, tuple(v[T.size:] for v in values)
 
 
 def _state_step(params, ctx, y):
@@ -165,10 +187,9 @@ def _run_chunk(params, table, q, qdot, *, save_every: int):
 @functools.partial(jax.jit, static_argnames=("reference", "num_steps", "save_every"))
 def _table_block(reference, R0, t0, dt, *, num_steps: int, save_every: int):
     """The lift table of one time block and the reference sampled at its save times."""
-    table, R_end = lift_table(reference, R0, t0, dt, num_steps)
     t_s = t0 + dt * save_every * jnp.arange(1, num_steps // save_every + 1, dtype=dt.dtype)
+    table, R_end, (qd, qd_dot, qd_ddot) = lift_table(reference, R0, t0, dt, num_steps, extra_times=t_s)
     Rd_s = jnp.concatenate([table[0][save_every::save_every, 0], R_end[None]])
-    qd, qd_dot, qd_ddot = jax.vmap(reference)(t_s)
     Rd_dot_s, _ = lifts.derivatives(Rd_s, qd_dot, qd_ddot)
     return table, R_end, (t_s, qd, qd_dot, Rd_s, Rd_dot_s)
 

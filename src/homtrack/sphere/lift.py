@@ -35,18 +35,18 @@ Reference = Callable[[Array], tuple[Array, Array, Array]]
 _GAUSS = (0.5 - math.sqrt(3.0) / 6.0, 0.5 + math.sqrt(3.0) / 6.0)
 
 
-def _fiber_generator(reference: Reference, t: Array, chart: Array) -> Array:
-    """``-Omega_f(t)`` in so(n): the fiber ODE's right-hand side is ``this @ F``."""
-    q, qdot, _ = reference(t)
+def _fiber_generator(q: Array, qdot: Array, chart: Array) -> Array:
+    """``-Omega_f`` in so(n) at a reference point ``(q, qdot)``: the fiber ODE's right-hand side
+    is ``this @ F``."""
     sigma, sigma_dot = jax.jvp(lambda x: sphere.section(x, chart), (q,), (qdot,))
     n = q.shape[-1] - 1
     return -(sigma.T @ sigma_dot)[:n, :n]
 
 
-def _step_chart(reference: Reference, t0: Array, h: Array) -> Array:
-    q0 = reference(t0)[0]
-    q1 = reference(t0 + h)[0]
-    return jnp.where(q0[-1] + q1[-1] >= 0.0, 0, 1)
+def magnus_times(t0: Array, h: Array) -> tuple[Array, Array, Array, Array]:
+    """The times at which a Magnus step from ``t0`` of size ``h`` reads the reference: ``t0``,
+    the two Gauss nodes and ``t0 + h``."""
+    return t0, t0 + _GAUSS[0] * h, t0 + _GAUSS[1] * h, t0 + h
 
 
 def advance(reference: Reference, Rd0: Array, t0: Array, h: Array) -> Array:
@@ -64,17 +64,26 @@ def magnus_step(reference: Reference, t0: Array, h: Array) -> tuple[Array, Array
     ``(sigma_j(q_d(t0)), exp(Omega), sigma_j(q_d(t0 + h)))`` for the step's chart ``j``, shapes
     ``(n+1, n+1), (n, n), (n+1, n+1)``. It can be evaluated for many steps at once (``vmap``),
     leaving only :func:`apply_step` sequential."""
-    q0 = reference(t0)[0]
+    q, qdot, _ = jax.vmap(reference)(jnp.stack(magnus_times(t0, h)))
+    return magnus_step_from(q, qdot, h)
+
+
+def magnus_step_from(q: Array, qdot: Array, h: Array) -> tuple[Array, Array, Array]:
+    """:func:`magnus_step` from the reference at :func:`magnus_times`: ``q``, ``qdot`` are
+    ``(4, n+1)``. A caller that needs the reference at many times evaluates it once for all of
+    them (one copy of its program in a compiled block, not one per use)."""
+    q0, q1 = q[0], q[3]
     n = q0.shape[-1] - 1
-    chart = _step_chart(reference, t0, h)
+    # The step's chart: the hemisphere of the reference at both ends.
+    chart = jnp.where(q0[-1] + q1[-1] >= 0.0, 0, 1)
     if n == 1:
         E = jnp.eye(1, dtype=q0.dtype)
     else:
-        A1 = _fiber_generator(reference, t0 + _GAUSS[0] * h, chart)
-        A2 = _fiber_generator(reference, t0 + _GAUSS[1] * h, chart)
+        A1 = _fiber_generator(q[1], qdot[1], chart)
+        A2 = _fiber_generator(q[2], qdot[2], chart)
         Om = 0.5 * h * (A1 + A2) + (math.sqrt(3.0) / 12.0) * h * h * (A2 @ A1 - A1 @ A2)
         E = expm_skew(Om)
-    return sphere.section(q0, chart), E, sphere.section(reference(t0 + h)[0], chart)
+    return sphere.section(q0, chart), E, sphere.section(q1, chart)
 
 
 def apply_step(Rd0: Array, step: tuple[Array, Array, Array]) -> Array:
