@@ -177,9 +177,12 @@ class SphereLift:
 def _evaluate(reference: Reference, t_grid: Array, Rd_grid: Array, num_nodes: Array, t: Array):
     def one(ti: Array) -> tuple[Array, Array, Array]:
         k = jnp.clip(jnp.searchsorted(t_grid, ti, side="right") - 1, 0, num_nodes - 2)
-        Rd = advance(reference, Rd_grid[k], t_grid[k], ti - t_grid[k])
-        _, qd_dot, qd_ddot = reference(ti)
-        Rd_dot, Rd_ddot = derivatives(Rd, qd_dot, qd_ddot)
+        h = ti - t_grid[k]
+        # One call of the reference for the Magnus step and the derivatives at ti: one copy of
+        # its program in this one's.
+        q, qdot, qddot = jax.vmap(reference)(jnp.stack([*magnus_times(t_grid[k], h), ti]))
+        Rd = apply_step(Rd_grid[k], magnus_step_from(q[:4], qdot[:4], h))
+        Rd_dot, Rd_ddot = derivatives(Rd, qdot[4], qddot[4])
         return Rd, Rd_dot, Rd_ddot
 
     return jax.vmap(one)(t)
