@@ -9,7 +9,8 @@ import os
 # slower one that does not.
 # XLA's CPU fusion emitters off: measured side by side on five compile-heavy tests, XLA
 # compilation took 37 s instead of 47 s and the runtime-bound 10^4-state aerial test 25 s instead
-# of 27 s. Set before jax starts its backend; the suite's subprocesses inherit it.
+# of 27 s; the whole suite's compilation fell from 1834 to 1129 worker-seconds. Set before jax
+# starts its backend; the suite's subprocesses inherit it (and Dask workers, study.shards.worker_env).
 os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_cpu_use_fusion_emitters=false").strip()
 
 import jax  # noqa: E402
