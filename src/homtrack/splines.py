@@ -241,15 +241,23 @@ def _evaluate(space: _Space, p: int, data: tuple, t: Array, order: int = 2) -> l
     def value(s):
         return space.point(_position(space, p, *data, s))
 
-    def velocity(s):
-        return space.velocity(*jax.jvp(value, (s,), (jnp.ones_like(s),)))
+    def value_and_velocity(s):
+        g, dg = jax.jvp(value, (s,), (jnp.ones_like(s),))
+        return [g, space.velocity(g, dg)]
+
+    def one_more(f):  # [x, ..., x^(k)] -> [x, ..., x^(k), x^(k+1)], from one jvp of f
+        def g(s):
+            out, tangent = jax.jvp(f, (s,), (jnp.ones_like(s),))
+            return out + [tangent[-1]]
+        return g
 
     def at(s):
-        out, f = [value(s)], velocity
-        for _ in range(order):
-            out.append(f(s))
-            f = (lambda h: lambda r: jax.jvp(h, (r,), (jnp.ones_like(r),))[1])(f)
-        return out
+        # Each level's primal output is the list below it, so the spline is traced once per
+        # level of nesting, not once per derivative and level (a smaller program to compile).
+        f = value_and_velocity
+        for _ in range(order - 1):
+            f = one_more(f)
+        return f(s) if order >= 1 else [value(s)]
 
     if t.ndim == 0:
         return at(t)
