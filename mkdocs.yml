@@ -119,3 +119,6 @@ nav:
       - homtrack.study: api/study.md
       - homtrack.core: api/core.md
       - CLI, plots, demos: api/tools.md
+
+extra_css:
+  - stylesheets/extra.css
