@@ -7,6 +7,7 @@ import os
 # entry, in compilation_cache.put_executable_and_time; one segmentation fault while reading one,
 # in get_executable_and_time). A run that saves minutes and fails at random is worse than a
 # slower one that does not.
+
 # XLA's CPU fusion emitters off: measured side by side on five compile-heavy tests, XLA
 # compilation took 37 s instead of 47 s and the runtime-bound 10^4-state aerial test 25 s instead
 # of 27 s; the whole suite's compilation fell from 1834 to 1129 worker-seconds. Set before jax
