@@ -52,6 +52,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from homtrack.core import validation
+from homtrack.core.compile import setup_jit
 from homtrack.core.shapes import Array
 from homtrack.core.so import quat_to_matrix, rodrigues_coefficients
 from homtrack.lie.groups import SE3, SO2, SO3, LieGroup, Product
@@ -469,7 +470,7 @@ def _as_elements(group: LieGroup, waypoints: Any, name: str = "waypoints") -> An
     return g
 
 
-@functools.partial(jax.jit, static_argnums=0)
+@functools.partial(setup_jit, static_argnums=0)
 def _geodesic_guess(group: LieGroup, t: Array, W: Any, s: Array) -> Array:
     """The differences between the piecewise geodesic through ``W`` sampled at ``s``."""
     k = jnp.clip(jnp.searchsorted(t, s, side="right") - 1, 0, t.shape[0] - 2)

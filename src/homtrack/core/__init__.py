@@ -10,6 +10,8 @@
 * :mod:`homtrack.core.linalg`: small solves without LAPACK, for matrices batched over states
   inside compiled loops (jaxlib's batched LU can deadlock on a small thread pool).
 * :mod:`homtrack.core.validation`: the input checks run once at each public boundary.
+* :mod:`homtrack.core.compile`: :func:`~homtrack.core.compile.setup_jit`, how the programs that run
+  once per call (checks, set-up derivations) are compiled.
 
 Imports run only downwards: ``core`` imports no other homtrack package.
 """

@@ -11,14 +11,18 @@ Conventions (``DESIGN.md``):
 All maps broadcast over leading axes and are safe to differentiate at the identity and, for
 ``so3_log``, at rotation angle pi (Taylor branches and the double-``where`` trick keep both
 values and gradients finite). Quaternions are scipy's scalar-last ``(x, y, z, w)``.
+
+Each map is jitted: called on arrays outside a compiled function it compiles one program per
+input shape rather than one per operation inside it; inside a compiled function it is inlined.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 
+import jax
 import jax.numpy as jnp
-import jax.scipy.linalg
 
 from homtrack.core.shapes import Array, ArrayLike
 
@@ -29,6 +33,7 @@ _SMALL_ANGLE = 1e-3
 __all__ = ["hat", "vee", "skew", "unskew", "so3_exp", "rodrigues_coefficients", "so3_log", "expm_skew", "quat_to_matrix", "matrix_to_quat"]
 
 
+@jax.jit
 def hat(w: ArrayLike) -> Array:
     """so(3) hat map: ``(*batch, 3) -> (*batch, 3, 3)`` with ``hat(w) @ b = w x b``."""
     w = jnp.asarray(w)
@@ -44,6 +49,7 @@ def hat(w: ArrayLike) -> Array:
     )
 
 
+@jax.jit
 def vee(W: ArrayLike) -> Array:
     """Inverse of :func:`hat`: ``(*batch, 3, 3) -> (*batch, 3)``.
 
@@ -64,6 +70,7 @@ def _dim_from_coords(k: int) -> int:
     return n
 
 
+@functools.partial(jax.jit, static_argnames="n")
 def skew(v: ArrayLike, n: int | None = None) -> Array:
     """General so(n) map: ``(*batch, n(n-1)/2) -> (*batch, n, n)``, upper triangle row-major.
 
@@ -81,6 +88,7 @@ def skew(v: ArrayLike, n: int | None = None) -> Array:
     return W - jnp.swapaxes(W, -1, -2)
 
 
+@jax.jit
 def unskew(W: ArrayLike) -> Array:
     """Inverse of :func:`skew`: ``(*batch, n, n) -> (*batch, n(n-1)/2)`` of the skew part."""
     W = jnp.asarray(W)
@@ -97,6 +105,7 @@ def _safe_norm(v: Array) -> tuple[Array, Array]:
     return jnp.where(nonzero, jnp.sqrt(jnp.where(nonzero, sq, 1.0)), 0.0), nonzero
 
 
+@jax.jit
 def rodrigues_coefficients(theta2: Array) -> tuple[Array, Array]:
     """``(sin t / t, (1 - cos t) / t^2)`` for ``theta2 = t^2``: the coefficients of
     ``exp(K) = I + a K + b K^2`` for any skew ``K`` with ``K^3 = -t^2 K`` (so(3), or a rotation
@@ -110,6 +119,7 @@ def rodrigues_coefficients(theta2: Array) -> tuple[Array, Array]:
     return a, b
 
 
+@jax.jit
 def so3_exp(w: ArrayLike) -> Array:
     """Exponential map so(3) -> SO(3), Rodrigues' formula: ``(*batch, 3) -> (*batch, 3, 3)``.
 
@@ -123,6 +133,7 @@ def so3_exp(w: ArrayLike) -> Array:
     return eye + a[..., None, None] * K + b[..., None, None] * (K @ K)
 
 
+@jax.jit
 def so3_log(R: ArrayLike) -> Array:
     """Logarithm SO(3) -> so(3): ``(*batch, 3, 3) -> (*batch, 3)``, angle in [0, pi] (rad).
 
@@ -159,6 +170,7 @@ def so3_log(R: ArrayLike) -> Array:
     return jnp.where(near_pi[..., None], w_pi, w_regular)
 
 
+@jax.jit
 def expm_skew(W: ArrayLike) -> Array:
     """Exponential of skew matrices so(n) -> SO(n): ``(*batch, n, n) -> (*batch, n, n)``.
 
@@ -202,6 +214,7 @@ def _expm_taylor(W: Array, degree: int = 12, max_squarings: int = 40) -> Array:
     return jax.lax.fori_loop(0, jnp.max(s, initial=0), square, out)
 
 
+@jax.jit
 def quat_to_matrix(quat: Array) -> Array:
     """Unit quaternion ``(x, y, z, w)`` (scalar last, as ``scipy.spatial.transform.Rotation``)
     to a rotation matrix: ``(*b, 4) -> (*b, 3, 3)``. The input is normalised first."""
@@ -218,6 +231,7 @@ def quat_to_matrix(quat: Array) -> Array:
     )
 
 
+@jax.jit
 def matrix_to_quat(R: Array) -> Array:
     """Rotation matrix to the unit quaternion ``(x, y, z, w)`` (scalar last) with ``w >= 0``.
 

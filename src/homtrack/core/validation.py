@@ -11,6 +11,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from homtrack.core.compile import setup_jit
 from homtrack.core.driver import NODES
 
 # The tolerance policy. A state, a lift or a group element given by a user is accepted when it
@@ -250,12 +251,12 @@ def returns_arrays(reference: Callable, names: tuple[str, ...], positions) -> No
                              "build it with jnp.array / jnp.stack")
 
 
-@functools.partial(jax.jit, static_argnums=0)
+@functools.partial(setup_jit, static_argnums=0)
 def _evaluate_reference(reference: Callable, times: jax.Array):
     return jax.vmap(lambda t: tuple(jnp.asarray(x) for x in reference(t)))(times)
 
 
-@functools.partial(jax.jit, static_argnums=0)
+@functools.partial(setup_jit, static_argnums=0)
 def reference_at(reference: Callable, t: jax.Array):
     """``reference(t)``, compiled: evaluated eagerly, a reference costs one dispatch (and, the
     first time, one compilation) per operation."""

@@ -18,6 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from homtrack.core.compile import setup_jit
 from homtrack.core.driver import run_blocks, scan_table, stage_row
 from homtrack.core.integrators import RK4, rk_step
 from homtrack.core.shapes import Array
@@ -127,7 +128,7 @@ def initial_lift(space: HomogeneousSpace, reference, t0: Array) -> Array:
     return control.correct_fiber(space, jnp.eye(space.group_size), reference(t0)[0], iterations=8)
 
 
-@functools.partial(jax.jit, static_argnames=("space", "reference"))
+@functools.partial(setup_jit, static_argnames=("space", "reference"))
 def _constraint_residuals(space, reference, q0, qdot0, times):
     """``|c(q0)|``, the tangency defect of ``qdot0`` and the same for the reference at ``times``."""
     def defects(q, v):
@@ -171,13 +172,13 @@ def _check_on_space(space, design, reference, q0, qdot0, t0, t1):
             raise ValueError(f"design.dissipation must be positive definite on T Q: {err}") from err
 
 
-@functools.partial(jax.jit, static_argnames=("reference",))
+@functools.partial(setup_jit, static_argnames=("reference",))
 def _reference_sample(reference, t):
     qd, qd_dot, _ = reference(t)
     return t, qd, qd_dot
 
 
-@functools.partial(jax.jit, static_argnames=("space", "reference"))
+@functools.partial(setup_jit, static_argnames=("space", "reference"))
 def _start(space, reference, q0, qdot0, t0):
     """The initial states projected onto TQ and the default lift at ``t0`` (one compiled call:
     op-by-op, these would compile dozens of small programs)."""

@@ -20,6 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from homtrack.core.compile import setup_jit
 from homtrack.general import control as gc
 from homtrack.general import spaces as S
 from homtrack.general.space import HomogeneousSpace, expm
@@ -146,7 +147,7 @@ PROBLEMS = {
 }
 
 
-@functools.partial(jax.jit, static_argnames=("space", "num"))
+@functools.partial(setup_jit, static_argnames=("space", "num"))
 def random_states(space: HomogeneousSpace, key, num: int, speed: float, spread: float = 3.0):
     """``num`` states: ``q = Phi(expm(sum c_i B_i), 0_Q)`` with ``c ~ N(0, spread^2)`` (on a compact
     space this covers it), and ``qdot`` an isotropic Gaussian of std ``speed`` projected onto T_q Q."""

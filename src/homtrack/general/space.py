@@ -31,6 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from homtrack.core import linalg
+from homtrack.core.compile import setup_jit
 from homtrack.core.shapes import Array
 
 
@@ -47,6 +48,7 @@ def user_code(what: str):
         ) from err
 
 
+@functools.partial(jax.jit, static_argnames=("squarings", "order"))
 def expm(X: Array, squarings: int = 10, order: int = 10) -> Array:
     """Matrix exponential by scaling and squaring with a fixed Taylor order, ``(*b, d, d)``.
 
@@ -404,7 +406,7 @@ def metric_facts(space: HomogeneousSpace, metric: Callable[[Array], Array]) -> t
 
 # Construction and validation evaluate a handful of small functions at the origin and at random
 # points: compiled as a few programs, not op by op (which compiles every primitive once: seconds).
-@functools.partial(jax.jit, static_argnums=(0, 1))
+@functools.partial(setup_jit, static_argnums=(0, 1))
 def _metric_samples(space: HomogeneousSpace, metric, ambient, coeffs):
     """``metric`` at the ambient points ``ambient (k, N)`` and at ``Phi(expm(c . B), 0_Q)`` for
     each row ``c`` of ``coeffs``."""
@@ -413,12 +415,12 @@ def _metric_samples(space: HomogeneousSpace, metric, ambient, coeffs):
     return jax.vmap(metric)(ambient), jax.vmap(metric)(on_Q)
 
 
-@functools.partial(jax.jit, static_argnums=0)
+@functools.partial(setup_jit, static_argnums=0)
 def _infinitesimal_action_at(space: HomogeneousSpace, q):
     return space.infinitesimal_action(q)
 
 
-@functools.partial(jax.jit, static_argnums=0)
+@functools.partial(setup_jit, static_argnums=0)
 def _complement_action_at(space: HomogeneousSpace, complement):
     o, eye = jnp.asarray(space.origin), jnp.eye(space.group_size)
     return jax.vmap(lambda X: jax.jvp(lambda g: space.action(g, o), (eye,), (X,))[1], out_axes=-1)(complement)
@@ -429,7 +431,7 @@ def _jacobian_and_metric(space: HomogeneousSpace, q):
     return space.constraint_jacobian(q), space.metric(q)
 
 
-@functools.partial(jax.jit, static_argnums=0)
+@functools.partial(setup_jit, static_argnums=0)
 def _origin_data(space: HomogeneousSpace):
     """``c(0_Q)``, ``dPhi^{0_Q}``, ``C(0_Q)`` and ``M(0_Q)``."""
     o = jnp.asarray(space.origin)
@@ -437,7 +439,7 @@ def _origin_data(space: HomogeneousSpace):
             space.metric(o))
 
 
-@functools.partial(jax.jit, static_argnums=0)
+@functools.partial(setup_jit, static_argnums=0)
 def _invariance_trials(space: HomogeneousSpace, cg, ch, cq, nv, nw):
     """Random checks of the left-action law and of the metric's invariance (vmapped over trials)."""
 

@@ -13,6 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from homtrack.core import validation as check
+from homtrack.core.compile import setup_jit
 from homtrack.core.shapes import Array
 from homtrack.lie import control
 from homtrack.lie.groups import LieGroup
@@ -84,7 +85,7 @@ def tracking_torque(
     return _jit_torque(group, g_, xi_, gd_, xid_, xidd_, jnp.asarray(I), jnp.asarray(D), nav)
 
 
-@functools.partial(jax.jit, static_argnums=0)
+@functools.partial(setup_jit, static_argnums=0)
 def _evaluate_reference(reference: GroupReference, times: Array):
     return jax.vmap(reference)(times)
 

@@ -24,6 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from homtrack.core.compile import setup_jit
 from homtrack.core.driver import NODES, run_blocks, scan_table, stage_row
 from homtrack.core.integrators import RK4, rk_step
 from homtrack.core.shapes import Array
@@ -194,7 +195,7 @@ def _table_block(reference, R0, t0, dt, *, num_steps: int, save_every: int):
     return table, R_end, (t_s, qd, qd_dot, Rd_s, Rd_dot_s)
 
 
-@functools.partial(jax.jit, static_argnames=("reference",))
+@functools.partial(setup_jit, static_argnames=("reference",))
 def _reference_sample(reference, Rd, t):
     qd, qd_dot, qd_ddot = reference(t)
     Rd_dot, _ = lifts.derivatives(Rd, qd_dot, qd_ddot)

@@ -10,9 +10,12 @@ the origin is ``0_{S^n} = e_n``, the last basis vector; the metric is ``m`` time
 The principal bundle ``pi: SO(n+1) -> S^n, R -> R e_n`` is trivialised over two charts by the
 sections of :func:`section`: chart 0 is singular only at ``-e_n``, chart 1 only at ``+e_n``.
 Shapes follow :mod:`homtrack.core.shapes`.
+Each map is jitted, as in :mod:`homtrack.core.so`: an eager call compiles one program per shape.
 """
 
 from __future__ import annotations
+
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -20,22 +23,26 @@ import jax.numpy as jnp
 from homtrack.core.shapes import Array, ArrayLike
 
 
+@functools.partial(jax.jit, static_argnums=0)
 def origin(n: int) -> Array:
     """The origin ``e_n`` of S^n: shape ``(n+1,)``."""
     return jnp.zeros(n + 1).at[n].set(1.0)
 
 
+@jax.jit
 def action(R: ArrayLike, q: ArrayLike) -> Array:
     """The action ``Psi(R, q) = R q`` (eq. ``sphere_action``): ``(*b, n+1, n+1), (*b, n+1)``."""
     return jnp.einsum("...ij,...j->...i", jnp.asarray(R), jnp.asarray(q))
 
 
+@jax.jit
 def project_tangent(q: ArrayLike, v: ArrayLike) -> Array:
     """Orthogonal projection of ``v`` onto ``T_q S^n``: ``(I - q q^T) v``, shape ``(*b, n+1)``."""
     q, v = jnp.asarray(q), jnp.asarray(v)
     return v - jnp.sum(q * v, axis=-1, keepdims=True) * q
 
 
+@jax.jit
 def project_state(q: ArrayLike, qdot: ArrayLike) -> tuple[Array, Array]:
     """Nearest point of TS^n: normalise ``q`` and make ``qdot`` tangent at it."""
     q = jnp.asarray(q)
@@ -43,11 +50,13 @@ def project_state(q: ArrayLike, qdot: ArrayLike) -> tuple[Array, Array]:
     return q, project_tangent(q, qdot)
 
 
+@jax.jit
 def metric(v: ArrayLike, w: ArrayLike, mass: float = 1.0) -> Array:
     """The invariant metric ``m rho(v, w) = m v . w`` on tangent vectors at the same point."""
     return mass * jnp.sum(jnp.asarray(v) * jnp.asarray(w), axis=-1)
 
 
+@jax.jit
 def horizontal(u: ArrayLike) -> Array:
     """The element ``[[0, u], [-u^T, 0]]`` of q: ``(*b, n) -> (*b, n+1, n+1)``."""
     u = jnp.asarray(u)
@@ -57,6 +66,7 @@ def horizontal(u: ArrayLike) -> Array:
     return X.at[..., n, :n].set(-u)
 
 
+@jax.jit
 def split(X: ArrayLike) -> tuple[Array, Array]:
     """Reductive split of ``X`` in so(n+1) into its f and q parts (each ``(*b, n+1, n+1)``)."""
     X = jnp.asarray(X)
@@ -65,6 +75,7 @@ def split(X: ArrayLike) -> tuple[Array, Array]:
     return Xf, X - Xf
 
 
+@jax.jit
 def embed_fiber(F: ArrayLike) -> Array:
     """Stabilizer element ``blockdiag(F, 1)`` from ``F`` in SO(n): ``(*b, n, n) -> (*b, n+1, n+1)``."""
     F = jnp.asarray(F)
@@ -73,6 +84,7 @@ def embed_fiber(F: ArrayLike) -> Array:
     return out.at[..., :n, :n].set(F).at[..., n, n].set(1.0)
 
 
+@jax.jit
 def rotation_between(a: ArrayLike, b: ArrayLike) -> Array:
     """The rotation in the plane of unit vectors ``a`` and ``b`` taking ``a`` to ``b``.
 
@@ -88,11 +100,13 @@ def rotation_between(a: ArrayLike, b: ArrayLike) -> Array:
     return eye + W + (W @ W) / den[..., None, None]
 
 
+@functools.partial(jax.jit, static_argnums=0)
 def _flip(n: int) -> Array:
     """A fixed rotation ``S`` with ``S e_n = -e_n``: the half-turn in the (e_{n-1}, e_n) plane."""
     return jnp.diag(jnp.ones(n + 1).at[n - 1].set(-1.0).at[n].set(-1.0))
 
 
+@jax.jit
 def section(q: ArrayLike, chart: ArrayLike) -> Array:
     """Local section ``sigma_j`` of ``pi: SO(n+1) -> S^n``, ``sigma_j(q) e_n = q``.
 
@@ -108,12 +122,14 @@ def section(q: ArrayLike, chart: ArrayLike) -> Array:
     return jnp.where((jnp.asarray(chart) == 0)[..., None, None], s0, s1)
 
 
+@jax.jit
 def chart_for(q: ArrayLike) -> Array:
     """The chart whose singularity is farther from ``q``: 0 if ``q . e_n >= 0``, else 1."""
     q = jnp.asarray(q)
     return jnp.where(q[..., -1] >= 0.0, 0, 1)
 
 
+@functools.partial(jax.jit, static_argnames=("num", "n"))
 def random_states(
     key: Array, num: int, n: int, *, speed_std: float = 1.0
 ) -> tuple[Array, Array]:

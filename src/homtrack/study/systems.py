@@ -26,6 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from homtrack.core.compile import setup_jit
 from homtrack.core.driver import stage_row, stage_times
 from homtrack.core.integrators import RK4, rk_step
 from homtrack.core.shapes import Array
@@ -178,7 +179,7 @@ def _rigid_bodies(J, scales: np.ndarray) -> np.ndarray:
 def _closed_loop_matrix(system: System, controller: str) -> np.ndarray:
     # once per (system, controller) and process: every study reports it, and it compiles
     field, d = system.closed_loop_field(controller)
-    return np.asarray(jax.jit(jax.jacfwd(field))(jnp.zeros(2 * d)))
+    return np.asarray(setup_jit(jax.jacfwd(field))(jnp.zeros(2 * d)))
 
 
 # --- S^2 -------------------------------------------------------------------------------------------
