@@ -12,7 +12,11 @@ import os
 # compilation took 37 s instead of 47 s and the runtime-bound 10^4-state aerial test 25 s instead
 # of 27 s; the whole suite's compilation fell from 1834 to 1129 worker-seconds. Set before jax
 # starts its backend; the suite's subprocesses inherit it (and Dask workers, study.shards.worker_env).
-os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_cpu_use_fusion_emitters=false").strip()
+# LLVM at optimisation level 1 rather than 3: measured on two of homtrack's programs (the sphere's
+# lift table and a Lie-group reference; one process, medians of four), compilation 18% shorter
+# and the compiled programs as fast. homtrack.core.compile.setup_jit's level 0 overrides it.
+os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
+                           + " --xla_cpu_use_fusion_emitters=false --xla_backend_optimization_level=1").strip()
 
 import jax  # noqa: E402
 

@@ -10,7 +10,8 @@ the origin is ``0_{S^n} = e_n``, the last basis vector; the metric is ``m`` time
 The principal bundle ``pi: SO(n+1) -> S^n, R -> R e_n`` is trivialised over two charts by the
 sections of :func:`section`: chart 0 is singular only at ``-e_n``, chart 1 only at ``+e_n``.
 Shapes follow :mod:`homtrack.core.shapes`.
-Each map is jitted, as in :mod:`homtrack.core.so`: an eager call compiles one program per shape.
+Each map but :func:`random_states` is jitted, as in :mod:`homtrack.core.so`: an eager call compiles
+one program per shape. (Eager, the sampler's two Gaussian draws share one compiled program.)
 """
 
 from __future__ import annotations
@@ -129,7 +130,6 @@ def chart_for(q: ArrayLike) -> Array:
     return jnp.where(q[..., -1] >= 0.0, 0, 1)
 
 
-@functools.partial(jax.jit, static_argnames=("num", "n"))
 def random_states(
     key: Array, num: int, n: int, *, speed_std: float = 1.0
 ) -> tuple[Array, Array]:
