@@ -12,11 +12,9 @@ import os
 # compilation took 37 s instead of 47 s and the runtime-bound 10^4-state aerial test 25 s instead
 # of 27 s; the whole suite's compilation fell from 1834 to 1129 worker-seconds. Set before jax
 # starts its backend; the suite's subprocesses inherit it (and Dask workers, study.shards.worker_env).
-# LLVM at optimisation level 1 rather than 3: measured on two of homtrack's programs (the sphere's
-# lift table and a Lie-group reference; one process, medians of four), compilation 18% shorter
-# and the compiled programs as fast. homtrack.core.compile.setup_jit's level 0 overrides it.
-os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
-                           + " --xla_cpu_use_fusion_emitters=false --xla_backend_optimization_level=1").strip()
+# (LLVM at level 1 instead was tried: compilation 10-18% shorter on three programs, but the
+# runtime-bound heavy-top Monte-Carlo took 61 / 79 s against 53 / 57 s, so it is not set.)
+os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_cpu_use_fusion_emitters=false").strip()
 
 import jax  # noqa: E402
 
