@@ -279,7 +279,7 @@ def _chain(space: _Space, p0: Any, diffs: Array) -> Any:
 _chain_jit = jax.jit(_chain, static_argnums=0)
 
 
-@functools.partial(jax.jit, static_argnums=(0, 1))
+@functools.partial(setup_jit, static_argnums=(0, 1))
 def _fit_step(space: _Space, p: int, times: Array, coeffs: Array, rates: Array, p0: Any, targets: Any, frames: Any,
               boundary: Array, x: Array) -> tuple[Array, Array]:
     """The fit's residual and its Jacobian in the differences ``x`` (flattened). Everything is an
