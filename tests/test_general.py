@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from conftest import fast_first, random_rotation
 
+from homtrack.core.compile import setup_jit
 from homtrack.core.so import hat, skew, vee
 from homtrack.general import control as gc
 from homtrack.general import spaces as S
@@ -63,7 +64,7 @@ def _random_state(sp, rng):
 def test_theorem1_reduces_to_corollary1_on_spheres(rng, n):
     sp = space(f"S{n}")
     design = gc.TrackingDesign(S.sphere_navigation(n, 2.0), kd=1.3 / 0.7)  # nu = kD rho = (kD/m) kappa
-    force = jax.jit(functools.partial(gc.tracking_force, sp, design))
+    force = setup_jit(functools.partial(gc.tracking_force, sp, design))
     for _ in range(5):
         q, qdot = _random_state(sp, rng)
         Rd = random_rotation(rng, n + 1)
@@ -85,7 +86,7 @@ def test_theorem1_reduces_to_corollary2_on_so3(rng):
     design = gc.TrackingDesign(lambda q: jnp.trace(K @ (jnp.eye(3) - q.reshape(3, 3))),
                                dissipation=S.so3_metric(D))
     G = SO3()
-    force = jax.jit(functools.partial(gc.tracking_force, sp, design))
+    force = setup_jit(functools.partial(gc.tracking_force, sp, design))
     for _ in range(5):
         R, Rd = random_rotation(rng, 3), random_rotation(rng, 3)
         w, wd, wdd = (rng.standard_normal(3) for _ in range(3))
@@ -118,7 +119,7 @@ def test_error_dynamics_identity_on_every_space(rng, name):
     sp = space(name)
     design = gc.TrackingDesign(NAV[name], kd=0.8)
 
-    @jax.jit
+    @setup_jit
     def gap(q, qdot, g, Xi, Xi_dot):
         f = gc.tracking_force(sp, design, q, qdot, g, Xi, Xi_dot)
         return _identity_gap(sp, design, q, qdot, sp.acceleration(q, qdot, sp.sharp(q, f)), g, Xi, Xi_dot)
@@ -143,9 +144,9 @@ def test_general_lift_is_exact_and_horizontal(rng, name):
         return q, v, a
 
     g = gc.correct_fiber(sp, jnp.eye(sp.group_size), ref(0.0)[0], iterations=8)
-    step = jax.jit(lambda g, t: gc.lift_step(sp, ref, g, t, 0.05))
-    velocity = jax.jit(lambda g, t: gc.lift_velocity(sp, g, *ref(t))[0])
-    position = jax.jit(lambda g, t: (sp.action(g, jnp.asarray(sp.origin)), ref(t)[0]))
+    step = setup_jit(lambda g, t: gc.lift_step(sp, ref, g, t, 0.05))
+    velocity = setup_jit(lambda g, t: gc.lift_velocity(sp, g, *ref(t))[0])
+    position = setup_jit(lambda g, t: (sp.action(g, jnp.asarray(sp.origin)), ref(t)[0]))
     stab = jnp.asarray(sp._stabilizer_basis(np.asarray(sp.infinitesimal_action(jnp.asarray(sp.origin)))))
     for k in range(40):
         t = 0.05 * k
@@ -167,7 +168,7 @@ def test_feedback_transformation_makes_the_double_pendulum_the_invariant_system(
     inv = HomogeneousSpace(name="S2xS2-inv", constraint=sp.constraint, basis=sp.basis, action=sp.action,
                            origin=sp.origin, metric=lambda q: jnp.diag(jnp.array([(m1 + m2) * l1**2] * 3 + [m2 * l2**2] * 3)),
                            complement=sp.complement)
-    @jax.jit
+    @setup_jit
     def both(q, qdot, f_virtual):
         u = gc.feedback_transformation(inv, actual, q, qdot, f_virtual)
         return gc.actual_acceleration(inv, actual, q, qdot, u), inv.acceleration(q, qdot, inv.sharp(q, f_virtual))
@@ -212,12 +213,12 @@ def test_closed_loop_error_matches_an_independent_integration_of_the_error_syste
     out = simulate(sp, design, ref, q0, qd0, t_final=2.0, dt=5e-3, save_every=40, actual=p.actual)
     N = sp.ambient_dim
 
-    @jax.jit
+    @setup_jit
     def error(q, qdot, g, t):
         Xi, Xi_dot = gc.lift_velocity(sp, g, *ref(t))
         return gc.error_state(sp, q, qdot, g, Xi, Xi_dot)
 
-    @jax.jit
+    @setup_jit
     def rhs(z):
         e, v = z[:N], z[N:]
         return jnp.concatenate([v, sp.acceleration(e, v, gc.error_dynamics(sp, design, e, v))])
@@ -244,7 +245,7 @@ def test_error_dynamics_identity_through_remark_1(rng, case):
     p = PROBLEMS[case]()
     sp, design, actual = p.space, p.design, p.actual
 
-    @jax.jit
+    @setup_jit
     def gap(q, qdot, g, Xi, Xi_dot):
         f = gc.tracking_force(sp, design, q, qdot, g, Xi, Xi_dot)
         qddot = gc.actual_acceleration(sp, actual, q, qdot, gc.feedback_transformation(sp, actual, q, qdot, f))
@@ -264,7 +265,7 @@ def test_heavy_top_plant_is_euler_equations_with_gravity(rng):
     m, grav, c = 1.3, 9.81, np.array([0.05, -0.02, 0.2])
     sp = S.so3_space(np.eye(3))
     top = S.heavy_top(J, m, c, grav)
-    acc = jax.jit(lambda q, qdot, f: gc.actual_acceleration(sp, top, q, qdot, f))
+    acc = setup_jit(lambda q, qdot, f: gc.actual_acceleration(sp, top, q, qdot, f))
     for _ in range(3):
         R = random_rotation(rng, 3)
         w = rng.standard_normal(3)
@@ -311,7 +312,7 @@ def test_stiefel_navigation_has_the_origin_as_its_only_minimum():
     sp = space("V2R4")
     P = S.stiefel_navigation(4, 2, (8.0, 4.0))
 
-    @jax.jit
+    @setup_jit
     def descend(q):
         def body(q, _):
             g = sp.project(q, jax.grad(P)(q))
@@ -411,7 +412,7 @@ def test_force_acceleration_is_the_acceleration_of_the_sharp_force(rng, name):
         sp = gc._with_metric(S.so3_space(np.eye(3)), S.so3_metric(np.diag([0.3, 0.5, 0.7])))
     else:
         sp = space(name)
-    one = jax.jit(lambda q, v, f: (sp.force_acceleration(q, v, f), sp.acceleration(q, v, sp.sharp(q, f))))
+    one = setup_jit(lambda q, v, f: (sp.force_acceleration(q, v, f), sp.acceleration(q, v, sp.sharp(q, f))))
     for _ in range(3):
         q, qdot = _random_state(sp, rng)
         fast, slow = one(q, qdot, rng.standard_normal(q.size))
