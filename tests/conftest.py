@@ -70,6 +70,41 @@ if _COMPILE_LOG:
             fh.write(json.dumps(row) + "\n")
 
 
+# HOMTRACK_COMPILE_SITES=FILE: seconds of tracing, lowering and compilation per compiled program
+# and the line that called it (the innermost frame in src/homtrack, else in tests/), summed over
+# the session and appended to FILE as one JSON object per worker: which eager calls compile.
+_COMPILE_SITES = os.environ.get("HOMTRACK_COMPILE_SITES")
+if _COMPILE_SITES:
+    import traceback
+
+    from jax import monitoring
+
+    _sites: dict[str, list] = {}
+
+    def _record_site(event: str, duration: float, fun_name: str = "?", **_) -> None:
+        if event not in _COMPILE_EVENTS:
+            return
+        frames = [f for f in traceback.extract_stack() if f.filename != __file__]
+        inner = [f for f in frames if f"{os.sep}src{os.sep}homtrack{os.sep}" in f.filename] or \
+                [f for f in frames if f"{os.sep}tests{os.sep}" in f.filename]
+        where = "?"
+        if inner:
+            path = inner[-1].filename
+            path = path.rsplit(f"{os.sep}homtrack{os.sep}", 1)[-1] if f"{os.sep}src{os.sep}" in path else os.path.basename(path)
+            where = f"{path}:{inner[-1].lineno}"
+        entry = _sites.setdefault(f"{fun_name} @ {where}", [0, 0.0])
+        entry[0] += _COMPILE_EVENTS[event] == "compile"
+        entry[1] += duration
+
+    monitoring.register_event_duration_secs_listener(_record_site)
+
+    def pytest_unconfigure(config):
+        import json
+
+        with open(_COMPILE_SITES, "a") as fh:
+            fh.write(json.dumps({"worker": os.environ.get("PYTEST_XDIST_WORKER", "main"), "sites": _sites}) + "\n")
+
+
 # HOMTRACK_MODULE_LOG=FILE: the homtrack functions that ran (entered at least once) are appended
 # to FILE, one "module:function" per line and worker: which modules a tier of tests exercises.
 _MODULE_LOG = os.environ.get("HOMTRACK_MODULE_LOG")
