@@ -16,10 +16,8 @@ SETUP_OPTIONS = {"xla_backend_optimization_level": 0}
 """XLA options of :func:`setup_jit`'s programs."""
 
 
-def setup_jit(fun=None, **jit_kwargs):
+def setup_jit(fun, **jit_kwargs):
     """``jax.jit`` for a program that runs once per call on small inputs (checks, set-up
     derivations): compiled with :data:`SETUP_OPTIONS`. Use as ``@setup_jit`` or
     ``@functools.partial(setup_jit, static_argnums=0)``; not for a loop over states."""
-    if fun is None:
-        return lambda f: setup_jit(f, **jit_kwargs)
     return jax.jit(fun, compiler_options=SETUP_OPTIONS, **jit_kwargs)
