@@ -158,6 +158,33 @@ def test_the_velocity_and_its_derivatives_are_those_of_the_curve(name, degree, o
     np.testing.assert_allclose(a, jets[1], atol=1e-12)
 
 
+@pytest.mark.parametrize("name,degree", fast_first([("SO3", 3), ("S3", 5), ("SE3", 3), ("R3xSO3", 3), ("S2", 3)],
+                                                   several=True))
+def test_the_closed_form_jet_is_nested_forward_mode_of_the_position(name, degree):
+    """The velocity and its derivative in closed form (products of one-parameter subgroups)
+    against two nested ``jax.jvp`` of the position formula itself, to round-off, inside the
+    spans and where the spline is held before and after its waypoints."""
+    from homtrack import splines as S
+
+    sp = _spline(name, degree)
+    space, data = sp._space, sp._data
+    value = lambda s: space.point(S._position(space, degree, *data, s))  # noqa: E731
+    if isinstance(sp, SphereSpline):
+        def velocity(s):
+            return jax.jvp(value, (s,), (1.0,))[1]
+    else:
+        def velocity(s):
+            g, g_dot = jax.jvp(value, (s,), (1.0,))
+            return sp.group.body_velocity(g, g_dot)
+    ts = np.concatenate([np.random.default_rng(1).uniform(TIMES[0], TIMES[-1], 6), [-0.5, TIMES[-1] + 0.4]])
+    closed = S._evaluate(space, degree, data, jnp.asarray(ts))
+    for i, t in enumerate(map(jnp.asarray, ts)):
+        v, v_dot = jax.jvp(velocity, (t,), (1.0,))
+        np.testing.assert_allclose(closed[1][i], v, atol=1e-12)
+        np.testing.assert_allclose(closed[2][i], v_dot, atol=1e-11 * (1 + float(jnp.abs(v_dot).max())))
+    assert float(jnp.abs(closed[1][:6]).max()) > 0.1 and float(jnp.abs(closed[1][6:]).max()) == 0.0  # it moves, then holds
+
+
 @pytest.mark.parametrize("name,degree,order", fast_first([("R2", 5, 5), ("SO3", 3, 3), ("SO3", 5, 4), ("S3", 5, 4)], several=True))
 def test_derivatives_up_to_degree_minus_one_are_continuous_across_every_knot(name, degree, order):
     """One-sided limits at each interior knot: the position's first p - 1 derivatives agree

@@ -26,10 +26,10 @@ the waypoints sampled at the Greville abscissae, Jacobian by ``jax.jacfwd``. Eve
 then checked to 1e-10.
 
 **Derivatives.** ``spline(t) -> (g_d, xi_d, xi_d_dot)`` in homtrack's conventions (body
-velocities; for ``Product(Rn(3), SO3())`` the linear velocity in world coordinates): the spline is
-a :class:`~homtrack.lie.references.GroupCurve`, so the velocities are forward-mode derivatives of
-the position formula, exact. ``spline.derivatives(t, order)`` returns the body velocity and its
-next ``order - 1`` derivatives (the quadrotor's flatness needs 4).
+velocities; for ``Product(Rn(3), SO3())`` the linear velocity in world coordinates), exact: the
+velocity and its derivative in closed form, since each factor moves along its own one-parameter
+subgroup (:func:`_jet`), and further derivatives by forward mode. ``spline.derivatives(t, order)``
+returns the body velocity and its next ``order - 1`` derivatives (the quadrotor's flatness needs 4).
 
 Times before the first waypoint or after the last hold the end configuration.
 
@@ -115,8 +115,20 @@ class _Space(abc.ABC):
         """What the spline's value is: the element itself, or ``X e_n`` on the sphere."""
 
     @abc.abstractmethod
-    def velocity(self, X: Any, X_dot: Any) -> Array:
-        """The reference's velocity: the body velocity on a group, ``q_dot`` on the sphere."""
+    def identity(self) -> Any: ...
+
+    @abc.abstractmethod
+    def transport(self, S: Any, v: Array) -> Any:
+        """``Ad_{S^-1} v`` for ``v`` in the differences' coordinates, as a Lie algebra element."""
+
+    @abc.abstractmethod
+    def bracket(self, a: Any, b: Any) -> Any:
+        """``[a, b]`` of two Lie algebra elements as :meth:`transport` returns them."""
+
+    @abc.abstractmethod
+    def jet(self, X: Any, xi: Any, xi_dot: Any) -> list:
+        """``[value, velocity, its derivative]`` from ``X``, its body velocity ``xi`` and ``xi_dot``:
+        ``[X, xi, xi_dot]`` on a group, ``[q, q_dot, q_ddot]`` on the sphere."""
 
     @abc.abstractmethod
     def end_rates(self, points: Any, diffs: Array, rates: Array, frames: Any) -> Array:
@@ -144,8 +156,17 @@ class _OnGroup(_Space):
     def point(self, X):
         return X
 
-    def velocity(self, X, X_dot):
-        return self.group.body_velocity(X, X_dot)
+    def identity(self):
+        return self.group.identity()
+
+    def transport(self, S, v):
+        return self.group.Ad_inv_apply(S, v)
+
+    def bracket(self, a, b):
+        return self.group.bracket(a, b)
+
+    def jet(self, X, xi, xi_dot):
+        return [X, xi, xi_dot]
 
     def end_rates(self, points, diffs, rates, frames):
         (s1, s11, s12), (e1, e22, e21) = rates[:3], rates[3:]
@@ -190,8 +211,20 @@ class _OnSphere(_Space):
     def point(self, X):
         return X[..., :, self.n]
 
-    def velocity(self, X, X_dot):
-        return X_dot
+    def identity(self):
+        return jnp.eye(self.n + 1)
+
+    def transport(self, S, v):
+        from homtrack.sphere.space import horizontal
+
+        return S.T @ horizontal(v) @ S  # so(n+1) matrices: the body velocity of a frame
+
+    def bracket(self, a, b):
+        return a @ b - b @ a
+
+    def jet(self, X, xi, xi_dot):
+        # q = X e_n, q_dot = X xi e_n, q_ddot = X (xi^2 + xi_dot) e_n
+        return [X[:, self.n], X @ xi[:, self.n], X @ (xi @ xi + xi_dot)[:, self.n]]
 
     def end_rates(self, points, diffs, rates, frames):
         from homtrack.sphere.space import horizontal
@@ -214,37 +247,62 @@ class _OnSphere(_Space):
 # -- evaluation and fitting, module level so that splines of one shape share compiled code -----
 
 
-def _position(space: _Space, p: int, times: Array, coeffs: Array, points: Any, diffs: Array, t: Array) -> Any:
-    """``X(t) = P_s prod_{r=1}^{p} Exp(Btilde_{s+r}(t) d_{s+r})`` on the span ``s`` of ``t``."""
+def _span(p: int, times: Array, coeffs: Array, diffs: Array, t: Array, rates: int = 0):
+    """The span ``s`` of ``t``, the factors' differences ``d (p, dim)`` and the cumulative basis
+    ``Btilde_{s+r}`` at ``t`` with its first ``rates`` time derivatives, ``(1 + rates, p)``.
+    Outside ``[t_0, t_K-1]`` the spline is held: its basis is frozen and its rates are zero."""
     lo, hi = times[0], times[-1]
-    # Held outside [t_0, t_K-1]; where, not clip, so the derivative at t_0 itself is the
-    # spline's (clip's derivative at its bounds is 1/2).
+    inside = (t >= lo) & (t <= hi)
+    # where, not clip, so the derivative at t_0 itself is the spline's (clip's at its bounds is 1/2)
     t = jnp.where(t < lo, lo, jnp.where(t > hi, hi, t))
     s = jnp.clip(jnp.searchsorted(times, t, side="right", method="compare_all") - 1, 0, times.shape[0] - 2)
     u = t - times[s]
     powers = [jnp.ones_like(u)]
     for _ in range(p):
         powers.append(powers[-1] * u)
-    lam = coeffs[s] @ jnp.stack(powers)
-    d = jax.lax.dynamic_slice_in_dim(diffs, s, p, axis=0)
+    zero = jnp.zeros_like(u)
+    # d^j/du^j u^k = k! / (k - j)! u^(k - j)
+    rows = [jnp.stack([float(np.prod(np.arange(k - j + 1, k + 1))) * powers[k - j] if k >= j else zero
+                       for k in range(p + 1)]) for j in range(rates + 1)]
+    lam = jnp.stack([coeffs[s] @ row for row in rows])
+    lam = lam.at[1:].multiply(inside)
+    return s, jax.lax.dynamic_slice_in_dim(diffs, s, p, axis=0), lam
+
+
+def _position(space: _Space, p: int, times: Array, coeffs: Array, points: Any, diffs: Array, t: Array) -> Any:
+    """``X(t) = P_s prod_{r=1}^{p} Exp(Btilde_{s+r}(t) d_{s+r})`` on the span ``s`` of ``t``."""
+    s, d, (lam,) = _span(p, times, coeffs, diffs, t)
     g = _TREE(lambda x: x[s], points)
     for r in range(p):
         g = space.compose(g, space.exp(lam[r] * d[r]))
     return g
 
 
+def _jet(space: _Space, p: int, times: Array, coeffs: Array, points: Any, diffs: Array, t: Array) -> list:
+    """``[value, velocity, its derivative]`` at one ``t``, in closed form. Each factor ``E_r =
+    Exp(lam_r d_r)`` moves along its own one-parameter subgroup, so its body velocity is
+    ``lam_r' d_r``; with ``S_r = E_{r+1} ... E_p``, ``w_r = Ad_{S_r^-1}(lam_r' d_r)`` and
+    ``eta_r = w_{r+1} + ... + w_p`` (the body velocity of ``S_r``),
+
+        xi = sum_r w_r,     xi_dot = sum_r Ad_{S_r^-1}(lam_r'' d_r) - [eta_r, w_r],
+
+    from ``d/dt Ad_{S^-1} v = -[eta_S, Ad_{S^-1} v]``. No differentiation is traced, so the program
+    is a few times smaller than nested forward mode's."""
+    s, d, (lam, lam1, lam2) = _span(p, times, coeffs, diffs, t, rates=2)
+    S, xi, xi_dot = space.identity(), None, None
+    for r in reversed(range(p)):
+        w, a = space.transport(S, lam1[r] * d[r]), space.transport(S, lam2[r] * d[r])
+        xi, xi_dot = (w, a) if xi is None else (xi + w, xi_dot + a - space.bracket(xi, w))
+        S = space.compose(space.exp(lam[r] * d[r]), S)
+    return space.jet(space.compose(_TREE(lambda x: x[s], points), S), xi, xi_dot)
+
+
 @functools.partial(jax.jit, static_argnums=(0, 1, 4))
 def _evaluate(space: _Space, p: int, data: tuple, t: Array, order: int = 2) -> list:
     """``[value, velocity, ..., (order - 1)-th derivative of the velocity]`` at ``t`` (any
-    shape; outputs gain its leading axes) by nested forward-mode differentiation. The spline's
-    data are arguments, so splines of one shape share one compiled program."""
-
-    def value(s):
-        return space.point(_position(space, p, *data, s))
-
-    def value_and_velocity(s):
-        g, dg = jax.jvp(value, (s,), (jnp.ones_like(s),))
-        return [g, space.velocity(g, dg)]
+    shape; outputs gain its leading axes): up to the velocity's first derivative in closed form
+    (:func:`_jet`), each further one by forward-mode differentiation of the one before. The
+    spline's data are arguments, so splines of one shape share one compiled program."""
 
     def one_more(f):  # [x, ..., x^(k)] -> [x, ..., x^(k), x^(k+1)], from one jvp of f
         def g(s):
@@ -253,12 +311,10 @@ def _evaluate(space: _Space, p: int, data: tuple, t: Array, order: int = 2) -> l
         return g
 
     def at(s):
-        # Each level's primal output is the list below it, so the spline is traced once per
-        # level of nesting, not once per derivative and level (a smaller program to compile).
-        f = value_and_velocity
-        for _ in range(order - 1):
+        f = functools.partial(_jet, space, p, *data)
+        for _ in range(order - 2):
             f = one_more(f)
-        return f(s) if order >= 1 else [value(s)]
+        return f(s)[: order + 1]
 
     if t.ndim == 0:
         return at(t)
