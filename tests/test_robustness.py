@@ -116,6 +116,32 @@ def test_noisy_measurements_lie_on_the_manifold_with_the_stated_spread(name):
     np.testing.assert_allclose(v_spread, sigma, rtol=0.05)
 
 
+def test_cells_that_differ_only_in_their_sizes_share_one_compiled_rollout():
+    """The hold period and the noise and saturation levels are traced, and a mismatch or a
+    disturbance lives in the draws: one compilation serves these cells, and the sizes still act
+    (each cell's errors differ; the tighter clip clips every sample)."""
+    from homtrack.study import systems as S
+
+    system = V.GroupSystem()
+    settings = V.Settings(t_final=0.4, dt=1e-2, chunk=8)
+    state = system.sample(jax.random.key(11), 8, 3.0)
+    cells = [V.Perturbations(control_rate=50.0, noise=0.01, saturation=0.5),
+             V.Perturbations(control_rate=25.0, noise=0.03, saturation=0.05),
+             V.Perturbations(control_rate=25.0, noise=0.03, saturation=0.05, mismatch=0.3, disturbance=0.1)]
+    before = S._group_run._cache_size()
+    runs = [system.run("homtrack", settings, state, perturbations=p, draws=p.draws(jax.random.key(12), 8, system))
+            for p in cells]
+    assert S._group_run._cache_size() == before + 1
+    for a, b in zip(runs, runs[1:]):
+        assert np.all(np.abs(a["final_error"] - b["final_error"]) > 1e-9)
+    # the fraction of samples clipped (a held step does not count): all at 0.05, not all at 0.5
+    clipped = [r["saturation_duty"] * hold for r, hold in zip(runs, (2, 4))]
+    assert np.all(clipped[1] == 1.0) and clipped[0].min() < 0.5
+    # a delay line of another length, or noise switched off, is another program
+    system.run("homtrack", settings, state, perturbations=V.Perturbations(control_rate=25.0, delay=0.04))
+    assert S._group_run._cache_size() == before + 2
+
+
 def test_mismatch_draws_are_rigid_bodies_in_the_stated_range():
     system = V.GroupSystem(aerial=True)
     p = V.Perturbations(mismatch=0.5)

@@ -26,6 +26,7 @@ one step ``dt``), since a measurement exists only at the steps.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from typing import Callable
 
@@ -95,16 +96,12 @@ class Perturbations:
         steps = self.hold_steps(dt)
         return 0 if steps is None else int(round(self.delay / (steps * dt)))
 
-    def saturate(self, u: Array, *, norm: bool = False) -> tuple[Array, Array]:
-        """``u (..., k)`` clipped, and whether the clip was active ``(...)``."""
-        if self.saturation is None:
-            return u, jnp.zeros(u.shape[:-1], dtype=bool)
-        U = self.saturation
-        if norm or self.saturation_norm:
-            size = jnp.linalg.norm(u, axis=-1, keepdims=True)
-            scale = jnp.where(size > U, U / jnp.where(size > U, size, 1.0), 1.0)
-            return u * scale, size[..., 0] > U
-        return jnp.clip(u, -U, U), jnp.any(jnp.abs(u) > U, axis=-1)
+    def loop(self, dt: float) -> "Loop":
+        """What a compiled rollout at plant step ``dt`` sees of these perturbations (:class:`Loop`)."""
+        hold = self.hold_steps(dt)
+        return Loop(sampled=hold is not None, lag=self.delay_samples(dt), noisy=self.noise > 0,
+                    clipped=self.saturation is not None, clip_norm=self.saturation_norm,
+                    hold=hold or 1, noise=float(self.noise), saturation=float(self.saturation or 0.0))
 
     def disturbances(self, key: Array, num: int, dim: int) -> Array:
         """``(num, dim)`` constant disturbances of size ``disturbance`` in uniform directions."""
@@ -137,6 +134,41 @@ class Perturbations:
                 "noise": jax.random.key_data(jax.random.split(kn, num))}
 
 
+@functools.partial(jax.tree_util.register_dataclass, data_fields=["hold", "noise", "saturation"],
+                   meta_fields=["sampled", "lag", "noisy", "clipped", "clip_norm"])
+@dataclasses.dataclass(frozen=True)
+class Loop:
+    """:class:`Perturbations` as a compiled rollout sees them (:meth:`Perturbations.loop`), a pytree.
+
+    Its structure is static and decides the program: whether the controller is sampled, the delay
+    line's length ``lag`` (samples), whether measurements are ``noisy``, whether outputs are
+    ``clipped`` and by their norm (``clip_norm``). Its sizes are traced: the ``hold`` period (plant
+    steps per sample), the ``noise`` level and the ``saturation`` level. So cells that differ only
+    in those sizes, or only in their draws (a mismatch, a disturbance), share one compiled program:
+    a sweep of a noise or saturation level compiles once."""
+
+    sampled: bool = False
+    lag: int = 0
+    noisy: bool = False
+    clipped: bool = False
+    clip_norm: bool = False
+    hold: int = 1
+    noise: float = 0.0
+    saturation: float = 0.0
+
+    def saturate(self, u: Array, *, norm: bool = False) -> tuple[Array, Array]:
+        """``u (..., k)`` clipped, and whether the clip was active ``(...)``: per channel, or by
+        its norm with ``norm`` or :attr:`clip_norm`."""
+        if not self.clipped:
+            return u, jnp.zeros(u.shape[:-1], dtype=bool)
+        U = self.saturation
+        if norm or self.clip_norm:
+            size = jnp.linalg.norm(u, axis=-1, keepdims=True)
+            scale = jnp.where(size > U, U / jnp.where(size > U, size, 1.0), 1.0)
+            return u * scale, size[..., 0] > U
+        return jnp.clip(u, -U, U), jnp.any(jnp.abs(u) > U, axis=-1)
+
+
 def fingerprint(draws: dict[str, Array]) -> float:
     """One number that differs between different draws (equal draws give equal numbers)."""
     total = 0.0
@@ -146,8 +178,8 @@ def fingerprint(draws: dict[str, Array]) -> float:
     return total
 
 
-def sampled_loop(perturbations: Perturbations, dt: float, control: Callable, field: Callable, noisy: Callable):
-    """The step's actuation and vector field for the perturbations' loop.
+def sampled_loop(loop: Loop, control: Callable, field: Callable, noisy: Callable):
+    """The step's actuation and vector field for the perturbations' ``loop``.
 
     ``control(ctx, y) -> (u, saturated)`` evaluates the controller on a measurement ``y`` with the
     reference row ``ctx``; ``field(ctx, y, u) -> y_dot``; ``noisy(y, key) -> y`` a noisy
@@ -159,12 +191,10 @@ def sampled_loop(perturbations: Perturbations, dt: float, control: Callable, fie
     * ``vector_field(u) -> (ctx, y) -> y_dot``: with a continuous controller ``u`` is ignored and
       the controller is evaluated at every stage.
     """
-    hold = perturbations.hold_steps(dt)
-    if hold is None:
+    if not loop.sampled:
         return ((lambda y0, u0: ()), (lambda k, ctx0, y, memory, key: (*control(ctx0, y), memory)),
                 (lambda u: lambda ctx, y: field(ctx, y, control(ctx, y)[0])))
-    lag = perturbations.delay_samples(dt)
-    noise = perturbations.noise > 0
+    lag = loop.lag
 
     def init(y0, u0):
         line = jax.tree_util.tree_map(lambda a: jnp.repeat(a[None], lag, 0), y0) if lag else ()
@@ -174,7 +204,7 @@ def sampled_loop(perturbations: Perturbations, dt: float, control: Callable, fie
         u_prev, line = memory
 
         def fresh():
-            seen = noisy(y, jax.random.fold_in(key, k)) if noise else y
+            seen = noisy(y, jax.random.fold_in(key, k)) if loop.noisy else y
             if not lag:
                 return (*control(ctx0, seen), line)
             oldest = jax.tree_util.tree_map(lambda a: a[0], line)
@@ -185,7 +215,7 @@ def sampled_loop(perturbations: Perturbations, dt: float, control: Callable, fie
             return u_prev, jnp.zeros((), dtype=bool), line
 
         # k is shared by every state, so this is a real branch, not a select
-        u, saturated, line = jax.lax.cond(k % hold == 0, fresh, held)
+        u, saturated, line = jax.lax.cond(k % loop.hold == 0, fresh, held)
         return u, saturated, (u, line)
 
     return init, actuate, (lambda u: lambda ctx, y: field(ctx, y, u))

@@ -55,7 +55,7 @@ from homtrack.sphere.references import FigureEight, Loxodrome
 from homtrack.sphere.space import project_state, random_states
 from homtrack.study import baselines
 from homtrack.study.metrics import Settings, modal_norm, rate_form, scan_with_metrics, track
-from homtrack.study.perturbations import Perturbations, sampled_loop
+from homtrack.study.perturbations import Loop, Perturbations, sampled_loop
 
 
 class System(abc.ABC):
@@ -140,7 +140,7 @@ class System(abc.ABC):
                 "noise": jax.random.key_data(jax.random.split(jax.random.key(0), num))}
 
     @abc.abstractmethod
-    def _run(self, controller: str, settings: Settings, perturbations: Perturbations, state: tuple[Any, Array],
+    def _run(self, controller: str, settings: Settings, loop: Loop, state: tuple[Any, Array],
              draws: dict[str, Array]) -> dict[str, Array]:
         """Jitted rollout of one chunk; returns per-state metrics (see :func:`_per_state_scan`)."""
 
@@ -266,7 +266,7 @@ class SphereSystem(System):
 
     def _run(self, controller, settings, perturbations, state, draws):
         R0 = lifts.default_initial(self.reference(jnp.asarray(0.0))[0])
-        return _sphere_run(self, controller, settings, perturbations, R0, *state, draws)
+        return _sphere_run(self, controller, settings, perturbations.loop(settings.dt), R0, *state, draws)
 
 
 def _per_state_scan(step_one, table, state, errors_one, settings: Settings):
@@ -287,7 +287,7 @@ def _per_state_scan(step_one, table, state, errors_one, settings: Settings):
     return scan_with_metrics(body, soa, errors, settings, xs=(ks, table))
 
 
-def _perturbed_scan(perturbations: Perturbations, settings: Settings, table, draws, y0, u0, *, control, field,
+def _perturbed_scan(loop: Loop, settings: Settings, table, draws, y0, u0, *, control, field,
                     noisy, advance, measure, effort, errors):
     """The per-state loop every system's study rollout shares: the perturbations' actuation
     (:func:`homtrack.study.perturbations.sampled_loop`), one integrator step, the metrics.
@@ -300,25 +300,25 @@ def _perturbed_scan(perturbations: Perturbations, settings: Settings, table, dra
     before the first sample; ``errors(t, *y)`` as :func:`_per_state_scan`'s."""
     dt = settings.dt
 
-    def loop(draw):
-        return sampled_loop(perturbations, dt, control, field(draw), noisy)
+    def actuation(draw):
+        return sampled_loop(loop, control, field(draw), noisy)
 
     def step_one(ctx, k, c, metrics):
         draw, memory, *y = c
         y = tuple(y)
         context = functools.partial(stage_row, ctx)
-        _, actuate, vector_field = loop(draw)
+        _, actuate, vector_field = actuation(draw)
         u, saturated, memory = actuate(k, context(0.0), y, memory, draw["noise"])
         y_next = advance(vector_field(u), context, y)
         err, verr, z = measure(context(1.0), y_next)
         return (draw, memory, *y_next), track(metrics, (k + 1) * dt, err, verr, z, effort(y, u), settings, saturated)
 
-    memory = jax.vmap(lambda d, y, u: loop(d)[0](y, u))(draws, y0, u0)
+    memory = jax.vmap(lambda d, y, u: actuation(d)[0](y, u))(draws, y0, u0)
     return _per_state_scan(step_one, table, (draws, memory, *y0), errors, settings)
 
 
-@functools.partial(jax.jit, static_argnames=("system", "controller", "settings", "perturbations"))
-def _sphere_run(system: SphereSystem, controller, settings: Settings, perturbations: Perturbations, R0, q0, qdot0,
+@functools.partial(jax.jit, static_argnames=("system", "controller", "settings"))
+def _sphere_run(system: SphereSystem, controller, settings: Settings, loop: Loop, R0, q0, qdot0,
                 draws):
     ref, m, dt = system.reference, system.mass, settings.dt
     force = system._force(controller)
@@ -327,14 +327,14 @@ def _sphere_run(system: SphereSystem, controller, settings: Settings, perturbati
     table = (lift, jax.vmap(jax.vmap(ref))(stage_times(jnp.asarray(0.0), jnp.asarray(dt), settings.num_steps)))
 
     def control(ctx, y):
-        return perturbations.saturate(force(*y, *ctx), norm=True)
+        return loop.saturate(force(*y, *ctx), norm=True)
 
     def plant(ctx, y, u, w, mass):
         q, qdot = y
         return qdot, sphere_acceleration(q, qdot, u + w, mass)
 
     def noisy(y, key):
-        return system.measure(y, key, perturbations.noise)
+        return system.measure(y, key, loop.noise)
 
     form = system.rate_form
 
@@ -356,7 +356,7 @@ def _sphere_run(system: SphereSystem, controller, settings: Settings, perturbati
         _, (q_d, qd_dot, _) = ctx
         return measure(*y, q_d, qd_dot)
 
-    return _perturbed_scan(perturbations, settings, table, draws, (q0, qdot0), jnp.zeros_like(q0), control=control,
+    return _perturbed_scan(loop, settings, table, draws, (q0, qdot0), jnp.zeros_like(q0), control=control,
                            field=field, noisy=noisy, advance=advance, measure=measure_row,
                            effort=lambda y, u: jnp.linalg.norm(u, axis=-1), errors=errors)
 
@@ -525,11 +525,11 @@ class GroupSystem(System):
         return tuple(jnp.asarray(x) for x in g) if self.aerial else jnp.asarray(g)
 
     def _run(self, controller, settings, perturbations, state, draws):
-        return _group_run(self, controller, settings, perturbations, *state, draws)
+        return _group_run(self, controller, settings, perturbations.loop(settings.dt), *state, draws)
 
 
-@functools.partial(jax.jit, static_argnames=("system", "controller", "settings", "perturbations"))
-def _group_run(system: GroupSystem, controller, settings: Settings, perturbations: Perturbations, g0, xi0,
+@functools.partial(jax.jit, static_argnames=("system", "controller", "settings"))
+def _group_run(system: GroupSystem, controller, settings: Settings, loop: Loop, g0, xi0,
                draws):
     group, ref, plant = system.group, system.reference, system.plant
     dt = settings.dt
@@ -542,7 +542,7 @@ def _group_run(system: GroupSystem, controller, settings: Settings, perturbation
         g, xi = y
         tau = torque(g, xi, ctx)
         u = jnp.concatenate(plant.wrench(g, tau), -1) if system.aerial else tau
-        return perturbations.saturate(u)
+        return loop.saturate(u)
 
     def effort(g, u):
         """The applied actuation's norm; for the aerial robot that of the wrench beyond gravity
@@ -562,7 +562,7 @@ def _group_run(system: GroupSystem, controller, settings: Settings, perturbation
         return rigid_body_acceleration(group, xi, u, jnp.diag(J * scale), jnp.diag(1.0 / (J * scale)))
 
     def noisy(y, key):
-        return system.measure(y, key, perturbations.noise)
+        return system.measure(y, key, loop.noise)
 
     form = system.rate_form
 
@@ -587,7 +587,7 @@ def _group_run(system: GroupSystem, controller, settings: Settings, perturbation
     def errors(t, g, xi):
         return errors_at(ref(t), g, xi)
 
-    return _perturbed_scan(perturbations, settings, table, draws, (g0, xi0), jnp.zeros_like(xi0), control=control,
+    return _perturbed_scan(loop, settings, table, draws, (g0, xi0), jnp.zeros_like(xi0), control=control,
                            field=field, noisy=noisy, advance=advance, measure=measure,
                            effort=lambda y, u: effort(y[0], u), errors=errors)
 
@@ -699,11 +699,11 @@ class SatelliteSystem(System):
 
     def _run(self, controller, settings, perturbations, state, draws):
         R0 = lifts.default_initial(self.reference(jnp.asarray(0.0))[0])
-        return _satellite_run(self, controller, settings, perturbations, R0, *state, draws)
+        return _satellite_run(self, controller, settings, perturbations.loop(settings.dt), R0, *state, draws)
 
 
-@functools.partial(jax.jit, static_argnames=("system", "controller", "settings", "perturbations"))
-def _satellite_run(system: SatelliteSystem, controller, settings: Settings, perturbations: Perturbations, Rd0, R0,
+@functools.partial(jax.jit, static_argnames=("system", "controller", "settings"))
+def _satellite_run(system: SatelliteSystem, controller, settings: Settings, loop: Loop, Rd0, R0,
                    Om0, draws):
     ref, dt, G = system.reference, settings.dt, SO3()
     torque = system._torque(controller)
@@ -711,7 +711,7 @@ def _satellite_run(system: SatelliteSystem, controller, settings: Settings, pert
     table = (lift, jax.vmap(jax.vmap(ref))(stage_times(jnp.asarray(0.0), jnp.asarray(dt), settings.num_steps)))
 
     def control(ctx, y):
-        return perturbations.saturate(torque(*y, *ctx))
+        return loop.saturate(torque(*y, *ctx))
 
     def respond(y, u, w, scale):
         return satellite.acceleration(y[1], u + w, system.J1 * scale[0], system.J3 * scale[1])
@@ -737,8 +737,8 @@ def _satellite_run(system: SatelliteSystem, controller, settings: Settings, pert
         _, (y_d, yd_dot, _) = ctx
         return measure_errors(*y, y_d, yd_dot)
 
-    return _perturbed_scan(perturbations, settings, table, draws, (R0, Om0), jnp.zeros(Om0.shape[:-1] + (2,)),
-                           control=control, field=field, noisy=lambda y, key: system.measure(y, key, perturbations.noise),
+    return _perturbed_scan(loop, settings, table, draws, (R0, Om0), jnp.zeros(Om0.shape[:-1] + (2,)),
+                           control=control, field=field, noisy=lambda y, key: system.measure(y, key, loop.noise),
                            advance=advance, measure=measure, effort=lambda y, u: jnp.linalg.norm(u, axis=-1),
                            errors=errors)
 
@@ -858,11 +858,12 @@ class QuadrotorSystem(System):
         return _group_measure(QUADROTOR_GROUP, y, key, sigma)
 
     def _run(self, controller, settings, perturbations, state, draws):
-        return _quadrotor_run(self, controller, settings, perturbations, self.vehicle(perturbations), *state, draws)
+        loop = perturbations.loop(settings.dt)
+        return _quadrotor_run(self, controller, settings, loop, self.vehicle(perturbations), *state, draws)
 
 
-@functools.partial(jax.jit, static_argnames=("system", "controller", "settings", "perturbations", "quad"))
-def _quadrotor_run(system: QuadrotorSystem, controller, settings: Settings, perturbations: Perturbations,
+@functools.partial(jax.jit, static_argnames=("system", "controller", "settings", "quad"))
+def _quadrotor_run(system: QuadrotorSystem, controller, settings: Settings, loop: Loop,
                    quad: Quadrotor, g0, xi0, draws):
     ref, dt = system.reference, settings.dt
     thrusts = system._thrusts(controller, quad)
@@ -894,8 +895,8 @@ def _quadrotor_run(system: QuadrotorSystem, controller, settings: Settings, pert
     def advance(vector_field, context, y):
         return rkmk_step(RK4, QUADROTOR_GROUP, lambda c, a, b: vector_field(c, (a, b)), context, *y, dt)
 
-    return _perturbed_scan(perturbations, settings, table, draws, (g0, xi0), jnp.zeros(xi0.shape[:-1] + (4,)),
-                           control=control, field=field, noisy=lambda y, key: system.measure(y, key, perturbations.noise),
+    return _perturbed_scan(loop, settings, table, draws, (g0, xi0), jnp.zeros(xi0.shape[:-1] + (4,)),
+                           control=control, field=field, noisy=lambda y, key: system.measure(y, key, loop.noise),
                            advance=advance, measure=lambda ctx, y: errors_at(ctx, *y),
                            effort=lambda y, u: jnp.linalg.norm(u, axis=-1), errors=lambda t, g, xi: errors_at(ref(t), g, xi))
 
@@ -987,11 +988,11 @@ class GeneralSystem(System):
         return field, d
 
     def _run(self, controller, settings, perturbations, state, draws):
-        return _general_run(self, settings, perturbations, *state, draws)
+        return _general_run(self, settings, perturbations.loop(settings.dt), *state, draws)
 
 
-@functools.partial(jax.jit, static_argnames=("system", "settings", "perturbations"))
-def _general_run(system: GeneralSystem, settings: Settings, perturbations: Perturbations, q0, qdot0, draws):
+@functools.partial(jax.jit, static_argnames=("system", "settings"))
+def _general_run(system: GeneralSystem, settings: Settings, loop: Loop, q0, qdot0, draws):
     space, design, ref, dt = system.spec.space, system.spec.design, system.spec.reference, settings.dt
     t0 = jnp.asarray(0.0)
     lift, _ = general_lift_table(space, ref, initial_lift(space, ref, t0), t0, jnp.asarray(dt), settings.num_steps)
@@ -1000,7 +1001,7 @@ def _general_run(system: GeneralSystem, settings: Settings, perturbations: Pertu
 
     def control(ctx, y):
         (g_d, Xi, Xi_dot), _ = ctx
-        return perturbations.saturate(general_control.tracking_force(space, design, *y, g_d, Xi, Xi_dot), norm=True)
+        return loop.saturate(general_control.tracking_force(space, design, *y, g_d, Xi, Xi_dot), norm=True)
 
     form = system.rate_form
 
@@ -1026,8 +1027,8 @@ def _general_run(system: GeneralSystem, settings: Settings, perturbations: Pertu
         _, (q_d, qd_dot, _) = ctx
         return measure_errors(*y, q_d, qd_dot)
 
-    return _perturbed_scan(perturbations, settings, table, draws, (q0, qdot0), jnp.zeros_like(q0), control=control,
-                           field=field, noisy=lambda y, key: system.measure(y, key, perturbations.noise),
+    return _perturbed_scan(loop, settings, table, draws, (q0, qdot0), jnp.zeros_like(q0), control=control,
+                           field=field, noisy=lambda y, key: system.measure(y, key, loop.noise),
                            advance=advance, measure=measure, effort=lambda y, u: jnp.linalg.norm(u, axis=-1),
                            errors=errors)
 
