@@ -169,10 +169,15 @@ def test_the_report_is_the_same_on_two_cpu_devices(tmp_path):
 
 @pytest.mark.slow
 def test_homtrack_sweep_writes_its_table_and_heatmaps_and_applies_the_gains(tmp_path):
+    from homtrack.study import systems as S
+
     kp, kd = (8.0, 32.0), (4.0, 8.0)
+    before = S._sphere_run._cache_size()
     rc = main(["sweep", "--system", "sphere", "--kp", "8,32", "--kd", "4,8", "--controllers", "homtrack,lee",
                "--n", "64", "--t-final", "20", "--out", str(tmp_path)])
     assert rc == 0
+    # the gains are traced: one compiled rollout per controller serves the four grid points
+    assert S._sphere_run._cache_size() <= before + 2
     result = json.loads((tmp_path / "sweep.json").read_text())
     assert (tmp_path / "sweep_sphere.png").stat().st_size > 20_000
     table = (tmp_path / "sweep.md").read_text()

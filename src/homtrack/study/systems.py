@@ -266,7 +266,8 @@ class SphereSystem(System):
 
     def _run(self, controller, settings, perturbations, state, draws):
         R0 = lifts.default_initial(self.reference(jnp.asarray(0.0))[0])
-        return _sphere_run(self, controller, settings, perturbations.loop(settings.dt), R0, *state, draws)
+        static, gains = _traced_gains(self)
+        return _sphere_run(static, controller, settings, perturbations.loop(settings.dt), gains, R0, *state, draws)
 
 
 def _per_state_scan(step_one, table, state, errors_one, settings: Settings):
@@ -317,9 +318,23 @@ def _perturbed_scan(loop: Loop, settings: Settings, table, draws, y0, u0, *, con
     return _per_state_scan(step_one, table, (draws, memory, *y0), errors, settings)
 
 
+def _traced_gains(system):
+    """``(static, gains)``: ``system`` with its gains ``kp, kd`` replaced by placeholders (the
+    compiled rollout's static part) and ``gains = (kp, kd, a, b)`` with the modal norm's form
+    ``(a, b)`` (:attr:`System.rate_form`), traced: the cells of a gain sweep share one program."""
+    return dataclasses.replace(system, kp=1.0, kd=1.0), jnp.asarray([system.kp, system.kd, *system.rate_form])
+
+
+def _with_gains(system, gains):
+    """Inside the compiled rollout: the system with its traced gains, and the modal norm's form."""
+    kp, kd, a, b = gains
+    return dataclasses.replace(system, kp=kp, kd=kd), (a, b)
+
+
 @functools.partial(jax.jit, static_argnames=("system", "controller", "settings"))
-def _sphere_run(system: SphereSystem, controller, settings: Settings, loop: Loop, R0, q0, qdot0,
+def _sphere_run(system: SphereSystem, controller, settings: Settings, loop: Loop, gains, R0, q0, qdot0,
                 draws):
+    system, form = _with_gains(system, gains)
     ref, m, dt = system.reference, system.mass, settings.dt
     force = system._force(controller)
     # The lift and the reference at every stage time, once per chunk: ~5 us per step.
@@ -336,7 +351,6 @@ def _sphere_run(system: SphereSystem, controller, settings: Settings, loop: Loop
     def noisy(y, key):
         return system.measure(y, key, loop.noise)
 
-    form = system.rate_form
 
     def measure(q, qdot, q_d, qd_dot):
         e, e_dot = q - q_d, qdot - qd_dot
@@ -699,12 +713,14 @@ class SatelliteSystem(System):
 
     def _run(self, controller, settings, perturbations, state, draws):
         R0 = lifts.default_initial(self.reference(jnp.asarray(0.0))[0])
-        return _satellite_run(self, controller, settings, perturbations.loop(settings.dt), R0, *state, draws)
+        static, gains = _traced_gains(self)
+        return _satellite_run(static, controller, settings, perturbations.loop(settings.dt), gains, R0, *state, draws)
 
 
 @functools.partial(jax.jit, static_argnames=("system", "controller", "settings"))
-def _satellite_run(system: SatelliteSystem, controller, settings: Settings, loop: Loop, Rd0, R0,
+def _satellite_run(system: SatelliteSystem, controller, settings: Settings, loop: Loop, gains, Rd0, R0,
                    Om0, draws):
+    system, form = _with_gains(system, gains)
     ref, dt, G = system.reference, settings.dt, SO3()
     torque = system._torque(controller)
     lift, _ = lift_table(ref, Rd0, jnp.asarray(0.0), jnp.asarray(dt), settings.num_steps)
@@ -716,7 +732,6 @@ def _satellite_run(system: SatelliteSystem, controller, settings: Settings, loop
     def respond(y, u, w, scale):
         return satellite.acceleration(y[1], u + w, system.J1 * scale[0], system.J3 * scale[1])
 
-    form = system.rate_form
 
     def measure_errors(R, Om, y_d, yd_dot):
         y, ydot = satellite.bearing(R, Om)
