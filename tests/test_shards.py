@@ -196,6 +196,34 @@ def test_homtrack_sweep_writes_its_table_and_heatmaps_and_applies_the_gains(tmp_
     assert t[1, 1] < t[0, 1]  # kp 32, kd 8 (rate 4) before kp 8, kd 8 (rate 1.17)
 
 
+@pytest.mark.parametrize("name", ["so3", "aerial"])
+def test_a_group_systems_gains_are_traced_factors_and_a_gain_sweep_compiles_once(name):
+    """Every controller's torque is linear in ``K, Kx`` and in ``D, Dx``, which is what lets the
+    rollouts trace the gains as two factors: the unit-gain system's torque times the factors is
+    the system's own, at random states and references; two grid points then share one program,
+    and their rollouts differ."""
+    from homtrack.study import systems as S
+
+    system = V.SYSTEMS[name]().with_gains(3.0, 2.5)
+    unit, kp, kd = system.unit_gains()
+    assert abs(kp - 1.0) > 0.1 and abs(kd - 1.0) > 0.1  # factors that are not 1, so each one is tested
+    assert V.SYSTEMS[name]().with_gains(0.5, 3.0).unit_gains()[0] == unit
+    (g, xi), (g_d, xi_d) = system.sample(jax.random.key(5), 4, 2.0), system.sample(jax.random.key(6), 4, 1.0)
+    xi_d_dot = jax.random.normal(jax.random.key(7), xi.shape)
+    for c in system.controllers:
+        own, scaled = system._torque(c), unit._torque(c, kp, kd)
+        for i in range(4):
+            at = lambda tree: jax.tree_util.tree_map(lambda a: a[i], tree)  # noqa: E731
+            ref = (at(g_d), xi_d[i], xi_d_dot[i])
+            np.testing.assert_allclose(scaled(at(g), xi[i], ref), own(at(g), xi[i], ref), rtol=1e-10, atol=1e-10)
+    settings = V.Settings(t_final=0.3, dt=1e-2, chunk=4)
+    before = S._group_run._cache_size()
+    a = system.run("homtrack", settings, (g, xi))
+    b = V.SYSTEMS[name]().with_gains(0.5, 3.0).run("homtrack", settings, (g, xi))
+    assert S._group_run._cache_size() == before + 1
+    assert np.all(np.abs(a["final_error"] - b["final_error"]) > 1e-6)
+
+
 def test_gain_factors_keep_every_so3_baseline_on_the_papers_linearisation():
     system = V.SYSTEMS["so3"]().with_gains(2.0, 1.5)
     np.testing.assert_allclose(system.K, 2.0 * np.asarray(V.SYSTEMS["so3"]().K))

@@ -474,12 +474,14 @@ class GroupSystem(System):
         A = np.block([[np.zeros((d, d)), np.eye(d)], [-Minv @ H, -Minv @ self.damping]])
         return np.linalg.eigvals(A)
 
-    def _torque(self, controller):
-        group, nav = self.group, self.nav
-        I, D = jnp.asarray(self.inertia), jnp.asarray(self.damping)
+    def _torque(self, controller, kp=1.0, kd=1.0):
+        """Every controller's gains are linear in ``K, Kx`` and in ``D, Dx``: with factors ``kp``,
+        ``kd`` (traced in the study's rollouts) the torque is this system's with those gains scaled."""
+        group, nav = self.group, _ScaledNavigation(self.nav, kp)
+        I, D = jnp.asarray(self.inertia), kd * jnp.asarray(self.damping)
         J = jnp.diag(jnp.asarray(self.J))
         H = np.sum(self.K) * np.eye(3) - np.diag(self.K)  # SO3Trace(K).stiffness(), in numpy
-        K, Da = jnp.asarray(np.diag(self.K)), jnp.asarray(np.diag(self.D))
+        K, Da = kp * jnp.asarray(np.diag(self.K)), kd * jnp.asarray(np.diag(self.D))
 
         def paper(g, xi, ref):
             return corollary2(group, g, xi, *ref, I, D, nav)
@@ -487,12 +489,12 @@ class GroupSystem(System):
         if controller == "homtrack":
             return paper
         Hu = np.diag(np.diag(H) / np.asarray(self.J))  # J^-1 H: the unit-metric stiffness
-        Du = jnp.asarray(np.diag(np.asarray(self.D) / np.asarray(self.J)))
+        Du = kd * jnp.asarray(np.diag(np.asarray(self.D) / np.asarray(self.J)))
         Ku = np.trace(Hu) / 2 * np.eye(3) - Hu  # tr(Ku) I - Ku = Hu
         attitude = {
             "lee": lambda R, W, r: baselines.lee_so3(R, W, r, J, 1.0, Da, G=2.0 * K),
-            "maithripala": lambda R, W, r: baselines.maithripala_so3(R, W, r, J, jnp.asarray(Ku), Du),
-            "euler_angles": lambda R, W, r: baselines.euler_angles_so3(R, W, r, J, jnp.asarray(Hu), Du),
+            "maithripala": lambda R, W, r: baselines.maithripala_so3(R, W, r, J, kp * jnp.asarray(Ku), Du),
+            "euler_angles": lambda R, W, r: baselines.euler_angles_so3(R, W, r, J, kp * jnp.asarray(Hu), Du),
         }[controller]
         if not self.aerial:
             return attitude
@@ -538,16 +540,42 @@ class GroupSystem(System):
     def config_from_lists(self, g):
         return tuple(jnp.asarray(x) for x in g) if self.aerial else jnp.asarray(g)
 
+    def unit_gains(self) -> tuple["GroupSystem", float, float]:
+        """``(unit, kp, kd)``: this system with ``K, Kx`` divided by ``kp = K[0]`` and ``D, Dx`` by
+        ``kd = D[0]``, rounded to 12 decimals so that the systems of a gain sweep (scaled by
+        :meth:`with_gains`) have one unit system; ``unit._torque(c, kp, kd)`` is this system's
+        torque (to that rounding). The study's rollouts trace ``kp, kd``: one compiled rollout per
+        controller serves a whole gain sweep."""
+        kp, kd = self.K[0], self.D[0]
+        unit = lambda v, c: tuple(round(x / c, 12) for x in v)  # noqa: E731
+        return dataclasses.replace(self, K=unit(self.K, kp), Kx=unit(self.Kx, kp), D=unit(self.D, kd),
+                                   Dx=unit(self.Dx, kd)), kp, kd
+
     def _run(self, controller, settings, perturbations, state, draws):
-        return _group_run(self, controller, settings, perturbations.loop(settings.dt), *state, draws)
+        unit, kp, kd = self.unit_gains()
+        gains = jnp.asarray([kp, kd, *self.rate_form])
+        return _group_run(unit, controller, settings, perturbations.loop(settings.dt), gains, *state, draws)
+
+
+@dataclasses.dataclass(frozen=True)
+class _ScaledNavigation:
+    """``c P`` for a navigation function ``P`` (inside a compiled rollout ``c`` may be traced);
+    only what the tracking torque reads: ``zeta``."""
+
+    nav: Any
+    c: Any
+
+    def zeta(self, g):
+        return self.c * self.nav.zeta(g)
 
 
 @functools.partial(jax.jit, static_argnames=("system", "controller", "settings"))
-def _group_run(system: GroupSystem, controller, settings: Settings, loop: Loop, g0, xi0,
+def _group_run(system: GroupSystem, controller, settings: Settings, loop: Loop, gains, g0, xi0,
                draws):
     group, ref, plant = system.group, system.reference, system.plant
     dt = settings.dt
-    torque = system._torque(controller)
+    kp, kd, *form = gains
+    torque = system._torque(controller, kp, kd)
     table = jax.vmap(jax.vmap(ref))(stage_times(jnp.asarray(0.0), jnp.asarray(dt), settings.num_steps))
 
     # The actuators' outputs: the aerial robot's body wrench (gravity compensation included), the
@@ -578,7 +606,6 @@ def _group_run(system: GroupSystem, controller, settings: Settings, loop: Loop, 
     def noisy(y, key):
         return system.measure(y, key, loop.noise)
 
-    form = system.rate_form
 
     def errors_at(ref_t, g, xi):
         g_d, xi_d, _ = ref_t
