@@ -140,7 +140,7 @@ class System(abc.ABC):
                 "noise": jax.random.key_data(jax.random.split(jax.random.key(0), num))}
 
     @abc.abstractmethod
-    def _run(self, controller: str, settings: Settings, loop: Loop, state: tuple[Any, Array],
+    def _run(self, controller: str, settings: Settings, perturbations: Perturbations, state: tuple[Any, Array],
              draws: dict[str, Array]) -> dict[str, Array]:
         """Jitted rollout of one chunk; returns per-state metrics (see :func:`_per_state_scan`)."""
 
@@ -350,7 +350,6 @@ def _sphere_run(system: SphereSystem, controller, settings: Settings, loop: Loop
 
     def noisy(y, key):
         return system.measure(y, key, loop.noise)
-
 
     def measure(q, qdot, q_d, qd_dot):
         e, e_dot = q - q_d, qdot - qd_dot
@@ -606,7 +605,6 @@ def _group_run(system: GroupSystem, controller, settings: Settings, loop: Loop, 
     def noisy(y, key):
         return system.measure(y, key, loop.noise)
 
-
     def errors_at(ref_t, g, xi):
         g_d, xi_d, _ = ref_t
         e, xi_e = group_errors(group, g, xi, g_d, xi_d)
@@ -758,7 +756,6 @@ def _satellite_run(system: SatelliteSystem, controller, settings: Settings, loop
 
     def respond(y, u, w, scale):
         return satellite.acceleration(y[1], u + w, system.J1 * scale[0], system.J3 * scale[1])
-
 
     def measure_errors(R, Om, y_d, yd_dot):
         y, ydot = satellite.bearing(R, Om)
