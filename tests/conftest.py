@@ -71,8 +71,9 @@ if _COMPILE_LOG:
 
 
 # HOMTRACK_COMPILE_SITES=FILE: seconds of tracing, lowering and compilation per compiled program
-# and the line that called it (the innermost frame in src/homtrack, else in tests/), summed over
-# the session and appended to FILE as one JSON object per worker: which eager calls compile.
+# and the line that called it (the innermost frame in src/homtrack, else in tests/), appended to
+# FILE as one JSON object per test that compiled (sum the objects for the session): which eager
+# calls compile. Written per test, so a worker that crashes loses only its last test.
 _COMPILE_SITES = os.environ.get("HOMTRACK_COMPILE_SITES")
 if _COMPILE_SITES:
     import traceback
@@ -98,11 +99,14 @@ if _COMPILE_SITES:
 
     monitoring.register_event_duration_secs_listener(_record_site)
 
-    def pytest_unconfigure(config):
+    def pytest_runtest_logfinish(nodeid, location):
         import json
 
-        with open(_COMPILE_SITES, "a") as fh:
-            fh.write(json.dumps({"worker": os.environ.get("PYTEST_XDIST_WORKER", "main"), "sites": _sites}) + "\n")
+        if _sites:
+            with open(_COMPILE_SITES, "a") as fh:
+                fh.write(json.dumps({"worker": os.environ.get("PYTEST_XDIST_WORKER", "main"), "test": nodeid,
+                                     "sites": _sites}) + "\n")
+            _sites.clear()
 
 
 # HOMTRACK_MODULE_LOG=FILE: the homtrack functions that ran (entered at least once) are appended
