@@ -30,7 +30,15 @@ def space(name):
         "H2": lambda: S.hyperbolic_plane(mass=1.3),
         "S2xS2": lambda: S.sphere_product_space(1.0, 0.5),
         "R3xS2": lambda: S.position_pointing_space(2.0, 0.5),
+        # built once for the tests that use them (each construction checks and derives the space)
+        "S2_unit": lambda: S.sphere_space(2),
+        "SO3": lambda: S.so3_space(np.eye(3)),
+        "SO3_123": lambda: S.so3_space(np.diag([1.0, 2.0, 3.0])),
+        "SO3_coupled": lambda: S.so3_space(SO3_COUPLED),
     }[name]()
+
+
+SO3_COUPLED = np.array([[1.0, 0.1, 0.0], [0.1, 2.0, 0.2], [0.0, 0.2, 3.0]])  # a non-diagonal inertia
 
 
 NAV = {
@@ -79,9 +87,9 @@ def test_theorem1_reduces_to_corollary1_on_spheres(rng, n):
 
 @pytest.mark.slow
 def test_theorem1_reduces_to_corollary2_on_so3(rng):
-    I = np.array([[1.0, 0.1, 0.0], [0.1, 2.0, 0.2], [0.0, 0.2, 3.0]])
+    I = SO3_COUPLED
     D = np.diag([0.5, 0.7, 0.9])
-    sp = S.so3_space(I)
+    sp = space("SO3_coupled")
     K = np.diag([0.5, 1.0, 2.0])
     design = gc.TrackingDesign(lambda q: jnp.trace(K @ (jnp.eye(3) - q.reshape(3, 3))),
                                dissipation=S.so3_metric(D))
@@ -263,7 +271,7 @@ def test_heavy_top_plant_is_euler_equations_with_gravity(rng):
     J w_dot = J w x w + tau + m g (R^T e3) x c, with tau_i = f . vec(R e_i^)."""
     J = np.diag([0.3, 0.5, 0.7]) + 0.05 * np.ones((3, 3))
     m, grav, c = 1.3, 9.81, np.array([0.05, -0.02, 0.2])
-    sp = S.so3_space(np.eye(3))
+    sp = space("SO3")
     top = S.heavy_top(J, m, c, grav)
     acc = setup_jit(lambda q, qdot, f: gc.actual_acceleration(sp, top, q, qdot, f))
     for _ in range(3):
@@ -281,7 +289,7 @@ def test_heavy_top_plant_is_euler_equations_with_gravity(rng):
 
 
 def test_spherical_pendulum_plant_is_the_textbook_pendulum(rng):
-    sp = S.sphere_space(2)
+    sp = space("S2_unit")
     m, l, grav = 0.8, 1.2, 9.81
     pend = S.spherical_pendulum(m, l, grav)
     for _ in range(3):
@@ -348,7 +356,8 @@ def test_the_general_closed_loop_calls_no_lapack(case):
     q0 = jnp.stack([jnp.asarray(sp.origin)] * 3, axis=-1)  # structure-of-arrays, as the driver stores a chunk
     g0 = jnp.eye(sp.group_size)
     dt = jnp.asarray(0.01)
-    table, _ = cl.lift_table(sp, p.reference, g0, jnp.asarray(0.0), dt, 1)
+    # only the table's shapes are needed to trace the chunk: nothing is compiled for them
+    table = jax.eval_shape(lambda g: cl.lift_table(sp, p.reference, g, jnp.asarray(0.0), dt, 1)[0], g0)
     chunk = jax.make_jaxpr(lambda tb, q: cl._run_chunk.__wrapped__(sp, p.design, p.actual, dt, tb, q, jnp.zeros_like(q),
                                                                    save_every=1))(table, q0)
     lift = jax.make_jaxpr(lambda g: cl._table_block.__wrapped__(sp, p.reference, g, jnp.asarray(0.0), dt, num_steps=2,
@@ -377,7 +386,7 @@ def test_the_general_closed_loop_calls_no_lapack(case):
 def test_a_constant_metric_is_detected_and_solves_as_the_elimination_does(rng):
     from homtrack.core.linalg import solve
 
-    sp, so3 = S.sphere_product_space(1.0, 0.5), S.so3_space(np.diag([1.0, 2.0, 3.0]))
+    sp, so3 = space("S2xS2"), space("SO3_123")
     assert sp.metric_inverse is not None and so3.metric_inverse is None
     q, B = jnp.asarray(sp.origin), jnp.asarray(rng.standard_normal((6, 2)))
     np.testing.assert_allclose(sp.metric_solve(q, B), solve(sp.metric(q), B), atol=1e-14)
@@ -395,10 +404,10 @@ def test_positive_definite_solves_skip_pivoting_and_agree_with_lapack(rng):
     # A codimension-1 Gram "matrix" of an indefinite metric (H^2) is negative: a division either way.
     np.testing.assert_allclose(solve(np.array([[-4.0]]), np.array([2.0]), pivot=False), [-0.5])
     # What each shipped space was found to have: SPD ambient metrics are solved without pivoting.
-    h2, so3 = S.hyperbolic_plane(), S.so3_space(np.diag([1.0, 2.0, 3.0]))
+    h2, so3 = space("H2"), space("SO3_123")
     assert not h2.metric_spd and h2.metric_constant
     assert so3.metric_spd and not so3.metric_constant
-    assert S.sphere_space(2).metric_spd and S.sphere_space(2).metric_constant
+    assert space("S2_unit").metric_spd and space("S2_unit").metric_constant
 
 
 @pytest.mark.parametrize("name", fast_first(["S2", "V2R4", "H2", "S2xS2", "R3xS2", "SO3", "heavy_top"]))
@@ -407,9 +416,9 @@ def test_force_acceleration_is_the_acceleration_of_the_sharp_force(rng, name):
     # it must equal the two-step form acceleration(q, qdot, sharp(q, f)) on every kind of metric:
     # constant, indefinite (H^2), varying (SO(3) in R^9) and an actual system's (Remark 1).
     if name == "SO3":
-        sp = S.so3_space(np.array([[1.0, 0.1, 0.0], [0.1, 2.0, 0.2], [0.0, 0.2, 3.0]]))
+        sp = space("SO3_coupled")
     elif name == "heavy_top":
-        sp = gc._with_metric(S.so3_space(np.eye(3)), S.so3_metric(np.diag([0.3, 0.5, 0.7])))
+        sp = gc._with_metric(space("SO3"), S.so3_metric(np.diag([0.3, 0.5, 0.7])))
     else:
         sp = space(name)
     one = setup_jit(lambda q, v, f: (sp.force_acceleration(q, v, f), sp.acceleration(q, v, sp.sharp(q, f))))

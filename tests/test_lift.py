@@ -49,7 +49,8 @@ def test_lift_is_exact_whatever_the_step(name, dt, rng):
 @pytest.mark.parametrize("name", fast_first(CASES))
 def test_lift_derivatives_and_horizontality_by_finite_differences(name):
     ref = CASES[name]
-    lift = hs.horizontal_lift(ref, (0.0, 12.0), dt=1e-3)
+    # the span of the test above at its fine step: the same grid size, one compiled lift program
+    lift = hs.horizontal_lift(ref, (0.0, 30.0), dt=1e-3)
     t = np.linspace(0.5, 11.5, 41)
     h = 1e-4
     Rd, Rd_dot, Rd_ddot = (np.asarray(x) for x in lift(t))

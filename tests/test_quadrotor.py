@@ -245,7 +245,9 @@ def test_the_quadrotor_study_recovers_from_upside_down_and_high_rates_and_is_the
     assert np.median(np.abs(np.asarray(xi)[:, 3:])) > 5.0  # and the rates are high (rad/s)
     # the study's plant is homtrack.quadrotor.simulate's: the same errors (after 3 s, where they
     # are still large enough to compare relatively)
-    early = V.Settings(t_final=3.0, dt=1e-2, tol=1e-5, chunk=256)
+    # (the rotor-limit test's unperturbed settings: only final_error is compared, so tol does not
+    # matter, and the two share one compiled rollout)
+    early = V.Settings(t_final=3.0, dt=1e-2, chunk=64)
     metrics = V.run_cell(_study_system(), "homtrack", early, ((x[:4], R[:4]), xi[:4]), progress=False)
     out = Q.simulate(Q.Circle(), x[:4], xi[:4, :3], R[:4], xi[:4, 3:], gains=_study_system().gains["homtrack"],
                      t_final=3.0, dt=1e-2, save_every=300)

@@ -81,7 +81,8 @@ def test_a_delay_and_a_mismatch_leave_a_larger_bound_and_a_long_delay_diverges()
         return m["ultimate_error"], s
 
     base, sb = run(V.Perturbations(control_rate=100.0))
-    delayed, sd = run(V.Perturbations(control_rate=100.0, delay=0.05))
+    # six samples of delay, as the unstable loop below has: one compiled delay line for both
+    delayed, sd = run(V.Perturbations(control_rate=100.0, delay=0.06))
     mismatched, sm = run(V.Perturbations(control_rate=100.0, mismatch=0.3))
     assert _paired_z(delayed, base) > 20 and sd["fraction_settled"] < sb["fraction_settled"], (sd, sb)
     assert _paired_z(mismatched, base) > 10, (sm["ultimate_error"], sb["ultimate_error"])
@@ -171,7 +172,7 @@ def test_a_replay_reruns_the_studys_perturbed_rollouts(tmp_path):
     # the study's states and draws: shard 0 of its plan
     state, draws = V.Plan("so3", ("homtrack",), (1.0,), 16, 3, settings, p).shard_inputs(0, 0)
     full = V.run_cell(system, "homtrack", settings, state, progress=False, perturbations=p, draws=draws)
-    plain = V.run_cell(system, "homtrack", settings, state, progress=False)
+    plain = V.run_cell(system, "homtrack", settings, state, progress=False, perturbations=p)  # nominal draws
     import json
     saved = json.loads((tmp_path / "replay_homtrack_v1.json").read_text())
     again = V.replay(str(tmp_path / "replay_homtrack_v1.json"))["homtrack"]
@@ -182,12 +183,19 @@ def test_a_replay_reruns_the_studys_perturbed_rollouts(tmp_path):
 
 @pytest.mark.slow
 def test_every_controller_of_a_cell_runs_under_the_same_draws():
+    """Each controller's cell is what that controller does under the plan's draws for the cell's
+    speed (the same draws for every controller), and not what it does under other draws."""
+    p = V.Perturbations(disturbance=0.05, control_rate=50.0, mismatch=0.1, noise=0.01)
+    settings = V.Settings(t_final=2.0, dt=1e-2, chunk=16)
     result = V.study("so3", controllers=("homtrack", "lee"), speeds=(1.0, 2.0), num=16, seed=4,
-                     settings=V.Settings(t_final=2.0, dt=1e-2, chunk=16), progress=False,
-                     perturbations=V.Perturbations(disturbance=0.05, control_rate=50.0, mismatch=0.1, noise=0.01))
+                     settings=settings, progress=False, perturbations=p)
     cells = result["cells"]
-    assert cells["homtrack@1"]["draws_fingerprint"] == cells["lee@1"]["draws_fingerprint"]
-    assert cells["homtrack@2"]["draws_fingerprint"] == cells["lee@2"]["draws_fingerprint"]
+    system = V.GroupSystem()
+    state, draws = V.Plan("so3", ("homtrack", "lee"), (1.0, 2.0), 16, 4, settings, p).shard_inputs(1, 0)
+    for c in ("homtrack", "lee"):
+        mine = V.summarise(V.run_cell(system, c, settings, state, progress=False, perturbations=p, draws=draws), settings)
+        other = V.summarise(V.run_cell(system, c, settings, state, progress=False, perturbations=p), settings)
+        assert mine["ultimate_error"] == cells[f"{c}@2"]["ultimate_error"] != other["ultimate_error"], c
     assert cells["homtrack@1"]["draws_fingerprint"] != cells["homtrack@2"]["draws_fingerprint"]
     assert result["perturbations"]["control_rate"] == 50.0
 

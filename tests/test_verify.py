@@ -164,7 +164,7 @@ def _cell(system, controller, state, settings):
 def test_the_decay_rate_of_an_underdamped_linearisation_is_its_real_part():
     """kd x 0.75 on S^2: roots of s^2 + 4.5 s + 8 are -2.25 +- 1.71i. The modal norm falls as
     exp(-2.25 t) exactly on that mode; hypot(|e|, |e_dot|) oscillated and read 2.68."""
-    system, settings = V.SphereSystem(kd=4.5), V.Settings(t_final=15.0, dt=1e-2, chunk=256)
+    system, settings = V.SphereSystem(kd=4.5), V.Settings(t_final=15.0, dt=1e-2)  # kd is traced: the 10^4-state test's program
     assert system.rate_form == pytest.approx((4.5, 8.0))
     m, outcome = _cell(system, "homtrack", system.sample(jax.random.key(4), 256, 1.0), settings)
     assert (outcome == 0).all()

@@ -136,7 +136,10 @@ def heavy_top_problem() -> Problem:
                    _orbit(sp, [0.7, -0.4, 0.9]), actual=actual)
 
 
-PROBLEMS = {
+# Each factory builds its problem once per process: a space compares by identity, so the study, the
+# demo and a user's own simulate of one problem then share its compiled programs (the space's
+# checks and derivations at construction are not repeated either). A problem is immutable.
+PROBLEMS = {name: functools.cache(factory) for name, factory in {
     "stiefel": stiefel_problem,
     "double_pendulum": pendulum_problem,
     "hyperbolic": hyperbolic_problem,
@@ -144,7 +147,7 @@ PROBLEMS = {
     "sphere_pair": sphere_pair_problem,
     "spherical_pendulum": spherical_pendulum_problem,
     "heavy_top": heavy_top_problem,
-}
+}.items()}
 
 
 @functools.partial(setup_jit, static_argnames=("space", "num"))
