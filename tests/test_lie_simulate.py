@@ -138,9 +138,10 @@ def test_rkmk4_converges_at_order_four_on_the_free_rigid_body():
 @pytest.mark.slow
 def test_rotation_stays_orthogonal_over_1e5_steps():
     G, ref, nav, I, D = SO3_CASE
-    g0 = G.random(jax.random.key(5), (2,))
-    xi0 = jnp.array([[8.0, -3.0, 5.0], [0.0, 9.0, -4.0]])
-    out = lie.simulate(G, ref, g0, xi0, inertia=I, damping=D, nav=nav, t_final=100.0, dt=1e-3, save_every=10000)
+    # five fast spins, sampled as the error-system test samples: its compiled blocks serve this run
+    g0 = G.random(jax.random.key(5), (5,))
+    xi0 = jnp.array([[8.0, -3.0, 5.0], [0.0, 9.0, -4.0], [-7.0, 2.0, 6.0], [5.0, 5.0, 5.0], [0.5, -9.5, 1.0]])
+    out = lie.simulate(G, ref, g0, xi0, inertia=I, damping=D, nav=nav, t_final=100.0, dt=1e-3, save_every=100)
     R = np.asarray(out.g)
     assert np.abs(np.swapaxes(R, -1, -2) @ R - np.eye(3)).max() <= 1e-12
     assert np.abs(np.linalg.det(R) - 1).max() <= 1e-12

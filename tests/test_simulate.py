@@ -54,11 +54,13 @@ def test_simulated_error_matches_independent_integration_of_error_system(n, ref)
 
 @pytest.mark.slow
 def test_invariants_hold_to_round_off_over_1e5_steps():
-    ref = PoleToPole(omega=0.9)
-    q0, qd0 = hs.random_states(jax.random.key(11), 4, 2, speed_std=4.0)
-    out = hs.simulate(ref, q0, qd0, kp=2.0, kd=0.5, t_final=100.0, dt=1e-3, save_every=1000)
+    # The reference, chunk and sampling of the error-system test above: its compiled blocks
+    # (1000 steps, a sample every 50) serve this run's hundred.
+    ref = PoleToPole(omega=1.1)
+    q0, qd0 = hs.random_states(jax.random.key(11), 6, 2, speed_std=4.0)
+    out = hs.simulate(ref, q0, qd0, kp=2.0, kd=0.5, t_final=100.0, dt=1e-3, save_every=50)
     q, qd, Rd = np.asarray(out.q), np.asarray(out.qdot), np.asarray(out.Rd)
-    assert out.t.shape == (101,)
+    assert out.t.shape == (2001,)
     assert np.abs(np.linalg.norm(q, axis=-1) - 1.0).max() <= 1e-12
     assert (np.abs(np.sum(q * qd, -1)) / (1 + np.linalg.norm(qd, axis=-1))).max() <= 1e-12
     assert np.abs(np.swapaxes(Rd, -1, -2) @ Rd - np.eye(3)).max() <= 1e-12
@@ -129,8 +131,8 @@ def test_decimation_and_progress_chunks_do_not_change_the_result():
 @pytest.mark.slow
 def test_the_lift_advanced_alongside_matches_the_standalone_lift():
     ref = Loxodrome()
-    q0, qd0 = hs.random_states(jax.random.key(8), 2, 2)
-    out = hs.simulate(ref, q0, qd0, kp=1.0, kd=1.0, t_final=10.0, dt=1e-3, save_every=100)
+    q0, qd0 = hs.random_states(jax.random.key(8), 6, 2)  # the error-system test's chunk and blocks
+    out = hs.simulate(ref, q0, qd0, kp=1.0, kd=1.0, t_final=10.0, dt=1e-3, save_every=50)
     lift = hs.horizontal_lift(ref, (0.0, 10.0), dt=1e-3)
     Rd, Rd_dot, _ = lift(np.asarray(out.t))
     np.testing.assert_allclose(out.Rd, Rd, atol=1e-10)
