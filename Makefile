@@ -12,8 +12,10 @@ PYTEST_WORKERS ?= 2
 # run (study/systems.py, _group_run), four on a shard pool thread and one on the main thread, so
 # the thread is not the cause. A test whose worker crashes is run once more on a fresh
 # worker; a test that *fails* (an assertion, an exception) is never rerun: --only-rerun names a
-# message no exception has, and crashes bypass it. --dist load because worksteal cannot reschedule.
-PYTEST_RUN := $(PY) -m pytest -n $(PYTEST_WORKERS) --dist load --reruns 1 --only-rerun '^only a crashed worker is rerun$$'
+# message no exception has, and crashes bypass it. --dist loadfile runs each test file on one worker,
+# so that a file's tests share their compiled programs; tests/conftest.py sends the longest files
+# first and lets xdist's per-file scheduler rerun a crashed test (worksteal cannot reschedule).
+PYTEST_RUN := $(PY) -m pytest -n $(PYTEST_WORKERS) --dist loadfile --no-loadscope-reorder --reruns 1 --only-rerun '^only a crashed worker is rerun$$'
 
 .PHONY: install demo test test-fast docs bench clean
 

@@ -164,3 +164,41 @@ def fast_first(cases, ids=None, *, several: bool = False):
         return pytest.param(*(case if several else (case,)), id=id_, marks=marks)
 
     return [param(c, i, k > 0) for k, (c, i) in enumerate(zip(cases, ids))]
+
+
+# --- scheduling: one worker per test file, the longest files first ---------------------------
+# With `--dist loadfile` (the Makefile's) every test of a file runs on one worker, so the tests
+# of a file that run the same system at the same shapes share its compiled programs; `--dist
+# load` had split a file's tests between the two workers, each compiling them. Files go out
+# longest first (seconds of one full run, 2 workers, measured 2026-12-18; a file not listed counts
+# 10 s), so that the two workers finish close together instead of one idling through the last
+# long file. Within a file the order is kept.
+_FILE_SECONDS = {
+    "test_verify.py": 237, "test_shards.py": 193, "test_splines.py": 173, "test_cli_and_examples.py": 162,
+    "test_general.py": 156, "test_quadrotor.py": 136, "test_simulate.py": 131, "test_docs.py": 127,
+    "test_robustness.py": 125, "test_general_montecarlo.py": 102, "test_bench.py": 79, "test_lift.py": 75,
+    "test_lie_simulate.py": 53, "test_quadrotor_rotorpy.py": 51, "test_mujoco.py": 49, "test_trust.py": 48,
+    "test_satellite.py": 36, "test_lie_groups.py": 33, "test_so.py": 22, "test_tracker.py": 20,
+    "test_controller.py": 19,
+}
+
+
+def pytest_collection_modifyitems(config, items):
+    items.sort(key=lambda item: -_FILE_SECONDS.get(item.path.name, 10))
+
+
+def pytest_xdist_make_scheduler(config, log):
+    if config.getoption("dist", None) != "loadfile":
+        return None
+    from xdist.scheduler import LoadFileScheduling
+
+    class FileScheduling(LoadFileScheduling):
+        """xdist's per-file scheduling, with a crashed test rerun (pytest-rerunfailures asks the
+        scheduler to mark it pending; here it already is: when a worker dies, xdist puts the
+        unfinished tests of its files, the crashed one included, back in the queue for a fresh
+        worker)."""
+
+        def mark_test_pending(self, item: str) -> None:
+            pass
+
+    return FileScheduling(config, log)
