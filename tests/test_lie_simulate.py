@@ -117,13 +117,14 @@ def test_rkmk4_converges_at_order_four_on_the_free_rigid_body():
     G = SO3()
     I = jnp.asarray(np.diag([1.0, 2.0, 3.5]))
 
+    @jax.jit  # the step and the number of steps traced: one program for every resolution
     def solve(h, steps):
         field = lambda ctx, g, xi: acceleration(G, xi, jnp.zeros(3), I)  # noqa: E731
 
-        def body(c, _):
-            return rkmk_step(RK4, G, field, lambda c: None, *c, h), None
+        def body(_, c):
+            return rkmk_step(RK4, G, field, lambda c: None, *c, h)
 
-        return jax.lax.scan(body, (jnp.eye(3), jnp.array([1.0, 0.3, -0.7])), None, length=steps)[0]
+        return jax.lax.fori_loop(0, steps, body, (jnp.eye(3), jnp.array([1.0, 0.3, -0.7])))
 
     exact = solve(2.0 / 2560, 2560)
     errs = [np.abs(np.asarray(solve(2.0 / s, s)[0]) - np.asarray(exact[0])).max() for s in (20, 40, 80)]

@@ -174,9 +174,10 @@ def test_homtrack_sweep_writes_its_table_and_heatmaps_and_applies_the_gains(tmp_
     kp, kd = (8.0, 32.0), (4.0, 8.0)
     before = S._sphere_run._cache_size()
     rc = main(["sweep", "--system", "sphere", "--kp", "8,32", "--kd", "4,8", "--controllers", "homtrack,lee",
-               "--n", "64", "--t-final", "20", "--out", str(tmp_path)])
+               "--n", "64", "--t-final", "20", "--dt", "2e-3", "--shard-size", "64", "--out", str(tmp_path)])
     assert rc == 0
-    # the gains are traced: one compiled rollout per controller serves the four grid points
+    # the gains are traced: one compiled rollout per controller serves the four grid points (the
+    # settings and shard size are the Dask test's: where it ran first, its two programs serve)
     assert S._sphere_run._cache_size() <= before + 2
     result = json.loads((tmp_path / "sweep.json").read_text())
     assert (tmp_path / "sweep_sphere.png").stat().st_size > 20_000

@@ -90,11 +90,12 @@ def test_rk_tableaux_converge_at_their_order(tableau):
         A = jnp.array([[0.0, 1.0 + 0.5 * jnp.sin(t)], [-1.0, -0.2 * t]])
         return A @ y
 
+    @jax.jit  # the step and the number of steps traced: one program for every resolution
     def solve(h, steps):
-        def body(y, k):
-            return rk_step(tableau, f, lambda c: k * h + c * h, y, h), None
+        def body(k, y):
+            return rk_step(tableau, f, lambda c: k * h + c * h, y, h)
 
-        return jax.lax.scan(body, jnp.array([1.0, 0.0]), jnp.arange(steps))[0]
+        return jax.lax.fori_loop(0, steps, body, jnp.array([1.0, 0.0]))
 
     ref = solve_ivp(lambda t, y: np.asarray(f(t, y)), (0, 2.0), [1.0, 0.0], rtol=1e-13, atol=1e-13).y[:, -1]
     errs = [np.abs(np.asarray(solve(2.0 / s, s)) - ref).max() for s in (40, 80, 160)]

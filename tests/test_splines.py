@@ -124,6 +124,14 @@ def test_a_sphere_spline_passes_through_its_points_on_the_sphere_for_any_n(name,
     np.testing.assert_allclose(np.sum(qs * qdds, -1), -np.sum(qds * qds, -1), atol=1e-9)
 
 
+def _pass_through_times(sp):
+    """The times at which the two pass-through tests above evaluate a spline of this kind (the
+    waypoints' times first): a test that evaluates there shares their compiled program."""
+    if isinstance(sp, SphereSpline):
+        return np.concatenate([TIMES, np.linspace(-0.5, TIMES[-1] + 0.5, 201)])
+    return np.concatenate([TIMES, [-1.0, TIMES[-1] + 1.0], np.linspace(0.0, TIMES[-1], 97)])
+
+
 def _fd_velocity(sp, t, h):
     if isinstance(sp, SphereSpline):
         return (sp(t + h)[0] - sp(t - h)[0]) / (2 * h)
@@ -131,7 +139,7 @@ def _fd_velocity(sp, t, h):
     g_m, g_p = sp(t - h)[0], sp(t + h)[0]
     fd = G.log(G.between(g_m, g_p)) / (2 * h)
     if isinstance(G, Product):  # the R^3 factor's velocity is in world coordinates already
-        fd = jnp.concatenate([(g_p[0] - g_m[0]) / (2 * h), fd[3:]])
+        fd = jnp.concatenate([(g_p[0] - g_m[0]) / (2 * h), fd[..., 3:]], -1)
     return fd
 
 
@@ -149,8 +157,8 @@ def test_the_velocity_and_its_derivatives_are_those_of_the_curve(name, degree, o
     h = 1e-5
     t = jnp.asarray([0.31, 1.23, 3.1])
     jets, lo, hi = (sp.derivatives(s, order) for s in (t, t - h, t + h))
-    for i in range(t.size):
-        np.testing.assert_allclose(jets[0][i], _fd_velocity(sp, t[i], h), rtol=1e-6, atol=1e-6)
+    # (all three times in one call: the shape of the evaluation below, so one compiled program)
+    np.testing.assert_allclose(jets[0], _fd_velocity(sp, t, h), rtol=1e-6, atol=1e-6)
     for k in range(1, order):
         np.testing.assert_allclose(jets[k], (hi[k - 1] - lo[k - 1]) / (2 * h), rtol=1e-5, atol=1e-5 * 10**k)
     _, v, a = sp(t)
@@ -176,8 +184,15 @@ def test_the_closed_form_jet_is_nested_forward_mode_of_the_position(name, degree
         def velocity(s):
             g, g_dot = jax.jvp(value, (s,), (1.0,))
             return sp.group.body_velocity(g, g_dot)
-    ts = np.concatenate([np.random.default_rng(1).uniform(TIMES[0], TIMES[-1], 6), [-0.5, TIMES[-1] + 0.4]])
-    closed = S._evaluate(space, degree, data, jnp.asarray(ts))
+    # The times of the pass-through test above (its compiled evaluation serves): six inside the
+    # spans, away from the knots, and two where the spline is held.
+    K, grid = TIMES.size, _pass_through_times(sp)
+    held = [K, K + 200] if isinstance(sp, SphereSpline) else [K, K + 1]
+    inside = [i for i in range(K, grid.size) if TIMES[0] < grid[i] < TIMES[-1] and np.abs(grid[i] - TIMES).min() > 0.05]
+    picks = np.array(inside[3::len(inside) // 6][:6] + held)
+    assert picks.size == 8
+    ts = grid[picks]
+    closed = [jax.tree_util.tree_map(lambda a: np.asarray(a)[picks], x) for x in S._evaluate(space, degree, data, jnp.asarray(grid))]
     for i, t in enumerate(map(jnp.asarray, ts)):
         v, v_dot = jax.jvp(velocity, (t,), (1.0,))
         np.testing.assert_allclose(closed[1][i], v, atol=1e-12)
@@ -206,18 +221,19 @@ def test_given_end_velocities_and_accelerations_are_met():
     rng = np.random.default_rng(4)
     v, a = rng.standard_normal((2, 3)), rng.standard_normal((2, 3))
     group, planner, _ = _waypoints("SO3")
+    ends = np.array([0, TIMES.size - 1])  # read from the pass-through tests' times (their programs)
     sp = GroupSpline(group, TIMES, planner, degree=5, velocities=tuple(v), accelerations=tuple(a))
-    _, xi, xi_dot = sp(jnp.asarray(TIMES[np.array([0, -1])]))
+    _, xi, xi_dot = (np.asarray(x)[ends] for x in sp(jnp.asarray(_pass_through_times(sp))))
     np.testing.assert_allclose(xi, v, atol=1e-10)
     np.testing.assert_allclose(xi_dot, a, atol=1e-9)
     cubic = GroupSpline(group, TIMES, planner, velocities=tuple(v))
-    np.testing.assert_allclose(cubic(jnp.asarray(TIMES[np.array([0, -1])]))[1], v, atol=1e-10)
+    np.testing.assert_allclose(np.asarray(cubic(jnp.asarray(_pass_through_times(cubic)))[1])[ends], v, atol=1e-10)
 
     pts = _sphere_points(3)
     tangent = [x - (x @ q) * q for x, q in zip(rng.standard_normal((2, 4)), pts[np.array([0, -1])])]
     acc = [x - (x @ q) * q - (vt @ vt) * q for x, q, vt in zip(rng.standard_normal((2, 4)), pts[[0, -1]], tangent)]
     ss = SphereSpline(TIMES, pts, degree=5, velocities=tangent, accelerations=acc)
-    _, qd, qdd = ss(jnp.asarray(TIMES[np.array([0, -1])]))
+    _, qd, qdd = (np.asarray(x)[ends] for x in ss(jnp.asarray(_pass_through_times(ss))))
     np.testing.assert_allclose(qd, np.stack(tangent), atol=1e-10)
     np.testing.assert_allclose(qdd, np.stack(acc), atol=1e-9)  # tangential part given, normal -|v|^2 q
 
