@@ -197,11 +197,15 @@ def test_s2_antipodal_trajectory_is_invariant_for_every_smooth_controller_and_un
     system, settings = V.SphereSystem(), V.Settings(t_final=30.0, dt=1e-2)
     q_d, qd_dot, _ = system.reference(jnp.asarray(0.0))
     exact = (-q_d[None], -qd_dot[None])
-    # Unstable (rate (-kd + sqrt(kd^2 + 4 m kp)) / 2m = 1.12 1/s): round-off grows, so watch 5 s.
-    for c in ("lee", "homtrack"):
-        m, _ = _cell(system, c, exact, V.Settings(t_final=5.0, dt=1e-2))
+    # Unstable (rate (-kd + sqrt(kd^2 + 4 m kp)) / 2m = 1.12 1/s): round-off grows, by 2e7 over
+    # 15 s, while |q + q_d| = d leaves 2 - d^2 / 4 of the error (d = 2e-3 is still within 1e-6).
+    # The horizon of the 10^4-state test for homtrack and Bullo-Lewis (their compiled rollouts),
+    # 5 s for Lee's.
+    common = V.Settings(t_final=15.0, dt=1e-2)
+    for c, horizon in (("lee", V.Settings(t_final=5.0, dt=1e-2)), ("homtrack", common)):
+        m, _ = _cell(system, c, exact, horizon)
         np.testing.assert_allclose(m["final_error"], 2.0, atol=1e-6)  # still at the antipode
-    _, bl = _cell(system, "bullo_lewis", exact, settings)
+    _, bl = _cell(system, "bullo_lewis", exact, common)
     assert (bl == 3).all()  # the transport is undefined there
     pert = jnp.asarray(np.random.default_rng(0).standard_normal((16, 3)))
     q0 = -q_d + 1e-4 * (pert - (pert @ q_d)[:, None] * q_d)
