@@ -84,13 +84,22 @@ def test_the_cumulative_coefficients_are_scipys_b_spline_basis_summed():
             np.testing.assert_allclose(ours, ref, atol=1e-12)
 
 
+def _pass_through_times(sp):
+    """The times at which the two pass-through tests evaluate a spline of this kind (the
+    waypoints' times first, then held times and a grid): a test that evaluates there shares
+    their compiled program."""
+    if isinstance(sp, SphereSpline):
+        return np.concatenate([TIMES, np.linspace(-0.5, TIMES[-1] + 0.5, 201)])
+    return np.concatenate([TIMES, [-1.0, TIMES[-1] + 1.0], np.linspace(0.0, TIMES[-1], 97)])
+
+
 @pytest.mark.parametrize("name,degree", fast_first(GROUP_CASES, several=True))
 def test_a_group_spline_passes_through_every_waypoint_on_the_group_and_rests_at_the_ends(name, degree):
     sp = _spline(name, degree)
     group, _, W = _waypoints(name)
     K = TIMES.size
     # one evaluation (one compiled program): the waypoint times, held times, a grid
-    t = np.concatenate([TIMES, [-1.0, TIMES[-1] + 1.0], np.linspace(0.0, TIMES[-1], 97)])
+    t = _pass_through_times(sp)
     g, xi, xi_dot = sp(jnp.asarray(t))
     for a, b in zip(jax.tree_util.tree_leaves(g), jax.tree_util.tree_leaves(W)):
         np.testing.assert_allclose(np.asarray(a)[:K], b, atol=1e-10)
@@ -113,7 +122,7 @@ def test_a_sphere_spline_passes_through_its_points_on_the_sphere_for_any_n(name,
     sp = _spline(name, degree)
     pts = _sphere_points(int(name[1:]))
     K = TIMES.size
-    qs, qds, qdds = sp(jnp.asarray(np.concatenate([TIMES, np.linspace(-0.5, TIMES[-1] + 0.5, 201)])))
+    qs, qds, qdds = sp(jnp.asarray(_pass_through_times(sp)))
     np.testing.assert_allclose(qs[:K], pts, atol=1e-10)
     np.testing.assert_allclose(qds[np.array([0, K - 1])], 0.0, atol=1e-10)
     if degree == 5:
@@ -122,14 +131,6 @@ def test_a_sphere_spline_passes_through_its_points_on_the_sphere_for_any_n(name,
     np.testing.assert_allclose(np.sum(qs * qds, -1), 0.0, atol=1e-10)  # tangent
     # the second derivative of a curve on the sphere: q . q'' = -|q'|^2
     np.testing.assert_allclose(np.sum(qs * qdds, -1), -np.sum(qds * qds, -1), atol=1e-9)
-
-
-def _pass_through_times(sp):
-    """The times at which the two pass-through tests above evaluate a spline of this kind (the
-    waypoints' times first): a test that evaluates there shares their compiled program."""
-    if isinstance(sp, SphereSpline):
-        return np.concatenate([TIMES, np.linspace(-0.5, TIMES[-1] + 0.5, 201)])
-    return np.concatenate([TIMES, [-1.0, TIMES[-1] + 1.0], np.linspace(0.0, TIMES[-1], 97)])
 
 
 def _fd_velocity(sp, t, h):
@@ -187,7 +188,7 @@ def test_the_closed_form_jet_is_nested_forward_mode_of_the_position(name, degree
     # The times of the pass-through test above (its compiled evaluation serves): six inside the
     # spans, away from the knots, and two where the spline is held.
     K, grid = TIMES.size, _pass_through_times(sp)
-    held = [K, K + 200] if isinstance(sp, SphereSpline) else [K, K + 1]
+    held = [K, grid.size - 1] if isinstance(sp, SphereSpline) else [K, K + 1]
     inside = [i for i in range(K, grid.size) if TIMES[0] < grid[i] < TIMES[-1] and np.abs(grid[i] - TIMES).min() > 0.05]
     picks = np.array(inside[3::len(inside) // 6][:6] + held)
     assert picks.size == 8
