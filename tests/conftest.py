@@ -16,6 +16,15 @@ import os
 # runtime-bound heavy-top Monte-Carlo took 61 / 79 s against 53 / 57 s, so it is not set.)
 os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_cpu_use_fusion_emitters=false").strip()
 
+# Most tests compile far longer than they run. At XLA's lowest optimisation
+# (jax_disable_most_optimizations: backend level 0, LLVM's expensive passes off) homtrack's
+# rollouts compile 2 to 2.5 times faster and run 2.5 to 7 times slower, so the tests, and the
+# processes they start, compile that way. A test whose runtime dominates (a 10^4-state study, a
+# MuJoCo or rotorpy flight, the benchmark smoke) is marked `optimized`: it runs, with its
+# subprocesses, at XLA's default optimisation, the build users get (see _optimisation_level).
+# `JAX_DISABLE_MOST_OPTIMIZATIONS=0 make test` compiles every test at the default.
+os.environ.setdefault("JAX_DISABLE_MOST_OPTIMIZATIONS", "1")
+
 import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
@@ -170,21 +179,59 @@ def fast_first(cases, ids=None, *, several: bool = False):
 # With `--dist loadfile` (the Makefile's) every test of a file runs on one worker, so the tests
 # of a file that run the same system at the same shapes share its compiled programs; `--dist
 # load` had split a file's tests between the two workers, each compiling them. Files go out
-# longest first (seconds of one full run, 2 workers, measured 2026-12-18; a file not listed counts
-# 10 s), so that the two workers finish close together instead of one idling through the last
-# long file. Within a file the order is kept.
+# longest first (seconds of one full run, 2 workers, at the optimisation levels above, measured
+# 2026-12-18; a file not listed counts 10 s), so that the two workers finish close together
+# instead of one idling through the last long file. Within a file the order is kept, but for the
+# `optimized` tests, which go first.
 _FILE_SECONDS = {
-    "test_verify.py": 237, "test_shards.py": 193, "test_splines.py": 173, "test_cli_and_examples.py": 162,
-    "test_general.py": 156, "test_quadrotor.py": 136, "test_simulate.py": 131, "test_docs.py": 127,
-    "test_robustness.py": 125, "test_general_montecarlo.py": 102, "test_bench.py": 79, "test_lift.py": 75,
-    "test_lie_simulate.py": 53, "test_quadrotor_rotorpy.py": 51, "test_mujoco.py": 49, "test_trust.py": 48,
-    "test_satellite.py": 36, "test_lie_groups.py": 33, "test_so.py": 22, "test_tracker.py": 20,
-    "test_controller.py": 19,
+    "test_verify.py": 179, "test_shards.py": 117, "test_cli_and_examples.py": 117,
+    "test_quadrotor.py": 102, "test_general.py": 97, "test_general_montecarlo.py": 96,
+    "test_docs.py": 88, "test_simulate.py": 63, "test_robustness.py": 55, "test_splines.py": 54,
+    "test_quadrotor_rotorpy.py": 47, "test_lift.py": 38, "test_mujoco.py": 38,
+    "test_lie_groups.py": 32, "test_lie_simulate.py": 30, "test_bench.py": 29, "test_satellite.py": 27,
+    "test_trust.py": 22,
 }
 
 
+def _is_optimized(item) -> bool:
+    return item.get_closest_marker("optimized") is not None
+
+
 def pytest_collection_modifyitems(config, items):
-    items.sort(key=lambda item: -_FILE_SECONDS.get(item.path.name, 10))
+    # Within a file the `optimized` tests go first, so a program they share with a sibling is
+    # compiled at the default optimisation and the sibling reuses it (see _optimisation_level).
+    items.sort(key=lambda item: (-_FILE_SECONDS.get(item.path.name, 10), str(item.path), not _is_optimized(item)))
+
+
+# --- optimisation level per test (see the top of this file) ----------------------------------
+# The level is read when a program compiles, and jit's cache does not key on it: a program
+# compiled at the low level would be reused by an `optimized` test. So before an `optimized` test
+# every cached program is dropped if a low-level test ran since the last drop (once per file that
+# has `optimized` tests, since they run first in their file); set before the test's fixtures.
+_LOW_OPTIMISATION = jax.config.read("jax_disable_most_optimizations")
+_low_level_programs_cached = True  # collection may have compiled
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_runtest_setup(item):
+    global _low_level_programs_cached
+    if not _LOW_OPTIMISATION:
+        return
+    if not _is_optimized(item):
+        _low_level_programs_cached = True
+        return
+    if _low_level_programs_cached:
+        jax.clear_caches()
+        _low_level_programs_cached = False
+    jax.config.update("jax_disable_most_optimizations", False)
+    os.environ["JAX_DISABLE_MOST_OPTIMIZATIONS"] = "0"
+
+
+@pytest.hookimpl(trylast=True)
+def pytest_runtest_teardown(item, nextitem):
+    if _LOW_OPTIMISATION and _is_optimized(item):
+        jax.config.update("jax_disable_most_optimizations", True)
+        os.environ["JAX_DISABLE_MOST_OPTIMIZATIONS"] = "1"
 
 
 def pytest_xdist_make_scheduler(config, log):

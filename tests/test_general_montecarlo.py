@@ -12,8 +12,9 @@ from homtrack.demos.general import PROBLEMS, monte_carlo
 pytestmark = pytest.mark.slow
 
 
+# The heavy top's runtime dominates its compilation (R^9 embedding), so it is compiled as users get it.
 @pytest.mark.parametrize("case", ["stiefel", "hyperbolic", "pointing", "sphere_pair", "spherical_pendulum",
-                                  "double_pendulum", "heavy_top"])
+                                  "double_pendulum", pytest.param("heavy_top", marks=pytest.mark.optimized)])
 def test_500_random_initial_states_converge(case):
     t, err, verr, converged = monte_carlo(PROBLEMS[case](), 500, seed=11, t_final=16.0, dt=2e-2,
                                           save_every=50, tol=1e-6)

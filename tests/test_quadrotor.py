@@ -148,6 +148,7 @@ def test_the_thrust_direction_obeys_corollary_1s_error_system_when_the_outer_loo
 
 
 @pytest.mark.slow
+@pytest.mark.optimized
 def test_1000_random_attitudes_recover_with_rotor_limits_on():
     # Attitudes uniform on SO(3) (upside down included), 0.5 m / 0.5 m/s / 1 rad/s spreads, the
     # Hummingbird's rotor limits (0-1500 rad/s) on. "Recover": position error < 0.02 m and

@@ -94,6 +94,7 @@ def test_the_lift_is_the_attitude_of_a_spin_free_satellite_on_the_reference():
 
 
 @pytest.mark.slow
+@pytest.mark.optimized
 @pytest.mark.parametrize("spin", [0.0, 2.0])
 def test_500_random_satellites_converge(spin):
     R0, Om0 = sat.random_states(jax.random.key(11), 500, rate_std=1.0, spin=spin)

@@ -85,6 +85,7 @@ def _shard_files(folder: Path) -> int:
 
 
 @pytest.mark.slow
+@pytest.mark.optimized
 def test_a_study_killed_outright_resumes_from_its_checkpoint_recomputing_only_the_rest(tmp_path):
     args = ["verify", "--system", "sphere", "--controllers", "homtrack", "--n", "1024", "--shard-size", "64",
             "--speeds", "1", "--t-final", "20", "--dt", "2e-3", "--seed", "7"]
@@ -109,6 +110,7 @@ def test_a_study_killed_outright_resumes_from_its_checkpoint_recomputing_only_th
 
 
 @pytest.mark.slow
+@pytest.mark.optimized
 def test_the_report_is_the_same_on_a_dask_cluster_even_when_a_worker_is_killed(tmp_path):
     args = ["verify", "--system", "sphere", "--controllers", "homtrack,lee", "--n", "384", "--shard-size", "64",
             "--speeds", "1,4", "--t-final", "20", "--dt", "2e-3", "--seed", "2"]
@@ -128,6 +130,9 @@ def test_the_report_is_the_same_on_a_dask_cluster_even_when_a_worker_is_killed(t
         assert flags.endswith("--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1")
         assert flags.startswith(os.environ.get("XLA_FLAGS", "").strip())
         assert set(client.run(lambda: os.environ["XLA_FLAGS"]).values()) == {flags}
+        # and at this process's optimisation level (an `optimized` test: XLA's default)
+        level = jax.config.read("jax_disable_most_optimizations")
+        assert set(client.run(lambda: jax.config.read("jax_disable_most_optimizations")).values()) == {level}
         victim = sorted(client.run(os.getpid).values())[0]
         ck = tmp_path / "ck"
         seen = {}
@@ -155,6 +160,9 @@ def test_the_report_is_the_same_on_a_dask_cluster_even_when_a_worker_is_killed(t
 def test_the_report_is_the_same_on_two_cpu_devices(tmp_path):
     args = ["verify", "--system", "so3", "--controllers", "homtrack,lee", "--n", "256", "--shard-size", "64",
             "--speeds", "1", "--t-final", "12", "--seed", "4"]
+    # Bit-identical reports need both processes to compile alike, at one optimisation level: the
+    # `optimized` tests before this one left programs compiled at XLA's default level (conftest).
+    jax.clear_caches()
     assert main([*args, "--out", str(tmp_path / "here")]) == 0
     # This process's XLA flags as well: the report is bit-identical only where both compile alike.
     env = {**os.environ, "XLA_FLAGS": f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count=2"}
@@ -168,6 +176,7 @@ def test_the_report_is_the_same_on_two_cpu_devices(tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.optimized
 def test_homtrack_sweep_writes_its_table_and_heatmaps_and_applies_the_gains(tmp_path):
     from homtrack.study import systems as S
 

@@ -172,6 +172,7 @@ def test_the_decay_rate_of_an_underdamped_linearisation_is_its_real_part():
 
 
 @pytest.mark.slow
+@pytest.mark.optimized
 def test_s2_paper_converges_from_all_10k_states_and_the_baselines_failures_are_reproduced():
     system, settings = V.SphereSystem(), V.Settings(t_final=15.0, dt=1e-2)
     state = system.sample(jax.random.key(3), 10_000, 10.0)
@@ -190,6 +191,7 @@ def test_s2_paper_converges_from_all_10k_states_and_the_baselines_failures_are_r
 
 
 @pytest.mark.slow
+@pytest.mark.optimized
 def test_s2_antipodal_trajectory_is_invariant_for_every_smooth_controller_and_unstable():
     """The documented failure of Lee's S^2 controller (its certificate needs Psi(0) < 2): the
     antipode q = -q_d(t) is an invariant trajectory. It is an (unstable) equilibrium of the paper's
@@ -216,6 +218,7 @@ def test_s2_antipodal_trajectory_is_invariant_for_every_smooth_controller_and_un
 
 
 @pytest.mark.slow
+@pytest.mark.optimized
 def test_so3_paper_converges_from_all_10k_states_and_euler_angles_fail_at_gimbal_lock():
     system, settings = V.GroupSystem(), V.Settings(t_final=12.0, dt=1e-2)
     state = system.sample(jax.random.key(5), 10_000, 10.0)
@@ -233,6 +236,7 @@ def test_so3_paper_converges_from_all_10k_states_and_euler_angles_fail_at_gimbal
 
 
 @pytest.mark.slow
+@pytest.mark.optimized
 def test_aerial_paper_converges_from_all_10k_states():
     system, settings = V.SYSTEMS["aerial"](), V.Settings(t_final=12.0, dt=1e-2)
     state = system.sample(jax.random.key(7), 10_000, 3.0)
@@ -246,6 +250,7 @@ def test_aerial_paper_converges_from_all_10k_states():
 
 
 @pytest.mark.slow
+@pytest.mark.optimized
 def test_study_report_and_replay(tmp_path):
     from homtrack.cli import main
 

@@ -67,10 +67,13 @@ def worker_env() -> dict[str, str]:
     would oversubscribe the cores. The worker's ``XLA_FLAGS`` start with this process's: a flag
     that changes XLA's code generation (``--xla_cpu_use_fusion_emitters=false``, say) changes the
     last bits of the results, and a study's report is the same wherever its shards ran only when
-    every process compiles alike. The threading flags change no result.
+    every process compiles alike. For the same reason the worker compiles at this process's
+    optimisation level (``jax_disable_most_optimizations``, which moves the last bits too). The
+    threading flags change no result.
     """
     flags = f"{os.environ.get('XLA_FLAGS', '')} {_WORKER_THREADS['XLA_FLAGS']}".strip()
-    return {**_WORKER_THREADS, "XLA_FLAGS": flags}
+    low = jax.config.read("jax_disable_most_optimizations")
+    return {**_WORKER_THREADS, "XLA_FLAGS": flags, "JAX_DISABLE_MOST_OPTIMIZATIONS": "1" if low else "0"}
 
 
 @dataclasses.dataclass(frozen=True)
