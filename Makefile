@@ -32,7 +32,9 @@ install: $(STAMP)
 demo: install
 	$(VENV)/bin/homtrack demo sphere
 
-# The whole suite (what CI runs): run it before you push.
+# The whole suite (what CI runs): run it before you push. Most tests compile at XLA's lowest
+# optimisation, the runtime-bound ones (marked optimized) at the default (tests/conftest.py);
+# JAX_DISABLE_MOST_OPTIMIZATIONS=0 make test compiles every test at the default.
 test: install
 	$(PYTEST_RUN) --durations=15
 
