@@ -19,9 +19,10 @@ os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_cpu_use_fus
 # Most tests compile far longer than they run. At XLA's lowest optimisation
 # (jax_disable_most_optimizations: backend level 0, LLVM's expensive passes off) homtrack's
 # rollouts compile 2 to 2.5 times faster and run 2.5 to 7 times slower, so the tests, and the
-# processes they start, compile that way. A test whose runtime dominates (a 10^4-state study, a
-# MuJoCo or rotorpy flight, the benchmark smoke) is marked `optimized`: it runs, with its
-# subprocesses, at XLA's default optimisation, the build users get (see _optimisation_level).
+# processes they start, compile that way. A test whose runtime dominates (a 10^4-state study, the
+# 500-state heavy top, the Dask and checkpoint studies) is marked `optimized`: it runs, with its
+# subprocesses, at XLA's default optimisation, the build users get (see "optimisation level per
+# test" below).
 # `JAX_DISABLE_MOST_OPTIMIZATIONS=0 make test` compiles every test at the default.
 os.environ.setdefault("JAX_DISABLE_MOST_OPTIMIZATIONS", "1")
 
@@ -199,7 +200,7 @@ def _is_optimized(item) -> bool:
 
 def pytest_collection_modifyitems(config, items):
     # Within a file the `optimized` tests go first, so a program they share with a sibling is
-    # compiled at the default optimisation and the sibling reuses it (see _optimisation_level).
+    # compiled at the default optimisation and the sibling reuses it (optimisation level per test, below).
     items.sort(key=lambda item: (-_FILE_SECONDS.get(item.path.name, 10), str(item.path), not _is_optimized(item)))
 
 

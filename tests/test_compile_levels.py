@@ -35,7 +35,7 @@ def test_the_low_optimisation_changes_the_rollouts_by_round_off_only():
         jax.clear_caches()
     for low_run, default_run in zip(runs[True], runs[False]):
         assert np.isfinite(default_run).all()
-        # Not bitwise: LLVM's passes reorder some floating-point work (measured 1e-15 on S^2).
+        # Not bitwise: the two builds round differently (measured 9e-16 on S^2 over 20 s).
         assert np.abs(low_run - default_run).max() < 1e-12
     assert runs[False][0][0].std() > 0.1  # the states are spread, so the comparison is not trivial
 
