@@ -185,9 +185,9 @@ def fast_first(cases, ids=None, *, several: bool = False):
 # instead of one idling through the last long file. Within a file the order is kept, but for the
 # `optimized` tests, which go first.
 _FILE_SECONDS = {
-    "test_verify.py": 179, "test_shards.py": 117, "test_cli_and_examples.py": 117,
-    "test_quadrotor.py": 102, "test_general.py": 97, "test_general_montecarlo.py": 96,
-    "test_docs.py": 88, "test_simulate.py": 63, "test_robustness.py": 55, "test_splines.py": 54,
+    "test_verify.py": 179, "test_shards.py": 117, "test_quadrotor.py": 102, "test_general.py": 97,
+    "test_general_montecarlo.py": 96, "test_docs.py": 88, "test_cli_and_examples.py": 67,
+    "test_simulate.py": 63, "test_robustness.py": 55, "test_splines.py": 54,
     "test_quadrotor_rotorpy.py": 47, "test_lift.py": 38, "test_mujoco.py": 38,
     "test_lie_groups.py": 32, "test_lie_simulate.py": 30, "test_bench.py": 29, "test_satellite.py": 27,
     "test_trust.py": 22,

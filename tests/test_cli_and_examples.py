@@ -1,7 +1,13 @@
-"""The command line and the example scripts run, and produce what they claim."""
+"""The command line and the example scripts run, and produce what they claim.
+
+The demos and examples run in this process (``homtrack.cli.main``, ``runpy``), so that they share
+compiled programs: their chunks are padded to one size, so the S^2 and aerial demos and the
+examples compile many of the same. The installed entry point and an argument error run in a
+process of their own."""
 
 import json
 import os
+import runpy
 import subprocess
 import sys
 from pathlib import Path
@@ -15,6 +21,25 @@ ENV = {**os.environ, "MPLBACKEND": "Agg"}
 
 def _run(*args, cwd=ROOT):
     return subprocess.run([sys.executable, *args], cwd=cwd, env=ENV, capture_output=True, text=True, timeout=600)
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _headless_figures():
+    import matplotlib
+
+    matplotlib.use("Agg")
+
+
+@pytest.fixture
+def demo(capsys):
+    """``homtrack demo ...`` in this process: ``demo(*argv) -> (exit code, stdout)``."""
+    from homtrack.cli import main
+
+    def run(*argv):
+        code = main(list(argv))
+        return code, capsys.readouterr().out
+
+    return run
 
 
 def test_the_console_command_runs():
@@ -38,11 +63,11 @@ def test_every_subcommand_has_help(argv, capsys):
 
 
 @pytest.mark.slow
-def test_sphere_demo_small_run_writes_figures_and_summary(tmp_path):
-    res = _run("-m", "homtrack.cli", "demo", "sphere", "--n", "24", "--t-final", "16", "--save-every", "100",
-               "--out", str(tmp_path))
-    assert res.returncode == 0, res.stdout + res.stderr
-    assert "converged" in res.stdout and "24/24 = 100.0%" in res.stdout
+def test_sphere_demo_small_run_writes_figures_and_summary(tmp_path, demo):
+    code, out = demo("demo", "sphere", "--n", "24", "--t-final", "16", "--save-every", "100",
+                     "--out", str(tmp_path))
+    assert code == 0, out
+    assert "converged" in out and "24/24 = 100.0%" in out
     for name in ("sphere_snapshots.png", "sphere_error.png", "sphere_effort.png"):
         png = tmp_path / name
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
@@ -52,11 +77,11 @@ def test_sphere_demo_small_run_writes_figures_and_summary(tmp_path):
 
 
 @pytest.mark.slow
-def test_aerial_demo_small_run_writes_figures_and_summary(tmp_path):
-    res = _run("-m", "homtrack.cli", "demo", "aerial", "--n", "12", "--t-final", "14", "--dt", "2e-3",
-               "--save-every", "50", "--out", str(tmp_path))
-    assert res.returncode == 0, res.stdout + res.stderr
-    assert "12/12 = 100.0%" in res.stdout
+def test_aerial_demo_small_run_writes_figures_and_summary(tmp_path, demo):
+    code, out = demo("demo", "aerial", "--n", "12", "--t-final", "14", "--dt", "2e-3",
+                     "--save-every", "50", "--out", str(tmp_path))
+    assert code == 0, out
+    assert "12/12 = 100.0%" in out
     for name in ("aerial_errors.png", "aerial_trajectories.png"):
         assert (tmp_path / name).stat().st_size > 20_000
     summary = json.loads((tmp_path / "aerial_summary.json").read_text())
@@ -64,12 +89,12 @@ def test_aerial_demo_small_run_writes_figures_and_summary(tmp_path):
 
 
 @pytest.mark.slow
-def test_mujoco_demo_small_run_writes_figures_and_summary(tmp_path):
+def test_mujoco_demo_small_run_writes_figures_and_summary(tmp_path, demo):
     # One model: tests/test_mujoco.py covers convergence on each; here the demo's own work.
-    res = _run("-m", "homtrack.cli", "demo", "mujoco", "--n", "1", "--batch", "8", "--t-final", "8",
-               "--models", "double_pendulum", "--out", str(tmp_path))
-    assert res.returncode == 0, res.stdout + res.stderr
-    assert "converged with the callback: 1/1" in res.stdout
+    code, out = demo("demo", "mujoco", "--n", "1", "--batch", "8", "--t-final", "8",
+                     "--models", "double_pendulum", "--out", str(tmp_path))
+    assert code == 0, out
+    assert "converged with the callback: 1/1" in out
     for name in ("mujoco_errors.png", "mujoco_hold_residual.png", "mujoco_double_pendulum_frames.png"):
         assert (tmp_path / name).stat().st_size > 10_000
     summary = json.loads((tmp_path / "mujoco_summary.json").read_text())
@@ -82,11 +107,11 @@ def test_mujoco_demo_small_run_writes_figures_and_summary(tmp_path):
 
 
 @pytest.mark.slow
-def test_waypoints_demo_tracks_both_splines_and_writes_figures(tmp_path):
-    res = _run("-m", "homtrack.cli", "demo", "waypoints", "--n", "8", "--t-final", "40", "--save-every", "100",
-               "--out", str(tmp_path))
-    assert res.returncode == 0, res.stdout + res.stderr
-    assert "8/8 = 100.0%" in res.stdout
+def test_waypoints_demo_tracks_both_splines_and_writes_figures(tmp_path, demo):
+    code, out = demo("demo", "waypoints", "--n", "8", "--t-final", "40", "--save-every", "100",
+                     "--out", str(tmp_path))
+    assert code == 0, out
+    assert "8/8 = 100.0%" in out
     for name in ("waypoints_antenna.png", "waypoints_antenna_errors.png", "waypoints_aerial.png",
                  "waypoints_aerial_errors.png"):
         assert (tmp_path / name).stat().st_size > 20_000
@@ -95,10 +120,10 @@ def test_waypoints_demo_tracks_both_splines_and_writes_figures(tmp_path):
 
 
 @pytest.mark.slow
-def test_quadrotor_demo_small_run_recovers_from_upside_down_and_writes_figures(tmp_path):
-    res = _run("-m", "homtrack.cli", "demo", "quadrotor", "--n", "8", "--t-final", "8", "--save-every", "10",
-               "--out", str(tmp_path))
-    assert res.returncode == 0, res.stdout + res.stderr
+def test_quadrotor_demo_small_run_recovers_from_upside_down_and_writes_figures(tmp_path, demo):
+    code, out = demo("demo", "quadrotor", "--n", "8", "--t-final", "8", "--save-every", "10",
+                     "--out", str(tmp_path))
+    assert code == 0, out
     summary = json.loads((tmp_path / "quadrotor_summary.json").read_text())
     assert summary["upside_down"] >= 1
     hover = summary["cases"]["hover/homtrack"]
@@ -109,12 +134,12 @@ def test_quadrotor_demo_small_run_recovers_from_upside_down_and_writes_figures(t
 
 
 @pytest.mark.slow
-def test_satellite_demo_small_run_writes_gif_and_figures(tmp_path):
-    res = _run("-m", "homtrack.cli", "demo", "satellite", "--n", "8", "--t-final", "16", "--dt", "2e-3",
-               "--save-every", "40", "--gif-frames", "8", "--out", str(tmp_path))
-    assert res.returncode == 0, res.stdout + res.stderr
-    assert "spin 0 (the paper's case): converged 8/8 = 100.0%" in res.stdout
-    assert "with Remark 1 cancellation: converged 8/8 = 100.0%" in res.stdout
+def test_satellite_demo_small_run_writes_gif_and_figures(tmp_path, demo):
+    code, out = demo("demo", "satellite", "--n", "8", "--t-final", "16", "--dt", "2e-3",
+                     "--save-every", "40", "--gif-frames", "8", "--out", str(tmp_path))
+    assert code == 0, out
+    assert "spin 0 (the paper's case): converged 8/8 = 100.0%" in out
+    assert "with Remark 1 cancellation: converged 8/8 = 100.0%" in out
     gif = (tmp_path / "satellite.gif").read_bytes()
     assert gif[:6] == b"GIF89a" and len(gif) > 20_000
     for name in ("satellite_snapshots.png", "satellite_error.png", "satellite_spin.png"):
@@ -136,15 +161,16 @@ def test_cli_reports_bad_arguments_without_a_traceback(tmp_path):
     ("your_own_loop.py", "|q - q_d| after 12 s"),
     ("define_a_space.py", "|q - q_d| at t = 10 s"),
 ])
-def test_examples_run(script, expect):
-    res = _run(str(ROOT / "examples" / script))
-    assert res.returncode == 0, res.stderr
-    assert expect in res.stdout
+def test_examples_run(script, expect, capsys, monkeypatch, tmp_path):
+    monkeypatch.chdir(tmp_path)  # a script's own working directory, as a user's
+    runpy.run_path(str(ROOT / "examples" / script), run_name="__main__")
+    out = capsys.readouterr().out
+    assert expect in out
     if script == "your_own_loop.py":
         # First-order plant integration at dt = 2e-3 leaves an O(dt) error (measured 2.1e-4, at
         # t_final against q_d(t_final)); streamed samples give the same trajectory.
-        assert float(res.stdout.strip().split()[-1]) < 1e-3
-        same = res.stdout.split("same trajectory as streamed: ")[1].split()[0]
+        assert float(out.strip().split()[-1]) < 1e-3
+        same = out.split("same trajectory as streamed: ")[1].split()[0]
         assert float(same) < 1e-12
     if script == "define_a_space.py":
-        assert float(res.stdout.strip().split()[-1]) < 1e-6
+        assert float(out.strip().split()[-1]) < 1e-6
