@@ -89,6 +89,8 @@ def test_aerial_demo_small_run_writes_figures_and_summary(tmp_path, demo):
 
 
 @pytest.mark.slow
+# Headless, MuJoCo's GLFW probe warns (no DISPLAY) before the demo picks a renderer it can use.
+@pytest.mark.filterwarnings("ignore::glfw.GLFWError")
 def test_mujoco_demo_small_run_writes_figures_and_summary(tmp_path, demo):
     # One model: tests/test_mujoco.py covers convergence on each; here the demo's own work.
     code, out = demo("demo", "mujoco", "--n", "1", "--batch", "8", "--t-final", "8",
