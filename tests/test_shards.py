@@ -43,6 +43,19 @@ def _assert_same_study(a, b):
         np.testing.assert_array_equal(ma[k], mb[k], err_msg=k)
 
 
+def test_a_workers_environment_carries_this_processs_optimisation_level():
+    # The Dask test's workers inherit the level from this process's environment anyway; this
+    # checks worker_env itself, which a remote worker gets: the level set by jax.config, not env.
+    level = "jax_disable_most_optimizations"
+    before = jax.config.read(level)
+    try:
+        for low in (True, False):
+            jax.config.update(level, low)
+            assert V.shards.worker_env()["JAX_DISABLE_MOST_OPTIMIZATIONS"] == ("1" if low else "0")
+    finally:
+        jax.config.update(level, before)
+
+
 def test_a_states_draws_depend_on_seed_speed_and_index_only():
     small = Plan("so3", ("homtrack",), (1.0, 3.0), 100, seed=5, shard_size=64)
     large = Plan("so3", ("homtrack",), (1.0, 3.0), 300, seed=5, shard_size=64)
