@@ -5,17 +5,16 @@
   that the API reference is generated from the docstrings, and that every image a page shows is
   in the site.
 * :func:`test_python_blocks_run` concatenates the fenced ``python`` blocks of README.md and of
-  each page under docs/ in order and runs each page in a namespace of its own (all pages in one
-  fresh interpreter), so a page's blocks may build on each other and end with an ``assert`` on
-  the result. Snippets are kept cheap (tens
-  of states, coarse steps): each page takes seconds, most of it JIT compilation.
+  each page under docs/ in order and runs each page as a ``__main__`` script in a namespace of its
+  own, so a page's blocks may build on each other and end with an ``assert`` on the result.
+  Snippets are kept cheap (tens of states, coarse steps): each page takes seconds, most of it JIT
+  compilation.
 """
 
 from __future__ import annotations
 
 import html.parser
 import importlib.util
-import json
 import os
 import re
 import subprocess
@@ -75,46 +74,35 @@ def _pages() -> list[Path]:
     return pages
 
 
-# Run by test_python_blocks_run in one fresh interpreter: each page's blocks, in its own
-# namespace and its own empty working directory, every page tried even after a failure. One
-# interpreter for all pages, not one each, because most of a page's time is JIT compilation and
-# the pages compile many of the same programs (measured: 110 s against 153 s one by one).
-_RUN_PAGES = r"""
-import json, os, sys, tempfile, traceback
-pages = json.loads(open(sys.argv[1], encoding="utf-8").read())
-failed = {}
-for name, code in pages.items():
-    os.chdir(tempfile.mkdtemp(prefix="page-"))
-    try:
-        exec(compile(code, name, "exec"), {"__name__": "__main__"})
-    except BaseException:
-        failed[name] = traceback.format_exc()[-4000:]
-print("\nFAILED-PAGES " + json.dumps(failed))
-"""
+PAGES = [str(page.relative_to(ROOT)) for page in _pages()]
 
 
+def test_the_key_pages_have_python_blocks():
+    assert {"README.md", "docs/sphere.md", "docs/lie.md", "docs/verification/distributed.md"} <= set(PAGES)
+
+
+# Each page runs in this test process, as a ``__main__`` script in a namespace of its own and an
+# empty working directory, so the pages share the worker's imports and compiled programs. Run
+# alone (2026-12-19, one process): 73.5 s for the 11 pages against 92.4 s in one fresh
+# interpreter started for them. A Dask page's LocalCluster spawns its workers from the pytest
+# worker, whose main module is xdist's ``-c`` command, so they do not rerun a script.
 @pytest.mark.slow
-def test_python_blocks_run(tmp_path: Path):
-    pages = {}
-    for page in _pages():
-        blocks = python_blocks(page.read_text(encoding="utf-8"))
-        assert blocks, f"{page.relative_to(ROOT)} has no python blocks"
-        pages[str(page.relative_to(ROOT))] = "\n\n".join(blocks)
-    assert {"README.md", "docs/sphere.md", "docs/lie.md", "docs/verification/distributed.md"} <= set(pages)
-    (tmp_path / "pages.json").write_text(json.dumps(pages), encoding="utf-8")
-    env = dict(os.environ, MPLBACKEND="Agg")
-    # ``-c``, not a script: a page that starts a Dask LocalCluster spawns processes, and those
-    # would run a main script's loop again.
-    proc = subprocess.run([sys.executable, "-c", _RUN_PAGES, str(tmp_path / "pages.json")], cwd=tmp_path, env=env,
-                          capture_output=True, text=True, timeout=900)
-    marker = proc.stdout.rfind("FAILED-PAGES ")
-    assert proc.returncode == 0 and marker >= 0, f"the pages' interpreter died (exit {proc.returncode}):\n{proc.stderr[-4000:]}"
-    failed = json.loads(proc.stdout[marker + len("FAILED-PAGES "):])
-    report = []
-    for name, tb in failed.items():
-        numbered = "\n".join(f"{k + 1:4d}  {line}" for k, line in enumerate(pages[name].splitlines()))
-        report.append(f"the python blocks of {name} failed:\n{tb}\n--- the code, as run ---\n{numbered}")
-    assert not failed, "\n\n".join(report)
+@pytest.mark.parametrize("page", PAGES)
+def test_python_blocks_run(page: str, tmp_path: Path, monkeypatch):
+    import matplotlib
+    import matplotlib.pyplot as plt
+
+    matplotlib.use("Agg")
+    code = "\n\n".join(python_blocks((ROOT / page).read_text(encoding="utf-8")))
+    monkeypatch.chdir(tmp_path)
+    try:
+        exec(compile(code, page, "exec"), {"__name__": "__main__"})
+    except BaseException as err:
+        numbered = "\n".join(f"{k + 1:4d}  {line}" for k, line in enumerate(code.splitlines()))
+        raise AssertionError(f"the python blocks of {page} failed ({type(err).__name__}: {err});"
+                             f" the code, as run:\n{numbered}") from err
+    finally:
+        plt.close("all")
 
 
 TEST_REF = re.compile(r"(tests/test_\w+\.py)::(test_\w+)")
