@@ -182,7 +182,8 @@ def fast_first(cases, ids=None, *, several: bool = False):
 # load` had split a file's tests between the two workers, each compiling them. Files go out
 # longest first (seconds of one full run, 2 workers, at the optimisation levels above, measured
 # 2026-12-18; a file not listed counts 10 s), so that the two workers finish close together
-# instead of one idling through the last long file. Within a file the order is kept, but for the
+# instead of one idling through the last long file (after the files with `optimized` tests, which
+# go first; see pytest_collection_modifyitems). Within a file the order is kept, but for the
 # `optimized` tests, which go first.
 _FILE_SECONDS = {
     "test_verify.py": 179, "test_shards.py": 117, "test_quadrotor.py": 102, "test_general.py": 97,
@@ -201,7 +202,13 @@ def _is_optimized(item) -> bool:
 def pytest_collection_modifyitems(config, items):
     # Within a file the `optimized` tests go first, so a program they share with a sibling is
     # compiled at the default optimisation and the sibling reuses it (optimisation level per test, below).
-    items.sort(key=lambda item: (-_FILE_SECONDS.get(item.path.name, 10), str(item.path), not _is_optimized(item)))
+    # The files that hold `optimized` tests go before the others: each drops the worker's cached
+    # programs first, which takes longer the more it has compiled (in one whole run, 2026-12-19:
+    # 9-11 s of set-up for test_satellite's and test_compile_levels' first tests late in the run,
+    # 0.4-1.1 s for test_quadrotor's and test_general_montecarlo's earlier).
+    optimized_files = {item.path for item in items if _is_optimized(item)}
+    items.sort(key=lambda item: (item.path not in optimized_files, -_FILE_SECONDS.get(item.path.name, 10),
+                                 str(item.path), not _is_optimized(item)))
 
 
 # --- optimisation level per test (see the top of this file) ----------------------------------
