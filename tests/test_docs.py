@@ -84,8 +84,9 @@ def test_the_key_pages_have_python_blocks():
 # Each page runs in this test process, as a ``__main__`` script in a namespace of its own and an
 # empty working directory, so the pages share the worker's imports and compiled programs. Run
 # alone (2026-12-19, one process): 73.5 s for the 11 pages against 92.4 s in one fresh
-# interpreter started for them. A Dask page's LocalCluster spawns its workers from the pytest
-# worker, whose main module is xdist's ``-c`` command, so they do not rerun a script.
+# interpreter started for them. A Dask page's LocalCluster spawns worker processes, which import
+# the test process's main module: xdist's ``-c`` command or pytest's ``__main__``, neither of
+# which reruns anything.
 @pytest.mark.slow
 @pytest.mark.parametrize("page", PAGES)
 def test_python_blocks_run(page: str, tmp_path: Path, monkeypatch):
@@ -93,11 +94,13 @@ def test_python_blocks_run(page: str, tmp_path: Path, monkeypatch):
     import matplotlib.pyplot as plt
 
     matplotlib.use("Agg")
-    code = "\n\n".join(python_blocks((ROOT / page).read_text(encoding="utf-8")))
+    blocks = python_blocks((ROOT / page).read_text(encoding="utf-8"))
+    assert blocks, f"{page} has no python blocks"
+    code = "\n\n".join(blocks)
     monkeypatch.chdir(tmp_path)
     try:
         exec(compile(code, page, "exec"), {"__name__": "__main__"})
-    except BaseException as err:
+    except (Exception, SystemExit) as err:
         numbered = "\n".join(f"{k + 1:4d}  {line}" for k, line in enumerate(code.splitlines()))
         raise AssertionError(f"the python blocks of {page} failed ({type(err).__name__}: {err});"
                              f" the code, as run:\n{numbered}") from err
