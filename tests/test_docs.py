@@ -77,7 +77,7 @@ def _pages() -> list[Path]:
 PAGES = [str(page.relative_to(ROOT)) for page in _pages()]
 
 
-def test_the_key_pages_have_python_blocks():
+def test_the_key_pages_are_among_those_run():
     assert {"README.md", "docs/sphere.md", "docs/lie.md", "docs/verification/distributed.md"} <= set(PAGES)
 
 
