@@ -410,6 +410,57 @@ def test_positive_definite_solves_skip_pivoting_and_agree_with_lapack(rng):
     assert space("S2_unit").metric_spd and space("S2_unit").metric_constant
 
 
+@pytest.mark.parametrize("inertia", fast_first([np.diag([0.3, 0.5, 0.7]), np.array([[2.0, 0.1, 0.0], [0.1, 2.5, 0.2], [0.0, 0.2, 3.0]])]))
+def test_so3s_constant_and_varying_metric_extensions_are_one_mechanics_on_so3(rng, inertia):
+    """Gauss formula: only a metric's restriction to T SO(3) enters the connection on Q, so the
+    constant ``I_3 (x) J_d`` (no Christoffel symbols) and the varying extension (Christoffel
+    symbols by autodiff) give the same accelerations, forces and Remark 1 terms on SO(3)."""
+    const, varying = S.so3_metric(inertia), S.so3_metric(inertia, constant=False)
+    sp_c = gc._with_metric(space("SO3"), const)
+    sp_v = gc._with_metric(space("SO3"), varying)
+    assert sp_c.metric_constant and not sp_v.metric_constant
+    design = gc.TrackingDesign(S.stiefel_navigation(3, 3, (6.0, 5.0, 4.0)), kd=4.0)
+    top_c, top_v = gc.ActualSystem(metric=const), gc.ActualSystem(metric=varying)
+
+    @setup_jit
+    def mechanics(q, qdot, a, f, g, Xi, Xi_dot):
+        out = []
+        for sp, top in ((sp_c, top_c), (sp_v, top_v)):
+            out.append((sp.acceleration(q, qdot, a), sp.force_acceleration(q, qdot, f),
+                        gc.tracking_force(sp, design, q, qdot, g, Xi, Xi_dot),
+                        gc.difference_tensor(space("SO3"), top, q, qdot)))
+        return out
+
+    for _ in range(4):
+        q, qdot = _random_state(sp_c, rng)
+        a = np.asarray(sp_c.project(jnp.asarray(q), jnp.asarray(rng.standard_normal(9))))
+        g, Xi, Xi_dot = _random_jet(sp_c, rng)
+        (acc_c, facc_c, f_c, d_c), (acc_v, facc_v, f_v, d_v) = mechanics(q, qdot, a, rng.standard_normal(9), g, Xi, Xi_dot)
+        np.testing.assert_allclose(acc_c, acc_v, rtol=1e-10, atol=1e-10)
+        np.testing.assert_allclose(facc_c, facc_v, rtol=1e-10, atol=1e-10)
+        np.testing.assert_allclose(d_c, d_v, rtol=1e-10, atol=1e-10)
+        # covectors: equal on T_q SO(3) (they may differ on its normal space)
+        R = q.reshape(3, 3)
+        tangent = np.stack([(R @ hat(e)).reshape(9) for e in np.eye(3)])
+        np.testing.assert_allclose(tangent @ f_c, tangent @ f_v, rtol=1e-10, atol=1e-10)
+        # and the constant form is the inertia's on body velocities: kappa(R w^, R w^) = w . I w
+        w = rng.standard_normal(3)
+        v = (R @ hat(w)).reshape(9)
+        np.testing.assert_allclose(v @ np.asarray(const(q)) @ v, w @ inertia @ w, rtol=1e-12)
+
+
+def test_so3_metric_takes_the_constant_extension_only_where_it_is_positive_definite():
+    # diag(1, 2, 3): J_d = diag(2, 1, 0), singular (a planar lamina's moments): the varying extension
+    flat = S.so3_metric(np.diag([1.0, 2.0, 3.0]))
+    assert not np.array_equal(np.asarray(flat(jnp.eye(3).reshape(9))), np.asarray(flat(jnp.asarray(random_rotation(np.random.default_rng(0), 3)).reshape(9))))
+    with pytest.raises(ValueError, match="constant=True needs"):
+        S.so3_metric(np.diag([1.0, 2.0, 3.0]), constant=True)
+    with pytest.raises(ValueError, match="inertia must be a symmetric positive-definite"):
+        S.so3_metric(np.diag([1.0, -2.0, 3.0]))
+    K = np.asarray(S.so3_metric(np.eye(3))(jnp.zeros(9)))
+    np.testing.assert_allclose(K, 0.5 * np.eye(9))  # J_d = I/2 for the isotropic body
+
+
 @pytest.mark.parametrize("name", fast_first(["S2", "V2R4", "H2", "S2xS2", "R3xS2", "SO3", "heavy_top"]))
 def test_force_acceleration_is_the_acceleration_of_the_sharp_force(rng, name):
     # force_acceleration solves M q_ddot = f - M Gamma(qdot, qdot) + C^T lam in one elimination;

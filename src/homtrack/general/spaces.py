@@ -57,17 +57,40 @@ def sphere_navigation(n: int, kp: float) -> callable:
     return lambda q: kp * (1.0 - q[n])
 
 
-def so3_metric(inertia):
-    """Ambient metric on R^9 restricting to the left-invariant metric of ``inertia`` on SO(3):
-    ``kappa(R A, R B) = vee(A) . I vee(B)``, plus ``|sym(R^T v)|^2`` off the tangent space so that
-    it is positive definite (only its restriction to T SO(3) affects the connection on Q).
+def so3_metric(inertia, *, constant: bool | None = None):
+    """Ambient metric on R^9 (row-major ``vec R``) restricting to the left-invariant metric of
+    ``inertia`` on SO(3): ``kappa(R A, R B) = vee(A) . I vee(B)`` for skew ``A, B``. Only the
+    restriction to T SO(3) affects the connection on Q (Gauss formula), so two extensions:
 
-    With ``A = R^T V`` the form is a constant one, ``K0``, on A: ``M(R) = P^T K0 P`` for the map
-    ``P: vec V -> vec(R^T V)``. ``R^T``, not ``R^-1``: they agree on SO(3) with their first
-    derivatives along it, which is all the connection on Q sees, and a transpose costs no
-    elimination. Written as ``M[(k,j),(l,m)] = sum R_ki K0[(i,j),(n,m)] R_ln``: two small
-    contractions (about 1k FLOPs) instead of two 9 x 9 products, in every stage's derivatives."""
+    * ``constant=True``: the constant ``I_3 (x) J_d`` with ``J_d = tr(I)/2 I_3 - I``, from
+      ``vee(A) . I vee(B) = tr(A J_d B^T) = tr(R A J_d (R B)^T)`` (``R^T R = I``). It has no
+      Christoffel symbols, and its solves are one product. It is positive definite on R^9
+      exactly when ``J_d`` is, i.e. when the principal moments satisfy the strict triangle
+      inequality, as every rigid body's but a planar lamina's do.
+    * ``constant=False``: ``M(R) = P^T K0 P`` for the map ``P: vec V -> vec(R^T V)``, with ``K0``
+      the form ``vee(A) . I vee(A) + |sym A|^2``, positive definite on R^9 for every positive-definite
+      inertia, but varying with R (its Christoffel symbols come from autodiff). ``R^T``, not
+      ``R^-1``: they agree on SO(3) with their first derivatives along it, which is all the
+      connection on Q sees. Written as ``M[(k,j),(l,m)] = sum R_ki K0[(i,j),(n,m)] R_ln``.
+
+    ``constant=None`` (default) takes the constant extension where it is positive definite.
+
+    Args:
+        inertia: ``(3, 3)`` symmetric positive-definite inertia (body frame).
+        constant: which extension; ``True`` raises ``ValueError`` where ``J_d`` is not positive definite.
+    """
     I = np.asarray(inertia, dtype=float)
+    if I.shape != (3, 3) or not np.allclose(I, I.T) or np.linalg.eigvalsh(0.5 * (I + I.T)).min() <= 0.0:
+        raise ValueError(f"inertia must be a symmetric positive-definite (3, 3) matrix, got {I.tolist()}")
+    Jd = 0.5 * np.trace(I) * np.eye(3) - I
+    eig = np.linalg.eigvalsh(Jd)
+    definite = eig.min() > 1e-9 * np.abs(eig).max()
+    if constant and not definite:
+        raise ValueError(f"constant=True needs tr(inertia)/2 - inertia positive definite (the strict triangle "
+                         f"inequality of the principal moments); its eigenvalues are {eig.tolist()}")
+    if constant or (constant is None and definite):
+        K = jnp.asarray(np.kron(np.eye(3), Jd))
+        return lambda q: K
     E = np.eye(9).reshape(9, 3, 3)  # A = E_k for the k-th coordinate of vec A
     W = 0.5 * np.stack([E[:, 2, 1] - E[:, 1, 2], E[:, 0, 2] - E[:, 2, 0], E[:, 1, 0] - E[:, 0, 1]], -1)
     Sym = 0.5 * (E + np.swapaxes(E, -1, -2)).reshape(9, 9)
@@ -82,7 +105,8 @@ def so3_metric(inertia):
 
 def so3_space(inertia) -> HomogeneousSpace:
     """SO(3) acting on itself by left multiplication, in R^9 (row-major ``vec R``), with the
-    left-invariant metric of ``inertia`` (:func:`so3_metric`)."""
+    left-invariant metric of ``inertia`` (:func:`so3_metric`: the constant extension where it is
+    positive definite)."""
     iu = np.triu_indices(3)
     return HomogeneousSpace(
         name="SO(3)",
