@@ -410,7 +410,8 @@ def test_positive_definite_solves_skip_pivoting_and_agree_with_lapack(rng):
     assert space("S2_unit").metric_spd and space("S2_unit").metric_constant
 
 
-@pytest.mark.parametrize("inertia", fast_first([np.diag([0.3, 0.5, 0.7]), np.array([[2.0, 0.1, 0.0], [0.1, 2.5, 0.2], [0.0, 0.2, 3.0]])]))
+@pytest.mark.parametrize("inertia", fast_first([np.diag([0.3, 0.5, 0.7]),
+                                                 np.array([[2.0, 0.1, 0.0], [0.1, 2.5, 0.2], [0.0, 0.2, 3.0]])]))
 def test_so3s_constant_and_varying_metric_extensions_are_one_mechanics_on_so3(rng, inertia):
     """Gauss formula: only a metric's restriction to T SO(3) enters the connection on Q, so the
     constant ``I_3 (x) J_d`` (no Christoffel symbols) and the varying extension (Christoffel
@@ -452,7 +453,8 @@ def test_so3s_constant_and_varying_metric_extensions_are_one_mechanics_on_so3(rn
 def test_so3_metric_takes_the_constant_extension_only_where_it_is_positive_definite():
     # diag(1, 2, 3): J_d = diag(2, 1, 0), singular (a planar lamina's moments): the varying extension
     flat = S.so3_metric(np.diag([1.0, 2.0, 3.0]))
-    assert not np.array_equal(np.asarray(flat(jnp.eye(3).reshape(9))), np.asarray(flat(jnp.asarray(random_rotation(np.random.default_rng(0), 3)).reshape(9))))
+    R = random_rotation(np.random.default_rng(0), 3)
+    assert not np.array_equal(np.asarray(flat(jnp.eye(3).reshape(9))), np.asarray(flat(jnp.asarray(R).reshape(9))))
     with pytest.raises(ValueError, match="constant=True needs"):
         S.so3_metric(np.diag([1.0, 2.0, 3.0]), constant=True)
     with pytest.raises(ValueError, match="inertia must be a symmetric positive-definite"):
