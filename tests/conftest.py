@@ -14,7 +14,12 @@ import os
 # starts its backend; the suite's subprocesses inherit it (and Dask workers, study.shards.worker_env).
 # (LLVM at level 1 instead was tried: compilation 10-18% shorter on three programs, but the
 # runtime-bound heavy-top Monte-Carlo took 61 / 79 s against 53 / 57 s, so it is not set.)
-os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_cpu_use_fusion_emitters=false").strip()
+# And each program's machine code generated as one LLVM module, not split for a thread pool: the
+# suite's two workers already keep both cores busy, so the split only adds per-part work. Measured
+# 2026-12-20 on four programs (two README examples, H^2, an SO(3) study cell), alternated in fresh
+# processes: 5.54 and 5.65 s of XLA compilation against 6.12 and 6.72 s with the split.
+os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
+                           + " --xla_cpu_use_fusion_emitters=false --xla_cpu_parallel_codegen_split_count=1").strip()
 
 # Most tests compile far longer than they run. At XLA's lowest optimisation
 # (jax_disable_most_optimizations: backend level 0, LLVM's expensive passes off) homtrack's

@@ -1,7 +1,8 @@
 """Sharded studies: the report does not depend on where the shards ran (in-process, a Dask
-LocalCluster of two worker processes, two CPU devices), survives a killed worker and a killed
-study (resumed from its checkpoint, recomputing only the unfinished shards), refuses a checkpoint
-of another study, and the gain sweep applies the gains it reports."""
+cluster of two worker processes reached by its address, two CPU devices; ``local:K`` starts a
+cluster of its own), survives a killed worker and a killed study (resumed from its checkpoint,
+recomputing only the unfinished shards), refuses a checkpoint of another study, and the gain
+sweep applies the gains it reports."""
 
 import json
 import os
@@ -122,18 +123,36 @@ def test_a_study_killed_outright_resumes_from_its_checkpoint_recomputing_only_th
     assert json.loads((tmp_path / "again" / "report.json").read_text())["shards"]["computed"] == 0
 
 
+def test_dask_local_k_starts_its_own_cluster_of_k_single_threaded_workers_at_this_processs_flags():
+    # What `--dask local:K` adds to a running scheduler's path (the next test runs the study on
+    # one by its address): the cluster it starts, owned by the run, which closes it.
+    with pytest.raises(ValueError, match="K >= 1 worker processes"):
+        V.shards.dask_client("local:0")
+    client, owned = V.shards.dask_client("local:2")
+    try:
+        assert owned
+        workers = client.scheduler_info()["workers"].values()
+        assert len(workers) == 2 and {w["nthreads"] for w in workers} == {1}
+        env = V.shards.worker_env()
+        for name in ("XLA_FLAGS", "JAX_DISABLE_MOST_OPTIMIZATIONS"):
+            assert set(client.run(lambda k=name: os.environ[k]).values()) == {env[name]}, name
+    finally:
+        cluster = client.cluster
+        client.close()
+        cluster.close()
+    assert cluster.status.name == "closed"
+
+
 @pytest.mark.slow
 @pytest.mark.optimized
 def test_the_report_is_the_same_on_a_dask_cluster_even_when_a_worker_is_killed(tmp_path):
     args = ["verify", "--system", "sphere", "--controllers", "homtrack,lee", "--n", "384", "--shard-size", "64",
             "--speeds", "1,4", "--t-final", "20", "--dt", "2e-3", "--seed", "2"]
     assert main([*args, "--out", str(tmp_path / "here")]) == 0
-    # --dask local:2 starts (and stops) a LocalCluster of its own
-    assert main([*args, "--dask", "local:2", "--out", str(tmp_path / "local2")]) == 0
-    _assert_same_study(tmp_path / "here", tmp_path / "local2")
 
-    # A running scheduler, reached by its address (--dask tcp://...); one of its worker processes
-    # is killed while the study runs, and Dask reschedules that worker's shards.
+    # A running scheduler, reached by its address (--dask tcp://...): the study there is this
+    # process's; then again, with one of its worker processes killed while the study runs, and
+    # Dask reschedules that worker's shards.
     cluster = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
                                        env=V.shards.worker_env(), silence_logs=40)
     client = distributed.Client(cluster)
@@ -146,6 +165,9 @@ def test_the_report_is_the_same_on_a_dask_cluster_even_when_a_worker_is_killed(t
         # and at this process's optimisation level (an `optimized` test: XLA's default)
         level = jax.config.read("jax_disable_most_optimizations")
         assert set(client.run(lambda: jax.config.read("jax_disable_most_optimizations")).values()) == {level}
+        assert main([*args, "--dask", cluster.scheduler_address, "--out", str(tmp_path / "there")]) == 0
+        _assert_same_study(tmp_path / "here", tmp_path / "there")
+
         victim = sorted(client.run(os.getpid).values())[0]
         ck = tmp_path / "ck"
         seen = {}
