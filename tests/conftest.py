@@ -16,8 +16,8 @@ import os
 # runtime-bound heavy-top Monte-Carlo took 61 / 79 s against 53 / 57 s, so it is not set.)
 # And each program's machine code generated as one LLVM module, not split for a thread pool: the
 # suite's two workers already keep both cores busy, so the split only adds per-part work. Measured
-# 2026-12-20 on four programs (two README examples, H^2, an SO(3) study cell), alternated in fresh
-# processes: 5.54 and 5.65 s of XLA compilation against 6.12 and 6.72 s with the split.
+# 2026-12-20 by bench/compile_probe.py (four programs), alternated in fresh processes: 5.54 and
+# 5.65 s of XLA compilation against 6.12 and 6.72 s with the split (7.7-7.8 against 8.5-8.7 later).
 os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
                            + " --xla_cpu_use_fusion_emitters=false --xla_cpu_parallel_codegen_split_count=1").strip()
 
