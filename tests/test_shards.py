@@ -125,7 +125,8 @@ def test_a_study_killed_outright_resumes_from_its_checkpoint_recomputing_only_th
 
 def test_dask_local_k_starts_its_own_cluster_of_k_single_threaded_workers_at_this_processs_flags():
     # What `--dask local:K` adds to a running scheduler's path (the next test runs the study on
-    # one by its address): the cluster it starts, owned by the run, which closes it.
+    # one by its address): the cluster it starts, marked owned, so that the run closes it after
+    # its shards, as it closes the client of an address.
     with pytest.raises(ValueError, match="K >= 1 worker processes"):
         V.shards.dask_client("local:0")
     client, owned = V.shards.dask_client("local:2")
