@@ -45,12 +45,11 @@ class GeneralRollout:
 
 
 def _closed_loop_field(space, design, actual):
-    """The vector field of one state ``(q, qdot)`` under Theorem 1, for the stage's lift 2-jet
-    ``ctx = (g_d, Xi, Xi_dot)``: the invariant plant, or ``actual`` through Remark 1."""
+    """The vector field of one state ``(q, qdot)`` under Theorem 1, for the stage's inverse-lift
+    jet ``ctx = inverse_lift_jet(g_d, Xi, Xi_dot)``: the invariant plant, or ``actual`` through Remark 1."""
     def field(ctx, y):
-        g_d, Xi, Xi_dot = ctx
         q, qdot = y
-        f = control.tracking_force(space, design, q, qdot, g_d, Xi, Xi_dot)
+        f = control.tracking_force_from_jet(space, design, q, qdot, ctx)
         if actual is None:
             return qdot, space.force_acceleration(q, qdot, f)
         u = control.feedback_transformation(space, actual, q, qdot, f)
@@ -65,12 +64,15 @@ UNROLL_STAGES = False
 CHUNK = 1024  # states per chunk, as for the corollaries
 
 
-def _state_step(space, design, actual, dt, ctx, y):
-    """One RK4 step of one state ``y = (q, qdot)`` (``(ambient,)`` each) with the lift's 2-jet at
-    the stage nodes ``ctx`` (leaves ``(len(NODES), ...)``), then the projection onto TQ."""
-    field = _closed_loop_field(space, design, actual)
-    return space.project_state(*rk_step(RK4, field, functools.partial(stage_row, ctx), y, dt,
-                                        unroll=UNROLL_STAGES))
+def _chunk_step(space, design, actual, dt, ctx, y):
+    """One RK4 step of a chunk ``y = (q, qdot)``, each ``(ambient, C)``, with the inverse-lift jet
+    at the stage nodes ``ctx`` (leaves ``(len(NODES), d, d)``), then the projection onto TQ.
+
+    The field is vmapped inside the RK stages, not the step inside a vmap: the stages' sums then
+    stay in the chunk's structure-of-arrays layout instead of being transposed at every stage."""
+    field = jax.vmap(_closed_loop_field(space, design, actual), in_axes=(None, -1), out_axes=-1)
+    q, qdot = rk_step(RK4, field, functools.partial(stage_row, ctx), y, dt, unroll=UNROLL_STAGES)
+    return jax.vmap(space.project_state, in_axes=-1, out_axes=-1)(q, qdot)
 
 
 # The chunk's states are donated: the driver replaces them by the result, which reuses their buffers.
@@ -78,21 +80,30 @@ def _state_step(space, design, actual, dt, ctx, y):
                    donate_argnames=("q", "qdot"))
 def _run_chunk(space, design, actual, dt, table, q, qdot, *, save_every: int):
     """Advance one chunk of states, stored structure-of-arrays ``(ambient, C)``, through a block
-    of the lift table (leaves ``(m save_every, len(NODES), ...)``); returns the final states and
-    ``m`` saved samples ``(m, ambient, C)``. The state axis is last, as for the corollaries: each
-    coordinate is a contiguous vector, so the vmapped arithmetic fills SIMD lanes."""
-    step = jax.vmap(functools.partial(_state_step, space, design, actual, dt), in_axes=(None, -1), out_axes=-1)
-    return scan_table(step, (q, qdot), table, save_every)
+    of the inverse-lift jet table (leaves ``(m save_every, len(NODES), d, d)``); returns the final
+    states and ``m`` saved samples ``(m, ambient, C)``. The state axis is last, as for the
+    corollaries: each coordinate is a contiguous vector, so the vmapped arithmetic fills SIMD lanes."""
+    return scan_table(functools.partial(_chunk_step, space, design, actual, dt), (q, qdot), table, save_every)
 
 
 @functools.partial(jax.jit, static_argnames=("space", "reference", "num_steps", "save_every"))
 def _table_block(space, reference, g0, t0, dt, *, num_steps: int, save_every: int):
-    """The lift table of one time block, the lift at its end and the reference at its save times."""
+    """The chunks' table of one time block (the inverse-lift jet at every stage node), the lift at
+    its end and the reference at its save times."""
     table, g_end = lift_table(space, reference, g0, t0, dt, num_steps)
     t_s = t0 + dt * save_every * jnp.arange(1, num_steps // save_every + 1, dtype=dt.dtype)
     g_s = jnp.concatenate([table[0][save_every::save_every, 0], g_end[None]])
     qd, qd_dot, _ = jax.vmap(reference)(t_s)
-    return table, g_end, (t_s, qd, qd_dot, g_s)
+    return jet_table(table), g_end, (t_s, qd, qd_dot, g_s)
+
+
+def jet_table(table):
+    """:func:`homtrack.general.control.inverse_lift_jet` at every entry of a lift table (leaves
+    ``(steps, nodes, d, d)``): what the states' force needs, computed once for all of them."""
+    flat = jax.tree_util.tree_map(lambda x: x.reshape((-1,) + x.shape[2:]), table)
+    # lax.map, not vmap: see lift_table.
+    jets = jax.lax.map(lambda x: control.inverse_lift_jet(*x), flat)
+    return jax.tree_util.tree_map(lambda x: x.reshape(table[0].shape), jets)
 
 
 def lift_table(space: HomogeneousSpace, reference, g0: Array, t0: Array, dt: Array, num_steps: int):

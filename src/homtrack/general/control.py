@@ -37,19 +37,25 @@ class TrackingDesign:
         return self.kd * space.metric(q) if self.dissipation is None else self.dissipation(q)
 
 
-def _inverse_lift_curve(g_d: Array, Xi: Array, Xi_dot: Array) -> Callable[[Array], Array]:
-    """``r -> g_d(r)^-1`` to second order for the lift with 2-jet ``(g_d, g_d Xi, g_d (Xi^2 + Xi_dot))``:
-    ``(I - r Xi + r^2 (Xi^2 - Xi_dot) / 2) g_d^-1``. Only this jet enters Theorem 1 (the covariant
-    derivative at ``r = 0`` uses two derivatives of ``e^q`` and one of ``X^qdot``), and the
-    polynomial is far cheaper to differentiate than a matrix exponential and an inverse."""
+def inverse_lift_jet(g_d: Array, Xi: Array, Xi_dot: Array) -> tuple[Array, Array, Array]:
+    """``(A0, A1, A2)``, each ``(d, d)``, with ``g_d(r)^-1 = A0 + r A1 + r^2 A2`` to second order for
+    the lift with 2-jet ``(g_d, g_d Xi, g_d (Xi^2 + Xi_dot))``: ``A0 = g_d^-1``, ``A1 = -Xi g_d^-1``,
+    ``A2 = (Xi^2 - Xi_dot) g_d^-1 / 2``. Only this jet enters Theorem 1 (the covariant derivative at
+    ``r = 0`` uses two derivatives of ``e^q`` and one of ``X^qdot``), and the polynomial is far
+    cheaper to differentiate than a matrix exponential and an inverse. It depends on the lift
+    alone, so a batch loop computes it once per RK stage for all states (the lift table)."""
     g_inv = linalg.inv(g_d)
-    eye = jnp.eye(g_d.shape[-1], dtype=g_d.dtype)
-    return lambda r: (eye - r * Xi + 0.5 * r * r * (Xi @ Xi - Xi_dot)) @ g_inv
+    return g_inv, -Xi @ g_inv, 0.5 * (Xi @ Xi - Xi_dot) @ g_inv
+
+
+def _inverse_curve(jet) -> Callable[[Array], Array]:
+    A0, A1, A2 = jet
+    return lambda r: A0 + r * (A1 + r * A2)
 
 
 def error_state(space: HomogeneousSpace, q, qdot, g_d, Xi, Xi_dot) -> tuple[Array, Array]:
     """``e = Phi(g_d^-1, q)`` (eq. ``error_curve``) and ``e_dot`` for the moving lift."""
-    gd_inv = _inverse_lift_curve(g_d, Xi, Xi_dot)
+    gd_inv = _inverse_curve(inverse_lift_jet(g_d, Xi, Xi_dot))
     curve = lambda r: space.action(gd_inv(r), q + r * qdot)  # noqa: E731
     return jax.jvp(curve, (jnp.zeros(()),), (jnp.ones(()),))
 
@@ -62,8 +68,14 @@ def tracking_force(space: HomogeneousSpace, design: TrackingDesign, q, qdot, g_d
     with ``e^q(r) = Phi(g_d(r)^-1, q)`` and ``X^qdot(r) = dPhi_{g_d(r)^-1}(qdot)``, all derivatives
     by autodiff and the covariant derivative from the space's Levi-Civita connection. ``f`` is
     defined up to the annihilator of ``T_q Q``; ``space.sharp(q, f)`` is the acceleration it asks for.
+    The lift ``g_d (d, d)`` enters through its 2-jet (:func:`inverse_lift_jet`).
     """
-    gd_inv = _inverse_lift_curve(g_d, Xi, Xi_dot)
+    return tracking_force_from_jet(space, design, q, qdot, inverse_lift_jet(g_d, Xi, Xi_dot))
+
+
+def tracking_force_from_jet(space: HomogeneousSpace, design: TrackingDesign, q, qdot, jet) -> Array:
+    """:func:`tracking_force` for the lift given by ``jet = inverse_lift_jet(g_d, Xi, Xi_dot)``."""
+    gd_inv = _inverse_curve(jet)
 
     def e_q(r):
         return space.action(gd_inv(r), q)
@@ -80,7 +92,7 @@ def tracking_force(space: HomogeneousSpace, design: TrackingDesign, q, qdot, g_d
     cov = space.covariant_derivative(e_q, Y, r0)
     omega = jax.grad(design.potential)(e) + design.nu(space, e) @ e_dot + space.flat(e, cov)
     # -dPhi*_{g_d^-1}(omega) = -omega o dPhi_{g_d^-1}: a vector-Jacobian product.
-    _, vjp = jax.vjp(lambda x: space.action(gd_inv(r0), x), q)
+    _, vjp = jax.vjp(lambda x: space.action(jet[0], x), q)
     return -vjp(omega)[0]
 
 
