@@ -128,14 +128,26 @@ def test_error_dynamics_identity_on_every_space(rng, name):
     design = gc.TrackingDesign(NAV[name], kd=0.8)
 
     @setup_jit
-    def gap(q, qdot, g, Xi, Xi_dot):
+    def gap(q, qdot, g, Xi, Xi_dot, v):
         f = gc.tracking_force(sp, design, q, qdot, g, Xi, Xi_dot)
-        return _identity_gap(sp, design, q, qdot, sp.acceleration(q, qdot, sp.sharp(q, f)), g, Xi, Xi_dot)
+        # The closed loop's form: the force without the covariant derivative's normal part, into
+        # the plant's constrained acceleration. It may differ from f only in the annihilator of T_q Q.
+        f_loop = gc.tracking_force_from_jet(sp, design, q, qdot, gc.inverse_lift_jet(g, Xi, Xi_dot), tangent=False)
+        return (_identity_gap(sp, design, q, qdot, sp.acceleration(q, qdot, sp.sharp(q, f)), g, Xi, Xi_dot),
+                _identity_gap(sp, design, q, qdot, sp.force_acceleration(q, qdot, f_loop), g, Xi, Xi_dot),
+                (f_loop - f) @ sp.project(q, v), jnp.abs(f_loop - f).max())
 
+    differ = 0.0
     for _ in range(4):
         q, qdot = _random_state(sp, rng)
         g, Xi, Xi_dot = _random_jet(sp, rng)
-        np.testing.assert_allclose(gap(q, qdot, g, Xi, Xi_dot), 0.0, atol=1e-9)
+        gap_f, gap_loop, on_tangent, size = gap(q, qdot, g, Xi, Xi_dot, jnp.asarray(rng.standard_normal(q.shape)))
+        np.testing.assert_allclose(gap_f, 0.0, atol=1e-9)
+        np.testing.assert_allclose(gap_loop, 0.0, atol=1e-9)
+        np.testing.assert_allclose(on_tangent, 0.0, atol=1e-9 * max(1.0, float(size)))
+        differ = max(differ, float(size))
+    if sp.codim:  # the normal part is not zero, so the second identity checks the loop's own force
+        assert differ > 1e-6
 
 
 @pytest.mark.parametrize("name", fast_first(["S2", "V2R4", "H2"]))

@@ -49,7 +49,7 @@ def _closed_loop_field(space, design, actual):
     jet ``ctx = inverse_lift_jet(g_d, Xi, Xi_dot)``: the invariant plant, or ``actual`` through Remark 1."""
     def field(ctx, y):
         q, qdot = y
-        f = control.tracking_force_from_jet(space, design, q, qdot, ctx)
+        f = control.tracking_force_from_jet(space, design, q, qdot, ctx, tangent=False)
         if actual is None:
             return qdot, space.force_acceleration(q, qdot, f)
         u = control.feedback_transformation(space, actual, q, qdot, f)

@@ -73,8 +73,17 @@ def tracking_force(space: HomogeneousSpace, design: TrackingDesign, q, qdot, g_d
     return tracking_force_from_jet(space, design, q, qdot, inverse_lift_jet(g_d, Xi, Xi_dot))
 
 
-def tracking_force_from_jet(space: HomogeneousSpace, design: TrackingDesign, q, qdot, jet) -> Array:
-    """:func:`tracking_force` for the lift given by ``jet = inverse_lift_jet(g_d, Xi, Xi_dot)``."""
+def tracking_force_from_jet(space: HomogeneousSpace, design: TrackingDesign, q, qdot, jet, *,
+                            tangent: bool = True) -> Array:
+    """:func:`tracking_force` for the lift given by ``jet = inverse_lift_jet(g_d, Xi, Xi_dot)``.
+
+    ``tangent=False`` skips the kappa-projection of the covariant derivative onto ``T_e Q``. What it
+    removes is ``M^-1 C(e)^T mu``, whose covector ``C(e)^T mu`` vanishes on ``T_e Q``, and pulled back
+    by ``dPhi_{g_d^-1}`` (which maps ``T_q Q`` onto ``T_e Q``) it still vanishes on ``T_q Q``. So the
+    force changes only in the annihilator of ``T_q Q``, which a plant that solves for the
+    constraint's multiplier (:meth:`HomogeneousSpace.force_acceleration`) or applies ``sharp``
+    ignores: the closed loop saves a Gram solve per stage. (A caller that needs the force itself,
+    e.g. to saturate its norm, keeps the default.)"""
     gd_inv = _inverse_curve(jet)
 
     def e_q(r):
@@ -89,7 +98,11 @@ def tracking_force_from_jet(space: HomogeneousSpace, design: TrackingDesign, q, 
     r0 = jnp.zeros(())
     e = e_q(r0)
     e_dot = jax.jvp(e_q, (r0,), (jnp.ones(()),))[1] + X(r0)
-    cov = space.covariant_derivative(e_q, Y, r0)
+    if tangent:
+        cov = space.covariant_derivative(e_q, Y, r0)
+    else:
+        gamma, gamma_dot = jax.jvp(e_q, (r0,), (jnp.ones(()),))
+        cov = jax.jvp(Y, (r0,), (jnp.ones(()),))[1] + space.christoffel(gamma, gamma_dot, Y(r0))
     omega = jax.grad(design.potential)(e) + design.nu(space, e) @ e_dot + space.flat(e, cov)
     # -dPhi*_{g_d^-1}(omega) = -omega o dPhi_{g_d^-1}: a vector-Jacobian product.
     _, vjp = jax.vjp(lambda x: space.action(jet[0], x), q)
