@@ -266,14 +266,32 @@ def test_error_dynamics_identity_through_remark_1(rng, case):
     sp, design, actual = p.space, p.design, p.actual
 
     @setup_jit
-    def gap(q, qdot, g, Xi, Xi_dot):
+    def gap(q, qdot, g, Xi, Xi_dot, v):
         f = gc.tracking_force(sp, design, q, qdot, g, Xi, Xi_dot)
-        qddot = gc.actual_acceleration(sp, actual, q, qdot, gc.feedback_transformation(sp, actual, q, qdot, f))
-        return _identity_gap(sp, design, q, qdot, qddot, g, Xi, Xi_dot)
+        u = gc.feedback_transformation(sp, actual, q, qdot, f)
+        qddot = gc.actual_acceleration(sp, actual, q, qdot, u)
+        # The closed loop's form (closed_loop._closed_loop_field): the force and the actual input
+        # without their normal parts, which the actual plant's multiplier absorbs.
+        f_loop = gc.tracking_force_from_jet(sp, design, q, qdot, gc.inverse_lift_jet(g, Xi, Xi_dot), tangent=False)
+        u_loop = gc.feedback_transformation(sp, actual, q, qdot, f_loop, tangent=False)
+        qddot_loop = gc.actual_acceleration(sp, actual, q, qdot, u_loop)
+        # The shared elimination against the two separate computations it replaces.
+        a0, s = sp.geodesic_acceleration_and_sharp(q, qdot, f)
+        shared = jnp.abs(a0 - sp.acceleration(q, qdot, jnp.zeros_like(q))).max() + jnp.abs(s - sp.sharp(q, f)).max()
+        return (_identity_gap(sp, design, q, qdot, qddot, g, Xi, Xi_dot),
+                _identity_gap(sp, design, q, qdot, qddot_loop, g, Xi, Xi_dot),
+                (u_loop - u) @ sp.project(q, v), jnp.abs(u_loop - u).max(), shared)
 
+    differ = 0.0
     for _ in range(3):
         q, qdot = _random_state(sp, rng)
-        np.testing.assert_allclose(gap(q, qdot, *_random_jet(sp, rng)), 0.0, atol=1e-9)
+        gap_u, gap_loop, on_tangent, size, shared = gap(q, qdot, *_random_jet(sp, rng), jnp.asarray(rng.standard_normal(q.shape)))
+        np.testing.assert_allclose(gap_u, 0.0, atol=1e-9)
+        np.testing.assert_allclose(gap_loop, 0.0, atol=1e-9)
+        np.testing.assert_allclose(on_tangent, 0.0, atol=1e-9 * max(1.0, float(size)))
+        np.testing.assert_allclose(shared, 0.0, atol=1e-12)
+        differ = max(differ, float(size))
+    assert differ > 1e-6  # the loop's input is not the public one: the identity above is its own check
 
 
 @pytest.mark.slow

@@ -52,7 +52,7 @@ def _closed_loop_field(space, design, actual):
         f = control.tracking_force_from_jet(space, design, q, qdot, ctx, tangent=False)
         if actual is None:
             return qdot, space.force_acceleration(q, qdot, f)
-        u = control.feedback_transformation(space, actual, q, qdot, f)
+        u = control.feedback_transformation(space, actual, q, qdot, f, tangent=False)
         return qdot, control.actual_acceleration(space, actual, q, qdot, u)
 
     return field

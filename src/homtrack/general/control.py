@@ -199,30 +199,41 @@ def _with_metric(space: HomogeneousSpace, metric: MetricField) -> HomogeneousSpa
     return other
 
 
-def difference_tensor(space: HomogeneousSpace, actual: ActualSystem, q: Array, v: Array) -> Array:
+def difference_tensor(space: HomogeneousSpace, actual: ActualSystem, q: Array, v: Array, *, a0: Array | None = None,
+                      tangent: bool = True) -> Array:
     """``(nabla~ - nabla)(v, v)`` at ``q``: the two connections applied to one curve through q with
-    velocity v; the curve's tangential acceleration cancels, leaving the tensor."""
+    velocity v; the curve's tangential acceleration cancels, leaving the tensor. ``a0``: the
+    ambient acceleration of kappa's geodesic with velocity v (``space.acceleration(q, v, 0)``), if
+    known. ``tangent=False`` leaves out the final kappa~-projection, i.e. returns the tensor plus
+    some ``M~^-1 C^T mu``, whose ``kappa~^flat`` vanishes on ``T_q Q``."""
     other = _with_metric(space, actual.metric)
-    a0 = space.acceleration(q, v, jnp.zeros_like(v))  # a geodesic of kappa: nabla_v v = 0
-    return other.project(q, a0 + other.christoffel(q, v, v))
+    if a0 is None:
+        a0 = space.acceleration(q, v, jnp.zeros_like(v))  # a geodesic of kappa: nabla_v v = 0
+    x = a0 + other.christoffel(q, v, v)
+    return other.project(q, x) if tangent else x
 
 
-def feedback_transformation(space: HomogeneousSpace, actual: ActualSystem, q, qdot, f_virtual) -> Array:
+def feedback_transformation(space: HomogeneousSpace, actual: ActualSystem, q, qdot, f_virtual, *,
+                            tangent: bool = True) -> Array:
     """Eq. ``feedback_transformation``: the actual input that makes the actual system obey the
     invariant form ``nabla_qdot qdot = kappa^sharp(f_virtual)``:
 
     ``f = kappa~^flat((nabla~ - nabla)(qdot, qdot) + kappa^sharp(f_virtual)) - F``.
 
-    The paper writes ``kappa~^flat((nabla~ - nabla)(qdot, qdot) - F + kappa~^sharp(f'))``; a force F
+    The paper writes ``kappa~^flat((nabla~ - nabla)(qdot, qdot) - F + kappa~^sharp(f')``; a force F
     is a covector, so it leaves ``kappa~^flat`` as ``-F``, and the invariant form needs
     ``kappa^sharp(f')`` (with ``kappa~^sharp`` the result would be ``nabla_qdot qdot = kappa~^sharp(f')``).
     The tests check that the actual system then follows the invariant dynamics exactly.
+
+    ``tangent=False`` skips the difference tensor's kappa~-projection, which changes ``f`` only in
+    the annihilator of ``T_q Q``: the actual plant's constraint multiplier absorbs it
+    (:func:`actual_acceleration`), so the closed loop saves a Gram solve per stage.
     """
     other = _with_metric(space, actual.metric)
-    D = difference_tensor(space, actual, q, qdot)
+    a0, s = space.geodesic_acceleration_and_sharp(q, qdot, f_virtual)
+    D = difference_tensor(space, actual, q, qdot, a0=a0, tangent=tangent)
     F = jnp.zeros_like(q) if actual.force is None else actual.force(q, qdot)
-    target = D + space.sharp(q, f_virtual)
-    return other.flat(q, target) - F
+    return other.flat(q, D + s) - F
 
 
 def actual_acceleration(space: HomogeneousSpace, actual: ActualSystem, q, qdot, f) -> Array:

@@ -252,6 +252,19 @@ class HomogeneousSpace:
         C = self.constraint_jacobian(q)
         return self._constrained(q, qdot, C, base, self.metric_solve(q, C.T))
 
+    def geodesic_acceleration_and_sharp(self, q: Array, qdot: Array, f: Array) -> tuple[Array, Array]:
+        """``(acceleration(q, qdot, 0), sharp(q, f))`` with one elimination of the constraint's Gram
+        matrix for both right-hand sides (Remark 1's feedback transformation needs both at ``q``)."""
+        base = -self.christoffel(q, qdot, qdot)
+        if self.codim == 0:
+            return base, self.metric_solve(q, f)
+        C = self.constraint_jacobian(q)
+        X = self.metric_solve(q, jnp.concatenate([f[:, None], C.T], axis=1))
+        Minv_f, Minv_Ct = X[:, 0], X[:, 1:]
+        rhs = jnp.stack([-self._constraint_curvature(q, qdot) - C @ base, C @ Minv_f], axis=1)
+        lam = self._gram_solve(C @ Minv_Ct, rhs)
+        return base + Minv_Ct @ lam[:, 0], Minv_f - Minv_Ct @ lam[:, 1]
+
     def force_acceleration(self, q: Array, qdot: Array, f: Array) -> Array:
         """Ambient ``q_ddot`` of ``nabla_qdot qdot = kappa^sharp(f)`` for a covector ``f (N,)``:
         ``acceleration(q, qdot, sharp(q, f))`` in one elimination. The kappa-projection in
