@@ -220,7 +220,7 @@ def feedback_transformation(space: HomogeneousSpace, actual: ActualSystem, q, qd
 
     ``f = kappa~^flat((nabla~ - nabla)(qdot, qdot) + kappa^sharp(f_virtual)) - F``.
 
-    The paper writes ``kappa~^flat((nabla~ - nabla)(qdot, qdot) - F + kappa~^sharp(f')``; a force F
+    The paper writes ``kappa~^flat((nabla~ - nabla)(qdot, qdot) - F + kappa~^sharp(f'))``; a force F
     is a covector, so it leaves ``kappa~^flat`` as ``-F``, and the invariant form needs
     ``kappa^sharp(f')`` (with ``kappa~^sharp`` the result would be ``nabla_qdot qdot = kappa~^sharp(f')``).
     The tests check that the actual system then follows the invariant dynamics exactly.
