@@ -440,22 +440,6 @@ def test_positive_definite_solves_skip_pivoting_and_agree_with_lapack(rng):
     assert space("S2_unit").metric_spd and space("S2_unit").metric_constant
 
 
-@pytest.mark.parametrize("shapes", [((6, 9), (9, 6)), ((6, 9), (9,)), ((1, 3), (3, 1)), ((3, 1), (1,)), ((2, 40), (40, 2))])
-def test_small_matmul_is_the_product_alone_and_under_vmap_in_either_layout(rng, shapes):
-    # The geometry's per-state products (Gram matrices, multipliers) are unrolled sums of outer
-    # products (homtrack.core.linalg.matmul); a contraction over 32 terms stays a dot.
-    from homtrack.core.linalg import matmul
-
-    (a, b), N = shapes, 5
-    A, B = rng.standard_normal((N, *a)), rng.standard_normal((N, *b))
-    expected = np.einsum("nij,nj...->ni...", A, B)
-    np.testing.assert_allclose(matmul(A[0], B[0]), expected[0], rtol=1e-13, atol=1e-13)
-    first = jax.jit(jax.vmap(matmul))(A, B)
-    last = jax.jit(jax.vmap(matmul, in_axes=-1, out_axes=-1))(np.moveaxis(A, 0, -1), np.moveaxis(B, 0, -1))
-    np.testing.assert_allclose(first, expected, rtol=1e-13, atol=1e-13)
-    np.testing.assert_allclose(np.moveaxis(last, -1, 0), expected, rtol=1e-13, atol=1e-13)
-
-
 @pytest.mark.parametrize("inertia", fast_first([np.diag([0.3, 0.5, 0.7]),
                                                  np.array([[2.0, 0.1, 0.0], [0.1, 2.5, 0.2], [0.0, 0.2, 3.0]])]))
 def test_so3s_constant_and_varying_metric_extensions_are_one_mechanics_on_so3(rng, inertia):

@@ -58,25 +58,6 @@ def _solve(A: Array, B: Array, pivot: bool = True) -> Array:
     return X[:, 0] if vector else X
 
 
-def matmul(A: Array, B: Array) -> Array:
-    """``A @ B`` for one state's small matrices, ``A (m, n)`` and ``B (n,)`` or ``(n, p)``, as an
-    unrolled sum of ``n`` outer products: elementwise arithmetic, which XLA fuses into one loop
-    over the states whatever their layout. Under ``vmap`` with both operands batched, ``@`` is a
-    batched ``dot_general``; on CPU that ran at 869 ns per state for a ``(6, 9) x (9, 6)``
-    product with the states stored last, against 139 ns for this sum (and 139 against 124 with
-    them first). A long contraction (``n > 32``) stays a ``dot``."""
-    A = jnp.asarray(A)
-    B = jnp.asarray(B)
-    n = A.shape[-1]
-    if n == 0 or n > 32:
-        return A @ B
-    Bm = B[:, None] if B.ndim == 1 else B
-    out = A[:, 0, None] * Bm[0][None, :]
-    for k in range(1, n):
-        out = out + A[:, k, None] * Bm[k][None, :]
-    return out[:, 0] if B.ndim == 1 else out
-
-
 def inv(A: Array, *, pivot: bool = True) -> Array:
     """``A^-1`` for ``A (*batch, n, n)`` (:func:`solve` against the identity)."""
     A = jnp.asarray(A)

@@ -34,8 +34,6 @@ from homtrack.core import linalg
 from homtrack.core.compile import setup_jit
 from homtrack.core.shapes import Array
 
-mm = linalg.matmul
-
 
 @contextlib.contextmanager
 def user_code(what: str):
@@ -192,8 +190,8 @@ class HomogeneousSpace:
             return v
         C = self.constraint_jacobian(q)
         Minv_Ct = self.metric_solve(q, C.T)
-        lam = self._gram_solve(mm(C, Minv_Ct), mm(C, v))
-        return v - mm(Minv_Ct, lam)
+        lam = self._gram_solve(C @ Minv_Ct, C @ v)
+        return v - Minv_Ct @ lam
 
     def metric_solve(self, q: Array, B: Array) -> Array:
         """``M(q)^-1 B``: one matrix product when the ambient metric is constant (detected once,
@@ -242,8 +240,8 @@ class HomogeneousSpace:
 
     def _constrained(self, q: Array, qdot: Array, C: Array, base: Array, Minv_Ct: Array) -> Array:
         """``base + M^-1 C^T lam`` with ``lam`` such that ``C q_ddot = -dC[qdot] qdot``."""
-        lam = self._gram_solve(mm(C, Minv_Ct), -self._constraint_curvature(q, qdot) - mm(C, base))
-        return base + mm(Minv_Ct, lam)
+        lam = self._gram_solve(C @ Minv_Ct, -self._constraint_curvature(q, qdot) - C @ base)
+        return base + Minv_Ct @ lam
 
     def acceleration(self, q: Array, qdot: Array, a: Array) -> Array:
         """Ambient ``q_ddot`` of the curve with ``nabla_qdot qdot = a`` (a tangent): the covariant
@@ -263,9 +261,9 @@ class HomogeneousSpace:
         C = self.constraint_jacobian(q)
         X = self.metric_solve(q, jnp.concatenate([f[:, None], C.T], axis=1))
         Minv_f, Minv_Ct = X[:, 0], X[:, 1:]
-        rhs = jnp.stack([-self._constraint_curvature(q, qdot) - mm(C, base), mm(C, Minv_f)], axis=1)
-        lam = mm(Minv_Ct, self._gram_solve(mm(C, Minv_Ct), rhs))
-        return base + lam[:, 0], Minv_f - lam[:, 1]
+        rhs = jnp.stack([-self._constraint_curvature(q, qdot) - C @ base, C @ Minv_f], axis=1)
+        lam = self._gram_solve(C @ Minv_Ct, rhs)
+        return base + Minv_Ct @ lam[:, 0], Minv_f - Minv_Ct @ lam[:, 1]
 
     def force_acceleration(self, q: Array, qdot: Array, f: Array) -> Array:
         """Ambient ``q_ddot`` of ``nabla_qdot qdot = kappa^sharp(f)`` for a covector ``f (N,)``:
@@ -285,7 +283,7 @@ class HomogeneousSpace:
             return q
         for _ in range(iterations):
             C = self.constraint_jacobian(q)
-            q = q - mm(C.T, linalg.solve(mm(C, C.T), self.constraint(q), pivot=False))
+            q = q - C.T @ linalg.solve(C @ C.T, self.constraint(q), pivot=False)
         return q
 
     def project_state(self, q: Array, qdot: Array) -> tuple[Array, Array]:
