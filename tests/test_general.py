@@ -440,6 +440,25 @@ def test_positive_definite_solves_skip_pivoting_and_agree_with_lapack(rng):
     assert space("S2_unit").metric_spd and space("S2_unit").metric_constant
 
 
+@pytest.mark.parametrize("case", ["pointing", "heavy_top"])
+def test_orbit_references_closed_form_jet_is_the_autodiff_jet_of_its_position(case):
+    # OrbitReference differentiates through the group in closed form (g' = s' A g) and through
+    # the action along a curve with g's 2-jet; autodiff of its position twice must agree.
+    from homtrack.general.problems import PROBLEMS
+
+    ref = PROBLEMS[case]().reference
+
+    @setup_jit
+    def both(t):
+        (q, v), (_, a) = jax.jvp(lambda s: jax.jvp(ref.position, (s,), (jnp.ones_like(s),)), (t,), (jnp.ones_like(t),))
+        return jnp.stack(ref(t)), jnp.stack([q, v, a])
+
+    for t in (0.0, 0.37, 5.2, 15.9):
+        closed, autodiff = both(jnp.asarray(t))
+        np.testing.assert_allclose(closed, autodiff, rtol=1e-11, atol=1e-11)
+        assert float(jnp.abs(autodiff[2]).max()) > 1e-2  # a genuine acceleration
+
+
 @pytest.mark.parametrize("inertia", fast_first([np.diag([0.3, 0.5, 0.7]),
                                                  np.array([[2.0, 0.1, 0.0], [0.1, 2.5, 0.2], [0.0, 0.2, 3.0]])]))
 def test_so3s_constant_and_varying_metric_extensions_are_one_mechanics_on_so3(rng, inertia):

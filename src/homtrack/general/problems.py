@@ -28,17 +28,33 @@ from homtrack.general.space import HomogeneousSpace, expm
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class OrbitReference:
-    """``q_d(t) = Phi(expm(s(t) A), 0_Q)`` with ``s(t) = sin(0.7 t) + 0.4 t``; derivatives by autodiff."""
+    """``q_d(t) = Phi(g(t), 0_Q)``, ``g(t) = expm(s(t) A)`` with ``s(t) = sin(0.7 t) + 0.4 t``.
+
+    The derivatives go through the group in closed form, ``g' = s' A g`` and
+    ``g'' = (s'^2 A^2 + s'' A) g`` (A commutes with its exponential), and then through the action
+    by autodiff along the curve ``r -> g + r g' + r^2 g'' / 2``, which has g's 2-jet: one matrix
+    exponential per call, not two derivatives of its scaling-and-squaring loops."""
 
     space: HomogeneousSpace
     A: np.ndarray
 
+    @staticmethod
+    def _s(t):
+        return jnp.sin(0.7 * t) + 0.4 * t
+
     def position(self, t):
-        s = jnp.sin(0.7 * t) + 0.4 * t
-        return self.space.action(expm(s * jnp.asarray(self.A)), jnp.asarray(self.space.origin))
+        return self.space.action(expm(self._s(t) * jnp.asarray(self.A)), jnp.asarray(self.space.origin))
 
     def __call__(self, t):
-        (q, v), (_, a) = jax.jvp(lambda s: jax.jvp(self.position, (s,), (jnp.ones_like(s),)), (t,), (jnp.ones_like(t),))
+        (s, s1), (_, s2) = jax.jvp(lambda u: jax.jvp(self._s, (u,), (jnp.ones_like(u),)), (t,), (jnp.ones_like(t),))
+        A = jnp.asarray(self.A)
+        g = expm(s * A)
+        g1 = s1 * (A @ g)
+        g2 = (s1 * s1 * (A @ A) + s2 * A) @ g
+        o = jnp.asarray(self.space.origin)
+        curve = lambda r: self.space.action(g + r * g1 + 0.5 * r * r * g2, o)  # noqa: E731
+        r0 = jnp.zeros_like(t)
+        (q, v), (_, a) = jax.jvp(lambda r: jax.jvp(curve, (r,), (jnp.ones_like(r),)), (r0,), (jnp.ones_like(r0),))
         return q, v, a
 
 
