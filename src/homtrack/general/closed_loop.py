@@ -118,8 +118,9 @@ def lift_table(space: HomogeneousSpace, reference, g0: Array, t0: Array, dt: Arr
     offsets = jnp.asarray([0.0, 0.25, 0.5, 1.0])
     per_step = jnp.asarray([[0, 1, 2], [0, 2, 3]])  # the offsets each lift step (dt/2, dt) samples
 
-    # lax.map, not vmap: one traced copy either way; vmap (whose inverses would be core.linalg's
-    # elimination, no LAPACK call) compiled 1-2 s longer and ran no faster (2026-12-20).
+    # lax.map, not vmap: one traced copy either way. vmap (its inverses would be core.linalg's
+    # elimination, no LAPACK call) compiled 1-2 s longer, and the table ran 7% faster on
+    # `pointing` and 40% slower on the heavy top (2026-12-20).
     def step(g, k):
         t = t0 + k * dt
         jets = jax.vmap(reference)(t + dt * offsets)

@@ -98,11 +98,7 @@ def tracking_force_from_jet(space: HomogeneousSpace, design: TrackingDesign, q, 
     r0 = jnp.zeros(())
     e = e_q(r0)
     e_dot = jax.jvp(e_q, (r0,), (jnp.ones(()),))[1] + X(r0)
-    if tangent:
-        cov = space.covariant_derivative(e_q, Y, r0)
-    else:
-        gamma, gamma_dot = jax.jvp(e_q, (r0,), (jnp.ones(()),))
-        cov = jax.jvp(Y, (r0,), (jnp.ones(()),))[1] + space.christoffel(gamma, gamma_dot, Y(r0))
+    cov = space.covariant_derivative(e_q, Y, r0, tangent=tangent)
     omega = jax.grad(design.potential)(e) + design.nu(space, e) @ e_dot + space.flat(e, cov)
     # -dPhi*_{g_d^-1}(omega) = -omega o dPhi_{g_d^-1}: a vector-Jacobian product.
     _, vjp = jax.vjp(lambda x: space.action(jet[0], x), q)

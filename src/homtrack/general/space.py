@@ -219,11 +219,15 @@ class HomogeneousSpace:
         grad = jax.grad(lambda x: u @ self.metric(x) @ w)(q)
         return 0.5 * (dMu @ w + dMw @ u - grad)
 
-    def covariant_derivative(self, curve: Callable[[Array], Array], field: Callable[[Array], Array], r: Array) -> Array:
-        """``(nabla_{gamma'} Y)(r)`` for a curve ``gamma = curve`` in Q and a field ``Y`` along it."""
+    def covariant_derivative(self, curve: Callable[[Array], Array], field: Callable[[Array], Array], r: Array, *,
+                             tangent: bool = True) -> Array:
+        """``(nabla_{gamma'} Y)(r)`` for a curve ``gamma = curve`` in Q and a field ``Y`` along it.
+        ``tangent=False`` leaves out the final kappa-projection onto ``T_gamma Q``: the result is then
+        the covariant derivative plus some ``M^-1 C^T mu``."""
         gamma, gamma_dot = jax.jvp(curve, (r,), (jnp.ones_like(r),))
         Y, Y_dot = jax.jvp(field, (r,), (jnp.ones_like(r),))
-        return self.project(gamma, Y_dot + self.christoffel(gamma, gamma_dot, Y))
+        cov = Y_dot + self.christoffel(gamma, gamma_dot, Y)
+        return self.project(gamma, cov) if tangent else cov
 
     def flat(self, q: Array, v: Array) -> Array:
         """``kappa^flat(v)`` as an ambient covector (row), ``M(q) v``."""
