@@ -46,7 +46,9 @@ def test_the_plant_agrees_with_rotorpys_under_the_same_rotor_speeds(rng):
 
 
 def _fly(controller, R0, Omega0, x0):
-    out = hover_flight(controller, R0, Omega0, x0)
+    # 5 s: every flight below is inside 2 cm and 0.02 rad for good by 3.1 s (measured: 2.3-3.1 s),
+    # so the last second's check has 0.9 s to spare; rotorpy's loop is most of this file's time.
+    out = hover_flight(controller, R0, Omega0, x0, t_final=5.0)
     return out["position_error"], out["tilt"]
 
 

@@ -147,7 +147,10 @@ def test_dask_local_k_starts_its_own_cluster_of_k_single_threaded_workers_at_thi
 @pytest.mark.slow
 @pytest.mark.optimized
 def test_the_report_is_the_same_on_a_dask_cluster_even_when_a_worker_is_killed(tmp_path):
-    args = ["verify", "--system", "sphere", "--controllers", "homtrack,lee", "--n", "384", "--shard-size", "64",
+    # One controller (the killed study's: its program serves the run here), two speeds: 12 shards.
+    # Every program a worker compiles, and the nanny's new worker compiles again, costs the suite
+    # more than the shards' arithmetic does.
+    args = ["verify", "--system", "sphere", "--controllers", "homtrack", "--n", "384", "--shard-size", "64",
             "--speeds", "1,4", "--t-final", "20", "--dt", "2e-3", "--seed", "2"]
     assert main([*args, "--out", str(tmp_path / "here")]) == 0
 
@@ -194,7 +197,7 @@ def test_the_report_is_the_same_on_a_dask_cluster_even_when_a_worker_is_killed(t
 
 @pytest.mark.slow
 def test_the_report_is_the_same_on_two_cpu_devices(tmp_path):
-    args = ["verify", "--system", "so3", "--controllers", "homtrack,lee", "--n", "256", "--shard-size", "64",
+    args = ["verify", "--system", "so3", "--controllers", "homtrack", "--n", "256", "--shard-size", "64",
             "--speeds", "1", "--t-final", "12", "--seed", "4"]
     # Bit-identical reports need both processes to compile alike, at one optimisation level: the
     # `optimized` tests before this one left programs compiled at XLA's default level (conftest).
@@ -222,7 +225,7 @@ def test_homtrack_sweep_writes_its_table_and_heatmaps_and_applies_the_gains(tmp_
                "--n", "64", "--t-final", "20", "--dt", "2e-3", "--shard-size", "64", "--out", str(tmp_path)])
     assert rc == 0
     # the gains are traced: one compiled rollout per controller serves the four grid points (the
-    # settings and shard size are the Dask test's: where it ran first, its two programs serve)
+    # settings and shard size are the killed study's: where it ran first, its program serves)
     assert S._sphere_run._cache_size() <= before + 2
     result = json.loads((tmp_path / "sweep.json").read_text())
     assert (tmp_path / "sweep_sphere.png").stat().st_size > 20_000

@@ -217,18 +217,27 @@ def test_s2_antipodal_trajectory_is_invariant_for_every_smooth_controller_and_un
         assert (_cell(system, c, (q0, qd0), settings)[1] == 0).all()
 
 
+# The 10^4-state runs are `optimized` (runtime-bound); the baselines' runs on a few hundred of the
+# same states are compiled at the suite's low level in tests of their own, where compilation is
+# most of the cost (measured: the three SO(3) baselines 14.6 s against 20.0 s at XLA's default).
 @pytest.mark.slow
 @pytest.mark.optimized
-def test_so3_paper_converges_from_all_10k_states_and_euler_angles_fail_at_gimbal_lock():
+def test_so3_paper_converges_from_all_10k_states():
     system, settings = V.GroupSystem(), V.Settings(t_final=12.0, dt=1e-2)
     state = system.sample(jax.random.key(5), 10_000, 10.0)
     m, outcome = _cell(system, "homtrack", state, settings)
     assert (outcome == 0).all(), V.summarise(m, settings)["counts"]
     predicted = -np.max(system.linearised_eigenvalues().real)
     assert abs(np.nanmedian(V.decay_rate(m, settings)) - predicted) < 0.15 * predicted
-    # On the first 512 of the same states Euler angles blow up at gimbal lock; Lee-Leok-McClamroch
-    # and the Maithripala-style design converge (no failure of theirs found in 10^5 either).
-    small = jax.tree_util.tree_map(lambda a: a[:512], state)
+
+
+@pytest.mark.slow
+def test_so3_euler_angles_fail_at_gimbal_lock_where_the_geometric_baselines_converge():
+    # On the first 512 of the 10^4-state test's states Euler angles blow up at gimbal lock;
+    # Lee-Leok-McClamroch and the Maithripala-style design converge (no failure of theirs found
+    # in 10^5 either).
+    system, settings = V.GroupSystem(), V.Settings(t_final=12.0, dt=1e-2, chunk=512)
+    small = jax.tree_util.tree_map(lambda a: a[:512], system.sample(jax.random.key(5), 10_000, 10.0))
     _, euler = _cell(system, "euler_angles", small, settings)
     assert (euler >= 2).sum() >= 50  # run off at gimbal lock, then overflowed
     for c in ("lee", "maithripala"):
@@ -244,7 +253,12 @@ def test_aerial_paper_converges_from_all_10k_states():
     assert (outcome == 0).all(), V.summarise(m, settings)["counts"]
     # Large position offsets and spins: not a local result.
     assert np.median(m["initial_error"]) > 2.0
-    small = jax.tree_util.tree_map(lambda a: a[:256], state)
+
+
+@pytest.mark.slow
+def test_aerial_baselines_converge_from_the_first_256_of_the_10k_states():
+    system, settings = V.SYSTEMS["aerial"](), V.Settings(t_final=12.0, dt=1e-2, chunk=256)
+    small = jax.tree_util.tree_map(lambda a: a[:256], system.sample(jax.random.key(7), 10_000, 3.0))
     for c in ("lee", "maithripala"):  # same position part, the baselines' attitude parts
         assert (_cell(system, c, small, settings)[1] == 0).all()
 

@@ -267,7 +267,8 @@ class SphereSystem(System):
     def _run(self, controller, settings, perturbations, state, draws):
         R0 = lifts.default_initial(self.reference(jnp.asarray(0.0))[0])
         static, gains = _traced_gains(self)
-        return _sphere_run(static, controller, settings, perturbations.loop(settings.dt), gains, R0, *state, draws)
+        return _sphere_run(static, controller, settings, perturbations.loop(settings.dt), gains,
+                           _sphere_tables(self.reference, settings, R0), *state, draws)
 
 
 def _per_state_scan(step_one, table, state, errors_one, settings: Settings):
@@ -331,15 +332,29 @@ def _with_gains(system, gains):
     return dataclasses.replace(system, kp=kp, kd=kd), (a, b)
 
 
+# The reference (and lift) at every stage time of the horizon, ``(num_steps, len(NODES), ...)``,
+# in programs of their own: they depend on the reference and the settings only, so every
+# controller's rollout of a cell (and every cell of a sweep) takes the same table instead of
+# compiling its computation into each rollout (measured: 1.3 s of compilation per SO(3) rollout
+# at XLA's default level).
+@functools.partial(jax.jit, static_argnames=("reference", "settings"))
+def _reference_rows(reference, settings: Settings):
+    return jax.vmap(jax.vmap(reference))(stage_times(jnp.asarray(0.0), jnp.asarray(settings.dt), settings.num_steps))
+
+
+@functools.partial(jax.jit, static_argnames=("reference", "settings"))
+def _sphere_tables(reference, settings: Settings, R0):
+    """Corollary 1's lift from ``R0`` and the reference, each at every stage time."""
+    lift, _ = lift_table(reference, R0, jnp.asarray(0.0), jnp.asarray(settings.dt), settings.num_steps)
+    return lift, _reference_rows(reference, settings)
+
+
 @functools.partial(jax.jit, static_argnames=("system", "controller", "settings"))
-def _sphere_run(system: SphereSystem, controller, settings: Settings, loop: Loop, gains, R0, q0, qdot0,
+def _sphere_run(system: SphereSystem, controller, settings: Settings, loop: Loop, gains, table, q0, qdot0,
                 draws):
     system, form = _with_gains(system, gains)
     ref, m, dt = system.reference, system.mass, settings.dt
     force = system._force(controller)
-    # The lift and the reference at every stage time, once per chunk: ~5 us per step.
-    lift, _ = lift_table(ref, R0, jnp.asarray(0.0), jnp.asarray(dt), settings.num_steps)
-    table = (lift, jax.vmap(jax.vmap(ref))(stage_times(jnp.asarray(0.0), jnp.asarray(dt), settings.num_steps)))
 
     def control(ctx, y):
         return loop.saturate(force(*y, *ctx), norm=True)
@@ -553,7 +568,8 @@ class GroupSystem(System):
     def _run(self, controller, settings, perturbations, state, draws):
         unit, kp, kd = self.unit_gains()
         gains = jnp.asarray([kp, kd, *self.rate_form])
-        return _group_run(unit, controller, settings, perturbations.loop(settings.dt), gains, *state, draws)
+        return _group_run(unit, controller, settings, perturbations.loop(settings.dt), gains,
+                          _reference_rows(self.reference, settings), *state, draws)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -569,13 +585,12 @@ class _ScaledNavigation:
 
 
 @functools.partial(jax.jit, static_argnames=("system", "controller", "settings"))
-def _group_run(system: GroupSystem, controller, settings: Settings, loop: Loop, gains, g0, xi0,
+def _group_run(system: GroupSystem, controller, settings: Settings, loop: Loop, gains, table, g0, xi0,
                draws):
     group, ref, plant = system.group, system.reference, system.plant
     dt = settings.dt
     kp, kd, *form = gains
     torque = system._torque(controller, kp, kd)
-    table = jax.vmap(jax.vmap(ref))(stage_times(jnp.asarray(0.0), jnp.asarray(dt), settings.num_steps))
 
     # The actuators' outputs: the aerial robot's body wrench (gravity compensation included), the
     # rigid body's torque. Saturation and disturbances act there, on the physical plant.
@@ -739,17 +754,16 @@ class SatelliteSystem(System):
     def _run(self, controller, settings, perturbations, state, draws):
         R0 = lifts.default_initial(self.reference(jnp.asarray(0.0))[0])
         static, gains = _traced_gains(self)
-        return _satellite_run(static, controller, settings, perturbations.loop(settings.dt), gains, R0, *state, draws)
+        return _satellite_run(static, controller, settings, perturbations.loop(settings.dt), gains,
+                              _sphere_tables(self.reference, settings, R0), *state, draws)
 
 
 @functools.partial(jax.jit, static_argnames=("system", "controller", "settings"))
-def _satellite_run(system: SatelliteSystem, controller, settings: Settings, loop: Loop, gains, Rd0, R0,
+def _satellite_run(system: SatelliteSystem, controller, settings: Settings, loop: Loop, gains, table, R0,
                    Om0, draws):
     system, form = _with_gains(system, gains)
     ref, dt, G = system.reference, settings.dt, SO3()
     torque = system._torque(controller)
-    lift, _ = lift_table(ref, Rd0, jnp.asarray(0.0), jnp.asarray(dt), settings.num_steps)
-    table = (lift, jax.vmap(jax.vmap(ref))(stage_times(jnp.asarray(0.0), jnp.asarray(dt), settings.num_steps)))
 
     def control(ctx, y):
         return loop.saturate(torque(*y, *ctx))
@@ -898,16 +912,16 @@ class QuadrotorSystem(System):
 
     def _run(self, controller, settings, perturbations, state, draws):
         loop = perturbations.loop(settings.dt)
-        return _quadrotor_run(self, controller, settings, loop, self.vehicle(perturbations), *state, draws)
+        return _quadrotor_run(self, controller, settings, loop, self.vehicle(perturbations),
+                              _reference_rows(self.reference, settings), *state, draws)
 
 
 @functools.partial(jax.jit, static_argnames=("system", "controller", "settings", "quad"))
 def _quadrotor_run(system: QuadrotorSystem, controller, settings: Settings, loop: Loop,
-                   quad: Quadrotor, g0, xi0, draws):
+                   quad: Quadrotor, table, g0, xi0, draws):
     ref, dt = system.reference, settings.dt
     thrusts = system._thrusts(controller, quad)
     lo, hi = quad.thrust_limits
-    table = jax.vmap(jax.vmap(ref))(stage_times(jnp.asarray(0.0), jnp.asarray(dt), settings.num_steps))
     J = jnp.asarray(quad.J)
 
     def control(ctx, y):
