@@ -532,3 +532,32 @@ def test_force_acceleration_is_the_acceleration_of_the_sharp_force(rng, name):
         c2 = jax.jvp(lambda s: jax.jvp(sp.constraint, (q + s * qdot + 0.5 * s * s * fast,), (qdot + s * fast,))[1],
                      (0.0,), (1.0,))[1]
         np.testing.assert_allclose(c2, 0.0, atol=1e-9)
+
+
+@pytest.mark.parametrize("name", fast_first(["SO3", "S2", "V2R4", "H2", "S2xS2", "R3xS2"]))
+def test_the_loops_step_projection_converges_quadratically_onto_tq(rng, name):
+    # project_step: one Gauss-Newton step and the velocity's projection along C^T, one elimination.
+    # From a state pushed off TQ by eps (the integrator's local error), the constraint residual
+    # must fall as eps^2 (Gauss-Newton's order), the velocity must be tangent at the input point,
+    # and both must agree with project_state (3 steps, kappa-orthogonal) to O(eps^2) and O(eps).
+    sp = space(name)
+    q, qdot = _random_state(sp, rng)
+    C = np.asarray(jax.jacrev(sp.constraint)(jnp.asarray(q))).reshape(-1, q.size)
+    normal_q, normal_v = C.T @ rng.standard_normal(C.shape[0]), C.T @ rng.standard_normal(C.shape[0])
+    normal_q, normal_v = normal_q / np.linalg.norm(normal_q), normal_v / np.linalg.norm(normal_v)
+    step = setup_jit(lambda q, v: (sp.project_step(q, v), sp.project_state(q, v),
+                                   jnp.abs(jnp.atleast_1d(sp.constraint(q))).max(), sp.constraint_jacobian(q) @ v))
+    residuals = []
+    for eps in (1e-3, 1e-4):
+        q_off = q + eps * normal_q + 0.1 * eps * rng.standard_normal(q.size)
+        v_off = qdot + eps * normal_v
+        (q1, v1), (q3, v3), _, _ = step(q_off, v_off)
+        residual = float(step(q1, v1)[2])
+        residuals.append(residual)
+        assert residual < 30 * eps**2, (eps, residual)
+        C_off = np.asarray(jax.jacrev(sp.constraint)(jnp.asarray(q_off))).reshape(-1, q.size)
+        np.testing.assert_allclose(C_off @ np.asarray(v1), 0.0, atol=1e-14 * max(1.0, np.linalg.norm(qdot)))
+        np.testing.assert_allclose(q1, q3, atol=30 * eps**2)
+        np.testing.assert_allclose(v1, v3, atol=30 * eps * max(1.0, np.linalg.norm(qdot)))
+    order = np.log10(residuals[0] / residuals[1])
+    assert 1.7 < order < 2.3, (residuals, order)

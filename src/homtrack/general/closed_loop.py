@@ -1,7 +1,8 @@
 """Batch closed-loop simulation on a user-defined homogeneous space under Theorem 1.
 
-State ``(q, qdot)`` in the embedding, RK4 then projection back onto TQ (Gauss-Newton on the
-constraint, kappa-orthogonal velocity projection). The general lift is tabulated at the RK stage
+State ``(q, qdot)`` in the embedding, RK4 then projection back onto TQ (one Gauss-Newton step
+on the constraint and the velocity's projection, sharing one elimination:
+:meth:`HomogeneousSpace.project_step`). The general lift is tabulated at the RK stage
 times once per block of steps for all states (:func:`lift_table`), and the states advance
 through the table in the corollaries' layout (:func:`homtrack.core.driver.run_blocks`: chunks
 stored structure-of-arrays, one thread per CPU). With ``actual`` given, the plant is that
@@ -66,13 +67,14 @@ CHUNK = 1024  # states per chunk, as for the corollaries
 
 def _chunk_step(space, design, actual, dt, ctx, y):
     """One RK4 step of a chunk ``y = (q, qdot)``, each ``(ambient, C)``, with the inverse-lift jet
-    at the stage nodes ``ctx`` (leaves ``(len(NODES), d, d)``), then the projection onto TQ.
+    at the stage nodes ``ctx`` (leaves ``(len(NODES), d, d)``), then back onto TQ
+    (:meth:`HomogeneousSpace.project_step`: one elimination, not four).
 
     The field is vmapped inside the RK stages, not the step inside a vmap: the stages' sums then
     stay in the chunk's structure-of-arrays layout instead of being transposed at every stage."""
     field = jax.vmap(_closed_loop_field(space, design, actual), in_axes=(None, -1), out_axes=-1)
     q, qdot = rk_step(RK4, field, functools.partial(stage_row, ctx), y, dt, unroll=UNROLL_STAGES)
-    return jax.vmap(space.project_state, in_axes=-1, out_axes=-1)(q, qdot)
+    return jax.vmap(space.project_step, in_axes=-1, out_axes=-1)(q, qdot)
 
 
 # The chunk's states are donated: the driver replaces them by the result, which reuses their buffers.

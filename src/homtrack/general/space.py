@@ -294,6 +294,25 @@ class HomogeneousSpace:
         q = self.retract(q)
         return q, self.project(q, qdot)
 
+    def project_step(self, q: Array, qdot: Array) -> tuple[Array, Array]:
+        """The state at the end of an integrator step, back onto TQ for the next: one Gauss-Newton
+        step of :meth:`retract` and the velocity's projection along ``C^T`` (orthogonal in R^N),
+        sharing one elimination of ``C C^T`` at ``q`` (two right-hand sides).
+
+        For the loop, not for arbitrary input (that is :meth:`project_state`): the step's flow
+        keeps ``c(q) = 0`` and ``C qdot = 0``, so the RK step leaves ``q`` within its local
+        error ``eps`` of Q, and Gauss-Newton's quadratic convergence makes one step enough:
+        ``|c| = O(eps^2)`` after it; ``qdot`` is made tangent at the step's ``q``, so at the
+        returned point ``C qdot = O(eps |qdot|)``, the order of the step's own error. Either
+        projection onto T_q Q removes only an ``O(eps)`` normal part, so the kappa-orthogonal one
+        of :meth:`project_state` is not needed here."""
+        if self.codim == 0:
+            return q, qdot
+        C = self.constraint_jacobian(q)
+        rhs = jnp.stack([jnp.atleast_1d(self.constraint(q)), C @ qdot], axis=1)
+        X = linalg.solve(C @ C.T, rhs, pivot=False)
+        return q - C.T @ X[:, 0], qdot - C.T @ X[:, 1]
+
     # --- validation --------------------------------------------------------------------------
     def random_group(self, key: Array, scale: float = 1.0) -> Array:
         c = scale * jax.random.normal(key, (self.basis.shape[0],))

@@ -1074,7 +1074,7 @@ def _general_run(system: GeneralSystem, settings: Settings, loop: Loop, q0, qdot
         return plant
 
     def advance(vector_field, context, y):
-        return space.project_state(*rk_step(RK4, vector_field, context, y, dt, unroll=False))
+        return space.project_step(*rk_step(RK4, vector_field, context, y, dt, unroll=False))
 
     def measure(ctx, y):
         _, (q_d, qd_dot, _) = ctx
