@@ -284,6 +284,18 @@ def test_gain_factors_keep_every_so3_baseline_on_the_papers_linearisation():
     np.testing.assert_allclose(np.sort_complex(paper), np.sort_complex(expected), atol=1e-9)
     for c in ("lee", "maithripala", "euler_angles"):
         np.testing.assert_allclose(np.sort_complex(system.controller_eigenvalues(c)), np.sort_complex(paper), atol=1e-9)
+    # Another grid point: each controller's compiled linearisation serves it, with its own gains.
+    from homtrack.study import systems as S
+
+    before = S._closed_loop_jacobian._cache_size()
+    other = V.SYSTEMS["so3"]().with_gains(0.7, 2.2)
+    K2, D2 = np.diag(other.K), np.diag(other.D)
+    A2 = np.block([[np.zeros((3, 3)), np.eye(3)],
+                   [-np.linalg.solve(J, np.trace(K2) * np.eye(3) - K2), -np.linalg.solve(J, D2)]])
+    for c in ("homtrack", "lee", "maithripala", "euler_angles"):
+        np.testing.assert_allclose(np.sort_complex(other.controller_eigenvalues(c)),
+                                   np.sort_complex(np.linalg.eigvals(A2)), atol=1e-9)
+    assert S._closed_loop_jacobian._cache_size() == before
     with pytest.raises(ValueError, match="kp must be finite and > 0"):
         V.SYSTEMS["sphere"]().with_gains(-1.0, 2.0)
     with pytest.raises(ValueError, match="not swept here"):

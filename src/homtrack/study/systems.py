@@ -83,6 +83,17 @@ class System(abc.ABC):
         initial configuration, as ``x_dot = field(x)`` for ``x = (e, e_dot) (2d,)`` in error
         coordinates about the reference; ``x = 0`` is the reference."""
 
+    def _linearisation_key(self) -> tuple["System", Array] | None:
+        """``(static, gains)``: the part of this system that keys the compiled Jacobian of
+        :meth:`closed_loop_field` and the gains traced into it, so that the systems of a gain
+        sweep, which differ only in their gains, share one compilation per controller; ``None``
+        for a system without swept gains (its field is built outside the compiled Jacobian)."""
+        return None
+
+    def _closed_loop_field_with(self, controller: str, gains: Array):
+        """:meth:`closed_loop_field` of ``static`` (of :meth:`_linearisation_key`) with ``gains``."""
+        return self.closed_loop_field(controller)
+
     def closed_loop_matrix(self, controller: str) -> np.ndarray:
         """``A (2d, 2d)``: the Jacobian of :meth:`closed_loop_field` at the reference (exact
         forward-mode derivatives; the tests check them against finite differences). A baseline's
@@ -177,9 +188,19 @@ def _rigid_bodies(J, scales: np.ndarray) -> np.ndarray:
 
 @functools.lru_cache(maxsize=256)
 def _closed_loop_matrix(system: System, controller: str) -> np.ndarray:
-    # once per (system, controller) and process: every study reports it, and it compiles
-    field, d = system.closed_loop_field(controller)
-    return np.asarray(setup_jit(jax.jacfwd(field))(jnp.zeros(2 * d)))
+    # once per (system, controller) and process: every study reports it; compiled once per
+    # (system but for its gains, controller): a sweep's grid points share the program
+    key = system._linearisation_key()
+    if key is None:
+        field, d = system.closed_loop_field(controller)
+        return np.asarray(setup_jit(jax.jacfwd(field))(jnp.zeros(2 * d)))
+    return np.asarray(_closed_loop_jacobian(key[0], controller, key[1]))
+
+
+@functools.partial(setup_jit, static_argnums=(0, 1))
+def _closed_loop_jacobian(static: System, controller: str, gains: Array) -> Array:
+    field, d = static._closed_loop_field_with(controller, gains)
+    return jax.jacfwd(field)(jnp.zeros(2 * d))
 
 
 # --- S^2 -------------------------------------------------------------------------------------------
@@ -251,6 +272,12 @@ class SphereSystem(System):
             return jnp.concatenate([b, B.T @ qddot])
 
         return field, 2
+
+    def _linearisation_key(self):
+        return dataclasses.replace(self, kp=1.0, kd=1.0), jnp.asarray([self.kp, self.kd])
+
+    def _closed_loop_field_with(self, controller, gains):
+        return dataclasses.replace(self, kp=gains[0], kd=gains[1]).closed_loop_field(controller)
 
     def measure(self, y, key, sigma):
         """A noisy measurement of one state ``(q (3,), q_dot (3,))``: ``q + n`` re-projected, ``n``
@@ -528,12 +555,13 @@ class GroupSystem(System):
     def model_dim(self):
         return 4 if self.aerial else 3
 
-    def closed_loop_field(self, controller):
+    def closed_loop_field(self, controller, kp=1.0, kd=1.0):
         """In the paper's coordinates ``g = g_d exp(a)``, ``xi_e = xi = b`` (the reference at rest),
-        to first order ``a_dot = b``; ``b_dot`` is the plant's response to the controller."""
+        to first order ``a_dot = b``; ``b_dot`` is the plant's response to the controller (with
+        its gains scaled by ``kp, kd``, as :meth:`_torque`'s)."""
         g_d = self.reference(jnp.asarray(0.0))[0]
         d = self.group.dim
-        torque, plant, group = self._torque(controller), self.plant, self.group
+        torque, plant, group = self._torque(controller, kp, kd), self.plant, self.group
         ref = (g_d, jnp.zeros(d), jnp.zeros(d))
 
         def field(x):
@@ -542,6 +570,13 @@ class GroupSystem(System):
             return jnp.concatenate([b, plant.acceleration(g, b, torque(g, b, ref))])
 
         return field, d
+
+    def _linearisation_key(self):
+        unit, kp, kd = self.unit_gains()
+        return unit, jnp.asarray([kp, kd])
+
+    def _closed_loop_field_with(self, controller, gains):
+        return self.closed_loop_field(controller, gains[0], gains[1])
 
     def measure(self, y, key, sigma):
         """A noisy measurement of one state ``(g, xi (dim,))``: ``g exp(n)`` and ``xi + n'`` with
@@ -701,6 +736,12 @@ class SatelliteSystem(System):
 
     def valid_model(self, scales):
         return self.J3 * scales[:, 1] <= 2.0 * self.J1 * scales[:, 0]
+
+    def _linearisation_key(self):
+        return dataclasses.replace(self, kp=1.0, kd=1.0), jnp.asarray([self.kp, self.kd])
+
+    def _closed_loop_field_with(self, controller, gains):
+        return dataclasses.replace(self, kp=gains[0], kd=gains[1]).closed_loop_field(controller)
 
     def measure(self, y, key, sigma):
         """``R exp(n)``, ``Omega + n'``, ``n, n'`` i.i.d. ``N(0, sigma^2)`` per coordinate."""
