@@ -158,6 +158,20 @@ def test_general_simulate_refuses_negative_damping():
         _simulate(design=TrackingDesign(sphere_navigation(2, 4.0), kd=-4.0))
 
 
+def test_a_dissipation_is_checked_on_tq_only_and_refused_naming_it():
+    from homtrack.general import TrackingDesign
+    from homtrack.general.spaces import sphere_navigation
+
+    nav = sphere_navigation(2, 4.0)
+    bad = TrackingDesign(nav, dissipation=lambda q: jnp.diag(jnp.array([1.0, -1.0, 5.0])))
+    for _ in range(2):  # refused again: only a pair that passed is remembered
+        with pytest.raises(ValueError, match=r"design.dissipation must be positive definite on T Q: .*restriction is -1"):
+            _simulate(design=bad)
+    # negative only along the normal of S^2 at its origin: positive on T_0 Q, accepted
+    out = _simulate(design=TrackingDesign(nav, dissipation=lambda q: jnp.diag(jnp.array([1.0, 2.0, -5.0]))))
+    assert np.isfinite(np.asarray(out.q)).all()
+
+
 def test_a_numpy_written_space_gets_the_jax_numpy_hint():
     # Refused when the space is defined (its complement is computed by tracing the action).
     with pytest.raises(ValueError, match=r"S\^2\?: the action must be written with jax.numpy"):

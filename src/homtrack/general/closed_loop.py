@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import weakref
 
 import jax
 import jax.numpy as jnp
@@ -178,12 +179,38 @@ def _check_on_space(space, design, reference, q0, qdot0, t0, t1):
         i = int(np.argmax(rCv))
         raise ValueError(f"reference(t): q_d_dot must be tangent to {space.name}: defect {rCv[i]:.3g} at t = {times[i]:.6g}")
     if design.dissipation is not None:
-        o = jnp.asarray(space.origin)
-        other = dataclasses.replace(space, metric=design.dissipation, complement=space.complement)
-        try:
-            other._check_metric_positive(o, "the origin")
-        except ValueError as err:
-            raise ValueError(f"design.dissipation must be positive definite on T Q: {err}") from err
+        _check_dissipation(space, design.dissipation)
+
+
+# (dissipation, space) pairs already checked. The check used to build a HomogeneousSpace with the
+# dissipation as its metric at every call, and each new space compiled its own programs: 0.2 s
+# per call of simulate (measured on SO(3) in R^9), about 1 us per state-step of a 1000-state,
+# 300-step run.
+_DISSIPATION_CHECKED: "weakref.WeakKeyDictionary[object, weakref.WeakSet]" = weakref.WeakKeyDictionary()
+
+
+def _check_dissipation(space: HomogeneousSpace, dissipation) -> None:
+    """``dissipation`` must be positive definite on ``T_{0_Q} Q`` (once per pair)."""
+    try:
+        checked = _DISSIPATION_CHECKED.setdefault(dissipation, weakref.WeakSet())
+    except TypeError:  # not weak-referenceable: checked each time
+        checked = weakref.WeakSet()
+    if space in checked:
+        return
+    o = jnp.asarray(space.origin)
+    C = np.asarray(_origin_jacobian(space))
+    with jax.ensure_compile_time_eval():
+        D = np.asarray(dissipation(o), dtype=float)
+    try:
+        space._check_metric_positive(o, "the origin", data=(C, D))
+    except ValueError as err:
+        raise ValueError(f"design.dissipation must be positive definite on T Q: {err}") from err
+    checked.add(space)
+
+
+@functools.partial(setup_jit, static_argnames=("space",))
+def _origin_jacobian(space):
+    return space.constraint_jacobian(jnp.asarray(space.origin))
 
 
 @functools.partial(setup_jit, static_argnames=("reference",))
