@@ -147,8 +147,9 @@ def bench_general(quick: bool, progress=lambda msg: None) -> dict:
         out["so3"].append(so3_pair(N, steps, repeats))
         progress(f"general SO(3) N = {N}: {out['so3'][-1]['ratio']:.2f}x Corollary 2")
     for name in PROBLEMS:
-        steps = 20 if name == "heavy_top" else 100
-        out["problems"].append(problem_row(name, 1_000, steps, repeats))
+        # 100 steps each (the heavy top had 20 while it took ~500 us per state-step: at 20, the
+        # run's fixed cost, ~15 ms a call, was a quarter of its figure)
+        out["problems"].append(problem_row(name, 1_000, 100, repeats))
         r = out["problems"][-1]
         progress(f"general {name}: compile {r['compile_s']:.1f} s, {r['ns_per_state_step']:.0f} ns/state-step")
     return out
