@@ -26,7 +26,7 @@ from homtrack.core.integrators import RK4, rk_step
 from homtrack.core.shapes import Array
 from homtrack.core.validation import finite_rollouts
 from homtrack.general import control
-from homtrack.general.space import HomogeneousSpace, user_code
+from homtrack.general.space import HomogeneousSpace, _origin_data, user_code
 
 
 @dataclasses.dataclass(frozen=True)
@@ -198,19 +198,13 @@ def _check_dissipation(space: HomogeneousSpace, dissipation) -> None:
     if space in checked:
         return
     o = jnp.asarray(space.origin)
-    C = np.asarray(_origin_jacobian(space))
-    with jax.ensure_compile_time_eval():
-        D = np.asarray(dissipation(o), dtype=float)
+    C = np.asarray(_origin_data(space)[2])  # compiled once per space (validate runs it too)
+    D = np.asarray(dissipation(o), dtype=float)
     try:
         space._check_metric_positive(o, "the origin", data=(C, D))
     except ValueError as err:
         raise ValueError(f"design.dissipation must be positive definite on T Q: {err}") from err
     checked.add(space)
-
-
-@functools.partial(setup_jit, static_argnames=("space",))
-def _origin_jacobian(space):
-    return space.constraint_jacobian(jnp.asarray(space.origin))
 
 
 @functools.partial(setup_jit, static_argnames=("reference",))

@@ -91,8 +91,9 @@ class System(abc.ABC):
         return None
 
     def _closed_loop_field_with(self, controller: str, gains: Array):
-        """:meth:`closed_loop_field` of ``static`` (of :meth:`_linearisation_key`) with ``gains``."""
-        return self.closed_loop_field(controller)
+        """:meth:`closed_loop_field` of ``static`` (of :meth:`_linearisation_key`) with ``gains``;
+        a system that overrides :meth:`_linearisation_key` defines it."""
+        raise NotImplementedError(f"{type(self).__name__} traces no gains into its linearisation")
 
     def closed_loop_matrix(self, controller: str) -> np.ndarray:
         """``A (2d, 2d)``: the Jacobian of :meth:`closed_loop_field` at the reference (exact
@@ -274,10 +275,10 @@ class SphereSystem(System):
         return field, 2
 
     def _linearisation_key(self):
-        return dataclasses.replace(self, kp=1.0, kd=1.0), jnp.asarray([self.kp, self.kd])
+        return _traced_gains(self)
 
     def _closed_loop_field_with(self, controller, gains):
-        return dataclasses.replace(self, kp=gains[0], kd=gains[1]).closed_loop_field(controller)
+        return _with_gains(self, gains)[0].closed_loop_field(controller)
 
     def measure(self, y, key, sigma):
         """A noisy measurement of one state ``(q (3,), q_dot (3,))``: ``q + n`` re-projected, ``n``
@@ -738,10 +739,10 @@ class SatelliteSystem(System):
         return self.J3 * scales[:, 1] <= 2.0 * self.J1 * scales[:, 0]
 
     def _linearisation_key(self):
-        return dataclasses.replace(self, kp=1.0, kd=1.0), jnp.asarray([self.kp, self.kd])
+        return _traced_gains(self)
 
     def _closed_loop_field_with(self, controller, gains):
-        return dataclasses.replace(self, kp=gains[0], kd=gains[1]).closed_loop_field(controller)
+        return _with_gains(self, gains)[0].closed_loop_field(controller)
 
     def measure(self, y, key, sigma):
         """``R exp(n)``, ``Omega + n'``, ``n, n'`` i.i.d. ``N(0, sigma^2)`` per coordinate."""
