@@ -1,5 +1,6 @@
 """Shared test set-up: float64 everywhere, seeded randomness, hypothesis profile."""
 
+import gc
 import os
 
 # No on-disk XLA cache: with jaxlib 0.10.2 it crashed three full runs here over two sessions,
@@ -31,6 +32,10 @@ os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
 # `JAX_DISABLE_MOST_OPTIMIZATIONS=0 make test` compiles every test at the default.
 os.environ.setdefault("JAX_DISABLE_MOST_OPTIMIZATIONS", "1")
 
+# Every MLIR operation's location carries the Python traceback, up to 100 frames, when it is
+# lowered: debugging metadata no test reads. Off here (and in the suite's subprocesses).
+os.environ.setdefault("JAX_INCLUDE_FULL_TRACEBACKS_IN_LOCATIONS", "0")
+
 import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
@@ -47,6 +52,13 @@ settings.register_profile("ci", max_examples=60, deadline=None, derandomize=True
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
 import homtrack  # noqa: E402,F401  (also enables x64; imported here to fail fast)
+
+# Tracing allocates many short-lived Python objects, and the cyclic collector's young generation
+# runs every 700 allocations by default. The imports' objects are frozen out of it and it runs
+# every 100 000. Measured on tests/test_general.py (51 tests, one process, 2026-12-22, with the
+# traceback setting above): tracing 22.3 -> 18.6 s, the file 100.5 -> 93.1 s.
+gc.freeze()
+gc.set_threshold(100_000, 50, 1000)
 
 
 # HOMTRACK_COMPILE_LOG=FILE: each test's seconds of tracing, lowering and XLA compilation are

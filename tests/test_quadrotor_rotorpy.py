@@ -54,10 +54,12 @@ def _fly(controller, R0, Omega0, x0):
 
 @pytest.mark.slow
 def test_homtrack_flies_rotorpys_multirotor_from_random_attitudes_including_upside_down():
-    # A sample of the attitudes of homtrack's own 1000-state test, on rotorpy's plant and loop:
-    # states 0-2 of the draw plus the most upside-down of its first 50.
+    # Two of the attitudes of homtrack's own 1000-state test (which establishes recovery from
+    # random attitudes on homtrack's plant, itself rotorpy's by the test above), on rotorpy's plant
+    # and loop: state 0 of the draw and the most upside-down of its first 50. rotorpy's loop takes
+    # about 1.5 s per simulated second here (2026-12-22: three flights, 22.8 s).
     x0, _, R0, Om0 = (np.asarray(a) for a in Q.random_states(jax.random.key(0), 50, around=(0.0, 0.0, 2.0)))
-    picks = [0, 1, 2, int(np.argmin(R0[:, 2, 2]))]
+    picks = [0, int(np.argmin(R0[:, 2, 2]))]
     assert R0[picks[-1], 2, 2] < -0.95
     for i in picks:
         pe, tilt = _fly(RotorpyController(quad_params), R0[i], Om0[i], x0[i])
