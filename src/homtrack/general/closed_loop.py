@@ -63,7 +63,13 @@ def _closed_loop_field(space, design, actual):
 # An RK4 stage of Theorem 1 by autodiff is a large graph: traced once and looped over the four
 # stages (lax.scan), compilation is about four times cheaper than unrolled, for the same arithmetic.
 UNROLL_STAGES = False
-CHUNK = 1024  # states per chunk, as for the corollaries
+# States per chunk: a quarter of the corollaries' 1024. Each chunk's intermediates (a Jacobian
+# of the constraint, a Gram matrix, jets of the action per state) are arrays of the chunk's width
+# between XLA's kernels, and at 1024 states they outgrow the cache. Measured side by side in one
+# process (N = 10^4, ns per state-step, medians of 5-7, 2026-12-22): SO(3) in R^9 2702 -> 2051,
+# the heavy top 4862 -> 4184, V_2(R^4) 1000 -> 773; at N = 10^3 (chunks of 500 before) the heavy
+# top 3793 -> 3917 and SO(3) 2256 -> 2036, the same within the machine's noise.
+CHUNK = 256
 
 
 def _chunk_step(space, design, actual, dt, ctx, y):
