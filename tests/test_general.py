@@ -256,6 +256,28 @@ def test_closed_loop_error_matches_an_independent_integration_of_the_error_syste
     np.testing.assert_allclose(jax.vmap(jax.vmap(sp.constraint))(out.q), 0.0, atol=1e-12)
 
 
+def test_the_general_loops_chunk_width_changes_nothing_but_the_layout(monkeypatch):
+    """37 states through Remark 1's spherical pendulum in chunks of 16 (the last padded, two
+    threads) and in one chunk: the same trajectories, and the caller's states are not consumed."""
+    from homtrack.general import closed_loop as cl
+    from homtrack.general.problems import PROBLEMS, random_states
+
+    p = PROBLEMS["spherical_pendulum"]()
+    q0, qd0 = random_states(p.space, jax.random.key(7), 37, 1.0, p.spread)
+    runs = {}
+    for chunk in (16, cl.CHUNK):
+        monkeypatch.setattr(cl, "CHUNK", chunk)
+        runs[chunk] = cl.simulate(p.space, p.design, p.reference, q0, qd0, t_final=0.4, dt=1e-2, save_every=10,
+                                  actual=p.actual)
+    small, wide = runs[16], runs[cl.CHUNK]
+    assert small.q.shape == wide.q.shape == (5, 37, 3)
+    assert not (q0.is_deleted() or qd0.is_deleted())
+    np.testing.assert_allclose(small.q[0], q0, rtol=0, atol=1e-12)  # projected onto Q, to round-off
+    np.testing.assert_allclose(small.q, wide.q, rtol=0, atol=1e-14)
+    np.testing.assert_allclose(small.qdot, wide.qdot, rtol=0, atol=1e-13)
+    assert float(jnp.abs(small.q[-1] - small.q[0]).max()) > 1e-2  # the states moved
+
+
 @pytest.mark.parametrize("case", fast_first(["spherical_pendulum", "double_pendulum", pytest.param("heavy_top", marks=pytest.mark.slow)]))
 def test_error_dynamics_identity_through_remark_1(rng, case):
     """The actual (non-invariant, forced) plant driven by feedback_transformation(Theorem 1's
