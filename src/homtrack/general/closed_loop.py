@@ -67,8 +67,9 @@ UNROLL_STAGES = False
 # of the constraint, a Gram matrix, jets of the action per state) are arrays of the chunk's width
 # between XLA's kernels, and at 1024 states they outgrow the cache. Measured side by side in one
 # process (N = 10^4, ns per state-step, medians of 5-7, 2026-12-22): SO(3) in R^9 2702 -> 2051,
-# the heavy top 4862 -> 4184, V_2(R^4) 1000 -> 773; at N = 10^3 (chunks of 500 before) the heavy
-# top 3793 -> 3917 and SO(3) 2256 -> 2036, the same within the machine's noise.
+# the heavy top 4862 -> 4184, V_2(R^4) 1000 -> 773. At N = 10^3 (chunks of 500 before) SO(3)
+# 2256 -> 2036, but the heavy top 3-12% slower in three pairs: each chunk-step also has a fixed
+# cost, and the best width depends on the space (docs/performance.md).
 CHUNK = 256
 
 
