@@ -163,6 +163,10 @@ def report(res: dict) -> list[str]:
         for r in res[key]:
             L.append(f"  {label:<8} {r['N']:>7} {r['steps']:>6} {r['corollary_ns']:>13.1f} {r['general_ns']:>11.1f} "
                      f"{r['ratio']:>6.2f}x  {r[diff]:.1e}" + ("  met" if r["ratio"] <= t["ratio"] else "  not met"))
+    if any(r["ratio"] > t["ratio"] for r in res["so3"]):
+        L.append("  SO(3) why not: per RK4 step the plant's four constrained accelerations in R^9 (a 6 x 9 Jacobian and "
+                 "6 x 6 Gram solve each), the force by autodiff and the step's projection; measured piece by piece "
+                 "in docs/performance.md")
     if res["problems"]:
         L += [f"  every shipped problem, N = 1000 (compile target < {t['compile_s']:g} s; heavy top < "
               f"{t['heavy_top_ns'] / 1000:g} us per state-step):",
