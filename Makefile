@@ -21,13 +21,18 @@ PYTEST_RUN := $(PY) -m pytest -n $(PYTEST_WORKERS) --dist loadfile --no-loadscop
 
 # The test suite builds the docs site, drives MuJoCo and rotorpy and starts a Dask LocalCluster,
 # so the docs, mujoco, rotorpy and dask extras are part of every install.
-# uv installs the same versions as pip in under half the time (29 s against 65 s from a fresh
-# clone here, bytecode compiled as pip does: without it every new process, and the suite starts
-# dozens, imports at half speed where PYTHONDONTWRITEBYTECODE is set); pip is the fallback.
+# uv installs the same versions as pip in a fraction of the time; pip is the fallback.
+# Bytecode is not compiled at install: compiling all of site-packages took 20 of the install's
+# 27 s here, and a process imports a fifth of those modules. Python compiles a module the first
+# time a process imports it instead, into $(VENV)/pycache, for the commands below, even where
+# PYTHONDONTWRITEBYTECODE is set (as on this machine: without any cache every new process, and
+# the suite starts dozens, imports at half speed). The source tree stays free of __pycache__.
 SUITE_EXTRAS := ".[dev,docs,mujoco,dask,rotorpy]"
 BENCH_EXTRAS := ".[dev,bench]"
-INSTALL = $(PY) -m uv pip install --quiet --python $(PY) --compile-bytecode -e $(1) || \
-	{ echo "uv failed; installing with pip"; $(PY) -m pip install --quiet -e $(1); }
+INSTALL = $(PY) -m uv pip install --quiet --python $(PY) -e $(1) || \
+	{ echo "uv failed; installing with pip"; $(PY) -m pip install --quiet --no-compile -e $(1); }
+export PYTHONPYCACHEPREFIX := $(abspath $(VENV))/pycache
+export PYTHONDONTWRITEBYTECODE :=
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
