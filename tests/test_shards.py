@@ -57,6 +57,14 @@ def test_a_workers_environment_carries_this_processs_optimisation_level():
         jax.config.update(level, before)
 
 
+def test_a_workers_xla_flags_are_all_flags_that_xla_reads():
+    # XLA stops parsing XLA_FLAGS at the first token without "--" and ignores the rest silently:
+    # measured here, a bare token ahead of "--xla_cpu_use_fusion_emitters=false" made a new-shape
+    # multiply compile in 30 ms instead of 12 ms, the emitters back on.
+    tokens = V.shards.worker_env()["XLA_FLAGS"].split()
+    assert tokens and all(t.startswith("--") and "=" in t for t in tokens), tokens
+
+
 def test_a_states_draws_depend_on_seed_speed_and_index_only():
     small = Plan("so3", ("homtrack",), (1.0, 3.0), 100, seed=5, shard_size=64)
     large = Plan("so3", ("homtrack",), (1.0, 3.0), 300, seed=5, shard_size=64)
@@ -163,7 +171,7 @@ def test_the_report_is_the_same_on_a_dask_cluster_even_when_a_worker_is_killed(t
     try:
         # one XLA thread per worker, set before the worker imported JAX, after this process's flags
         flags = V.shards.worker_env()["XLA_FLAGS"]
-        assert flags.endswith("--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1")
+        assert flags.endswith("--xla_cpu_multi_thread_eigen=false")
         assert flags.startswith(os.environ.get("XLA_FLAGS", "").strip())
         assert set(client.run(lambda: os.environ["XLA_FLAGS"]).values()) == {flags}
         # and at this process's optimisation level (an `optimized` test: XLA's default)

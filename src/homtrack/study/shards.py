@@ -54,8 +54,11 @@ SHARD_SIZE = 4096
 """Default states per shard: large enough that a shard's run dwarfs its scheduling, small enough
 that a killed study loses little."""
 
+# Every XLA_FLAGS token must start with "--": XLA's parser stops at the first that does not and
+# drops it and every flag after it without a word (a bare "intra_op_parallelism_threads=1" stood
+# here until 2026-12-22: a no-op that would have silenced any flag placed after it).
 _WORKER_THREADS = {
-    "XLA_FLAGS": "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1",
+    "XLA_FLAGS": "--xla_cpu_multi_thread_eigen=false",
     "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
 }
 
