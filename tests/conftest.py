@@ -103,7 +103,7 @@ if _COMPILE_LOG:
 # calls compile. Written per test, so a worker that crashes loses only its last test.
 _COMPILE_SITES = os.environ.get("HOMTRACK_COMPILE_SITES")
 if _COMPILE_SITES:
-    import traceback
+    import sys
 
     from jax import monitoring
 
@@ -112,14 +112,18 @@ if _COMPILE_SITES:
     def _record_site(event: str, duration: float, fun_name: str = "?", **_) -> None:
         if event not in _COMPILE_EVENTS:
             return
-        frames = [f for f in traceback.extract_stack() if f.filename != __file__]
-        inner = [f for f in frames if f"{os.sep}src{os.sep}homtrack{os.sep}" in f.filename] or \
-                [f for f in frames if f"{os.sep}tests{os.sep}" in f.filename]
-        where = "?"
-        if inner:
-            path = inner[-1].filename
-            path = path.rsplit(f"{os.sep}homtrack{os.sep}", 1)[-1] if f"{os.sep}src{os.sep}" in path else os.path.basename(path)
-            where = f"{path}:{inner[-1].lineno}"
+        # The innermost homtrack frame, else the innermost test frame: walked by hand, since
+        # traceback.extract_stack reads every frame's source line and slowed the suite 3x.
+        src = test = None
+        frame = sys._getframe(1)
+        while frame is not None and src is None:
+            path = frame.f_code.co_filename
+            if f"{os.sep}src{os.sep}homtrack{os.sep}" in path:
+                src = f"{path.rsplit(f'{os.sep}homtrack{os.sep}', 1)[-1]}:{frame.f_lineno}"
+            elif test is None and f"{os.sep}tests{os.sep}" in path and path != __file__:
+                test = f"{os.path.basename(path)}:{frame.f_lineno}"
+            frame = frame.f_back
+        where = src or test or "?"
         entry = _sites.setdefault(f"{fun_name} @ {where}", [0, 0.0])
         entry[0] += _COMPILE_EVENTS[event] == "compile"
         entry[1] += duration
