@@ -22,11 +22,13 @@ PYTEST_RUN := $(PY) -m pytest -n $(PYTEST_WORKERS) --dist loadfile --no-loadscop
 # The test suite builds the docs site, drives MuJoCo and rotorpy and starts a Dask LocalCluster,
 # so the docs, mujoco, rotorpy and dask extras are part of every install.
 # uv installs the same versions as pip in a fraction of the time; pip is the fallback.
-# Bytecode is not compiled at install: compiling all of site-packages took 20 of the install's
-# 27 s here, and a process imports a fifth of those modules. Python compiles a module the first
-# time a process imports it instead, into $(VENV)/pycache, for the commands below, even where
-# PYTHONDONTWRITEBYTECODE is set (as on this machine: without any cache every new process, and
-# the suite starts dozens, imports at half speed). The source tree stays free of __pycache__.
+# Bytecode is not compiled at install (`make install` from a fresh clone: 10.9 s against 25.7 s
+# with uv's --compile-bytecode, 2026-12-22): the suite's processes import about a fifth of
+# site-packages' modules. Python compiles a module the first time a process imports it instead,
+# into $(VENV)/pycache, for the commands below, even where PYTHONDONTWRITEBYTECODE is set (as on
+# this machine: without any cache every new process, and the suite starts dozens, imports at half
+# speed). The suite's imports took 10.5 s the first time, 3.7-3.8 s after (4.0-4.6 s with the
+# install's bytecode). The source tree stays free of __pycache__.
 SUITE_EXTRAS := ".[dev,docs,mujoco,dask,rotorpy]"
 BENCH_EXTRAS := ".[dev,bench]"
 INSTALL = $(PY) -m uv pip install --quiet --python $(PY) -e $(1) || \
