@@ -113,7 +113,8 @@ if _COMPILE_SITES:
         if event not in _COMPILE_EVENTS:
             return
         # The innermost homtrack frame, else the innermost test frame: walked by hand, since
-        # traceback.extract_stack reads every frame's source line and slowed the suite 3x.
+        # traceback.extract_stack reads every frame's source line (a full run with it had reached
+        # 82 of 667 tests after about 8 minutes; with this walk the run took 11m54s).
         src = test = None
         frame = sys._getframe(1)
         while frame is not None and src is None:

@@ -15,7 +15,8 @@ Where the shards run (:func:`run_plans`):
 * ``devices``: one thread per device, each running whole shards with its inputs committed to
   that device (the compiled shapes, and so the results, do not change);
 * ``dask``: ``"local:K"`` (a ``distributed.LocalCluster`` of K single-threaded worker processes,
-  one XLA thread each), ``"tcp://HOST:PORT"`` (an existing scheduler) or a ``distributed.Client``.
+  XLA's Eigen kernels on one thread each), ``"tcp://HOST:PORT"`` (an existing scheduler) or a
+  ``distributed.Client``.
   Workers receive the plain :class:`Plan` and build and cache the compiled rollouts themselves
   (a pickled jitted function does not carry its compiled code). A worker lost mid-study has its
   shards rescheduled by Dask.
@@ -66,8 +67,8 @@ _WORKER_THREADS = {
 def worker_env() -> dict[str, str]:
     """The environment of a Dask worker process (set before it imports JAX).
 
-    One XLA thread per worker: the cluster's parallelism is its processes, and XLA's own pools
-    would oversubscribe the cores. The worker's ``XLA_FLAGS`` start with this process's: a flag
+    XLA's Eigen kernels on one thread per worker (``--xla_cpu_multi_thread_eigen=false``): the
+    cluster's parallelism is its processes, and XLA's own pools would oversubscribe the cores. The worker's ``XLA_FLAGS`` start with this process's: a flag
     that changes XLA's code generation (``--xla_cpu_use_fusion_emitters=false``, say) changes the
     last bits of the results, and a study's report is the same wherever its shards ran only when
     every process compiles alike. For the same reason the worker compiles at this process's
