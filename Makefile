@@ -1,7 +1,15 @@
 # Two commands for a newcomer: `make demo` and `make test`. Both create .venv if it is absent
 # and install homtrack into it (editable, with the extras their work needs); nothing needs
 # installing by hand.
-PYTHON ?= python3
+# The interpreter .venv is made from: the system's CPython where it is 3.10 or newer and has venv,
+# else python3 from PATH. Debian's and Ubuntu's build links libpython into the executable and is
+# compiled with profile-guided and link-time optimisation; pyenv's default build is a shared
+# library without either. The suite spends much of its time in Python (JAX tracing and lowering,
+# the tests' own code): tests/test_general.py and test_lie_groups.py took 125 and 152 CPU-seconds
+# with Debian's 3.11.2 against 145 and 171 with pyenv's 3.11.7 (alternated, 2026-12-22).
+# `make PYTHON=python3.12 test` picks another.
+PYTHON ?= $(firstword $(foreach p,/usr/bin/python3 python3,$(shell $(p) -c 'import sys, venv, ensurepip; \
+	sys.exit(sys.version_info < (3, 10))' 2>/dev/null && echo $(p))) python3)
 VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.homtrack-installed
