@@ -4,10 +4,11 @@
 # The interpreter .venv is made from: the system's CPython where it is 3.10 or newer and has venv,
 # else python3 from PATH. Debian's and Ubuntu's build links libpython into the executable and is
 # compiled with profile-guided and link-time optimisation; pyenv's default build is a shared
-# library without either. The suite spends much of its time in Python (JAX tracing and lowering,
-# the tests' own code): tests/test_general.py and test_lie_groups.py took 125 and 152 CPU-seconds
-# with Debian's 3.11.2 against 145 and 171 with pyenv's 3.11.7 (alternated, 2026-12-22).
-# `make PYTHON=python3.12 test` picks another.
+# library without either. JAX's tracing is Python: tracing a differentiated 8 x 8 solve 150 times
+# took 4.3-6.3 s (median 4.7) with Debian's 3.11.2 against 5.2-6.0 s (median 5.8) with pyenv's
+# 3.11.7, alternated four times (2026-12-22). Whole test files, where XLA's compilation (C++)
+# dominates, showed no difference beyond the machine's noise (three alternations of five files:
+# 65-78 against 67-77 CPU-seconds). `make PYTHON=python3.12 test` picks another.
 PYTHON ?= $(firstword $(foreach p,/usr/bin/python3 python3,$(shell $(p) -c 'import sys, venv, ensurepip; \
 	sys.exit(sys.version_info < (3, 10))' 2>/dev/null && echo $(p))) python3)
 VENV ?= .venv

@@ -1,5 +1,7 @@
 """Lie groups: exp/log, Ad, ad, ad*, quaternions; parametrised over groups x batch x regime."""
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -86,27 +88,41 @@ def test_Ad_and_ad_match_their_matrix_definitions(rng, name):
 vecs = arrays(np.float64, 6, elements=st.floats(-2, 2, allow_nan=False, allow_subnormal=False))
 
 
+@functools.cache
+def _identity_terms(name):
+    """The group maps each identity below needs, compiled once per group: run op by op, the 60
+    examples of the product groups took seconds each (one dispatch per small operation)."""
+    G = GROUPS[name]
+
+    def terms(a, b, c, mu, small):
+        ga, gb = G.exp(a), G.exp(b)
+        return dict(Ad_ab=G.Ad(G.compose(ga, gb)), Ad_a=G.Ad(ga), Ad_b=G.Ad(gb), ad_star=G.ad_star(a, mu),
+                    ab=G.bracket(a, b), ba=G.bracket(b, a),
+                    jacobi=G.bracket(a, G.bracket(b, c)) + G.bracket(b, G.bracket(c, a)) + G.bracket(c, G.bracket(a, b)),
+                    log_exp=G.log(G.exp(small)), g_ginv=G.compose(ga, G.inverse(ga)))
+
+    return jax.jit(terms)
+
+
 @pytest.mark.parametrize("name", fast_first(GROUPS))
 @given(a=vecs, b=vecs, c=vecs, mu=vecs)
 def test_algebraic_identities(name, a, b, c, mu):
     G = GROUPS[name]
     d = G.dim
     a, b, c, mu = a[:d], b[:d], c[:d], mu[:d]
-    ga, gb = G.exp(a), G.exp(b)
-    # Ad is a homomorphism: Ad_{g h} = Ad_g Ad_h.
-    np.testing.assert_allclose(G.Ad(G.compose(ga, gb)), np.asarray(G.Ad(ga)) @ np.asarray(G.Ad(gb)), atol=1e-10)
-    # ad* is the dual of ad for the standard pairing.
-    np.testing.assert_allclose(G.ad_star(a, mu) @ b, mu @ G.bracket(a, b), atol=1e-10)
-    # Jacobi identity and antisymmetry.
-    jac = G.bracket(a, G.bracket(b, c)) + G.bracket(b, G.bracket(c, a)) + G.bracket(c, G.bracket(a, b))
-    np.testing.assert_allclose(jac, 0.0, atol=1e-10)
-    np.testing.assert_allclose(G.bracket(a, b), -G.bracket(b, a), atol=1e-12)
     # exp/log round trip inside the injectivity radius (|rotation angle| < pi): scale a down.
     small = a * min(1.0, 2.5 / max(np.linalg.norm(a), 1e-300))
-    np.testing.assert_allclose(G.log(G.exp(small)), small, atol=1e-10)
+    t = jax.tree_util.tree_map(np.asarray, _identity_terms(name)(a, b, c, mu, small))
+    # Ad is a homomorphism: Ad_{g h} = Ad_g Ad_h.
+    np.testing.assert_allclose(t["Ad_ab"], t["Ad_a"] @ t["Ad_b"], atol=1e-10)
+    # ad* is the dual of ad for the standard pairing.
+    np.testing.assert_allclose(t["ad_star"] @ b, mu @ t["ab"], atol=1e-10)
+    # Jacobi identity and antisymmetry.
+    np.testing.assert_allclose(t["jacobi"], 0.0, atol=1e-10)
+    np.testing.assert_allclose(t["ab"], -t["ba"], atol=1e-12)
+    np.testing.assert_allclose(t["log_exp"], small, atol=1e-10)
     # Inverse and identity.
-    e = G.compose(ga, G.inverse(ga))
-    for x, y in zip(jax.tree_util.tree_leaves(e), jax.tree_util.tree_leaves(G.identity())):
+    for x, y in zip(jax.tree_util.tree_leaves(t["g_ginv"]), jax.tree_util.tree_leaves(G.identity())):
         np.testing.assert_allclose(x, y, atol=1e-12)
 
 
