@@ -137,9 +137,11 @@ def test_rkmk4_converges_at_order_four_on_the_free_rigid_body():
 
 
 @pytest.mark.slow
+@pytest.mark.optimized
 def test_rotation_stays_orthogonal_over_1e5_steps():
     G, ref, nav, I, D = SO3_CASE
-    # five fast spins, sampled as the error-system test samples: its compiled blocks serve this run
+    # five fast spins, sampled as the error-system test samples, which reuses this run's compiled
+    # blocks; `optimized`, as test_simulate's 10^5-step test (which gives the measurement)
     g0 = G.random(jax.random.key(5), (5,))
     xi0 = jnp.array([[8.0, -3.0, 5.0], [0.0, 9.0, -4.0], [-7.0, 2.0, 6.0], [5.0, 5.0, 5.0], [0.5, -9.5, 1.0]])
     out = lie.simulate(G, ref, g0, xi0, inertia=I, damping=D, nav=nav, t_final=100.0, dt=1e-3, save_every=100)
