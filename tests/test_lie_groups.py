@@ -90,8 +90,9 @@ vecs = arrays(np.float64, 6, elements=st.floats(-2, 2, allow_nan=False, allow_su
 
 @functools.cache
 def _identity_terms(name):
-    """The group maps each identity below needs, compiled once per group: run op by op, the 60
-    examples of the product groups took seconds each (one dispatch per small operation)."""
+    """The group maps each identity below needs, compiled once per group. Run operation by
+    operation, a group's 60 examples took up to 6.4 s in the suite (SE(2) x SO(2): one dispatch
+    per small operation); compiled, 0.3-0.7 s, the compilation included."""
     G = GROUPS[name]
 
     def terms(a, b, c, mu, small):
