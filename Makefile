@@ -2,9 +2,9 @@
 # and install homtrack into it (editable, with the extras their work needs); nothing needs
 # installing by hand.
 # The interpreter .venv is made from: the system's CPython where it is 3.10 or newer and has venv,
-# else python3 from PATH. Debian's and Ubuntu's build links libpython into the executable and is
-# compiled with profile-guided and link-time optimisation; pyenv's default build is a shared
-# library without either. JAX's tracing is Python: tracing a differentiated 8 x 8 solve 150 times
+# else python3 from PATH. Debian's build links libpython into the executable (ldd lists none) and
+# its packaging compiles it with profile-guided and link-time optimisation; pyenv's build here
+# loads libpython3.11.so and was configured without --enable-optimizations. JAX's tracing is Python: tracing a differentiated 8 x 8 solve 150 times
 # took 4.3-6.3 s (median 4.7) with Debian's 3.11.2 against 5.2-6.0 s (median 5.8) with pyenv's
 # 3.11.7, alternated four times (2026-12-22). Whole test files, where XLA's compilation (C++)
 # dominates, showed no difference beyond the machine's noise (three alternations of five files:
