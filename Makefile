@@ -4,11 +4,12 @@
 # The interpreter .venv is made from: the system's CPython where it is 3.10 or newer and has venv,
 # else python3 from PATH. Debian's build links libpython into the executable (ldd lists none) and
 # its packaging compiles it with profile-guided and link-time optimisation; pyenv's build here
-# loads libpython3.11.so and was configured without --enable-optimizations. JAX's tracing is Python: tracing a differentiated 8 x 8 solve 150 times
-# took 4.3-6.3 s (median 4.7) with Debian's 3.11.2 against 5.2-6.0 s (median 5.8) with pyenv's
-# 3.11.7, alternated four times (2026-12-22). Whole test files, where XLA's compilation (C++)
-# dominates, showed no difference beyond the machine's noise (three alternations of five files:
-# 65-78 against 67-77 CPU-seconds). `make PYTHON=python3.12 test` picks another.
+# loads libpython3.11.so and was configured without --enable-optimizations. JAX's tracing is
+# Python: tracing a differentiated 8 x 8 solve 150 times took 4.3-6.3 s (median 4.7) with Debian's
+# 3.11.2 against 5.2-6.0 s (median 5.8) with pyenv's 3.11.7, alternated four times (2026-12-22).
+# Whole test files, where XLA's compilation (C++) dominates, showed no difference beyond the
+# machine's noise (three alternations of five files: 65-78 against 67-77 CPU-seconds).
+# `make PYTHON=python3.12 test` picks another.
 PYTHON ?= $(firstword $(foreach p,/usr/bin/python3 python3,$(shell $(p) -c 'import sys, venv, ensurepip; \
 	sys.exit(sys.version_info < (3, 10))' 2>/dev/null && echo $(p))) python3)
 VENV ?= .venv

@@ -99,7 +99,8 @@ def _identity_terms(name):
         ga, gb = G.exp(a), G.exp(b)
         return dict(Ad_ab=G.Ad(G.compose(ga, gb)), Ad_a=G.Ad(ga), Ad_b=G.Ad(gb), ad_star=G.ad_star(a, mu),
                     ab=G.bracket(a, b), ba=G.bracket(b, a),
-                    jacobi=G.bracket(a, G.bracket(b, c)) + G.bracket(b, G.bracket(c, a)) + G.bracket(c, G.bracket(a, b)),
+                    jacobi=(G.bracket(a, G.bracket(b, c)) + G.bracket(b, G.bracket(c, a))
+                            + G.bracket(c, G.bracket(a, b))),
                     log_exp=G.log(G.exp(small)), g_ginv=G.compose(ga, G.inverse(ga)))
 
     return jax.jit(terms)

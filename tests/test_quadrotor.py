@@ -155,7 +155,7 @@ def test_1000_random_attitudes_recover_with_rotor_limits_on():
     # attitude error < 0.02 rad from t = 10 s to the end (12 s). Lee 2010 runs the same states.
     # dt = 1e-2, the study's step: the worst final errors were 2e-7 m and 8e-8 rad (Lee: 3e-5,
     # 6e-5) against 9e-8, 5e-8 (6e-7, 1.4e-6) at 4e-3, far inside the 0.02 of "recovered"; the
-    # test took 20 s instead of 29 (2026-12-22).
+    # two rollouts took 20 s instead of 29, alone (2026-12-22).
     x0, v0, R0, Om0 = Q.random_states(jax.random.key(0), 1000)
     recovered = {}
     for controller in ("homtrack", "lee"):

@@ -169,7 +169,8 @@ def test_the_report_is_the_same_on_a_dask_cluster_even_when_a_worker_is_killed(t
                                        env=V.shards.worker_env(), silence_logs=40)
     client = distributed.Client(cluster)
     try:
-        # XLA's Eigen kernels on one thread per worker, set before the worker imported JAX, after this process's flags
+        # XLA's Eigen kernels on one thread per worker, set before the worker imported JAX, after
+        # this process's flags
         flags = V.shards.worker_env()["XLA_FLAGS"]
         assert flags.endswith("--xla_cpu_multi_thread_eigen=false")
         assert flags.startswith(os.environ.get("XLA_FLAGS", "").strip())

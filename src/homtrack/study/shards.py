@@ -68,12 +68,13 @@ def worker_env() -> dict[str, str]:
     """The environment of a Dask worker process (set before it imports JAX).
 
     XLA's Eigen kernels on one thread per worker (``--xla_cpu_multi_thread_eigen=false``): the
-    cluster's parallelism is its processes, and XLA's own pools would oversubscribe the cores. The worker's ``XLA_FLAGS`` start with this process's: a flag
-    that changes XLA's code generation (``--xla_cpu_use_fusion_emitters=false``, say) changes the
-    last bits of the results, and a study's report is the same wherever its shards ran only when
-    every process compiles alike. For the same reason the worker compiles at this process's
-    optimisation level (``jax_disable_most_optimizations``, which moves the last bits too). The
-    threading flags change no result.
+    cluster's parallelism is its processes, and XLA's own pools would oversubscribe the cores.
+    The worker's ``XLA_FLAGS`` start with this process's: a flag that changes XLA's code
+    generation (``--xla_cpu_use_fusion_emitters=false``, say) changes the last bits of the
+    results, and a study's report is the same wherever its shards ran only when every process
+    compiles alike. For the same reason the worker compiles at this process's optimisation level
+    (``jax_disable_most_optimizations``, which moves the last bits too). The threading flags
+    change no result.
     """
     flags = f"{os.environ.get('XLA_FLAGS', '')} {_WORKER_THREADS['XLA_FLAGS']}".strip()
     low = jax.config.read("jax_disable_most_optimizations")
