@@ -60,6 +60,38 @@ import homtrack  # noqa: E402,F401  (also enables x64; imported here to fail fas
 gc.freeze()
 gc.set_threshold(100_000, 50, 1000)
 
+# Every lowering creates an MLIR context with JAX's dialects loaded, 5 ms each; the suite lowers
+# about 6400 programs per run (each eager operation at a new shape is one). Here a thread reuses
+# its context for MLIR_CONTEXT_USES lowerings: MLIR keeps a context's interned types, attributes
+# and locations (constants included) until it is freed, so a context is replaced after that many,
+# which bounds what it holds. Per thread, so no two threads build IR in one context at once; and a
+# lowering that starts while another is building IR on the same thread (a lowering rule that
+# traces a function that computes eagerly) gets a fresh context, since MLIR's Python bindings
+# would put its operations at the outer lowering's insertion point. The context holds nothing
+# that reaches the compiled program. Measured 2026-12-22 on tests/test_general.py (994 programs,
+# one process): lowering 16.0 s -> 9.8 s, peak memory 2.0 GB -> 0.9 GB; a whole run's lowering
+# 115 s -> 58-66 s of worker time. HOMTRACK_TEST_FRESH_MLIR=1 turns this off.
+MLIR_CONTEXT_USES = 256
+if os.environ.get("HOMTRACK_TEST_FRESH_MLIR") != "1":
+    import threading
+
+    from jax._src.interpreters import mlir as _mlir
+    from jax._src.lib.mlir import ir as _ir
+
+    _new_ir_context = _mlir.make_ir_context
+    _thread_context = threading.local()
+
+    def _reused_ir_context():
+        if _ir.Context.current is not None:  # nested in a lowering on this thread
+            return _new_ir_context()
+        uses = getattr(_thread_context, "uses", 0)
+        if uses % MLIR_CONTEXT_USES == 0:
+            _thread_context.context = _new_ir_context()
+        _thread_context.uses = uses + 1
+        return _thread_context.context
+
+    _mlir.make_ir_context = _reused_ir_context
+
 
 # HOMTRACK_COMPILE_LOG=FILE: each test's seconds of tracing, lowering and XLA compilation are
 # appended to FILE as JSON lines (one per test and worker), to find what the suite's time is.
