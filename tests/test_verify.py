@@ -316,6 +316,12 @@ def test_every_baseline_has_the_papers_linearisation_at_the_reference(name):
         analytic = np.asarray(_gyroscopic_eigenvalues(system) if (name, c) == ("satellite_spin", "homtrack_uncancelled")
                               else system.linearised_eigenvalues())
         if name == "general:spherical_pendulum":  # Remark 1 makes it the unit S^2: s^2 + kd s + kp
+            # (linearised_eigenvalues differentiates the error system, the closed loop's below the
+            # actual pendulum through Remark 1's transformation: both must give these roots)
+            analytic = np.roots([1.0, 4.0, 6.0])
+            by_imag = lambda e: e[np.argsort(e.imag, kind="stable")]  # noqa: E731  (the real parts tie)
+            np.testing.assert_allclose(by_imag(system.linearised_eigenvalues()), by_imag(np.tile(analytic, 2)),
+                                       atol=1e-9)
         field, d = system.closed_loop_field(c)
         A = system.closed_loop_matrix(c)
         h = 1e-6

@@ -187,6 +187,13 @@ def _rigid_bodies(J, scales: np.ndarray) -> np.ndarray:
     return np.all(moments.sum(-1, keepdims=True) - 2 * moments > 0, axis=-1)
 
 
+@functools.lru_cache(maxsize=64)
+def _error_system_matrix(system: GeneralSystem) -> np.ndarray:
+    # once per problem and process, like the closed loop's below
+    field, d = system.error_system_field()
+    return np.asarray(setup_jit(jax.jacfwd(field))(jnp.zeros(2 * d)))
+
+
 @functools.lru_cache(maxsize=256)
 def _closed_loop_matrix(system: System, controller: str) -> np.ndarray:
     # once per (system, controller) and process: every study reports it; compiled once per
@@ -1002,8 +1009,9 @@ class GeneralSystem(System):
     """A tracking problem of :mod:`homtrack.general.problems` (a user-defined space, its design,
     reference and, for Remark 1, the actual system) under Theorem 1, the one controller there is
     on such a space. The errors are ambient, ``|q - q_d|`` and ``|q_dot - q_d_dot|``; the
-    linearisation is computed (:meth:`closed_loop_matrix`), there being no closed form for a
-    space given by its constraint and action. A disturbance is an ambient covector (its tangent
+    linearisation is computed (:meth:`linearised_eigenvalues` from the error system,
+    :meth:`closed_loop_matrix` from the closed loop), there being no closed form for a space
+    given by its constraint and action. A disturbance is an ambient covector (its tangent
     part acts); a mismatch scales the plant's kinetic energy by one factor (gravity's
     acceleration is unchanged: the force scales with the masses); the noise is an ambient
     Gaussian step projected onto the tangent space, then re-projected onto the manifold."""
@@ -1032,10 +1040,34 @@ class GeneralSystem(System):
 
     @functools.cached_property
     def _eigenvalues(self) -> np.ndarray:
-        return self.controller_eigenvalues("homtrack")
+        eig = np.linalg.eigvals(_error_system_matrix(self))
+        return eig[np.lexsort((eig.imag, eig.real))]
 
     def linearised_eigenvalues(self):
+        """Eigenvalues of the Jacobian of Theorem 1's error system at ``(0_Q, 0)``
+        (:meth:`error_system_field`), sorted as :meth:`controller_eigenvalues`. The closed loop
+        obeys that system (``tests/test_general.py`` integrates both), so these are the closed
+        loop's eigenvalues too (:meth:`closed_loop_matrix`, which differentiates the lift, the
+        reference and Remark 1's transformation as well: several times the compilation)."""
         return self._eigenvalues
+
+    def error_system_field(self):
+        """``(field, d)``: Theorem 1's error system, eq. (mechanical_error_dynamics), near its
+        equilibrium, in coordinates ``(a, b)`` of an orthonormal basis ``B`` of ``T_{0_Q} Q``
+        (ambient): ``e`` the retraction of ``0_Q + B a``, ``e_dot`` the projection of ``B b``,
+        ``b_dot = B^T e_ddot``; first-order exact, so the Jacobian at ``0`` is the linearisation."""
+        space, design = self.spec.space, self.spec.design
+        o = jnp.asarray(space.origin)
+        C = np.asarray(space.constraint_jacobian(o)).reshape(-1, space.ambient_dim)
+        B = jnp.asarray(np.linalg.svd(C)[2][C.shape[0]:].T if C.shape[0] else np.eye(space.ambient_dim))
+        d = B.shape[1]
+
+        def field(x):
+            e, e_dot = space.project_state(o + B @ x[:d], B @ x[d:])
+            return jnp.concatenate([x[d:], B.T @ space.acceleration(
+                e, e_dot, general_control.error_dynamics(space, design, e, e_dot))])
+
+        return field, d
 
     @property
     def force_dim(self):
