@@ -235,17 +235,17 @@ def fast_first(cases, ids=None, *, several: bool = False):
 # of a file that run the same system at the same shapes share its compiled programs; `--dist
 # load` had split a file's tests between the two workers, each compiling them. Files go out
 # longest first (seconds of one full run, 2 workers, at the optimisation levels above, measured
-# 2026-12-18; a file not listed counts 10 s), so that the two workers finish close together
+# 2026-12-22; a file not listed counts 2 s), so that the two workers finish close together
 # instead of one idling through the last long file (after the files with `optimized` tests, which
 # go first; see pytest_collection_modifyitems). Within a file the order is kept, but for the
 # `optimized` tests, which go first.
 _FILE_SECONDS = {
-    "test_verify.py": 179, "test_shards.py": 117, "test_quadrotor.py": 102, "test_general.py": 97,
-    "test_general_montecarlo.py": 96, "test_docs.py": 88, "test_cli_and_examples.py": 67,
-    "test_simulate.py": 63, "test_robustness.py": 55, "test_splines.py": 54,
-    "test_quadrotor_rotorpy.py": 47, "test_lift.py": 38, "test_mujoco.py": 38,
-    "test_lie_groups.py": 32, "test_lie_simulate.py": 30, "test_bench.py": 29, "test_satellite.py": 27,
-    "test_trust.py": 22,
+    "test_verify.py": 141, "test_general.py": 85, "test_shards.py": 76, "test_quadrotor.py": 75,
+    "test_cli_and_examples.py": 68, "test_docs.py": 65, "test_simulate.py": 48,
+    "test_general_montecarlo.py": 47, "test_robustness.py": 42, "test_splines.py": 41, "test_lift.py": 33,
+    "test_mujoco.py": 30, "test_bench.py": 25, "test_lie_simulate.py": 24, "test_satellite.py": 22,
+    "test_quadrotor_rotorpy.py": 20, "test_trust.py": 19, "test_lie_groups.py": 15, "test_compile_levels.py": 9,
+    "test_tracker.py": 7, "test_controller.py": 6, "test_so.py": 6, "test_lie_control.py": 4, "test_navigation.py": 4,
 }
 
 
@@ -261,7 +261,7 @@ def pytest_collection_modifyitems(config, items):
     # 9-11 s of set-up for test_satellite's and test_compile_levels' first tests late in the run,
     # 0.4-1.1 s for test_quadrotor's and test_general_montecarlo's earlier).
     optimized_files = {item.path for item in items if _is_optimized(item)}
-    items.sort(key=lambda item: (item.path not in optimized_files, -_FILE_SECONDS.get(item.path.name, 10),
+    items.sort(key=lambda item: (item.path not in optimized_files, -_FILE_SECONDS.get(item.path.name, 2),
                                  str(item.path), not _is_optimized(item)))
 
 

@@ -220,12 +220,18 @@ def _reference_sample(reference, t):
     return t, qd, qd_dot
 
 
+# Each in one compiled call (op by op, they would compile dozens of small programs), and apart:
+# the lift's program, the larger (Newton steps on the fiber), serves every batch shape.
+@functools.partial(setup_jit, static_argnames=("space",))
+def _project_states(space, q0, qdot0):
+    """The initial states ``(N, ambient)`` projected onto TQ."""
+    return jax.vmap(space.project_state)(q0, qdot0)
+
+
 @functools.partial(setup_jit, static_argnames=("space", "reference"))
-def _start(space, reference, q0, qdot0, t0):
-    """The initial states projected onto TQ and the default lift at ``t0`` (one compiled call:
-    op-by-op, these would compile dozens of small programs)."""
-    q, qdot = jax.vmap(space.project_state)(q0, qdot0)
-    return q, qdot, initial_lift(space, reference, t0)
+def _default_lift(space, reference, t0):
+    """:func:`initial_lift` at ``t0``."""
+    return initial_lift(space, reference, t0)
 
 
 def simulate(space: HomogeneousSpace, design: control.TrackingDesign, reference, q0, qdot0, *, t_final: float, dt: float,
@@ -263,8 +269,8 @@ def simulate(space: HomogeneousSpace, design: control.TrackingDesign, reference,
         raise ValueError("q0 must hold at least one state, got an empty batch")
     with user_code("the space, design or reference"):
         _check_on_space(space, design, reference, q0_, qd0_, float(t0), float(t0) + t_final)
-    q, qdot, g_start = _start(space, reference, jnp.asarray(q0_), jnp.asarray(qd0_), jnp.asarray(t0, dtype=float))
-    g = g_start if g0 is None else jnp.asarray(g0, dtype=float)
+    q, qdot = _project_states(space, jnp.asarray(q0_), jnp.asarray(qd0_))
+    g = _default_lift(space, reference, jnp.asarray(t0, dtype=float)) if g0 is None else jnp.asarray(g0, dtype=float)
     t_start, h = jnp.asarray(t0, dtype=float), jnp.asarray(dt, dtype=float)
     first = (*_reference_sample(reference, t_start), g)
 
