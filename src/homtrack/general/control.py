@@ -134,11 +134,13 @@ def correct_fiber(space: HomogeneousSpace, g: Array, q_d: Array, iterations: int
     o = jnp.asarray(space.origin)
     Q = jnp.asarray(space.complement)
     pinv = jnp.asarray(space.complement_action_pinv)
-    for _ in range(iterations):
-        p = space.action(linalg.inv(g), q_d)
-        c = pinv @ (p - o)
-        g = g @ expm(jnp.einsum("i,ijk->jk", c, Q))
-    return g
+
+    def newton(_, g):
+        c = pinv @ (space.action(linalg.inv(g), q_d) - o)
+        return g @ expm(jnp.einsum("i,ijk->jk", c, Q))
+
+    # a loop, not unrolled: the step (an inverse, the action, an exponential) compiles once
+    return jax.lax.fori_loop(0, iterations, newton, g)
 
 
 LIFT_NODES = (0.0, 0.5, 1.0)
