@@ -36,61 +36,84 @@ os.environ.setdefault("JAX_DISABLE_MOST_OPTIMIZATIONS", "1")
 # lowered: debugging metadata no test reads. Off here (and in the suite's subprocesses).
 os.environ.setdefault("JAX_INCLUDE_FULL_TRACEBACKS_IN_LOCATIONS", "0")
 
-import jax  # noqa: E402
-
-jax.config.update("jax_enable_x64", True)
-# Synchronous CPU dispatch, as the docs tell users with a control loop (MuJoCo's callback calls a
-# compiled controller at every integrator stage); it is read when the backend starts, so here.
-jax.config.update("jax_cpu_enable_async_dispatch", False)
-
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
-from hypothesis import settings  # noqa: E402
 
-# Derandomised so CI is reproducible; a failure still shrinks to a minimal example.
-settings.register_profile("ci", max_examples=60, deadline=None, derandomize=True)
-settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
+_LISTENERS = []  # JAX monitoring listeners of the logs below, registered by _set_up_test_process
+_LOW_OPTIMISATION = True  # jax_disable_most_optimizations, read by _set_up_test_process
 
-import homtrack  # noqa: E402,F401  (also enables x64; imported here to fail fast)
 
-# Tracing allocates many short-lived Python objects, and the cyclic collector's young generation
-# runs every 700 allocations by default. The imports' objects are frozen out of it and it runs
-# every 100 000. Measured on tests/test_general.py (51 tests, one process, 2026-12-22, with the
-# traceback setting above): tracing 22.3 -> 18.6 s, the file 100.5 -> 93.1 s.
-gc.freeze()
-gc.set_threshold(100_000, 50, 1000)
+def pytest_configure(config):
+    # The process that only schedules xdist's workers runs no test and imports no JAX: the
+    # workers start a second or two sooner (several on a fresh clone, where the first process
+    # to import a module compiles its bytecode).
+    if getattr(config.option, "numprocesses", None) and not hasattr(config, "workerinput"):
+        return
+    _set_up_test_process()
 
-# Every lowering creates an MLIR context with JAX's dialects loaded, 5 ms each; the suite lowers
-# about 6400 programs per run (each eager operation at a new shape is one). Here a thread reuses
-# its context for MLIR_CONTEXT_USES lowerings: MLIR keeps a context's interned types, attributes
-# and locations (constants included) until it is freed, so a context is replaced after that many,
-# which bounds what it holds. Per thread, so no two threads build IR in one context at once; and a
-# lowering that starts while another is building IR on the same thread (a lowering rule that
-# traces a function that computes eagerly) gets a fresh context, since MLIR's Python bindings
-# would put its operations at the outer lowering's insertion point. The context holds nothing
-# that reaches the compiled program. Measured 2026-12-22 on tests/test_general.py (994 programs,
-# one process): lowering 16.0 s -> 9.8 s, peak memory 2.0 GB -> 0.9 GB; a whole run's lowering
-# 115 s -> 58-66 s of worker time. HOMTRACK_TEST_FRESH_MLIR=1 turns this off.
-MLIR_CONTEXT_USES = 256
-if os.environ.get("HOMTRACK_TEST_FRESH_MLIR") != "1":
-    import threading
 
-    from jax._src.interpreters import mlir as _mlir
-    from jax._src.lib.mlir import ir as _ir
+def _set_up_test_process():
+    global _LOW_OPTIMISATION
+    import jax
+    from jax import monitoring
 
-    _new_ir_context = _mlir.make_ir_context
-    _thread_context = threading.local()
+    jax.config.update("jax_enable_x64", True)
+    # Synchronous CPU dispatch, as the docs tell users with a control loop (MuJoCo's callback
+    # calls a compiled controller at every integrator stage); read when the backend starts.
+    jax.config.update("jax_cpu_enable_async_dispatch", False)
 
-    def _reused_ir_context():
-        if _ir.Context.current is not None:  # nested in a lowering on this thread
-            return _new_ir_context()
-        uses = getattr(_thread_context, "uses", 0)
-        if uses % MLIR_CONTEXT_USES == 0:
-            _thread_context.context = _new_ir_context()
-        _thread_context.uses = uses + 1
-        return _thread_context.context
+    from hypothesis import settings
 
-    _mlir.make_ir_context = _reused_ir_context
+    # Derandomised so CI is reproducible; a failure still shrinks to a minimal example.
+    settings.register_profile("ci", max_examples=60, deadline=None, derandomize=True)
+    settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
+
+    import homtrack  # noqa: F401  (also enables x64; imported here to fail fast)
+
+    # Tracing allocates many short-lived Python objects, and the cyclic collector's young
+    # generation runs every 700 allocations by default. The imports' objects are frozen out of it
+    # and it runs every 100 000. Measured on tests/test_general.py (51 tests, one process,
+    # 2026-12-22, with the traceback setting above): tracing 22.3 -> 18.6 s, the file 100.5 ->
+    # 93.1 s.
+    gc.freeze()
+    gc.set_threshold(100_000, 50, 1000)
+
+    # Every lowering creates an MLIR context with JAX's dialects loaded, 5 ms each; the suite
+    # lowers about 6400 programs per run (each eager operation at a new shape is one). Here a
+    # thread reuses its context for MLIR_CONTEXT_USES lowerings: MLIR keeps a context's interned
+    # types, attributes and locations (constants included) until it is freed, so a context is
+    # replaced after that many, which bounds what it holds. Per thread, so no two threads build IR
+    # in one context at once; and a lowering that starts while another is building IR on the same
+    # thread (a lowering rule that traces a function that computes eagerly) gets a fresh context,
+    # since MLIR's Python bindings would put its operations at the outer lowering's insertion
+    # point. The context holds nothing that reaches the compiled program. Measured 2026-12-22 on
+    # tests/test_general.py (994 programs, one process): lowering 16.0 s -> 9.8 s, peak memory
+    # 2.0 GB -> 0.9 GB; a whole run's lowering 115 s -> 58-66 s of worker time.
+    # HOMTRACK_TEST_FRESH_MLIR=1 turns this off.
+    MLIR_CONTEXT_USES = 256
+    if os.environ.get("HOMTRACK_TEST_FRESH_MLIR") != "1":
+        import threading
+
+        from jax._src.interpreters import mlir as _mlir
+        from jax._src.lib.mlir import ir as _ir
+
+        _new_ir_context = _mlir.make_ir_context
+        _thread_context = threading.local()
+
+        def _reused_ir_context():
+            if _ir.Context.current is not None:  # nested in a lowering on this thread
+                return _new_ir_context()
+            uses = getattr(_thread_context, "uses", 0)
+            if uses % MLIR_CONTEXT_USES == 0:
+                _thread_context.context = _new_ir_context()
+            _thread_context.uses = uses + 1
+            return _thread_context.context
+
+        _mlir.make_ir_context = _reused_ir_context
+
+    for listener in _LISTENERS:
+        monitoring.register_event_duration_secs_listener(listener)
+    _LOW_OPTIMISATION = jax.config.read("jax_disable_most_optimizations")
 
 
 # HOMTRACK_COMPILE_LOG=FILE: each test's seconds of tracing, lowering and XLA compilation are
@@ -101,8 +124,6 @@ _COMPILE_EVENTS = {"/jax/core/compile/jaxpr_trace_duration": "trace",
                    "/jax/core/compile/backend_compile_duration": "compile"}
 _compile_seconds: dict[str, float] = {}
 if _COMPILE_LOG:
-    from jax import monitoring
-
     def _record(event: str, duration: float, fun_name: str = "?", **_) -> None:
         if event in _COMPILE_EVENTS:
             key = _COMPILE_EVENTS[event]
@@ -112,7 +133,7 @@ if _COMPILE_LOG:
                 count, seconds = _compile_seconds.setdefault("programs", {}).get(fun_name, (0, 0.0))
                 _compile_seconds["programs"][fun_name] = (count + 1, seconds + duration)
 
-    monitoring.register_event_duration_secs_listener(_record)
+    _LISTENERS.append(_record)
 
     @pytest.hookimpl(hookwrapper=True)
     def pytest_runtest_protocol(item, nextitem):
@@ -137,8 +158,6 @@ _COMPILE_SITES = os.environ.get("HOMTRACK_COMPILE_SITES")
 if _COMPILE_SITES:
     import sys
 
-    from jax import monitoring
-
     _sites: dict[str, list] = {}
 
     def _record_site(event: str, duration: float, fun_name: str = "?", **_) -> None:
@@ -161,7 +180,7 @@ if _COMPILE_SITES:
         entry[0] += _COMPILE_EVENTS[event] == "compile"
         entry[1] += duration
 
-    monitoring.register_event_duration_secs_listener(_record_site)
+    _LISTENERS.append(_record_site)
 
     def pytest_runtest_logfinish(nodeid, location):
         import json
@@ -270,7 +289,6 @@ def pytest_collection_modifyitems(config, items):
 # compiled at the low level would be reused by an `optimized` test. So before an `optimized` test
 # every cached program is dropped if a low-level test ran since the last drop (once per file that
 # has `optimized` tests, since they run first in their file); set before the test's fixtures.
-_LOW_OPTIMISATION = jax.config.read("jax_disable_most_optimizations")
 _low_level_programs_cached = True  # collection may have compiled
 
 
@@ -282,6 +300,8 @@ def pytest_runtest_setup(item):
     if not _is_optimized(item):
         _low_level_programs_cached = True
         return
+    import jax
+
     if _low_level_programs_cached:
         jax.clear_caches()
         _low_level_programs_cached = False
@@ -292,6 +312,8 @@ def pytest_runtest_setup(item):
 @pytest.hookimpl(trylast=True)
 def pytest_runtest_teardown(item, nextitem):
     if _LOW_OPTIMISATION and _is_optimized(item):
+        import jax
+
         jax.config.update("jax_disable_most_optimizations", True)
         os.environ["JAX_DISABLE_MOST_OPTIMIZATIONS"] = "1"
 
