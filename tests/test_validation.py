@@ -108,3 +108,27 @@ def test_horizontal_lift_refuses_bad_input():
         lift(1.5)
     with pytest.raises(ValueError, match=r"t must be finite"):
         lift(np.nan)
+
+
+@pytest.mark.parametrize("plant", ["aerial", "quadrotor"])
+@pytest.mark.parametrize(
+    "kw, match",
+    [
+        (dict(mass=0.0), r"mass must be finite and > 0"),
+        (dict(mass=float("nan")), r"mass must be finite and > 0"),
+        (dict(J=(0.03, 0.04)), r"J must be three positive principal moments"),
+        (dict(J=(0.03, -0.04, 0.05)), r"J must be three positive principal moments"),
+        (dict(J=(0.03, np.inf, 0.05)), r"J must be three positive principal moments"),
+        # J_1 + J_2 - J_3 = 2 * integral of z^2 dm >= 0 for every rigid body, so J_3 cannot exceed J_1 + J_2.
+        (dict(J=(3.65e-3, 3.68e-3, 1.1 * (3.65e-3 + 3.68e-3))), r"J must satisfy the triangle inequality"),
+    ],
+)
+def test_rigid_body_plants_refuse_a_mass_or_inertia_no_rigid_body_has(plant, kw, match):
+    from homtrack.lie.aerial import AerialRobot
+    from homtrack.quadrotor import Quadrotor
+
+    make = {"aerial": AerialRobot, "quadrotor": Quadrotor}[plant]
+    with pytest.raises(ValueError, match=match):
+        make(**kw)
+    body = make(J=[3.65e-3, 3.68e-3, 7.03e-3])  # a list is kept as the tuple of floats it names
+    assert body.J == (3.65e-3, 3.68e-3, 7.03e-3) and all(type(x) is float for x in body.J)

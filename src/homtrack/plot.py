@@ -25,6 +25,17 @@ def _save(fig: Figure, path: str | Path, title: str | None) -> Path:
     return path
 
 
+def position_axes_3d(ax, title: str, *, legend: bool = True) -> None:
+    """Finish a 3D axes of positions: ``x, y, z`` labelled in metres, ``title``, and the legend of
+    its labelled artists (upper left) unless ``legend=False``."""
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_zlabel("z (m)")
+    ax.set_title(title, fontsize=10)
+    if legend:
+        ax.legend(loc="upper left", fontsize=8)
+
+
 def _view_basis(view: Sequence[float]) -> np.ndarray:
     """Rows (right, up, toward-viewer) of an orthonormal view frame looking along ``-view``."""
     v = np.asarray(view, dtype=float)

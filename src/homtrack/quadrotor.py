@@ -93,11 +93,8 @@ class Quadrotor:
     gravity: float = 9.81
 
     def __post_init__(self) -> None:
-        J = np.asarray(self.J, dtype=float)
-        if not (np.isfinite(self.mass) and self.mass > 0):
-            raise ValueError(f"mass must be finite and > 0, got {self.mass}")
-        if J.shape != (3,) or not np.all(np.isfinite(J)) or np.any(J <= 0):
-            raise ValueError(f"J must be three positive principal moments of inertia (kg m^2), got {self.J}")
+        check.positive("mass", self.mass)
+        object.__setattr__(self, "J", check.principal_moments("J", self.J))
         r = np.asarray(self.rotors, dtype=float)
         if r.shape != (4, 3) or not np.all(np.isfinite(r)):
             raise ValueError(f"rotors must be 4 finite body-frame positions (4, 3), got shape {r.shape}")

@@ -62,6 +62,17 @@ def positive(name: str, value: Any) -> float:
     return v
 
 
+def principal_moments(name: str, J: Any) -> tuple[float, float, float]:
+    """``J`` as a rigid body's three principal moments of inertia (kg m^2): finite, > 0, and each
+    less than the sum of the other two (the strict triangle inequality a rigid body satisfies)."""
+    arr = np.asarray(J, dtype=float)
+    if arr.shape != (3,) or not np.all(np.isfinite(arr)) or np.any(arr <= 0):
+        raise ValueError(f"{name} must be three positive principal moments of inertia (kg m^2), got {J}")
+    if np.any(arr.sum() - 2 * arr <= 0):
+        raise ValueError(f"{name} must satisfy the triangle inequality J_i < J_j + J_k of a rigid body, got {J}")
+    return tuple(float(x) for x in arr)
+
+
 def positive_int(name: str, value: Any) -> int:
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
         raise ValueError(f"{name} must be an integer >= 1, got {value!r}")

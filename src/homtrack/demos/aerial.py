@@ -77,11 +77,7 @@ def _trajectory_figure(t, x, R, x_d, path, num=6):
                 ax.quiver(*x[k, i], *(0.45 * R[k, i][:, a]), color=c, lw=0.8, arrow_length_ratio=0.0)
     # Drawn last so that the converged rollouts, which lie on it, do not hide it.
     ax.plot(*x_d.T, color="k", lw=1.6, ls="--", label="reference helix")
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
-    ax.set_zlabel("z (m)")
-    ax.set_title("A few rollouts with body axes (red x, green y, blue z)", fontsize=10)
-    ax.legend(loc="upper left", fontsize=8)
+    plot.position_axes_3d(ax, "A few rollouts with body axes (red x, green y, blue z)")
     fig.tight_layout()
     fig.savefig(path)
 

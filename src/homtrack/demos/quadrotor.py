@@ -25,6 +25,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 import homtrack.quadrotor as Q
+from homtrack import plot
 
 
 @dataclasses.dataclass(frozen=True)
@@ -69,10 +70,7 @@ def _flights_figure(out, path: Path, count: int = 24) -> None:
         ax.scatter(*x[0, i], s=6, color="k")
     xd = np.asarray(out.x_d)
     ax.plot(xd[:, 0], xd[:, 1], xd[:, 2], color="k", lw=2, label="reference")
-    ax.set_title(f"{x.shape[1]} flights onto the loop (homtrack cascade)")
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
-    ax.set_zlabel("z (m)")
+    plot.position_axes_3d(ax, f"{x.shape[1]} flights onto the loop (homtrack cascade)", legend=False)
     ax = fig.add_subplot(1, 2, 2, projection="3d")
     u, v = np.mgrid[0:2 * np.pi:40j, 0:np.pi:20j]
     ax.plot_wireframe(np.cos(u) * np.sin(v), np.sin(u) * np.sin(v), np.cos(v), color="0.85", lw=0.4)
@@ -81,8 +79,10 @@ def _flights_figure(out, path: Path, count: int = 24) -> None:
         ax.scatter(*b3[0, i], s=6, color="k")
     b3d = np.asarray(out.R_d)[:, :, 2]
     ax.plot(b3d[:, 0], b3d[:, 1], b3d[:, 2], color="k", lw=2)
-    ax.set_title("thrust directions $b_3(t)$ on $S^2$ (black: the reference's)")
+    ax.set_title("thrust directions $b_3(t)$ on $S^2$ (black: the reference's)", fontsize=10)
     ax.set_box_aspect((1, 1, 1))
+    for axis in (ax.xaxis, ax.yaxis, ax.zaxis):  # the default ticks of a unit sphere overlap
+        axis.set_ticks([-1.0, 0.0, 1.0])
     fig.tight_layout()
     fig.savefig(path)
 

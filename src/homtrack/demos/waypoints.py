@@ -107,11 +107,7 @@ def _pose_figure(spline, out, path: Path, num: int = 6) -> None:
         for a, c in zip(range(3), ("r", "g", "b")):
             ax.quiver(*p, *(0.6 * Rk[:, a]), color=c, lw=1.2, arrow_length_ratio=0.0)
     ax.scatter(*POSITIONS.T, color="k", s=20)
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
-    ax.set_zlabel("z (m)")
-    ax.set_title("Pose waypoints (body axes: red x, green y, blue z), a flip about x", fontsize=10)
-    ax.legend(loc="upper left", fontsize=8)
+    plot.position_axes_3d(ax, "Pose waypoints (body axes: red x, green y, blue z), a flip about x")
     fig.tight_layout()
     fig.savefig(path)
 

@@ -19,6 +19,7 @@ import dataclasses
 import jax.numpy as jnp
 import numpy as np
 
+from homtrack.core import validation
 from homtrack.core.shapes import Array
 from homtrack.core.so import hat
 from homtrack.lie.groups import SO3, LieGroup, Product, Rn
@@ -37,16 +38,11 @@ class AerialRobot(Plant):
     group: LieGroup = dataclasses.field(default=GROUP, init=False)
 
     def __post_init__(self) -> None:
-        J = np.asarray(self.J, dtype=float)
-        if not (np.isfinite(self.mass) and self.mass > 0):
-            raise ValueError(f"mass must be finite and > 0, got {self.mass}")
-        if J.shape != (3,) or not np.all(np.isfinite(J)) or np.any(J <= 0):
-            raise ValueError(f"J must be three positive principal moments of inertia, got {self.J}")
-        if np.any(J.sum() - 2 * J <= 0):
-            raise ValueError(f"J must satisfy the triangle inequality J_i < J_j + J_k of a rigid body, got {self.J}")
+        validation.positive("mass", self.mass)
+        J = validation.principal_moments("J", self.J)
         if not np.isfinite(self.gravity):
             raise ValueError(f"gravity must be finite, got {self.gravity}")
-        object.__setattr__(self, "J", tuple(float(x) for x in J))
+        object.__setattr__(self, "J", J)
 
     @property
     def inertia(self) -> np.ndarray:
