@@ -89,31 +89,48 @@ def _set_up_test_process():
     # point. The context holds nothing that reaches the compiled program. Measured 2026-12-22 on
     # tests/test_general.py (994 programs, one process): lowering 16.0 s -> 9.8 s, peak memory
     # 2.0 GB -> 0.9 GB; a whole run's lowering 115 s -> 58-66 s of worker time.
-    # HOMTRACK_TEST_FRESH_MLIR=1 turns this off.
+    # HOMTRACK_TEST_FRESH_MLIR=1 turns this off. It goes through JAX's private modules, which a
+    # JAX release may change (pyproject does not pin JAX): then the suite warns and lowers as JAX
+    # does, only slower.
     MLIR_CONTEXT_USES = 256
     if os.environ.get("HOMTRACK_TEST_FRESH_MLIR") != "1":
-        import threading
-
-        from jax._src.interpreters import mlir as _mlir
-        from jax._src.lib.mlir import ir as _ir
-
-        _new_ir_context = _mlir.make_ir_context
-        _thread_context = threading.local()
-
-        def _reused_ir_context():
-            if _ir.Context.current is not None:  # nested in a lowering on this thread
-                return _new_ir_context()
-            uses = getattr(_thread_context, "uses", 0)
-            if uses % MLIR_CONTEXT_USES == 0:
-                _thread_context.context = _new_ir_context()
-            _thread_context.uses = uses + 1
-            return _thread_context.context
-
-        _mlir.make_ir_context = _reused_ir_context
+        _patch_mlir_contexts(MLIR_CONTEXT_USES)
 
     for listener in _LISTENERS:
         monitoring.register_event_duration_secs_listener(listener)
     _LOW_OPTIMISATION = jax.config.read("jax_disable_most_optimizations")
+
+
+def _patch_mlir_contexts(uses_per_context: int) -> None:
+    """Make each thread reuse an MLIR context for ``uses_per_context`` lowerings (see above)."""
+    import threading
+    import warnings
+
+    import jax
+
+    try:
+        from jax._src.interpreters import mlir as _mlir
+        from jax._src.lib.mlir import ir as _ir
+
+        _new_ir_context = _mlir.make_ir_context
+        _ir.Context.current  # noqa: B018  (the patch reads it: absent, it would fail in every lowering)
+    except (ImportError, AttributeError) as err:
+        warnings.warn(f"tests/conftest.py: MLIR contexts are not reused, since this JAX {jax.__version__} "
+                      f"lacks what the reuse patches ({err}); the tests lower their programs more slowly",
+                      stacklevel=1)
+        return
+    _thread_context = threading.local()
+
+    def _reused_ir_context():
+        if _ir.Context.current is not None:  # nested in a lowering on this thread
+            return _new_ir_context()
+        uses = getattr(_thread_context, "uses", 0)
+        if uses % uses_per_context == 0:
+            _thread_context.context = _new_ir_context()
+        _thread_context.uses = uses + 1
+        return _thread_context.context
+
+    _mlir.make_ir_context = _reused_ir_context
 
 
 # HOMTRACK_COMPILE_LOG=FILE: each test's seconds of tracing, lowering and XLA compilation are
