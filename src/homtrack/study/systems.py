@@ -104,8 +104,7 @@ class System(abc.ABC):
 
     def controller_eigenvalues(self, controller: str) -> np.ndarray:
         """Eigenvalues of :meth:`closed_loop_matrix`, sorted by real part then imaginary part."""
-        eig = np.linalg.eigvals(self.closed_loop_matrix(controller))
-        return eig[np.lexsort((eig.imag, eig.real))]
+        return _sorted_eigenvalues(self.closed_loop_matrix(controller))
 
     def with_gains(self, kp: float, kd: float) -> "System":
         """This system with potential gain ``kp`` and damping gain ``kd`` (what a gain sweep
@@ -185,6 +184,19 @@ def _rigid_bodies(J, scales: np.ndarray) -> np.ndarray:
     inequality ``J_i < J_j + J_k`` (a rigid body's principal moments)."""
     moments = np.asarray(J) * scales
     return np.all(moments.sum(-1, keepdims=True) - 2 * moments > 0, axis=-1)
+
+
+def _sorted_eigenvalues(A: np.ndarray) -> np.ndarray:
+    """Eigenvalues of ``A``, sorted by real part then imaginary part."""
+    eig = np.linalg.eigvals(A)
+    return eig[np.lexsort((eig.imag, eig.real))]
+
+
+def _tangent_basis(space, q) -> Array:
+    """``(ambient, dim)``: an orthonormal basis of ``T_q Q``, the null space of the constraint's
+    Jacobian at ``q`` (whose rows are independent on the manifold)."""
+    C = np.asarray(space.constraint_jacobian(q)).reshape(-1, space.ambient_dim)
+    return jnp.asarray(np.linalg.svd(C)[2][C.shape[0]:].T if C.shape[0] else np.eye(space.ambient_dim))
 
 
 @functools.lru_cache(maxsize=64)
@@ -1040,8 +1052,7 @@ class GeneralSystem(System):
 
     @functools.cached_property
     def _eigenvalues(self) -> np.ndarray:
-        eig = np.linalg.eigvals(_error_system_matrix(self))
-        return eig[np.lexsort((eig.imag, eig.real))]
+        return _sorted_eigenvalues(_error_system_matrix(self))
 
     def linearised_eigenvalues(self):
         """Eigenvalues of the Jacobian of Theorem 1's error system at ``(0_Q, 0)``
@@ -1058,8 +1069,7 @@ class GeneralSystem(System):
         ``b_dot = B^T e_ddot``; first-order exact, so the Jacobian at ``0`` is the linearisation."""
         space, design = self.spec.space, self.spec.design
         o = jnp.asarray(space.origin)
-        C = np.asarray(space.constraint_jacobian(o)).reshape(-1, space.ambient_dim)
-        B = jnp.asarray(np.linalg.svd(C)[2][C.shape[0]:].T if C.shape[0] else np.eye(space.ambient_dim))
+        B = _tangent_basis(space, o)
         d = B.shape[1]
 
         def field(x):
@@ -1101,8 +1111,7 @@ class GeneralSystem(System):
         space, design = self.spec.space, self.spec.design
         q_d = self.spec.reference(jnp.asarray(0.0))[0]
         g_d = initial_lift(space, self.spec.reference, jnp.asarray(0.0))
-        C = np.asarray(space.constraint_jacobian(q_d)).reshape(-1, space.ambient_dim)
-        B = jnp.asarray(np.linalg.svd(C)[2][C.shape[0]:].T if C.shape[0] else np.eye(space.ambient_dim))
+        B = _tangent_basis(space, q_d)
         zero = jnp.zeros((space.group_size, space.group_size))
         d = B.shape[1]
 
