@@ -1,31 +1,24 @@
 # Two commands for a newcomer: `make demo` and `make test`. Both create .venv if it is absent
 # and install homtrack into it (editable, with the extras their work needs); nothing needs
 # installing by hand.
-# The interpreter .venv is made from: the system's CPython where it is 3.10 or newer and has venv,
-# else python3 from PATH. Debian's build links libpython into the executable (ldd lists none) and
-# its packaging compiles it with profile-guided and link-time optimisation; pyenv's build here
-# loads libpython3.11.so and was configured without --enable-optimizations. JAX's tracing is
-# Python: tracing a differentiated 8 x 8 solve 150 times took 4.3-6.3 s (median 4.7) with Debian's
-# 3.11.2 against 5.2-6.0 s (median 5.8) with pyenv's 3.11.7, alternated four times (2026-12-22).
-# Whole test files, where XLA's compilation (C++) dominates, showed no difference beyond the
-# machine's noise (three alternations of five files: 65-78 against 67-77 CPU-seconds).
-# `make PYTHON=python3.12 test` picks another.
-PYTHON ?= $(firstword $(foreach p,/usr/bin/python3 python3,$(shell $(p) -c 'import sys, venv, ensurepip; \
-	sys.exit(sys.version_info < (3, 10))' 2>/dev/null && echo $(p))) python3)
+# The interpreter .venv is made from: the first CPython 3.12 or newer with venv among python3.12,
+# python3.13 and python3 on PATH, then pyenv's installed versions ($(PYENV_ROOT)/versions/3.1x.y),
+# oldest first (3.12 is the one the suite is measured on). JAX 0.11 and newer need Python 3.12.
+# `make PYTHON=/path/to/python3.12 test` picks one.
+PYENV_ROOT ?= $(HOME)/.pyenv
+ifeq ($(origin PYTHON),undefined)
+PY_OK := import sys, venv, ensurepip; sys.exit(sys.version_info < (3, 12))
+PYTHON := $(firstword $(foreach p,python3.12 python3.13 python3 \
+	$(shell ls -d $(PYENV_ROOT)/versions/3.1[2-9]*/bin/python3 2>/dev/null | sort -V),\
+	$(shell $(p) -c '$(PY_OK)' 2>/dev/null && echo $(p))))
+endif
 VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.homtrack-installed
 PYTEST_WORKERS ?= 2
-# jaxlib 0.10.2 (the newest on the index) aborts at random in a long-lived process that has
-# compiled many programs: nearly every full run of this suite loses one test that way, never in
-# isolation. The last five were all inside XLA's compilation of the study's perturbed Lie-group
-# run (study/systems.py, _group_run), four on a shard pool thread and one on the main thread, so
-# the thread is not the cause. A test whose worker crashes is run once more on a fresh
-# worker; a test that *fails* (an assertion, an exception) is never rerun: --only-rerun names a
-# message no exception has, and crashes bypass it. --dist loadfile runs each test file on one worker,
-# so that a file's tests share their compiled programs; tests/conftest.py sends the longest files
-# first and lets xdist's per-file scheduler rerun a crashed test (worksteal cannot reschedule).
-PYTEST_RUN := $(PY) -m pytest -n $(PYTEST_WORKERS) --dist loadfile --no-loadscope-reorder --reruns 1 --only-rerun '^only a crashed worker is rerun$$'
+# --dist loadfile runs each test file on one worker, so that a file's tests share their compiled
+# programs; tests/conftest.py sends the longest files first.
+PYTEST_RUN := $(PY) -m pytest -n $(PYTEST_WORKERS) --dist loadfile --no-loadscope-reorder
 
 .PHONY: install demo test test-fast docs bench clean
 
@@ -47,6 +40,9 @@ export PYTHONPYCACHEPREFIX := $(abspath $(VENV))/pycache
 export PYTHONDONTWRITEBYTECODE :=
 
 $(STAMP): pyproject.toml
+	@test -x $(PY) || test -n "$(PYTHON)" || { echo "homtrack needs CPython 3.12 or newer with venv and ensurepip;" \
+		"none found on PATH (python3.13, python3.12, python3) or in $(PYENV_ROOT)/versions." \
+		"Install one, or name it: make PYTHON=/path/to/python3.12 $(MAKECMDGOALS)"; exit 1; }
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet uv
 	$(call INSTALL,$(SUITE_EXTRAS))

@@ -3,25 +3,6 @@
 import gc
 import os
 
-# No on-disk XLA cache: with jaxlib 0.10.2 it crashed three full runs here over two sessions,
-# each in a different test and none reproducible in isolation (two crashes while writing an
-# entry, in compilation_cache.put_executable_and_time; one segmentation fault while reading one,
-# in get_executable_and_time). A run that saves minutes and fails at random is worse than a
-# slower one that does not.
-
-# XLA's CPU fusion emitters off: measured side by side on five compile-heavy tests, XLA
-# compilation took 37 s instead of 47 s and the runtime-bound 10^4-state aerial test 25 s instead
-# of 27 s; the whole suite's compilation fell from 1834 to 1129 worker-seconds. Set before jax
-# starts its backend; the suite's subprocesses inherit it (and Dask workers, study.shards.worker_env).
-# (LLVM at level 1 instead was tried: compilation 10-18% shorter on three programs, but the
-# runtime-bound heavy-top Monte-Carlo took 61 / 79 s against 53 / 57 s, so it is not set.)
-# And each program's machine code generated as one LLVM module, not split for a thread pool: the
-# suite's two workers already keep both cores busy, so the split only adds per-part work. Measured
-# 2026-12-20 by bench/compile_probe.py (four programs), alternated in fresh processes: 5.54 and
-# 5.65 s of XLA compilation against 6.12 and 6.72 s with the split (7.7-7.8 against 8.5-8.7 later).
-os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
-                           + " --xla_cpu_use_fusion_emitters=false --xla_cpu_parallel_codegen_split_count=1").strip()
-
 # Most tests compile far longer than they run. At XLA's lowest optimisation
 # (jax_disable_most_optimizations: backend level 0, LLVM's expensive passes off) homtrack's
 # rollouts compile 2 to 2.5 times faster and run 2.5 to 7 times slower, so the tests, and the
@@ -333,20 +314,3 @@ def pytest_runtest_teardown(item, nextitem):
 
         jax.config.update("jax_disable_most_optimizations", True)
         os.environ["JAX_DISABLE_MOST_OPTIMIZATIONS"] = "1"
-
-
-def pytest_xdist_make_scheduler(config, log):
-    if config.getoption("dist", None) != "loadfile":
-        return None
-    from xdist.scheduler import LoadFileScheduling
-
-    class FileScheduling(LoadFileScheduling):
-        """xdist's per-file scheduling, with a crashed test rerun (pytest-rerunfailures asks the
-        scheduler to mark it pending; here it already is: when a worker dies, xdist puts the
-        unfinished tests of its files, the crashed one included, back in the queue for a fresh
-        worker)."""
-
-        def mark_test_pending(self, item: str) -> None:
-            pass
-
-    return FileScheduling(config, log)

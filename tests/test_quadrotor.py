@@ -189,6 +189,11 @@ def test_bad_input_names_the_argument():
         Q.Quadrotor(mass=-0.5)
     with pytest.raises(ValueError, match="cannot lift the weight"):
         Q.Quadrotor(mass=10.0)
+    # A top speed too low names speed_limits and the speed that would hover.
+    hover = np.sqrt(Q.Quadrotor().mass * Q.Quadrotor().gravity / (4 * Q.Quadrotor().k_eta))
+    with pytest.raises(ValueError, match=rf"speed_limits\[1\] = 400 rad/s.*hover speed {hover:.4g} rad/s"):
+        Q.Quadrotor(speed_limits=(0, 400))
+    Q.Quadrotor(speed_limits=(0, 1.01 * hover))
 
 
 # --------------------------------------------------------------------------------------------
@@ -285,3 +290,58 @@ def test_a_rotor_limit_holds_every_rotor_within_it_and_saturates():
         system.run("homtrack", settings, state, perturbations=V.Perturbations(saturation=2.0, saturation_norm=True))
     with pytest.raises(ValueError, match="gains of quadrotor are not swept"):
         system.with_gains(1.0, 1.0)
+
+
+def _yaw_jets(gains, ref, t, g, xi):
+    """``(phi, phi_dot, phi_ddot, |b3 x heading|^2)`` along the unsaturated closed loop of the
+    cascade at ``(t, g, xi)``: phi is the yaw angle from the heading frame's ``b1_c`` to ``b1``,
+    differentiated along the flow by forward mode (the rigid body, no mixer)."""
+    J = jnp.asarray(QUAD.J)
+
+    def field(s, y):
+        x, v, R, Om = y
+        f, M = Q.cascade_wrench(QUAD, gains, (x, R), jnp.concatenate([v, Om]), ref(s))
+        return (v, f / QUAD.mass * R[:, 2] - QUAD.gravity * jnp.array([0.0, 0.0, 1.0]), R @ hat(Om),
+                (M - jnp.cross(Om, J * Om)) / J)
+
+    def phi(s, y):
+        R = y[2]
+        b1c, b2c = Q._frame(R[:, 2], Q._heading_jets(ref(s)[1])[0])
+        return jnp.arctan2(R[:, 0] @ b2c, R[:, 0] @ b1c)
+
+    def along(fun):
+        return lambda s, y: jax.jvp(fun, (s, y), (jnp.ones_like(s), field(s, y)))[1]
+
+    @jax.jit
+    def jets(t, y):
+        b3, h = y[2][:, 2], Q._heading_jets(ref(t)[1])[0]
+        return phi(t, y), along(phi)(t, y), along(along(phi))(t, y), jnp.sum(jnp.cross(b3, h) ** 2)
+
+    return [float(v) for v in jets(jnp.asarray(t), (g[0], xi[:3], g[1], xi[3:]))]
+
+
+def test_the_yaw_error_obeys_the_damped_pendulum_where_the_yaw_gate_is_open_and_only_there():
+    # docs/quadrotor.md's claim, held to the gate: with |b3 x heading|^2 >= YAW_GATE[1] the yaw
+    # angle phi obeys phi_ddot = -k_psi sin(phi) - k_psi_d phi_dot exactly; at 30 degrees between
+    # b3 and the heading (|b3 x h|^2 = 0.25, a frame that is defined) it does not.
+    gains = Q.CascadeGains()
+    ref = Q.Circle(radius=1.5, rate=1.2, yaw_rate=0.7)
+    t = 0.4
+    (xd, vd, *_), (psi, *_) = ref(jnp.asarray(t))
+    h = np.array([np.cos(psi), np.sin(psi), 0.0])
+    side = np.cross([0.0, 0.0, 1.0], h)
+    xi = jnp.array([0.2, -0.1, 0.3, 0.4, -0.3, 0.8]) + jnp.concatenate([vd, jnp.zeros(3)])
+    for tilt_from_heading, gate_open in ((np.deg2rad(80.0), True), (np.deg2rad(40.0), True),
+                                         (np.deg2rad(30.0), False)):
+        b3 = np.cos(tilt_from_heading) * h + np.sin(tilt_from_heading) * np.array([0.0, 0.0, 1.0])
+        b2 = side / np.linalg.norm(side)
+        b1 = np.cross(b2, b3)
+        R = np.stack([b1, b2, b3], axis=1) @ np.asarray(jax.scipy.linalg.expm(hat(np.array([0.0, 0.0, 0.7]))))
+        g = (xd + jnp.array([0.1, 0.2, -0.1]), jnp.asarray(R))
+        phi, phi_dot, phi_ddot, gate = _yaw_jets(gains, ref, t, g, xi)
+        pendulum = -gains.k_psi * np.sin(phi) - gains.k_psi_d * phi_dot
+        assert (gate >= Q.YAW_GATE[1]) == gate_open
+        if gate_open:
+            np.testing.assert_allclose(phi_ddot, pendulum, rtol=1e-9, atol=1e-9)
+        else:
+            assert abs(phi_ddot - pendulum) > 1.0

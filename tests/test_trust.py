@@ -215,6 +215,10 @@ def test_mismatched_batch_shapes_are_a_value_error_naming_the_arguments():
     R = np.broadcast_to(np.eye(3), (3, 3, 3))
     with pytest.raises(ValueError, match=r"batch shapes of q \(4,\).*Rd \(3,\).*do not broadcast"):
         hs.tracking_force(np.tile([0, 0, 1.0], (4, 1)), qd, R, np.zeros((3, 3, 3)), np.zeros((3, 3, 3)), kp=1.0, kd=1.0)
+    # q and qdot alone, before any projection combines them: 4 states against 5 velocities.
+    with pytest.raises(ValueError, match=r"batch shapes of q \(4,\), qdot \(5,\).*do not broadcast"):
+        hs.tracking_force(np.tile([0, 0, 1.0], (4, 1)), np.zeros((5, 3)), np.eye(3), np.zeros((3, 3)),
+                          np.zeros((3, 3)), kp=1.0, kd=1.0)
 
 
 @pytest.mark.parametrize("gain", ["4", True, 4 + 1j, None])

@@ -34,7 +34,9 @@ and the component ``omega_dot . b3`` is left free. The cascade (:func:`cascade_w
 **What is guaranteed.** With the rotors unsaturated, the thrust-direction error obeys exactly the
 autonomous error system of Corollary 1 (eq. ``mechanical_error_dynamics`` on S^2) about the curve
 ``b3_c(t)``: almost-global convergence of the inner loop, whatever ``b3_c(t)`` the outer loop
-asks for, including from upside down. The yaw error obeys the damped pendulum on S^1. The
+asks for, including from upside down. The yaw error obeys the damped pendulum on S^1 where
+``|b3 x heading|^2 >= 0.4`` (not wherever the heading frame is defined: nearer the heading the
+loop is blended with spin damping). The
 position loop and the cascade as a whole carry **no** proof here: their convergence (and what
 rotor saturation does to it) is measured, not claimed. The heading is undefined where ``b3`` is
 parallel to ``(cos psi, sin psi, 0)`` (the thrust axis horizontal along the heading), as in
@@ -106,8 +108,10 @@ class Quadrotor:
         if abs(np.linalg.det(self.allocation())) < 1e-12:
             raise ValueError("rotors and directions give a singular allocation: (f, M) cannot be reached")
         if self.max_thrust <= self.mass * self.gravity:
-            raise ValueError(f"the rotors' maximum thrust {self.max_thrust:.3g} N cannot lift the weight "
-                             f"{self.mass * self.gravity:.3g} N")
+            hover = float(np.sqrt(self.mass * self.gravity / (4 * self.k_eta)))
+            raise ValueError(f"the rotors' maximum thrust {self.max_thrust:.3g} N (4 k_eta speed_limits[1]^2, "
+                             f"speed_limits[1] = {hi:g} rad/s) cannot lift the weight {self.mass * self.gravity:.3g} N "
+                             f"(mass * gravity): raise speed_limits[1] above the hover speed {hover:.4g} rad/s, or lower mass")
 
     def allocation(self) -> np.ndarray:
         """``A (4, 4)`` with ``(f, M_x, M_y, M_z) = A T``: thrust along ``b3``, and torques

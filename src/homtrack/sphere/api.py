@@ -74,16 +74,17 @@ def tracking_force(
         mats[name] = check.as_array(name, R)
         if mats[name].shape[-2:] != (d, d):
             raise ValueError(f"{name} must have shape (*batch, {d}, {d}) to match q, got {mats[name].shape}")
-    q_, qdot_ = check.project_sphere_state("q", q_, "qdot", qdot_)
-    Rd_ = check.project_rotation("Rd", mats["Rd"])
-    _check_lift_derivative(Rd_, mats["Rd_dot"])
+    # Before the projections and checks below, which combine the arrays elementwise.
     try:
         np.broadcast_shapes(q_.shape[:-1], qdot_.shape[:-1], *(m.shape[:-2] for m in mats.values()))
     except ValueError as err:
         raise ValueError(
             f"the batch shapes of q {q_.shape[:-1]}, qdot {qdot_.shape[:-1]}, Rd {mats['Rd'].shape[:-2]}, Rd_dot "
             f"{mats['Rd_dot'].shape[:-2]} and Rd_ddot {mats['Rd_ddot'].shape[:-2]} do not broadcast"
-        ) from err
+        ) from None
+    q_, qdot_ = check.project_sphere_state("q", q_, "qdot", qdot_)
+    Rd_ = check.project_rotation("Rd", mats["Rd"])
+    _check_lift_derivative(Rd_, mats["Rd_dot"])
     return _jit_force(q_, qdot_, Rd_, mats["Rd_dot"], mats["Rd_ddot"], kp, kd, mass)
 
 
