@@ -244,3 +244,37 @@ def test_verify_runs_a_user_defined_space_and_sweeps_a_perturbation(tmp_path):
     assert rc in (0, 1) and medians[1] > 3 * medians[0], medians  # the bound grows with the noise
     assert (swept / "sweep_so3_noise.png").stat().st_size > 1000
     assert main(["verify", "--system", "so3", "--delay", "0.1,0.2", "--noise", "0.1,0.2", "--out", str(swept)]) == 2
+
+
+@pytest.mark.parametrize("flags", [["--delay", "0.01,-0.01"], ["--control-rate", "100,300", "--dt", "1e-3"],
+                                   ["--mismatch", "0.1,1.5"]], ids=["delay", "control_rate", "mismatch"])
+def test_a_sweeps_bad_later_value_is_refused_before_any_study_runs(tmp_path, capsys, flags):
+    from homtrack.cli import main
+
+    out = tmp_path / "sweep"
+    assert main(["verify", "--system", "so3", "--n", "4", "--speeds", "1", "--t-final", "1",
+                 "--controllers", "homtrack", "--out", str(out), *flags]) == 2
+    err = capsys.readouterr().err
+    assert "(value 2 of the sweep)" in err, err
+    assert not out.exists()  # the first value's study did not run, so nothing was written
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("flags", [["--control-rate", "100"], ["--mismatch", "0.1"]], ids=["held", "mismatched"])
+def test_a_replay_of_a_perturbed_study_is_judged_by_the_studys_own_criterion(tmp_path, capsys, flags):
+    # A held or mismatched loop settles but never converges to --tol: the study passes on its
+    # settled fraction, and the replay of its worst states must pass on the same criterion.
+    import json
+
+    from homtrack.cli import main
+
+    out = tmp_path / "study"
+    common = ["--system", "so3", "--speeds", "1", "--t-final", "6", "--controllers", "homtrack"]
+    assert main(["verify", *common, "--n", "8", "--out", str(out), *flags]) == 0
+    report = json.loads((out / "report.json").read_text())
+    cell = report["cells"]["homtrack@1"]
+    assert cell["fraction_settled"] == 1.0 and cell["fraction_converged"] < 1.0
+    capsys.readouterr()
+    assert main(["verify", "--replay", str(out / "replay_homtrack_v1.json")]) == 0
+    printed = capsys.readouterr().out
+    assert "judged settled within settle_tol = 0.02" in printed and "not_converged" in printed

@@ -255,10 +255,11 @@ def _verify(args) -> int:
         results = verify.replay(args.replay, ctrls)
         for c, r in results.items():
             counts = {o: r["outcomes"].count(o) for o in verify.OUTCOMES}
-            print(f"{c}: {counts}; final errors {['%.2e' % e for e in r['final_error']]}")
-        # as the study: exit 1 when the paper's controller fails on any replayed state
+            print(f"{c}: {counts}; {sum(r['settled'])} of {len(r['settled'])} settled; final errors "
+                  f"{['%.2e' % e for e in r['final_error']]}; judged {r['criterion']}: {sum(r['passed'])} passed")
+        # as the study, by its own criterion: exit 1 when the paper's controller fails on a replayed state
         paper = results.get("homtrack")
-        return 1 if paper is not None and set(paper["outcomes"]) != {"converged"} else 0
+        return 1 if paper is not None and not all(paper["passed"]) else 0
     given = _perturbation_values(args)
     swept_names = [name for name, vals in given.items() if len(vals) > 1]
     if len(swept_names) > 1:

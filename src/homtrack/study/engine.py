@@ -22,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from homtrack.core.driver import Progress
-from homtrack.study.metrics import OUTCOMES, Settings, classify, summarise
+from homtrack.study.metrics import OUTCOMES, Settings, classify, settled, summarise
 from homtrack.study.perturbations import Perturbations, fingerprint
 from homtrack.study.report import markdown_report
 from homtrack.study.shards import SHARD_SIZE, Checkpoint, Plan, Tally, gather, run_plans, states_at, system_for
@@ -203,7 +203,10 @@ def reduce_plan(plan: Plan, shards: dict, tally: Tally | None = None, *, out: st
 
 def replay(path: str, controllers: tuple[str, ...] | None = None, progress: bool = False) -> dict:
     """Re-run the states saved by :func:`study` under ``controllers`` (default: the one that
-    produced the file, and the paper's); return ``{controller: {"outcomes": [...], ...}}``."""
+    produced the file, and the paper's); return ``{controller: {"outcomes": [...], "settled":
+    [...], "passed": [...], ...}}``. ``passed`` is the study's own criterion for each state:
+    converged to ``tol`` for a nominal study, settled within ``settle_tol`` for a perturbed one
+    (a held, delayed or mismatched loop does not converge)."""
     try:
         with open(path) as fh:
             d = json.load(fh)
@@ -224,7 +227,12 @@ def replay(path: str, controllers: tuple[str, ...] | None = None, progress: bool
     out = {}
     for c in controllers or tuple(dict.fromkeys((d["controller"], "homtrack"))):
         m = run_cell(system, c, settings, state, progress=progress, perturbations=perturbations, draws=draws)
-        out[c] = {"outcomes": [OUTCOMES[i] for i in classify(m, settings)],
+        outcome = classify(m, settings)
+        ok = settled(m, settings)
+        out[c] = {"outcomes": [OUTCOMES[i] for i in outcome], "settled": ok.tolist(),
+                  "passed": (ok if perturbations.active else outcome == 0).tolist(),
+                  "criterion": f"settled within settle_tol = {settings.settle_tol:g}" if perturbations.active
+                  else f"converged to tol = {settings.tol:g}",
                   "final_error": m["final_error"].tolist(), "time_to_converge": m["time_to_converge"].tolist()}
     return out
 
@@ -245,17 +253,27 @@ def sweep(system_name: str, parameter: str, values: tuple[float, ...], *, base: 
         raise ValueError(f"parameter must be a field of Perturbations, got {parameter!r}")
     if len(values) < 2:
         raise ValueError(f"values must hold at least two settings to sweep, got {values!r}")
-    studies = []
+    # Every value's perturbations and settings are checked before the first study runs, so a bad
+    # later value is refused before the earlier studies spend their time and write their output.
+    runs = []
     for v in values:
         kwargs = dict(study_kwargs)
-        if settings_for is not None:
-            kwargs["settings"] = settings_for(v)
-        elif parameter == "control_rate":
-            kwargs["settings"] = dataclasses.replace(study_kwargs.get("settings", Settings()), dt=0.1 / v)
+        try:
+            if settings_for is not None:
+                kwargs["settings"] = settings_for(v)
+            elif parameter == "control_rate" and v > 0:
+                kwargs["settings"] = dataclasses.replace(study_kwargs.get("settings", Settings()), dt=0.1 / v)
+            perturbations = dataclasses.replace(base, **{parameter: v})
+            perturbations.hold_steps(kwargs.get("settings", Settings()).dt)
+        except ValueError as err:
+            raise ValueError(f"{parameter} = {v:g} (value {len(runs) + 1} of the sweep): {err}") from None
+        runs.append((v, perturbations, kwargs))
+    studies = []
+    for v, perturbations, kwargs in runs:
         sub = None if out is None else str(Path(out) / f"{parameter}_{v:g}")
         if study_kwargs.get("checkpoint") is not None:  # one folder per study, as for the outputs
             kwargs["checkpoint"] = str(Path(study_kwargs["checkpoint"]) / f"{parameter}_{v:g}")
-        studies.append(study(system_name, out=sub, perturbations=dataclasses.replace(base, **{parameter: v}), **kwargs))
+        studies.append(study(system_name, out=sub, perturbations=perturbations, **kwargs))
     cells = list(studies[0]["cells"])
     result = {"system": system_name, "parameter": parameter, "values": list(values), "studies": studies,
               "ultimate_error": {c: [s["cells"][c]["ultimate_error"] for s in studies] for c in cells},

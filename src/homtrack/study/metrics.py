@@ -154,6 +154,14 @@ def classify(metrics: dict[str, np.ndarray], settings: Settings) -> np.ndarray:
     return np.where(div, 2, np.where(~finite, 3, np.where(conv, 0, 1)))
 
 
+def settled(metrics: dict[str, np.ndarray], settings: Settings) -> np.ndarray:
+    """Per state: settled within ``settings.settle_tol`` (both ultimate errors below it, neither
+    diverged nor non-finite): what a perturbed study judges its rollouts by."""
+    finite = classify(metrics, settings) < 2
+    return finite & (metrics["ultimate_error"] < settings.settle_tol) & \
+        (metrics["ultimate_velocity_error"] < settings.settle_tol)
+
+
 def decay_rate(metrics: dict[str, np.ndarray], settings: Settings) -> np.ndarray:
     """Per-state exponential decay rate of the modal norm ``z`` (:func:`rate_form`): ``log(hi / lo)
     / (t_lo - t_hi)`` with ``t_hi, t_lo`` the last times ``z`` exceeded :data:`RATE_BAND` ``(hi,
@@ -194,9 +202,8 @@ def _practical(metrics: dict[str, np.ndarray], outcome: np.ndarray, settings: Se
     ``settle_tol``, the time to settle, mean effort and saturation duty cycle."""
     finite = outcome < 2
     ult, ult_v = metrics["ultimate_error"][finite], metrics["ultimate_velocity_error"][finite]
-    settled = finite & (metrics["ultimate_error"] < settings.settle_tol) & \
-        (metrics["ultimate_velocity_error"] < settings.settle_tol)
-    t_settle = metrics["time_to_settle"][settled]
+    ok = settled(metrics, settings)
+    t_settle = metrics["time_to_settle"][ok]
 
     def quantiles(x):
         if not x.size:
@@ -206,7 +213,7 @@ def _practical(metrics: dict[str, np.ndarray], outcome: np.ndarray, settings: Se
     return {
         "ultimate_error": quantiles(ult),
         "ultimate_velocity_error": quantiles(ult_v),
-        "fraction_settled": float(settled.mean()),
+        "fraction_settled": float(ok.mean()),
         "time_to_settle_s": quantiles(t_settle),
         "mean_effort_median": float(np.median(metrics["mean_effort"][finite])) if finite.any() else float("nan"),
         "saturation_duty_mean": float(np.mean(metrics["saturation_duty"][finite])) if finite.any() else float("nan"),
