@@ -13,6 +13,10 @@ import os
 # `JAX_DISABLE_MOST_OPTIMIZATIONS=0 make test` compiles every test at the default.
 os.environ.setdefault("JAX_DISABLE_MOST_OPTIMIZATIONS", "1")
 
+# The suite's processes (the CLI's included) write no compilation cache into the user's home;
+# tests/test_cache.py turns it on in folders of its own.
+os.environ["HOMTRACK_COMPILATION_CACHE"] = "0"
+
 # Every MLIR operation's location carries the Python traceback, up to 100 frames, when it is
 # lowered: debugging metadata no test reads. Off here (and in the suite's subprocesses).
 os.environ.setdefault("JAX_INCLUDE_FULL_TRACEBACKS_IN_LOCATIONS", "0")

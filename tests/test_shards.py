@@ -58,11 +58,25 @@ def test_a_workers_environment_carries_this_processs_optimisation_level():
 
 
 def test_a_workers_xla_flags_are_all_flags_that_xla_reads():
-    # XLA stops parsing XLA_FLAGS at the first token without "--" and ignores the rest silently:
-    # measured here, a bare token ahead of "--xla_cpu_use_fusion_emitters=false" made a new-shape
-    # multiply compile in 30 ms instead of 12 ms, the emitters back on.
+    # XLA stops parsing XLA_FLAGS at the first token without "--" and ignores the rest silently.
     tokens = V.shards.worker_env()["XLA_FLAGS"].split()
     assert tokens and all(t.startswith("--") and "=" in t for t in tokens), tokens
+
+
+def test_a_flag_this_xla_refuses_is_dropped_with_a_warning_not_fatal():
+    # --xla_cpu_use_fusion_emitters was removed from XLA: jaxlib 0.12 aborts a process that sets it.
+    from homtrack.core.xla import accepted_flags
+
+    good, gone = "--xla_cpu_multi_thread_eigen=false", "--xla_cpu_use_fusion_emitters=false"
+    with pytest.warns(UserWarning, match=r"refuses the flag --xla_cpu_use_fusion_emitters=false"):
+        assert accepted_flags((gone, good)) == (good,)
+    assert accepted_flags((good,)) == (good,)
+    with pytest.raises(ValueError, match=r"--name=value"):
+        accepted_flags(("xla_cpu_multi_thread_eigen=false",))
+    # what the probe saw: the refused flag does abort a process
+    env = {**os.environ, "XLA_FLAGS": gone}
+    proc = subprocess.run([sys.executable, "-c", "import jax; jax.devices()"], env=env, capture_output=True, text=True)
+    assert proc.returncode != 0 and "Unknown flag in XLA_FLAGS" in proc.stderr
 
 
 def test_a_states_draws_depend_on_seed_speed_and_index_only():

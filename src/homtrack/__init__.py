@@ -12,6 +12,8 @@ The packages are the families of spaces, on top of one layer of shared machinery
 * :mod:`homtrack.core`: integrators, the batch driver, validation, shapes, SO(n) helpers.
 
 Importing homtrack enables float64 in JAX (see :mod:`homtrack._config`).
+:func:`enable_compilation_cache` keeps compiled programs on disk between processes
+(:mod:`homtrack.core.cache`; the ``homtrack`` command line turns it on by default).
 """
 
 from homtrack import (
@@ -21,7 +23,8 @@ from homtrack import (
     references,
     sphere,
 )
+from homtrack.core.cache import enable_compilation_cache
 
 __version__ = "0.1.0"
 
-__all__ = ["lie", "navigation", "references", "sphere", "__version__"]
+__all__ = ["enable_compilation_cache", "lie", "navigation", "references", "sphere", "__version__"]

@@ -1,6 +1,7 @@
 """The ``homtrack`` command line: ``homtrack demo {sphere,aerial,satellite,quadrotor,general,waypoints,mujoco}``,
-``homtrack verify`` (Monte-Carlo comparison with the baselines, :mod:`homtrack.study`) and
-``homtrack sweep`` (the study over a grid of gains)."""
+``homtrack verify`` (Monte-Carlo comparison with the baselines, :mod:`homtrack.study`),
+``homtrack sweep`` (the study over a grid of gains) and ``homtrack cache`` (the compilation
+cache's folder, :mod:`homtrack.core.cache`, which every other command uses)."""
 
 from __future__ import annotations
 
@@ -191,7 +192,26 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--kd", required=True, help="comma-separated damping gains (or factors)")
     _study_options(w, sweepable=False, num=1024)
     w.add_argument("--out", default="out/sweep", help="output folder")
+    c = sub.add_parser(
+        "cache", help="the compilation cache: where it is, how large; --clear empties it",
+        description="homtrack's commands keep XLA's compiled programs in a cache folder, so a second run of the same "
+        "shapes starts without compiling. The folder is $HOMTRACK_CACHE_DIR, else $XDG_CACHE_HOME/homtrack, else "
+        "~/.cache/homtrack, one sub-folder per JAX release; HOMTRACK_COMPILATION_CACHE=0 turns it off.")
+    c.add_argument("--clear", action="store_true", help="remove this JAX release's cached programs")
     return parser
+
+
+def _cache(args) -> int:
+    from homtrack.core import cache
+
+    if args.clear:
+        freed = cache.clear_cache()
+        print(f"removed {cache.cache_dir()} ({freed / 1e6:.1f} MB)")
+        return 0
+    info = cache.cache_info()
+    state = "on" if info["enabled"] else f"off ({cache.OFF_SWITCH}=0)"
+    print(f"compilation cache {state}: {info['folder']}, {info['entries']} programs, {info['bytes'] / 1e6:.1f} MB")
+    return 0
 
 
 def _floats(text: str, flag: str) -> tuple[float, ...]:
@@ -297,6 +317,11 @@ def _verify(args) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if args.command == "cache":
+        return _cache(args)
+    from homtrack.core.cache import enable_compilation_cache
+
+    enable_compilation_cache()  # before anything compiles: JAX reads the setting once
     if args.command in ("verify", "sweep") and args.num < 1:
         print(f"homtrack: error: --n must be >= 1, got {args.num}", file=sys.stderr)
         return 2

@@ -47,6 +47,7 @@ import numpy as np
 
 from homtrack import __version__
 from homtrack.core.driver import Progress
+from homtrack.core.xla import accepted_flags
 from homtrack.study.metrics import Settings
 from homtrack.study.perturbations import Perturbations
 from homtrack.study.systems import SYSTEMS, System
@@ -56,8 +57,7 @@ SHARD_SIZE = 4096
 that a killed study loses little."""
 
 # Every XLA_FLAGS token must start with "--": XLA's parser stops at the first that does not and
-# drops it and every flag after it without a word (a bare "intra_op_parallelism_threads=1" stood
-# here until 2026-12-22: a no-op that would have silenced any flag placed after it).
+# drops it and every flag after it without a word (homtrack.core.xla.accepted_flags refuses one).
 _WORKER_THREADS = {
     "XLA_FLAGS": "--xla_cpu_multi_thread_eigen=false",
     "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
@@ -69,14 +69,17 @@ def worker_env() -> dict[str, str]:
 
     XLA's Eigen kernels on one thread per worker (``--xla_cpu_multi_thread_eigen=false``): the
     cluster's parallelism is its processes, and XLA's own pools would oversubscribe the cores.
-    The worker's ``XLA_FLAGS`` start with this process's: a flag that changes XLA's code
+    The thread flag is checked against this jaxlib (:func:`homtrack.core.xla.accepted_flags`), so a
+    release that drops it costs a warning, not the workers. The worker's ``XLA_FLAGS`` start with
+    this process's (which this process's XLA accepted when it started): a flag that changes XLA's code
     generation (``--xla_cpu_use_fusion_emitters=false``, say) changes the last bits of the
     results, and a study's report is the same wherever its shards ran only when every process
     compiles alike. For the same reason the worker compiles at this process's optimisation level
     (``jax_disable_most_optimizations``, which moves the last bits too). The threading flags
     change no result.
     """
-    flags = f"{os.environ.get('XLA_FLAGS', '')} {_WORKER_THREADS['XLA_FLAGS']}".strip()
+    own = " ".join(accepted_flags(tuple(_WORKER_THREADS["XLA_FLAGS"].split())))
+    flags = f"{os.environ.get('XLA_FLAGS', '')} {own}".strip()
     low = jax.config.read("jax_disable_most_optimizations")
     return {**_WORKER_THREADS, "XLA_FLAGS": flags, "JAX_DISABLE_MOST_OPTIMIZATIONS": "1" if low else "0"}
 
