@@ -1,8 +1,8 @@
 """XLA compilation seconds of four representative first calls, in this (fresh) process.
 
     python bench/compile_probe.py            # at the test suite's level (XLA's lowest optimisation)
-    XLA_FLAGS="--xla_cpu_use_fusion_emitters=false --xla_cpu_parallel_codegen_split_count=1" \\
-        python bench/compile_probe.py        # the suite's flags
+    XLA_FLAGS="--xla_cpu_parallel_codegen_split_count=1" \\
+        python bench/compile_probe.py        # with an XLA flag to compare
 
 The README's S^2 example (64 states), its SO(3) example (64 states), its H^2 example (two
 states, ``homtrack.general``) and one 256-state SO(3) study cell: each is called twice, and the

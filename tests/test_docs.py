@@ -156,7 +156,8 @@ KEY_PAGES = {
     "api/general/index.html": ['id="homtrack.general.space.HomogeneousSpace"', 'id="homtrack.general.closed_loop.simulate"'],
     "api/study/index.html": ['id="homtrack.study.engine.study"', 'id="homtrack.study.metrics.clopper_pearson"'],
     "api/core/index.html": ['id="homtrack.core.driver.run_blocks"', 'id="homtrack.core.so.so3_exp"',
-                            'id="homtrack.core.integrators"'],
+                            'id="homtrack.core.integrators"', 'id="homtrack.core.cache.enable_compilation_cache"',
+                            'id="homtrack.core.xla.accepted_flags"'],
     "api/tools/index.html": ['id="homtrack.cli"', 'id="homtrack.plot"'],
 }
 

@@ -1,13 +1,11 @@
 """Small dense solves without LAPACK, for matrices batched over states inside compiled loops.
 
-jaxlib's LAPACK kernels (``getrf`` behind ``jnp.linalg.solve`` and ``inv``) split a batch over
-the XLA intra-op thread pool, the same pool that runs independent operations of the program;
-two batched factorisations running at once on a 2-thread pool can each wait for work only the
-other's thread could do, and the process hangs at 0% CPU (traced with gdb, jax/jaxlib 0.10.2;
-see :func:`homtrack.core.so.expm_skew`). The matrices here are small (a metric on R^N with
-N <= ~12, a constraint Gram matrix, a group element), so Gauss-Jordan elimination with partial
-pivoting, unrolled over the columns, costs little and is plain XLA arithmetic: no custom call,
-no thread pool, differentiable (the pivot choice is piecewise constant).
+The matrices here are small (a metric on R^N with N <= ~12, a constraint Gram matrix, a group
+element), so Gauss-Jordan elimination with partial pivoting, unrolled over the columns, costs
+little and is plain XLA arithmetic: no custom call, no thread pool, differentiable (the pivot
+choice is piecewise constant), fused with the arithmetic around it. (jaxlib 0.10's batched LAPACK
+kernels, ``getrf`` behind ``jnp.linalg.solve``, split a batch over the intra-op pool and could
+deadlock it; fixed in 0.11.1, and the elimination is kept for the reasons above.)
 """
 
 from __future__ import annotations

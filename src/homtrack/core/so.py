@@ -175,11 +175,10 @@ def expm_skew(W: ArrayLike) -> Array:
     """Exponential of skew matrices so(n) -> SO(n): ``(*batch, n, n) -> (*batch, n, n)``.
 
     Closed forms for n <= 3 (n = 3 by :func:`so3_exp`); otherwise scaling and squaring of a
-    degree-12 Taylor polynomial (:func:`_expm_taylor`), which needs no LAPACK call: jaxlib's
-    batched LU (inside ``jax.scipy.linalg.expm``'s Pade solve) splits its batch over the same
-    intra-op thread pool that runs independent XLA operations, and two such LUs running at
-    once on a 2-thread pool can wait on each other forever (seen here as a hang at 0% CPU in
-    S^10 simulations). The input is assumed skew (its symmetric part is discarded for n <= 3).
+    degree-12 Taylor polynomial (:func:`_expm_taylor`), which needs no LAPACK call: plain XLA
+    arithmetic that fuses and batches under ``vmap`` with no custom call (jaxlib 0.10's batched LU
+    inside ``jax.scipy.linalg.expm`` could also deadlock its thread pool, a bug fixed in 0.11.1).
+    The input is assumed skew (its symmetric part is discarded for n <= 3).
     """
     W = jnp.asarray(W)
     n = W.shape[-1]

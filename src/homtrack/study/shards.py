@@ -239,9 +239,7 @@ class _CompileOnce:
     """``guard(plan, controller, device)``: the first run of each program (system, gains,
     settings, perturbations, controller, device), which compiles,
     holds one lock shared by all of them, so two threads never compile the same program twice
-    and at most one thread compiles at a time. (jaxlib 0.10.2 aborts now and then while
-    compiling the study's Lie-group run in a long-lived process. It has done so on pool threads
-    and on the main thread alike, so this lock is not a fix for that: see the Makefile.)"""
+    and at most one thread compiles at a time (a compilation already uses every core)."""
 
     def __init__(self) -> None:
         self.done: set = set()
