@@ -116,7 +116,7 @@ def problem_row(name: str, N: int, steps: int, repeats: int) -> dict:
     build = time.perf_counter() - t
     sp, dt = p.space, jnp.asarray(DT)
     q0, qdot0 = random_states(sp, jax.random.key(0), N, 1.0, p.spread)
-    g0 = cl._start(sp, p.reference, q0[:1], qdot0[:1], jnp.asarray(0.0))[2]
+    g0 = cl._default_lift(sp, p.reference, jnp.asarray(0.0))
     t = time.perf_counter()
     table_exe = cl._table_block.lower(sp, p.reference, g0, jnp.asarray(0.0), dt, num_steps=steps,
                                       save_every=steps).compile()
@@ -141,7 +141,8 @@ def bench_general(quick: bool, progress=lambda msg: None) -> dict:
     for N, steps in sizes.items():
         out["sphere"].append(sphere_pair(N, steps, repeats))
         progress(f"general S^2 N = {N}: {out['sphere'][-1]['ratio']:.2f}x Corollary 1")
-    if quick:
+    if quick:  # one small problem row, so the full run's code path is exercised by the smoke test
+        out["problems"].append(problem_row("spherical_pendulum", 16, 5, 1))
         return out
     for N, steps in {1_000: 300, 10_000: 50}.items():
         out["so3"].append(so3_pair(N, steps, repeats))

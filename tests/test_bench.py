@@ -58,6 +58,9 @@ def test_bench_quick(tmp_path):
     (g,) = res["general"]["sphere"]
     assert g["max_q_diff"] < 1e-10 and _positive_finite(g["ratio"]), g
     assert "Theorem 1 on user-defined spaces" in proc.stdout
+    (row,) = res["general"]["problems"]  # the full run's per-problem row, on one small problem
+    assert row["problem"] == "spherical_pendulum" and _positive_finite(row["compile_s"])
+    assert _positive_finite(row["ns_per_state_step"])
 
     # The numba RKMK4 kernel on SO(3) runs homtrack's loop: the same final states to round-off.
     lo = res["lie_loop"]
