@@ -18,7 +18,7 @@ from rotorpy.controllers.quadrotor_control import SE3Control
 from rotorpy.vehicles.hummingbird_params import quad_params
 
 import homtrack.quadrotor as Q
-from homtrack.quadrotor_rotorpy import RotorpyController, hover_flight
+from homtrack.quadrotor.rotorpy import RotorpyController, hover_flight
 
 
 def fly(controller, R0, Omega0, x0):

@@ -345,3 +345,27 @@ def test_the_yaw_error_obeys_the_damped_pendulum_where_the_yaw_gate_is_open_and_
             np.testing.assert_allclose(phi_ddot, pendulum, rtol=1e-9, atol=1e-9)
         else:
             assert abs(phi_ddot - pendulum) > 1.0
+
+
+def test_the_package_keeps_its_names_and_leaves_the_rotorpy_bridge_unloaded():
+    """Every name of the family is importable from ``homtrack.quadrotor`` as the object its
+    submodule defines; the rotorpy bridge (an optional extra) loads only when asked for, at its
+    address ``homtrack.quadrotor.rotorpy`` or its old one ``homtrack.quadrotor_rotorpy``."""
+    import subprocess
+    import sys
+
+    from homtrack.quadrotor import closed_loop, control, flatness, plant
+
+    for module in (plant, flatness, control, closed_loop):
+        for name, obj in vars(module).items():
+            if getattr(obj, "__module__", None) == module.__name__:
+                assert getattr(Q, name) is obj, name
+    assert Q.GROUP is plant.GROUP and Q.E3 is plant.E3 and Q.YAW_GATE is control.YAW_GATE
+    assert Q.CONTROLLERS is control.CONTROLLERS
+    code = ("import sys, homtrack.quadrotor\n"
+            "assert 'homtrack.quadrotor.rotorpy' not in sys.modules, 'the package loaded the rotorpy bridge'\n"
+            "import homtrack.quadrotor.rotorpy as new, homtrack.quadrotor_rotorpy as old\n"
+            "assert all(getattr(old, n) is getattr(new, n) for n in "
+            "('RotorpyController', 'vehicle_from_params', 'hover_flight'))\n")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr[-2000:]

@@ -1,0 +1,132 @@
+"""The controllers, for one vehicle (vmap for batches): homtrack's cascade, whose thrust-direction
+loop is Corollary 1 on S^2 (:mod:`homtrack.quadrotor`'s notes), and Lee 2010 on the same outer loop."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax.numpy as jnp
+
+from homtrack.core.shapes import Array
+from homtrack.core.so import vee
+from homtrack.quadrotor.flatness import _attitude_jets, _frame_jets, _heading_jets, _unit_jets
+from homtrack.quadrotor.plant import E3, Quadrotor
+
+
+@dataclasses.dataclass(frozen=True)
+class CascadeGains:
+    """Gains of :func:`cascade_wrench`: position ``kx, kv`` (1/s^2, 1/s, per axis), the S^2
+    thrust-direction loop ``kp, kd`` (Corollary 1 with unit mass: 1/s^2, 1/s) and yaw
+    ``k_psi, k_psi_d`` (1/s^2, 1/s)."""
+
+    kx: tuple[float, float, float] = (6.5, 6.5, 15.0)
+    kv: tuple[float, float, float] = (4.0, 4.0, 9.0)
+    kp: float = 544.0
+    kd: float = 46.64
+    k_psi: float = 100.0
+    k_psi_d: float = 20.0
+
+
+@dataclasses.dataclass(frozen=True)
+class LeeGains:
+    """Gains of :func:`lee_wrench` (Lee, Leok & McClamroch 2010): position ``kx, kv`` as in
+    :class:`CascadeGains`; attitude ``kR, kOmega`` scaled by the inertia (``M = -J (kR e_R +
+    kOmega e_Omega) + ...``: 1/s^2, 1/s), rotorpy ``SE3Control``'s defaults."""
+
+    kx: tuple[float, float, float] = (6.5, 6.5, 15.0)
+    kv: tuple[float, float, float] = (4.0, 4.0, 9.0)
+    kR: float = 544.0
+    kOmega: float = 46.64
+
+
+def thrust_direction_force(b3: Array, b3_dot: Array, b3c: Array, w_c: Array, w_c_dot: Array,
+                           kp: float | Array, kd: float | Array) -> Array:
+    """Corollary 1, eq. ``sphere_mechanical_tracking_controller``, on S^2 with unit mass, written
+    with the horizontal lift's world angular velocity ``w_c = b3c x b3c_dot`` and ``w_c_dot =
+    b3c x b3c_ddot`` instead of the lift itself (``Rd Rd_dot^T = -hat(w_c)``, ``Rd Rd_ddot^T =
+    -hat(w_c_dot) + hat(w_c)^2``: the formula reads nothing else of ``Rd``). All ``(3,)``."""
+    damping = -kd * (b3_dot + jnp.cross(b3, w_c))
+    z = -jnp.cross(w_c_dot, b3) + jnp.cross(w_c, jnp.cross(w_c, b3)) - 2.0 * jnp.cross(w_c, b3_dot)
+    return -kp * ((b3 @ b3c) * b3 - b3c) + damping + ((z @ b3) * b3 - z)
+
+
+def _outer_loop(quad: Quadrotor, kx, kv, g, xi, jets):
+    """The shared position loop: ``F_d`` and its first two derivatives along the closed loop,
+    the thrust ``f = F_d . b3``, and ``b3, b3_dot, omega``."""
+    (xd, vd, ad, jd, sd), _ = jets
+    x, R = g
+    v, Om = xi[:3], xi[3:]
+    m, g0 = quad.mass, quad.gravity
+    kx, kv = jnp.asarray(kx), jnp.asarray(kv)
+    e3 = jnp.asarray(E3)
+    b3 = R[:, 2]
+    omega = R @ Om
+    b3_dot = jnp.cross(omega, b3)
+    ex, ev = x - xd, v - vd
+    F = m * (-kx * ex - kv * ev + ad + g0 * e3)
+    f = F @ b3
+    acc = f / m * b3 - g0 * e3
+    ev1 = acc - ad
+    F1 = m * (-kx * ev - kv * ev1 + jd)
+    f1 = F1 @ b3 + F @ b3_dot
+    ev2 = (f1 * b3 + f * b3_dot) / m - jd
+    F2 = m * (-kx * ev1 - kv * ev2 + sd)
+    return (F, F1, F2), f, b3, b3_dot, omega
+
+
+YAW_GATE = (0.1, 0.4)
+"""The yaw loop is fully on where ``|b3 x heading|^2 >= 0.4`` and off below 0.1 (smoothstep between)."""
+
+
+def _smoothstep(r: Array) -> Array:
+    r = jnp.clip(r, 0.0, 1.0)
+    return r * r * (3.0 - 2.0 * r)
+
+
+def cascade_wrench(quad: Quadrotor, gains: CascadeGains, g, xi: Array, jets) -> tuple[Array, Array]:
+    """homtrack's cascade (the notes of :mod:`homtrack.quadrotor`): thrust ``f`` (N) and body torque
+    ``M (3,)`` (N m) for one state ``g = (x, R)``, ``xi = (v, Omega) (6,)`` and the reference's jets."""
+    (F, F1, F2), f, b3, b3_dot, omega = _outer_loop(quad, gains.kx, gains.kv, g, xi, jets)
+    _, R = g
+    b3c, b3c1, b3c2 = _unit_jets(F, F1, F2)
+    u = thrust_direction_force(b3, b3_dot, b3c, jnp.cross(b3c, b3c1), jnp.cross(b3c, b3c2), gains.kp, gains.kd)
+    w_par = omega @ b3
+    w_perp = omega - w_par * b3
+    wdot_perp = jnp.cross(b3, u - w_par * w_perp)
+    # yaw on S^1 about the actual thrust axis, whose second derivative the inner loop just set
+    b3_ddot = -(b3_dot @ b3_dot) * b3 + u
+    hj = _heading_jets(jets[1])
+    (b1c, b2c), (b1c1, b2c1), (b1c2, _) = _frame_jets((b3, b3_dot, b3_ddot), hj)
+    b1 = R[:, 0]
+    phi = jnp.arctan2(b1 @ b2c, b1 @ b1c)
+    phi_dot = w_par - b1c1 @ b2c
+    # The heading frame, and its derivatives even more, blow up as b3 turns towards the heading
+    # (|b3 x h| -> 0): there the yaw loop hands over smoothly to damping the spin about b3.
+    w = _smoothstep((jnp.sum(jnp.cross(b3, hj[0]) ** 2) - YAW_GATE[0]) / (YAW_GATE[1] - YAW_GATE[0]))
+    yaw = -gains.k_psi * jnp.sin(phi) - gains.k_psi_d * phi_dot + b1c2 @ b2c + b1c1 @ b2c1
+    wdot_par = jnp.where(w > 0, w * jnp.where(w > 0, yaw, 0.0), 0.0) - (1.0 - w) * gains.k_psi_d * w_par
+    Om = xi[3:]
+    J = jnp.asarray(quad.J)
+    Om_dot = R.T @ (wdot_perp + wdot_par * b3)
+    return f, J * Om_dot + jnp.cross(Om, J * Om)
+
+
+def lee_wrench(quad: Quadrotor, gains: LeeGains, g, xi: Array, jets) -> tuple[Array, Array]:
+    """Lee, Leok & McClamroch (2010), the geometric controller on SE(3): ``f = F_d . R e3``, and
+    ``M = -J (kR e_R + kOmega e_Omega) + Omega x J Omega - J (hat(Omega) R^T R_c Omega_c - R^T R_c
+    Omega_c_dot)`` with ``R_c = [b1_c, b3_c x b1_c, b3_c]``, ``b3_c = F_d / |F_d|``, and
+    ``Omega_c, Omega_c_dot`` from the closed-form derivatives of ``R_c``."""
+    (F, F1, F2), f, _, _, _ = _outer_loop(quad, gains.kx, gains.kv, g, xi, jets)
+    _, R = g
+    b3j = _unit_jets(F, F1, F2)
+    Rc, Om_c, Om_c_dot = _attitude_jets(b3j, _heading_jets(jets[1]))
+    Om = xi[3:]
+    J = jnp.asarray(quad.J)
+    eR = 0.5 * vee(Rc.T @ R - R.T @ Rc)
+    E = R.T @ Rc
+    eOm = Om - E @ Om_c
+    M = -J * (gains.kR * eR + gains.kOmega * eOm) + jnp.cross(Om, J * Om) - J * (jnp.cross(Om, E @ Om_c) - E @ Om_c_dot)
+    return f, M
+
+
+CONTROLLERS = {"homtrack": (cascade_wrench, CascadeGains), "lee": (lee_wrench, LeeGains)}
