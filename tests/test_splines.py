@@ -335,3 +335,16 @@ def test_the_closed_loops_track_a_spline_from_1000_random_states():
     sout = hs.simulate(sref, q0, qd0, kp=4.0, kd=4.0, t_final=18.0, dt=1e-2, save_every=100)
     assert float(jnp.abs(sout.q[-1] - sout.q_d[-1]).max()) < 1e-6
     assert float(jnp.abs(sout.qd_dot[-1]).max()) > 1e-2
+
+
+def test_the_package_keeps_its_names():
+    """Every function and class of the family is importable from ``homtrack.splines`` as the
+    object its submodule defines."""
+    import homtrack.splines as S
+    from homtrack.splines import basis, curve, fit, group, sphere, timing
+
+    for module in (basis, curve, fit, group, sphere, timing):
+        for name, obj in vars(module).items():
+            if getattr(obj, "__module__", None) == module.__name__:
+                assert getattr(S, name) is obj, name
+    assert S.retime is timing.retime and S.GroupSpline is group.GroupSpline
