@@ -1,0 +1,180 @@
+"""The quadrotor: homtrack's cascade (Corollary 1 on the thrust direction in S^2) against Lee
+2010's SE(3) controller, rotor limits on."""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from homtrack.core.integrators import RK4
+from homtrack.lie.control import errors as group_errors
+from homtrack.lie.groups import SO3
+from homtrack.lie.plant import rkmk_step
+from homtrack.quadrotor import GROUP as QUADROTOR_GROUP
+from homtrack.quadrotor import CascadeGains, Circle, LeeGains, Quadrotor, cascade_wrench, flat_state, lee_wrench
+from homtrack.study.metrics import Settings, modal_norm
+from homtrack.study.perturbations import Loop, Perturbations
+from homtrack.study.systems.base import System, _group_measure, _perturbed_scan, _reference_rows, _rigid_bodies
+
+
+QUADROTOR_CONTROLLERS = {
+    "homtrack": "cascade: Lee's thrust, Corollary 1 on the thrust direction in S^2, yaw on S^1 (Welde & Kumar 2024)",
+    "lee": "geometric SE(3) controller, rotorpy SE3Control's gains (Lee, Leok & McClamroch 2010)",
+    "homtrack_lee_yaw": "the cascade with Lee's attitude gains on its yaw loop too (the same linearisation as lee)",
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class QuadrotorSystem(System):
+    """The quadrotor of :mod:`homtrack.quadrotor` (the Hummingbird, rotor limits always on)
+    tracking a :class:`~homtrack.quadrotor.Circle`: homtrack's cascade against Lee 2010 on the
+    same plant and outer loop.
+
+    Every controller has Lee's position gains (rotorpy ``SE3Control``), and the cascade's
+    thrust-direction loop Lee's attitude gains (``kp = kR``, ``kd = kOmega``), so the position
+    and tilt modes of the linearisation at hover are the same (:meth:`closed_loop_matrix`; the
+    tests check it). The cascade's yaw loop keeps its own gains (``k_psi, k_psi_d = 100, 20``:
+    a double mode at -10 1/s, against Lee's -23.3 on yaw); ``homtrack_lee_yaw`` gives it Lee's,
+    which makes the whole linearisation Lee's. The errors are on
+    R^3 x SO(3): ``|(x - x_d, log(R_d^T R))|`` and ``|(v - v_d, Omega - R^T R_d Omega_d)|``, with
+    ``R_d, Omega_d`` the flatness map's. A disturbance is a world force (N) and a body torque
+    (N m), six channels; a mismatch scales the mass and the three moments; ``saturation`` is
+    the rotors' thrust limit (N per rotor, the vehicle's own by default), which the mixer knows;
+    the saturation duty counts the steps where a rotor sits at a limit.
+    """
+
+    reference: Any = Circle()
+    quad: Quadrotor = Quadrotor()
+    lee_gains: LeeGains = LeeGains()
+    position_spread: float = 0.5
+    name: str = "quadrotor"
+
+    @property
+    def controllers(self):
+        return QUADROTOR_CONTROLLERS
+
+    @property
+    def gains(self) -> dict[str, Any]:
+        """Each controller's gains: Lee's position and attitude gains for all, the cascade's own
+        yaw loop (:class:`~homtrack.quadrotor.CascadeGains`) or Lee's attitude gains on yaw."""
+        lee = self.lee_gains
+        shared = dict(kx=lee.kx, kv=lee.kv, kp=lee.kR, kd=lee.kOmega)
+        return {"homtrack": CascadeGains(**shared), "lee": lee,
+                "homtrack_lee_yaw": CascadeGains(**shared, k_psi=lee.kR, k_psi_d=lee.kOmega)}
+
+    def sample(self, key, num, speed):
+        """Positions ``x_d(0) + N(0, position_spread^2)`` (m), attitudes uniform on SO(3) (upside
+        down included), velocities (m/s) and body rates (rad/s) ``N(0, speed^2)`` per component."""
+        kx, kg, kv = jax.random.split(key, 3)
+        x0 = self.reference.position(jnp.asarray(0.0))
+        x = x0 + self.position_spread * jax.random.normal(kx, (num, 3))
+        return (x, SO3().random(kg, (num,))), speed * jax.random.normal(kv, (num, 6))
+
+    @functools.cached_property
+    def _eigenvalues(self) -> np.ndarray:
+        return self.controller_eigenvalues("homtrack")
+
+    def linearised_eigenvalues(self):
+        """Of the cascade's closed loop at hover (computed: the position loop through the tilt
+        has no closed form here)."""
+        return self._eigenvalues
+
+    @property
+    def force_dim(self):
+        return 6
+
+    @property
+    def model_dim(self):
+        return 4
+
+    def valid_model(self, scales):
+        return _rigid_bodies(self.quad.J, scales[:, -3:])
+
+    def config_from_lists(self, g):
+        return tuple(jnp.asarray(x) for x in g)
+
+    def vehicle(self, perturbations: Perturbations) -> Quadrotor:
+        """The vehicle under ``perturbations.saturation`` (N per rotor) if set."""
+        if perturbations.saturation_norm:
+            raise ValueError(f"saturation_norm does not apply to {self.name}: its saturation is a thrust limit per rotor")
+        if perturbations.saturation is None:
+            return self.quad
+        weight = self.quad.mass * self.quad.gravity / 4.0
+        if perturbations.saturation <= weight:
+            raise ValueError(f"saturation (the rotors' thrust limit, N per rotor) must exceed a quarter of the weight, "
+                             f"{weight:.4g} N, for {self.name}, got {perturbations.saturation}")
+        return dataclasses.replace(self.quad, speed_limits=(self.quad.speed_limits[0],
+                                                            math.sqrt(perturbations.saturation / self.quad.k_eta)))
+
+    def _thrusts(self, controller, quad):
+        gains = self.gains[controller]
+        wrench = cascade_wrench if isinstance(gains, CascadeGains) else lee_wrench
+        return lambda g, xi, jets: quad.mix(*wrench(quad, gains, g, xi, jets))
+
+    def closed_loop_field(self, controller):
+        """Hovering at the reference's initial point and yaw (its jets frozen): ``g = (x_d + a_x,
+        R_d exp(a_R))``, ``xi = b``; to first order ``a_dot = b``."""
+        t0 = jnp.asarray(0.0)
+        jets = ((self.reference.position(t0),) + (jnp.zeros(3),) * 4, (self.reference.yaw(t0), 0.0 * t0, 0.0 * t0))
+        R_d = flat_state(self.quad, jets)["R"]
+        thrusts = self._thrusts(controller, self.quad)
+
+        def field(x):
+            a, b = x[:6], x[6:]
+            g = QUADROTOR_GROUP.retract((jets[0][0], R_d), a)
+            return jnp.concatenate([b, self.quad.acceleration(g, b, thrusts(g, b, jets))])
+
+        return field, 6
+
+    def measure(self, y, key, sigma):
+        """``(x + n_x, R exp(n_R))`` and ``xi + n'``, every ``n`` i.i.d. ``N(0, sigma^2)``."""
+        return _group_measure(QUADROTOR_GROUP, y, key, sigma)
+
+    def _run(self, controller, settings, perturbations, state, draws):
+        loop = perturbations.loop(settings.dt)
+        return _quadrotor_run(self, controller, settings, loop, self.vehicle(perturbations),
+                              _reference_rows(self.reference, settings), *state, draws)
+
+
+@functools.partial(jax.jit, static_argnames=("system", "controller", "settings", "quad"))
+def _quadrotor_run(system: QuadrotorSystem, controller, settings: Settings, loop: Loop,
+                   quad: Quadrotor, table, g0, xi0, draws):
+    ref, dt = system.reference, settings.dt
+    thrusts = system._thrusts(controller, quad)
+    lo, hi = quad.thrust_limits
+    J = jnp.asarray(quad.J)
+
+    def control(ctx, y):
+        T = thrusts(*y, ctx)
+        return T, jnp.any((T <= lo + 1e-9 * hi) | (T >= hi * (1.0 - 1e-9)))
+
+    def field(draw):
+        scale = draw["model"]
+        return lambda c, s, T: quad.acceleration(*s, T, mass=quad.mass * scale[0], J=J * scale[1:],
+                                                 disturbance=draw["disturbance"])
+
+    form = system.rate_form
+
+    def errors_at(jets, g, xi):
+        flat = flat_state(system.quad, jets)
+        g_d, xi_d = (jets[0][0], flat["R"]), jnp.concatenate([jets[0][1], flat["Omega"]])
+        e, xi_e = group_errors(QUADROTOR_GROUP, g, xi, g_d, xi_d)
+        log_e = QUADROTOR_GROUP.log(e)
+        err = jnp.linalg.norm(log_e, axis=-1)
+        verr = jnp.linalg.norm(xi_e, axis=-1)
+        # off to infinity in R^3 counts as divergence, like a runaway speed
+        return err, jnp.maximum(verr, jnp.where(err > settings.diverge, err, 0.0)), modal_norm(log_e, xi_e, form)
+
+    def advance(vector_field, context, y):
+        return rkmk_step(RK4, QUADROTOR_GROUP, lambda c, a, b: vector_field(c, (a, b)), context, *y, dt)
+
+    return _perturbed_scan(loop, settings, table, draws, (g0, xi0), jnp.zeros(xi0.shape[:-1] + (4,)),
+                           control=control, field=field, noisy=lambda y, key: system.measure(y, key, loop.noise),
+                           advance=advance, measure=lambda ctx, y: errors_at(ctx, *y),
+                           effort=lambda y, u: jnp.linalg.norm(u, axis=-1), errors=lambda t, g, xi: errors_at(ref(t), g, xi))
