@@ -5,6 +5,7 @@
   Lee-Leok-McClamroch, Maithripala, local coordinates);
 * :mod:`~homtrack.study.metrics`: per-state metrics, outcomes, decay rates, confidence intervals;
 * :mod:`~homtrack.study.engine`: :func:`study` and :func:`replay`;
+* :mod:`~homtrack.study.cells`: :func:`run_cell`, one controller on N states in chunks;
 * :mod:`~homtrack.study.shards`: shards, checkpoints, and where they run (threads, devices, Dask);
 * :mod:`~homtrack.study.grid`: gain sweeps (``homtrack sweep``);
 * :mod:`~homtrack.study.report`: the Markdown report.
@@ -12,7 +13,8 @@
 ``homtrack verify`` on the command line calls :func:`study`; ``homtrack sweep`` calls :func:`sweep_gains`.
 """
 
-from homtrack.study.engine import reduce_plan, replay, run_cell, study, sweep
+from homtrack.study.cells import run_cell
+from homtrack.study.engine import reduce_plan, replay, study, sweep
 from homtrack.study.grid import markdown_sweep, sweep_gains
 from homtrack.study.metrics import OUTCOMES, Settings, classify, clopper_pearson, decay_rate, settled, summarise
 from homtrack.study.perturbations import Perturbations

@@ -5,76 +5,26 @@ invariant measure, velocities Gaussian with a chosen speed scale), rolls every c
 system (:mod:`homtrack.study.systems`) out on the same states, classifies each rollout
 (:mod:`homtrack.study.metrics`) and writes the report (:mod:`homtrack.study.report`) and the
 replay files of the worst states (:func:`replay`). States are processed in cache-sized chunks,
-on one thread per CPU, with a progress bar.
+on one thread per CPU, with a progress bar (:func:`~homtrack.study.cells.run_cell`).
 """
 
 from __future__ import annotations
 
-import concurrent.futures
 import dataclasses
 import functools
 import json
-import os
 from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from homtrack.core.driver import Progress
+from homtrack.study.cells import run_cell
 from homtrack.study.metrics import OUTCOMES, Settings, classify, settled, summarise
 from homtrack.study.perturbations import Perturbations, fingerprint
 from homtrack.study.report import markdown_report
 from homtrack.study.shards import SHARD_SIZE, Checkpoint, Plan, Tally, gather, run_plans, states_at, system_for
 from homtrack.study.systems import SYSTEMS, System
-
-
-def run_cell(system: System, controller: str, settings: Settings, state, *, progress: bool = True,
-             label: str = "", perturbations: Perturbations = Perturbations(),
-             draws: dict | None = None, threads: int | None = None, device=None) -> dict[str, np.ndarray]:
-    """All metrics for ``state`` (N states) under ``controller``, in chunks of ``settings.chunk``,
-    with ``perturbations`` and their per-state ``draws`` (:meth:`Perturbations.draws`; any
-    missing entry is the nominal one: no disturbance, the model's plant).
-
-    Every chunk has ``settings.chunk`` states (a short one is padded by repeating its first
-    state), so a (system, controller, settings) compiles once whatever N: a replay of a few
-    saved states reuses the study's compilation. The chunks after the first run on ``threads``
-    threads (default one per CPU); with ``device``, on that device."""
-    g, xi = state
-    n = xi.shape[0]
-    draws = {**system.nominal_draws(n), **(draws or {})}
-    bar = Progress(n, label or controller) if progress and n > settings.chunk else None
-    chunks = []
-    for start in range(0, n, settings.chunk):
-        sl = slice(start, min(n, start + settings.chunk))
-        chunk = (jax.tree_util.tree_map(lambda a: a[sl], g), xi[sl], {k: jnp.asarray(v)[sl] for k, v in draws.items()})
-        m = sl.stop - sl.start
-        if m < settings.chunk:
-            pad = lambda a: jnp.concatenate([a, jnp.repeat(a[:1], settings.chunk - m, 0)])  # noqa: E731
-            chunk = jax.tree_util.tree_map(pad, chunk)
-        chunks.append((chunk, m))
-
-    def run(chunk):
-        if device is not None:
-            chunk = jax.device_put(chunk, device)
-        return system.run(controller, settings, chunk[:2], perturbations=perturbations, draws=chunk[2])
-
-    # The first chunk compiles; the rest run on one thread per CPU (XLA runs each call on its
-    # calling thread), in order.
-    pieces = [run(chunks[0][0])]
-    if bar is not None:
-        bar.update(chunks[0][1])
-    if (threads or os.cpu_count() or 1) == 1:
-        pieces += [run(c) for c, _ in chunks[1:]]
-        return {k: np.concatenate([p[k][:m] for p, (_, m) in zip(pieces, chunks)]) for k in pieces[0]}
-    with concurrent.futures.ThreadPoolExecutor(threads or os.cpu_count() or 1) as pool:
-        done = chunks[0][1]
-        for out, (_, m) in zip(pool.map(lambda c: run(c[0]), chunks[1:]), chunks[1:]):
-            pieces.append(out)
-            done += m
-            if bar is not None:
-                bar.update(done)
-    return {k: np.concatenate([p[k][:m] for p, (_, m) in zip(pieces, chunks)]) for k in pieces[0]}
 
 
 class _LazyStates:

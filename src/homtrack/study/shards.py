@@ -48,6 +48,7 @@ import numpy as np
 from homtrack import __version__
 from homtrack.core.driver import Progress
 from homtrack.core.xla import accepted_flags
+from homtrack.study.cells import run_cell
 from homtrack.study.metrics import Settings
 from homtrack.study.perturbations import Perturbations
 from homtrack.study.systems import SYSTEMS, System
@@ -167,8 +168,6 @@ def compute_shard(plan: Plan, si: int, s: int, *, device=None, guard=None) -> di
     Controllers run in an order rotated by the shard index, so threads that start on different
     shards want different programs first; ``guard(plan, controller, device)`` (a context
     manager) may serialise each program's first, compiling, run."""
-    from homtrack.study.engine import run_cell
-
     system = plan.system_object()
     state, draws = plan.shard_inputs(si, s)
     out = {f"draws/{k}": np.asarray(v) for k, v in draws.items()}
