@@ -22,16 +22,9 @@ PYTEST_RUN := $(PY) -m pytest -n $(PYTEST_WORKERS) --dist loadfile --no-loadscop
 
 .PHONY: install demo test test-fast docs bench clean
 
-# The test suite builds the docs site, drives MuJoCo and rotorpy and starts a Dask LocalCluster,
-# so the docs, mujoco, rotorpy and dask extras are part of every install.
-# uv installs the same versions as pip in a fraction of the time; pip is the fallback.
-# Bytecode is not compiled at install (`make install` from a fresh clone: 10.9 s against 25.7 s
-# with uv's --compile-bytecode, 2026-12-22): the suite's processes import about a fifth of
-# site-packages' modules. Python compiles a module the first time a process imports it instead,
-# into $(VENV)/pycache, for the commands below, even where PYTHONDONTWRITEBYTECODE is set (as on
-# this machine: without any cache every new process, and the suite starts dozens, imports at half
-# speed). The suite's imports took 10.5 s the first time, 3.7-3.8 s after (4.0-4.6 s with the
-# install's bytecode). The source tree stays free of __pycache__.
+# The suite builds the docs, drives MuJoCo and rotorpy and starts a Dask cluster: those extras are
+# part of every install. uv installs (pip is the fallback); bytecode is compiled on first import
+# into $(VENV)/pycache rather than at install, which keeps the source tree free of __pycache__.
 SUITE_EXTRAS := ".[dev,docs,mujoco,dask,rotorpy]"
 BENCH_EXTRAS := ".[dev,bench]"
 INSTALL = $(PY) -m uv pip install --quiet --python $(PY) -e $(1) || \
@@ -41,7 +34,7 @@ export PYTHONDONTWRITEBYTECODE :=
 
 $(STAMP): pyproject.toml
 	@test -x $(PY) || test -n "$(PYTHON)" || { echo "homtrack needs CPython 3.12 or newer with venv and ensurepip;" \
-		"none found on PATH (python3.13, python3.12, python3) or in $(PYENV_ROOT)/versions." \
+		"none found on PATH (python3.12, python3.13, python3) or in $(PYENV_ROOT)/versions." \
 		"Install one, or name it: make PYTHON=/path/to/python3.12 $(MAKECMDGOALS)"; exit 1; }
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet uv
@@ -68,10 +61,12 @@ test-fast: install
 docs: install
 	NO_MKDOCS_2_WARNING=1 $(VENV)/bin/mkdocs build --strict
 
-# Benchmarks against solve_ivp, numpy RK4 and a numba kernel; writes bench/results.json.
+# Benchmarks against solve_ivp, numpy RK4 and a numba kernel (bench/results.json), then the
+# compilation cache's first and second runs of the CLI (bench/compile_cache.json).
 bench: install
 	$(call INSTALL,$(BENCH_EXTRAS))
 	$(PY) bench/bench.py
+	$(PY) bench/compile_cache.py --json bench/compile_cache.json
 
 clean:
 	rm -rf $(VENV) out site .cache .pytest_cache .hypothesis

@@ -56,27 +56,18 @@ def _set_up_test_process():
     import homtrack  # noqa: F401  (also enables x64; imported here to fail fast)
 
     # Tracing allocates many short-lived Python objects, and the cyclic collector's young
-    # generation runs every 700 allocations by default. The imports' objects are frozen out of it
-    # and it runs every 100 000. Measured on tests/test_general.py (51 tests, one process,
-    # 2026-12-22, with the traceback setting above): tracing 22.3 -> 18.6 s, the file 100.5 ->
-    # 93.1 s.
+    # generation runs every 700 allocations by default: the imports' objects are frozen out of it
+    # and it runs every 100 000 (tracing about a sixth shorter; docs/performance.md).
     gc.freeze()
     gc.set_threshold(100_000, 50, 1000)
 
-    # Every lowering creates an MLIR context with JAX's dialects loaded, 5 ms each; the suite
-    # lowers about 6400 programs per run (each eager operation at a new shape is one). Here a
-    # thread reuses its context for MLIR_CONTEXT_USES lowerings: MLIR keeps a context's interned
-    # types, attributes and locations (constants included) until it is freed, so a context is
-    # replaced after that many, which bounds what it holds. Per thread, so no two threads build IR
-    # in one context at once; and a lowering that starts while another is building IR on the same
-    # thread (a lowering rule that traces a function that computes eagerly) gets a fresh context,
-    # since MLIR's Python bindings would put its operations at the outer lowering's insertion
-    # point. The context holds nothing that reaches the compiled program. Measured 2026-12-22 on
-    # tests/test_general.py (994 programs, one process): lowering 16.0 s -> 9.8 s, peak memory
-    # 2.0 GB -> 0.9 GB; a whole run's lowering 115 s -> 58-66 s of worker time.
-    # HOMTRACK_TEST_FRESH_MLIR=1 turns this off. It goes through JAX's private modules, which a
-    # JAX release may change (pyproject does not pin JAX): then the suite warns and lowers as JAX
-    # does, only slower.
+    # Every lowering creates an MLIR context with JAX's dialects loaded (milliseconds each, thousands
+    # of lowerings a run): a thread reuses one for MLIR_CONTEXT_USES lowerings, then replaces it,
+    # which bounds what its interned types and attributes hold. Per thread, so no two threads build
+    # IR in one context; a lowering nested in another on the same thread gets a fresh context,
+    # since MLIR's bindings would insert its operations at the outer one's insertion point. Nothing
+    # in the context reaches the compiled program. HOMTRACK_TEST_FRESH_MLIR=1 turns this off; a JAX
+    # release without the private names it patches gets a warning and JAX's own behaviour.
     MLIR_CONTEXT_USES = 256
     if os.environ.get("HOMTRACK_TEST_FRESH_MLIR") != "1":
         _patch_mlir_contexts(MLIR_CONTEXT_USES)
@@ -252,21 +243,17 @@ def fast_first(cases, ids=None, *, several: bool = False):
 
 
 # --- scheduling: one worker per test file, the longest files first ---------------------------
-# With `--dist loadfile` (the Makefile's) every test of a file runs on one worker, so the tests
-# of a file that run the same system at the same shapes share its compiled programs; `--dist
-# load` had split a file's tests between the two workers, each compiling them. Files go out
-# longest first (seconds of one full run, 2 workers, at the optimisation levels above, measured
-# 2026-12-22; a file not listed counts 2 s), so that the two workers finish close together
-# instead of one idling through the last long file (after the files with `optimized` tests, which
-# go first; see pytest_collection_modifyitems). Within a file the order is kept, but for the
-# `optimized` tests, which go first.
+# With `--dist loadfile` (the Makefile's) every test of a file runs on one worker, so a file's
+# tests share their compiled programs. Files go out longest first (seconds of one full run; a file
+# not listed counts 2 s) so the two workers finish together, after the files holding `optimized`
+# tests (pytest_collection_modifyitems); within a file the `optimized` tests go first.
 _FILE_SECONDS = {
     "test_verify.py": 141, "test_general.py": 85, "test_shards.py": 76, "test_quadrotor.py": 75,
     "test_cli_and_examples.py": 68, "test_docs.py": 65, "test_simulate.py": 48,
     "test_general_montecarlo.py": 47, "test_robustness.py": 42, "test_splines.py": 41, "test_lift.py": 33,
     "test_mujoco.py": 30, "test_bench.py": 25, "test_lie_simulate.py": 24, "test_satellite.py": 22,
     "test_quadrotor_rotorpy.py": 20, "test_trust.py": 19, "test_lie_groups.py": 15, "test_compile_levels.py": 9,
-    "test_tracker.py": 7, "test_controller.py": 6, "test_so.py": 6, "test_lie_control.py": 4, "test_navigation.py": 4,
+    "test_cache.py": 50, "test_tracker.py": 7, "test_controller.py": 6, "test_so.py": 6, "test_lie_control.py": 4, "test_navigation.py": 4,
 }
 
 
@@ -275,12 +262,9 @@ def _is_optimized(item) -> bool:
 
 
 def pytest_collection_modifyitems(config, items):
-    # Within a file the `optimized` tests go first, so a program they share with a sibling is
-    # compiled at the default optimisation and the sibling reuses it (optimisation level per test, below).
-    # The files that hold `optimized` tests go before the others: each drops the worker's cached
-    # programs first, which takes longer the more it has compiled (in one whole run, 2026-12-19:
-    # 9-11 s of set-up for test_satellite's and test_compile_levels' first tests late in the run,
-    # 0.4-1.1 s for test_quadrotor's and test_general_montecarlo's earlier).
+    # `optimized` tests first within a file, so a program they share with a sibling is compiled at
+    # the default optimisation and reused; files holding them first, since each drops the worker's
+    # cached programs, which costs more the more it has compiled.
     optimized_files = {item.path for item in items if _is_optimized(item)}
     items.sort(key=lambda item: (item.path not in optimized_files, -_FILE_SECONDS.get(item.path.name, 2),
                                  str(item.path), not _is_optimized(item)))

@@ -1,9 +1,8 @@
 """The command line and the example scripts run, and produce what they claim.
 
 The demos and examples run in this process (``homtrack.cli.main``, ``runpy``), so that they share
-its imports and whatever it has compiled: the file took 67 s so, against 113 to 126 s with a
-process each (2026-12-18). The installed entry point and an argument error run in a process of
-their own."""
+its imports and whatever it has compiled (about half the file's time with a process each). The
+installed entry point and an argument error run in a process of their own."""
 
 import json
 import os

@@ -82,9 +82,8 @@ def test_the_key_pages_are_among_those_run():
 
 
 # Each page runs in this test process, as a ``__main__`` script in a namespace of its own and an
-# empty working directory, so the pages share the worker's imports and compiled programs. Run
-# alone (2026-12-19, one process): 73.5 s for the 11 pages against 92.4 s in one fresh
-# interpreter started for them. A Dask page's LocalCluster spawns worker processes, which import
+# empty working directory, so the pages share the worker's imports and compiled programs (a fifth
+# faster than a fresh interpreter for them). A Dask page's LocalCluster spawns worker processes, which import
 # the test process's main module: xdist's ``-c`` command or pytest's ``__main__``, neither of
 # which reruns anything.
 @pytest.mark.slow

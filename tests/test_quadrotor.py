@@ -153,9 +153,8 @@ def test_1000_random_attitudes_recover_with_rotor_limits_on():
     # Attitudes uniform on SO(3) (upside down included), 0.5 m / 0.5 m/s / 1 rad/s spreads, the
     # Hummingbird's rotor limits (0-1500 rad/s) on. "Recover": position error < 0.02 m and
     # attitude error < 0.02 rad from t = 10 s to the end (12 s). Lee 2010 runs the same states.
-    # dt = 1e-2, the study's step: the worst final errors were 2e-7 m and 8e-8 rad (Lee: 3e-5,
-    # 6e-5) against 9e-8, 5e-8 (6e-7, 1.4e-6) at 4e-3, far inside the 0.02 of "recovered"; the
-    # two rollouts took 20 s instead of 29, alone (2026-12-22).
+    # dt = 1e-2, the study's step: the worst final errors stay far inside the 0.02 of "recovered"
+    # (within 1e-4 for both controllers, as at dt = 4e-3).
     x0, v0, R0, Om0 = Q.random_states(jax.random.key(0), 1000)
     recovered = {}
     for controller in ("homtrack", "lee"):

@@ -56,8 +56,8 @@ def _fly(controller, R0, Omega0, x0):
 def test_homtrack_flies_rotorpys_multirotor_from_random_attitudes_including_upside_down():
     # Two of the attitudes of homtrack's own 1000-state test (which establishes recovery from
     # random attitudes on homtrack's plant, itself rotorpy's by the test above), on rotorpy's plant
-    # and loop: state 0 of the draw and the most upside-down of its first 50. rotorpy's loop takes
-    # about 1.5 s per simulated second here (2026-12-22: three flights, 22.8 s).
+    # and loop: state 0 of the draw and the most upside-down of its first 50 (rotorpy's own loop
+    # takes about 1.5 s per simulated second, so two flights, not more).
     x0, _, R0, Om0 = (np.asarray(a) for a in Q.random_states(jax.random.key(0), 50, around=(0.0, 0.0, 2.0)))
     picks = [0, int(np.argmin(R0[:, 2, 2]))]
     assert R0[picks[-1], 2, 2] < -0.95

@@ -56,9 +56,7 @@ def test_simulated_error_matches_independent_integration_of_error_system(n, ref)
 @pytest.mark.optimized
 def test_invariants_hold_to_round_off_over_1e5_steps():
     # The reference, chunk and sampling of the error-system test above, which reuses this run's
-    # compiled blocks (1000 steps, a sample every 50). `optimized`: 10^5 steps are runtime-bound
-    # (this file and test_lie_simulate.py alone, one process: 92-104 CPU-seconds against 106-112
-    # with both 10^5-step tests at the low level, 2026-12-22).
+    # compiled blocks (1000 steps, a sample every 50). `optimized`: 10^5 steps are runtime-bound.
     ref = PoleToPole(omega=1.1)
     q0, qd0 = hs.random_states(jax.random.key(11), 6, 2, speed_std=4.0)
     out = hs.simulate(ref, q0, qd0, kp=2.0, kd=0.5, t_final=100.0, dt=1e-3, save_every=50)

@@ -65,11 +65,9 @@ def _closed_loop_field(space, design, actual):
 UNROLL_STAGES = False
 # States per chunk: a quarter of the corollaries' 1024. Each chunk's intermediates (a Jacobian
 # of the constraint, a Gram matrix, jets of the action per state) are arrays of the chunk's width
-# between XLA's kernels, and at 1024 states they outgrow the cache. Measured side by side in one
-# process (N = 10^4, ns per state-step, medians of 5-7, 2026-12-22): SO(3) in R^9 2702 -> 2051,
-# the heavy top 4862 -> 4184, V_2(R^4) 1000 -> 773. At N = 10^3 (chunks of 500 before) SO(3)
-# 2256 -> 2036, but the heavy top 3-12% slower in three pairs: each chunk-step also has a fixed
-# cost, and the best width depends on the space (docs/performance.md).
+# between XLA's kernels, and at 1024 states they outgrow the cache (a quarter to a fifth fewer ns
+# per state-step at N = 10^4 on SO(3), the heavy top and V_2(R^4)); each chunk-step also has a
+# fixed cost, so the best width depends on the space (docs/performance.md).
 CHUNK = 256
 
 
@@ -128,9 +126,8 @@ def lift_table(space: HomogeneousSpace, reference, g0: Array, t0: Array, dt: Arr
     offsets = jnp.asarray([0.0, 0.25, 0.5, 1.0])
     per_step = jnp.asarray([[0, 1, 2], [0, 2, 3]])  # the offsets each lift step (dt/2, dt) samples
 
-    # lax.map, not vmap: one traced copy either way. vmap (its inverses would be core.linalg's
-    # elimination, no LAPACK call) compiled 1-2 s longer, and the table ran 7% faster on
-    # `pointing` and 40% slower on the heavy top (2026-12-20).
+    # lax.map, not vmap: one traced copy either way, and vmap compiles 1-2 s longer and runs the
+    # heavy top's table much slower.
     def step(g, k):
         t = t0 + k * dt
         jets = jax.vmap(reference)(t + dt * offsets)
