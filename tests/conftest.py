@@ -57,7 +57,7 @@ def _set_up_test_process():
 
     # Tracing allocates many short-lived Python objects, and the cyclic collector's young
     # generation runs every 700 allocations by default: the imports' objects are frozen out of it
-    # and it runs every 100 000 (tracing about a sixth shorter; docs/performance.md).
+    # and it runs every 100 000 (tracing about a sixth shorter on tests/test_general.py).
     gc.freeze()
     gc.set_threshold(100_000, 50, 1000)
 
