@@ -8,12 +8,15 @@ site_description: >-
 docs_dir: docs
 site_dir: site
 strict: true
+# page.html, not page/index.html: the site works opened from the file system as well as served.
+use_directory_urls: false
 
 # docs/hooks.py builds MathJax into the site when django-static-mathjax is installed.
 hooks:
   - docs/hooks.py
 exclude_docs: |
   /hooks.py
+  /screenshots.py
   *.json
 
 validation:
@@ -85,13 +88,14 @@ nav:
       - "Example: quickstart": examples/quickstart.md
       - "Example: your own loop": examples/your_own_loop.md
       - "Example: define a space": examples/define_a_space.md
-  - S^n: sphere.md
-  - Lie groups and the aerial robot: lie.md
-  - The satellite: satellite.md
-  - The quadrotor: quadrotor.md
-  - MuJoCo models: mujoco.md
-  - References from waypoints: splines.md
-  - Define your own space: tutorial_new_space.md
+  - Systems:
+      - S^n: sphere.md
+      - Lie groups and the aerial robot: lie.md
+      - The satellite: satellite.md
+      - The quadrotor: quadrotor.md
+      - MuJoCo models: mujoco.md
+      - References from waypoints: splines.md
+      - Define your own space: tutorial_new_space.md
   - Verification study:
       - verification/index.md
       - S^2: verification/sphere/report.md

@@ -2,7 +2,8 @@
 
 * **MathJax, offline.** Formulas typeset without a network when MathJax is installed (below).
 * **Examples.** Each ``examples/*.py`` becomes a page ``examples/<name>.md`` showing its source,
-  so pages can link to the scripts the test suite runs.
+  so pages can link to the scripts the test suite runs; a page line ``<!-- example: NAME.py -->``
+  becomes that script's source, so a tutorial shows the code the suite runs, never a copy.
 * **Layout.** A wider content column (``stylesheets/homtrack.css``).
 * **Docstrings.** :class:`DocstringMarkup`, a Griffe extension, turns the docstrings' Sphinx
   roles into code spans and their doctests into code blocks.
@@ -38,7 +39,7 @@ STYLE = "stylesheets/homtrack.css"
 # demo transcripts long lines.
 STYLE_CSS = """.md-grid { max-width: 90rem; }
 .md-nav mjx-container > svg { vertical-align: -0.1em !important; }
-.md-typeset table:not([class]) { font-size: .6rem; }
+.md-typeset table:not([class]) { font-size: .66rem; }
 .md-typeset table:not([class]) td, .md-typeset table:not([class]) th { padding: .5em .8em; }
 """
 
@@ -109,6 +110,19 @@ def example_page(path: pathlib.Path) -> str:
         f"Run it from the repository root with `.venv/bin/python examples/{path.name}`; the test suite "
         f"runs it too.\n\n```python\n{path.read_text().rstrip()}\n```\n"
     )
+
+
+_INCLUDE = re.compile(r"^<!-- example: ([\w.-]+\.py) -->$", re.MULTILINE)
+
+
+def on_page_markdown(markdown, page, config, files):
+    def source(match):
+        path = EXAMPLES / match[1]
+        if not path.is_file():
+            raise ValueError(f"{page.file.src_path}: no example {match[1]!r} in {EXAMPLES}")
+        return f"```python\n{path.read_text().rstrip()}\n```"
+
+    return _INCLUDE.sub(source, markdown)
 
 
 def add_examples(files, config):

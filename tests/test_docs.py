@@ -133,32 +133,32 @@ class _Images(html.parser.HTMLParser):
 
 KEY_PAGES = {
     "index.html": ["homtrack", "make demo", 'class="arithmatex"'],
-    "sphere/index.html": ["Corollary 1", 'class="arithmatex"', "horizontal_lift"],
-    "lie/index.html": ["Corollary 2", "AerialRobot"],
-    "satellite/index.html": ["gyroscopic"],
-    "tutorial_new_space/index.html": ["HomogeneousSpace"],
+    "sphere.html": ["Corollary 1", 'class="arithmatex"', "horizontal_lift"],
+    "lie.html": ["Corollary 2", "AerialRobot"],
+    "satellite.html": ["gyroscopic"],
+    "tutorial_new_space.html": ["HomogeneousSpace", "TrackingDesign</span>", "x0^2 + x1^2 - x2^2 = -1"],
     "verification/index.html": ["Clopper-Pearson", "What this shows, honestly", "bullo_lewis"],
-    "verification/sphere/report/index.html": ["Verification study"],
-    "verification/so3/report/index.html": ["Verification study"],
-    "verification/aerial/report/index.html": ["Verification study"],
-    "performance/index.html": ["ns per state-step"],
-    "math_code/index.html": [],
-    "examples/quickstart/index.html": ["random_states"],
+    "verification/sphere/report.html": ["Verification study"],
+    "verification/so3/report.html": ["Verification study"],
+    "verification/aerial/report.html": ["Verification study"],
+    "performance.html": ["ns per state-step"],
+    "math_code.html": [],
+    "examples/quickstart.html": ["random_states"],
     "api/index.html": [],
     # Headings that mkdocstrings renders from the code, and text only the docstrings hold.
-    "api/sphere/index.html": ['id="homtrack.sphere.api.tracking_force"', 'id="homtrack.sphere.lift.SphereLift"',
+    "api/sphere.html": ['id="homtrack.sphere.api.tracking_force"', 'id="homtrack.sphere.lift.SphereLift"',
                               "Corollary 1, eq.", "Closed-loop rollouts of N initial states"],
-    "api/lie/index.html": ['id="homtrack.lie.api.tracking_torque"', 'id="homtrack.lie.aerial.AerialRobot"',
+    "api/lie.html": ['id="homtrack.lie.api.tracking_torque"', 'id="homtrack.lie.aerial.AerialRobot"',
                            'id="homtrack.lie.navigation.SO3Trace"'],
-    "api/satellite/index.html": ['id="homtrack.satellite.simulate"', 'id="homtrack.satellite.torque"'],
-    "api/quadrotor/index.html": ['id="homtrack.quadrotor.rotorpy.RotorpyController"', 'id="homtrack.quadrotor.closed_loop.simulate"',
+    "api/satellite.html": ['id="homtrack.satellite.simulate"', 'id="homtrack.satellite.torque"'],
+    "api/quadrotor.html": ['id="homtrack.quadrotor.rotorpy.RotorpyController"', 'id="homtrack.quadrotor.closed_loop.simulate"',
                                  'id="homtrack.quadrotor.flatness.flat_state"'],
-    "api/general/index.html": ['id="homtrack.general.space.HomogeneousSpace"', 'id="homtrack.general.closed_loop.simulate"'],
-    "api/study/index.html": ['id="homtrack.study.engine.study"', 'id="homtrack.study.metrics.clopper_pearson"'],
-    "api/core/index.html": ['id="homtrack.core.driver.run_blocks"', 'id="homtrack.core.so.so3_exp"',
+    "api/general.html": ['id="homtrack.general.space.HomogeneousSpace"', 'id="homtrack.general.closed_loop.simulate"'],
+    "api/study.html": ['id="homtrack.study.engine.study"', 'id="homtrack.study.metrics.clopper_pearson"'],
+    "api/core.html": ['id="homtrack.core.driver.run_blocks"', 'id="homtrack.core.so.so3_exp"',
                             'id="homtrack.core.integrators"', 'id="homtrack.core.cache.enable_compilation_cache"',
                             'id="homtrack.core.xla.accepted_flags"'],
-    "api/tools/index.html": ['id="homtrack.cli"', 'id="homtrack.plot"'],
+    "api/tools.html": ['id="homtrack.cli"', 'id="homtrack.plot"'],
 }
 
 
@@ -179,6 +179,18 @@ def test_site_builds_strictly(tmp_path: Path):
             # The Sphinx roles of the docstrings are dropped by docs/hooks.py.
             assert ":func:" not in text and ":mod:" not in text, f"{rel} shows a raw Sphinx role"
 
+    # A wrapped "Returns:" sentence is one return value, not one row per line.
+    for rel, name in (("api/sphere.html", "homtrack.sphere.api.tracking_force"),
+                      ("api/sphere.html", "homtrack.sphere.api.simulate"),
+                      ("api/lie.html", "homtrack.lie.api.tracking_torque"),
+                      ("api/lie.html", "homtrack.lie.api.simulate")):
+        text = (site / rel).read_text(encoding="utf-8")
+        start = text.index(f'id="{name}"')
+        section = text[start:text.index('id="homtrack.', start + 10)]
+        returns = section[section.index("Returns:"):]
+        body = returns[returns.index("<tbody>"):returns.index("</tbody>")]
+        assert body.count("<tr") == 1, f"{name}'s Returns table has {body.count('<tr')} rows"
+
     # Every image a page shows is in the site (the figures and the verification plots).
     shown = 0
     for page in site.rglob("*.html"):
@@ -195,7 +207,7 @@ def test_site_builds_strictly(tmp_path: Path):
 
     # Formulas typeset offline when MathJax is installed (django-static-mathjax); otherwise the
     # pages load it from a CDN.
-    scripts = (site / "sphere" / "index.html").read_text(encoding="utf-8")
+    scripts = (site / "sphere.html").read_text(encoding="utf-8")
     if importlib.util.find_spec("mathjax") is not None:
         assert (site / "javascripts" / "mathjax" / "tex-svg.js").is_file()
         assert "javascripts/mathjax/tex-svg.js" in scripts

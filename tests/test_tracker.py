@@ -1,4 +1,4 @@
-"""The trackers for a user's own loop (issue 13): the same force as the checked functions with the
+"""The trackers for a user's own loop: the same force as the checked functions with the
 simulation's lift, a 1 kHz zero-order-hold loop that converges, the pure step inside a user's jit."""
 
 import jax

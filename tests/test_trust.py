@@ -1,4 +1,4 @@
-"""Trust at the boundary (issue 13): no silent NaN, no wrong input accepted, right input not refused."""
+"""Trust at the boundary: no silent NaN, no wrong input accepted, right input not refused."""
 
 import dataclasses
 import warnings

@@ -64,7 +64,7 @@ def tracking_torque(
 
     Returns:
         ``tau = dL_g^* f``, ``(*batch, dim)``. Under the Euler-Poincare plant the errors obey
-        ``I xi_e_dot = ad*_{xi_e}(I xi_e) - zeta_P(e) - D xi_e``, ``e_dot = e xi_e``.
+            ``I xi_e_dot = ad*_{xi_e}(I xi_e) - zeta_P(e) - D xi_e``, ``e_dot = e xi_e``.
     """
     if not isinstance(group, LieGroup):
         raise ValueError(f"group must be a homtrack LieGroup, got {type(group).__name__}")
@@ -155,7 +155,7 @@ def simulate(
 
     Returns:
         :class:`~homtrack.lie.closed_loop.LieRollout` with ``t_final / (dt save_every) + 1`` samples,
-        the first being the initial state.
+            the first being the initial state.
     """
     if not isinstance(group, LieGroup):
         raise ValueError(f"group must be a homtrack LieGroup, got {type(group).__name__}")

@@ -58,7 +58,7 @@ def tracking_force(
 
     Returns:
         The force ``f`` (as a column vector), ``(*batch, n+1)``, tangent at ``q``. Under it the
-        error ``e = Rd^T q`` obeys :func:`error_dynamics`.
+            error ``e = Rd^T q`` obeys :func:`error_dynamics`.
     """
     kp = check.positive("kp", kp)
     kd = check.positive("kd", kd)
@@ -195,7 +195,7 @@ def simulate(
 
     Returns:
         :class:`SphereRollout` with ``T = t_final / (dt save_every) + 1`` samples, the first
-        being the initial state at ``t0``.
+            being the initial state at ``t0``.
     """
     kp = check.positive("kp", kp)
     kd = check.positive("kd", kd)
