@@ -368,3 +368,14 @@ def test_the_package_keeps_its_names_and_leaves_the_rotorpy_bridge_unloaded():
             "('RotorpyController', 'vehicle_from_params', 'hover_flight'))\n")
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert res.returncode == 0, res.stderr[-2000:]
+
+
+def test_the_thrust_direction_error_is_accurate_at_tiny_and_large_angles():
+    # arccos of the dot product reads every angle below ~1.5e-8 rad as 0; the figure's medians
+    # fell to its clamp as if the loop had converged further.
+    angles = np.array([1e-12, 1e-9, 1e-6, 0.5, 3.1])
+    Rd = np.asarray(jax.scipy.linalg.expm(hat(np.array([0.3, -0.2, 0.9]))))
+    R = np.stack([Rd @ np.asarray(jax.scipy.linalg.expm(hat(np.array([a, 0.0, 0.0])))) for a in angles])
+    z = np.zeros((1, len(angles), 3))
+    out = Q.QuadrotorRollout(t=np.zeros(1), x=z, v=z, R=R[None], Omega=z, x_d=np.zeros((1, 3)), R_d=Rd[None])
+    np.testing.assert_allclose(np.asarray(out.thrust_direction_error)[0], angles, rtol=1e-9, atol=1e-15)

@@ -47,9 +47,11 @@ class QuadrotorRollout:
 
     @property
     def thrust_direction_error(self) -> Array:
-        """The angle between ``b3`` and the reference's ``b3`` (rad): ``(T, N)``."""
-        c = jnp.einsum("tni,ti->tn", self.R[..., :, 2], self.R_d[..., :, 2])
-        return jnp.arccos(jnp.clip(c, -1.0, 1.0))
+        """The angle between ``b3`` and the reference's ``b3`` (rad): ``(T, N)``, as
+        ``atan2(|a x b|, a . b)``, accurate at every angle (``arccos`` of the dot product floors
+        near 0 at about 1e-8 rad: a cosine within round-off of 1 reads as exactly 0)."""
+        a, b = self.R[..., :, 2], jnp.broadcast_to(self.R_d[:, None, :, 2], self.R[..., :, 2].shape)
+        return jnp.arctan2(jnp.linalg.norm(jnp.cross(a, b), axis=-1), jnp.sum(a * b, axis=-1))
 
 
 def _field(quad, controller, gains):
