@@ -7,6 +7,7 @@ which matplotlib's 3D axes do not do.
 
 from __future__ import annotations
 
+import textwrap
 from pathlib import Path
 from typing import Sequence
 
@@ -17,7 +18,8 @@ from matplotlib.figure import Figure
 
 def _save(fig: Figure, path: str | Path, title: str | None) -> Path:
     if title:
-        fig.suptitle(title, fontsize=11)
+        # wrapped to the figure's width (about 11 characters an inch at 11 pt), never clipped
+        fig.suptitle(textwrap.fill(title, width=max(40, int(11 * fig.get_figwidth()))), fontsize=11)
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
