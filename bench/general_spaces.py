@@ -1,6 +1,7 @@
 """Theorem 1 on user-defined spaces (``homtrack.general``) against the specialised corollaries.
 
-Called by ``bench/bench.py`` (section 7); ``python bench/general_spaces.py [--quick]`` runs it alone.
+Called by ``bench/bench.py`` (section 8); ``python bench/general_spaces.py [--quick] [--json PATH] [--merge
+bench/results.json]`` runs it alone.
 
 1. the same problem both ways, timed side by side in one process (the runs alternate, medians of
    the repeats after a warm-up): S^2 through ``sphere_space(2)`` against Corollary 1
@@ -18,7 +19,6 @@ from __future__ import annotations
 
 import dataclasses
 import statistics
-import sys
 import time
 
 import jax
@@ -35,6 +35,8 @@ from homtrack.general import spaces
 from homtrack.general.problems import PROBLEMS, random_states
 from homtrack.lie.references import TumblingAttitude
 from homtrack.sphere.references import FigureEight
+
+from common import progress, section_main  # bench/ is on the path
 
 KP, KD, DT = 4.0, 4.0, 1e-3
 SO3_INERTIA = np.diag([0.03, 0.05, 0.04])
@@ -180,30 +182,6 @@ def report(res: dict) -> list[str]:
     return L
 
 
-def merge_section(path, key: str, res: dict) -> None:
-    """Replace the ``key`` section of the results file ``path`` (JSON) by ``res``."""
-    import json
-
-    full = json.loads(path.read_text())
-    full[key] = res
-    path.write_text(json.dumps(full, indent=2))
-    print(f"updated the '{key}' section of {path}")
-
-
-def section_main(description: str, key: str, bench, report_lines) -> None:
-    """The command line of a ``make bench`` section run alone: ``[--quick] [--merge results.json]``."""
-    import argparse
-    from pathlib import Path
-
-    parser = argparse.ArgumentParser(description=description)
-    parser.add_argument("--quick", action="store_true", help="tiny sizes (a smoke test)")
-    parser.add_argument("--merge", type=Path, help=f"replace the '{key}' section of this results.json")
-    args = parser.parse_args()
-    res = bench(args.quick, progress=lambda m: print(m, file=sys.stderr, flush=True))
-    print("\n".join(report_lines(res)))
-    if args.merge:
-        merge_section(args.merge, key, res)
-
-
 if __name__ == "__main__":
-    section_main("Theorem 1 on user-defined spaces against the corollaries", "general", bench_general, report)
+    section_main("Theorem 1 on user-defined spaces against the corollaries",
+                 lambda quick: bench_general(quick, progress=progress), report, key="general")

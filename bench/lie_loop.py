@@ -1,7 +1,7 @@
 """The Lie-group loop: homtrack's SO(3) closed loop against a hand-fused numba kernel of the same
 loop, and a profile of the SO(3) and R^3 x SO(3) loops.
 
-Called by ``bench/bench.py`` (section 8); ``python bench/lie_loop.py [--quick] [--merge
+Called by ``bench/bench.py`` (section 9); ``python bench/lie_loop.py [--quick] [--json PATH] [--merge
 bench/results.json]`` runs it alone (``--quick``: N = 100, a serial kernel, no profile). Needs numba (the ``bench`` extra); without it the kernel is
 recorded as skipped.
 
@@ -38,7 +38,8 @@ from homtrack.lie import closed_loop as L
 from homtrack.lie.plant import rkmk_step
 from homtrack.lie.references import FlippingHelix, TumblingAttitude
 
-from general_spaces import _side_by_side, section_main  # noqa: E402 (bench/ is on the path)
+from common import progress, section_main  # noqa: E402 (bench/ is on the path)
+from general_spaces import _side_by_side  # noqa: E402
 
 try:  # optional baseline
     import numba
@@ -352,4 +353,5 @@ def report(res: dict) -> list[str]:
 
 
 if __name__ == "__main__":
-    section_main("the Lie-group loop against a numba kernel; its profile", "lie_loop", bench_lie_loop, report)
+    section_main("the Lie-group loop against a numba kernel; its profile",
+                 lambda quick: bench_lie_loop(quick, progress=progress), report, key="lie_loop")

@@ -127,7 +127,7 @@ def spd(name: str, A: Any, dim: int, *, distinct: bool = False) -> np.ndarray:
 
 def unit_vectors(name: str, q: np.ndarray, tol: float = UNIT_TOL) -> None:
     # Plain ndarray arithmetic rather than np.linalg.norm: the checks of one state dominate
-    # the latency of a single controller call (see bench/bench.py, latency).
+    # the latency of a single controller call (see bench/latency.py).
     dev = np.abs(np.sqrt((q * q).sum(axis=-1)) - 1.0)
     if dev.size and dev.max() > tol:
         i = np.unravel_index(int(np.argmax(dev)), dev.shape)

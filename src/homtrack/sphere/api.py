@@ -190,7 +190,7 @@ def simulate(
         progress: print a progress bar on stderr.
         dtype: ``"float64"`` (default) or ``"float32"``, the arithmetic of the state loop. In
             float32 the lift is still computed in float64 and rounded once; the states stay on
-            TS^n to ~1e-7 and differ from float64 by ~1e-5 (``bench/bench.py`` measures it).
+            TS^n to ~1e-7 and differ from float64 by ~1e-5 (``bench/float32.py`` measures it).
             Inputs are checked in float64 either way.
 
     Returns:
