@@ -1,6 +1,8 @@
 """The quadrotor cascade: the flatness map, flying the flat outputs (hover, a flip), the inner
 loop's exact S^2 error system, and recovery from uniformly random attitudes with rotor limits."""
 
+from pathlib import Path
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -344,6 +346,11 @@ def test_the_yaw_error_obeys_the_damped_pendulum_where_the_yaw_gate_is_open_and_
             np.testing.assert_allclose(phi_ddot, pendulum, rtol=1e-9, atol=1e-9)
         else:
             assert abs(phi_ddot - pendulum) > 1.0
+    # and the page says so: the pendulum is claimed where the gate is open, not wherever the
+    # heading frame is defined
+    page = (Path(__file__).resolve().parents[1] / "docs" / "quadrotor.md").read_text()
+    assert "wherever the heading frame is defined" not in page
+    assert f"|b_3 \\times h|^2 \\ge {Q.YAW_GATE[1]}" in page
 
 
 def test_the_package_keeps_its_names_and_leaves_the_rotorpy_bridge_unloaded():
