@@ -3,7 +3,7 @@
 # installing by hand.
 # The interpreter .venv is made from: the first CPython 3.12 or newer with venv among python3.12,
 # python3.13 and python3 on PATH, then pyenv's installed versions ($(PYENV_ROOT)/versions/3.1x.y),
-# oldest first (3.12 is the one the suite is measured on). JAX 0.11 and newer need Python 3.12.
+# oldest first (the suite runs on 3.12). JAX 0.11 and newer need Python 3.12.
 # `make PYTHON=/path/to/python3.12 test` picks one.
 PYENV_ROOT ?= $(HOME)/.pyenv
 ifeq ($(origin PYTHON),undefined)

@@ -244,8 +244,7 @@ def _with_gains(system, gains):
 # The reference (and lift) at every stage time of the horizon, ``(num_steps, len(NODES), ...)``,
 # in programs of their own: they depend on the reference and the settings only, so every
 # controller's rollout of a cell (and every cell of a sweep) takes the same table instead of
-# compiling its computation into each rollout (measured at XLA's default level: SO(3)'s table
-# alone compiles in 1.3 s, and a second controller's rollout compiled 0.7-2.0 s faster apart).
+# compiling its computation into each rollout (a second controller's rollout compiles seconds faster).
 @functools.partial(jax.jit, static_argnames=("reference", "settings"))
 def _reference_rows(reference, settings: Settings):
     return jax.vmap(jax.vmap(reference))(stage_times(jnp.asarray(0.0), jnp.asarray(settings.dt), settings.num_steps))
