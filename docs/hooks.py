@@ -35,7 +35,7 @@ CDN = "https://cdn.jsdelivr.net/npm/mathjax@3.2.2/es5/tex-svg.js"
 CONFIG = "javascripts/mathjax-config.js"
 STYLE = "stylesheets/homtrack.css"
 
-# Wider pages than Material's default 61rem: the verification tables have ten columns and the
+# Wider pages than Material's default 61rem: the verification tables have seven or eight columns and the
 # demo transcripts long lines.
 STYLE_CSS = """.md-grid { max-width: 90rem; }
 .md-nav mjx-container > svg { vertical-align: -0.1em !important; }

@@ -14,13 +14,16 @@ from typing import Sequence
 import numpy as np
 from matplotlib.collections import LineCollection
 from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
+from matplotlib.ticker import NullFormatter
 
 
-def _save(fig: Figure, path: str | Path, title: str | None) -> Path:
+def _save(fig: Figure, path: str | Path, title: str | None, *, bottom: float = 0.0) -> Path:
+    """Title (wrapped), lay out above ``bottom`` (figure fraction kept for a figure legend), save."""
     if title:
         # wrapped to the figure's width (about 11 characters an inch at 11 pt), never clipped
         fig.suptitle(textwrap.fill(title, width=max(40, int(11 * fig.get_figwidth()))), fontsize=11)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, bottom, 1, 1))
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path)
@@ -336,42 +339,57 @@ def verify_figures(result: dict, raw: dict, outdir: str | Path) -> dict[str, str
                 ax.axis("off")
                 if r == 0:
                     ax.set_title(f"{c}\n{int((outcome != 0).sum())} failed", fontsize=8)
+        fig.legend(handles=[Line2D([], [], ls="", marker="o", color=_OUTCOME_COLORS[name], label={"nan": "NaN"}.get(name, name.replace("_", " ")))
+                            for name in result["outcomes"]], loc="lower center", ncol=len(result["outcomes"]),
+                   fontsize=8, frameon=False)
         figs["basins"] = str(_save(fig, outdir / f"verify_{stem}_basins.png",
-                                   f"S^2: initial positions, speed {s:g}: green converged, black NaN, red diverged, orange not converged (top: front, bottom: back; areas in proportion, rare outcomes enlarged)"))
+                                   f"S^2, speed {s:g}: initial positions by outcome (top row: front, bottom row: "
+                                   "back; dot areas in proportion, outcomes under 2% enlarged)", bottom=0.05))
     return figs
 
 
 def sweep_figure(result: dict, path: str | Path) -> Path:
-    """Left: the ultimate bound (median and max over states) of every controller against the
-    swept perturbation, log-log with the fitted order in the legend. Right: the fraction that
-    settles within the practical bound (what a saturation level decides)."""
+    """Left: the ultimate bound (max over states solid, median dashed) of every controller against
+    the swept perturbation, log-log, with the fitted order of the max in the legend. Right: the
+    fraction that settles within the practical bound (what a saturation level decides). The swept
+    values are the ticks; coinciding controllers stay visible (each drawn with a smaller marker
+    than the one before); one legend below both panels."""
     values = np.asarray(result["values"], dtype=float)
     name = result["parameter"]
     unit = {"control_rate": "control rate (Hz)", "delay": "delay (s)", "mismatch": "mass/inertia mismatch fraction",
             "saturation": "saturation level (N, N m)", "noise": "measurement noise std", "disturbance": "disturbance size"}
-    fig = Figure(figsize=(10.0, 4.0), dpi=150)
+    cells = list(result["ultimate_error"])
+    fig = Figure(figsize=(10.0, 4.6), dpi=150)
     ax, bx = fig.add_subplot(1, 2, 1), fig.add_subplot(1, 2, 2)
-    for i, (cell, u) in enumerate(result["ultimate_error"].items()):
-        color = f"C{i}"
+    handles = []
+    for i, cell in enumerate(cells):
+        u = result["ultimate_error"][cell]
+        color, marker, size = f"C{i}", "osD^v<>p"[i % 8], 9.0 - 6.0 * i / max(1, len(cells) - 1)
         med = np.array([x["median"] for x in u])
         worst = np.array([x["max"] for x in u])
+        ax.plot(values, worst, "-", marker=marker, ms=size, color=color, zorder=2 + i)
+        ax.plot(values, med, "--", marker=marker, ms=size * 0.7, color=color, alpha=0.7, lw=1.0, zorder=2 + i)
+        bx.plot(values, 100 * np.asarray(result["fraction_settled"][cell]), "-", marker=marker, ms=size,
+                color=color, zorder=2 + i)
         order = result["order"][cell]
-        ax.plot(values, worst, "o-", color=color,
-                label=f"{cell}: max" + (f" (order {order:.2f})" if np.isfinite(order) else ""))
-        ax.plot(values, med, "s--", color=color, alpha=0.6, lw=1.0, label=f"{cell}: median")
-        bx.plot(values, 100 * np.asarray(result["fraction_settled"][cell]), "o-", color=color, label=cell)
+        label = cell + (f" (order of max {order:.2f})" if np.isfinite(order) else "")
+        handles.append(Line2D([], [], color=color, marker=marker, ms=7, label=label))
+    handles += [Line2D([], [], color="0.3", ls="-", label="max over states"),
+                Line2D([], [], color="0.3", ls="--", label="median")]
     for a in (ax, bx):
         a.set_xlabel(unit.get(name, name))
-        a.grid(True, which="both", alpha=0.3)
+        a.grid(True, which="major", alpha=0.3)
         if (values > 0).all() and name != "saturation":
             a.set_xscale("log")
+        a.set_xticks(values, [f"{v:g}" for v in values])
+        a.xaxis.set_minor_formatter(NullFormatter())
     ax.set_yscale("log")
     ax.set_ylabel("ultimate error (last 10% of the horizon)")
-    ax.legend(fontsize=6)
     bx.set_ylabel("settled within the practical bound (%)")
     bx.set_ylim(-3, 103)
-    bx.legend(fontsize=6)
-    return _save(fig, path, f"{result['system']}: ultimate bound and settled fraction against {name.replace('_', ' ')}")
+    fig.legend(handles=handles, loc="lower center", ncol=min(3, len(handles)), fontsize=9, frameon=False)
+    return _save(fig, path, f"{result['system']}: ultimate bound and settled fraction against {name.replace('_', ' ')}",
+                 bottom=0.06 + 0.045 * ((len(handles) + 2) // 3))
 
 
 def gain_sweep_figure(result: dict, path: str | Path) -> Path:

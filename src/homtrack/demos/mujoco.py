@@ -161,6 +161,9 @@ def _hold_figure(rates, residual, path: Path) -> None:
     ax = fig.add_subplot()
     ax.loglog(rates, residual, "o-", label="measured (worst over the batch, last 2 s)")
     ax.loglog(rates, residual[0] * rates[0] / np.asarray(rates), "k--", lw=0.8, label="first order, ∝ 1/rate")
+    ax.set_xticks(rates, [f"{r:g}" for r in rates])
+    ax.set_yticks(residual, [f"{r:.2g}" for r in residual])
+    ax.minorticks_off()  # the log axes' default minor labels (3x10^2 ...) collide
     ax.set_xlabel("control rate (Hz)")
     ax.set_ylabel("residual |log e|")
     ax.set_title("Zero-order hold residual, double pendulum", fontsize=9)

@@ -60,29 +60,36 @@ def _error_figure(runs: dict, path: Path, tol: float) -> None:
     fig.savefig(path)
 
 
-def _flights_figure(out, path: Path, count: int = 24) -> None:
+def _flights_figure(out, path: Path, count: int = 24, shown: int = 6) -> None:
+    """Left: ``count`` flights in 3D, ``shown`` of them in colour. Right: those ``shown`` flights'
+    thrust directions seen from the reference's body frame, ``R_d^T b_3`` on S^2, drawn about the
+    pole ``e_3`` (radius = angle from it): tracking is the path reaching the centre. (In the world
+    frame ``b_3`` follows the reference round its great circle at 4 rad/s and the paths cover the
+    sphere.)"""
     fig = Figure(figsize=(11, 5), dpi=150)
     x = np.asarray(out.x)[:, :count]
-    b3 = np.asarray(out.R)[:, :count, :, 2]
+    rel = np.einsum("tji,tnj->tni", np.asarray(out.R_d), np.asarray(out.R)[:, :shown, :, 2])
     ax = fig.add_subplot(1, 2, 1, projection="3d")
     for i in range(x.shape[1]):
-        ax.plot(x[:, i, 0], x[:, i, 1], x[:, i, 2], lw=0.8, alpha=0.8)
-        ax.scatter(*x[0, i], s=6, color="k")
+        style = dict(lw=1.2, color=f"C{i}") if i < shown else dict(lw=0.6, color="0.6", alpha=0.7)
+        ax.plot(x[:, i, 0], x[:, i, 1], x[:, i, 2], **style)
+        ax.scatter(*x[0, i], s=8, color=style["color"])
     xd = np.asarray(out.x_d)
-    ax.plot(xd[:, 0], xd[:, 1], xd[:, 2], color="k", lw=2, label="reference")
-    plot.position_axes_3d(ax, f"{x.shape[1]} flights onto the loop (homtrack cascade)", legend=False)
-    ax = fig.add_subplot(1, 2, 2, projection="3d")
-    u, v = np.mgrid[0:2 * np.pi:40j, 0:np.pi:20j]
-    ax.plot_wireframe(np.cos(u) * np.sin(v), np.sin(u) * np.sin(v), np.cos(v), color="0.85", lw=0.4)
-    for i in range(b3.shape[1]):
-        ax.plot(b3[:, i, 0], b3[:, i, 1], b3[:, i, 2], lw=0.8)
-        ax.scatter(*b3[0, i], s=6, color="k")
-    b3d = np.asarray(out.R_d)[:, :, 2]
-    ax.plot(b3d[:, 0], b3d[:, 1], b3d[:, 2], color="k", lw=2)
-    ax.set_title("thrust directions $b_3(t)$ on $S^2$ (black: the reference's)", fontsize=10)
-    ax.set_box_aspect((1, 1, 1))
-    for axis in (ax.xaxis, ax.yaxis, ax.zaxis):  # the default ticks of a unit sphere overlap
-        axis.set_ticks([-1.0, 0.0, 1.0])
+    ax.plot(xd[:, 0], xd[:, 1], xd[:, 2], color="k", lw=2.5, label="reference")
+    plot.position_axes_3d(ax, f"{x.shape[1]} flights onto the loop (homtrack cascade; {shown} in colour)")
+    # Azimuthal equidistant about e_3: the radius is the thrust-direction error, the angle where
+    # it points; a path reaching the centre is a flight on the reference.
+    ax = fig.add_subplot(1, 2, 2, projection="polar")
+    r = np.arccos(np.clip(rel[..., 2], -1.0, 1.0))
+    theta = np.arctan2(rel[..., 1], rel[..., 0])
+    for i in range(rel.shape[1]):
+        ax.plot(theta[:, i], r[:, i], lw=1.1, color=f"C{i}")
+        ax.scatter(theta[0, i], r[0, i], s=18, color=f"C{i}", zorder=3)
+    ax.set_ylim(0, np.pi)
+    ax.set_yticks([np.pi / 4, np.pi / 2, 3 * np.pi / 4, np.pi], ["45°", "90°", "135°", "180°"], fontsize=7)
+    ax.set_xticks([])
+    ax.set_title("thrust direction in the reference's frame, $R_d^T b_3$ on $S^2$, seen from $e_3$\n"
+                 "(radius: angle from the reference's; dots: starts; tracking ends at the centre)", fontsize=10)
     fig.tight_layout()
     fig.savefig(path)
 

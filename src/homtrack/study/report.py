@@ -6,9 +6,12 @@ from pathlib import Path
 
 
 def markdown_table(result: dict) -> str:
-    lines = ["| controller | speed std | converged | 95% CI (Clopper-Pearson) | not conv. | diverged | NaN | "
-             "median / max t_conv (s) | median / max effort | decay rate | linearised rate |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    """One row per controller and speed, seven columns (fits a page at 1300 px): converged count,
+    share and Clopper-Pearson 95% interval; the failures by kind; convergence time (s); peak effort
+    ``|u|`` (the plant's force / torque units); measured median and linearised decay rates (1/s)."""
+    lines = ["| controller | speed std | converged (95% CI) | not conv. / diverged / NaN | t_conv median / max (s) "
+             "| peak ‖u‖ median / max | decay rate measured / linearised (1/s) |",
+             "|---|---|---|---|---|---|---|"]
     for c in result["controllers"]:
         for s in result["speeds"]:
             cell = result["cells"][f"{c}@{s:g}"]
@@ -17,10 +20,10 @@ def markdown_table(result: dict) -> str:
             t = cell["time_to_converge_s"]
             e = cell["peak_effort"]
             lines.append(
-                f"| {c} | {s:g} | {k['converged']}/{cell['n']} ({100 * cell['fraction_converged']:.3f}%) | "
-                f"[{100 * lo:.3f}%, {100 * hi:.3f}%] | {k['not_converged']} | {k['diverged']} | {k['nan']} | "
-                f"{t['median']:.2f} / {t['max']:.2f} | {e['median']:.3g} / {e['max']:.3g} | {cell['decay_rate_median']:.3f} | "
-                f"{result['linearised_rate'][c]:.3f} |"
+                f"| {c} | {s:g} | {k['converged']}/{cell['n']} ({100 * cell['fraction_converged']:.3f}%) "
+                f"[{100 * lo:.3f}, {100 * hi:.3f}] | {k['not_converged']} / {k['diverged']} / {k['nan']} | "
+                f"{t['median']:.2f} / {t['max']:.2f} | {e['median']:.3g} / {e['max']:.3g} | "
+                f"{cell['decay_rate_median']:.3f} / {result['linearised_rate'][c]:.3f} |"
             )
     return "\n".join(lines)
 
@@ -55,6 +58,7 @@ def markdown_report(result: dict) -> str:
         f"< {s['tol']:g} at the horizon; diverged = velocity error > {s['diverge']:g}; NaN = the state became non-finite.",
         "",
         "Controllers:",
+        "",
         *[f"- `{c}`: {d}" for c, d in result["descriptions"].items()],
         "",
         markdown_table(result),
