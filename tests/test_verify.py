@@ -423,3 +423,32 @@ def test_a_tiny_gain_sweep_writes_its_tables_and_figures_and_each_point_is_that_
     assert "| 8 | " in (tmp_path / "sweep" / "sweep.md").read_text()
     for png in [sweep["figure"], *report["figures"].values()]:
         assert Path(png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_a_failure_only_at_the_coarse_step_is_the_integrators_not_the_controllers(tmp_path):
+    """Bullo & Lewis on S^2 at speed 10, seed 0: state 512 diverges under RK4 at dt = 1e-2 and
+    converges at dt / 4 (a fast transient, not the transport map's singularity). The study counts
+    it at dt, reruns it, and does not count it as the controller's failure; the spherical-angles
+    chart's NaN failures (its poles) persist at dt / 16 and stay counted."""
+    settings = V.Settings(t_final=15.0, dt=1e-2, chunk=128)
+    kwargs = dict(controllers=("bullo_lewis", "spherical_angles"), speeds=(10.0,), num=520, seed=0,
+                  settings=settings, progress=False)
+    coarse = V.study("sphere", confirm=(), **kwargs)
+    confirmed = V.study("sphere", out=str(tmp_path), **kwargs)
+    at_dt = coarse["cells"]["bullo_lewis@10"]
+    assert at_dt["counts"]["diverged"] >= 1 and 512 in at_dt["worst_indices"]
+    cell = confirmed["cells"]["bullo_lewis@10"]
+    assert cell["counts_at_dt"] == at_dt["counts"]
+    assert cell["counts"]["converged"] == 520 and cell["fraction_converged"] == 1.0
+    assert cell["confirmed_at"] == [2.5e-3, 6.25e-4]
+    refined = np.load(tmp_path / "metrics.npz")["bullo_lewis@10/refined"]
+    # only the states that failed at dt were rerun, and state 512 needed no more than dt / 4
+    assert refined[512] == 4 and (refined > 1).sum() == 520 - at_dt["counts"]["converged"]
+    chart = confirmed["cells"]["spherical_angles@10"]
+    assert chart["counts"]["nan"] > 0 and chart["counts"]["nan"] == coarse["cells"]["spherical_angles@10"]["counts"]["nan"]
+    assert chart["counts_at_dt"] == coarse["cells"]["spherical_angles@10"]["counts"]
+    report = (tmp_path / "report.md").read_text()
+    assert "| bullo_lewis | 10 | 520/520 (100.000%)" in report and "failed at dt)" in report
+    assert "dt = 0.0025 s, then 0.000625 s" in report
+    with pytest.raises(ValueError, match="confirm must be increasing integers >= 2"):
+        V.study("sphere", confirm=(4, 4), **kwargs)

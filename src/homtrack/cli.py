@@ -117,6 +117,10 @@ def _study_options(p: argparse.ArgumentParser, *, sweepable: bool, num: int = 10
     p.add_argument("--dt", type=float, default=None,
                    help="RK4 step (s); default 1e-2, or a tenth of the control period with --control-rate")
     p.add_argument("--tol", type=float, default=1e-6, help="convergence tolerance on both errors")
+    p.add_argument("--confirm", default="4,16",
+                   help="a failing state is run again at dt divided by each of these (comma-separated, increasing) "
+                   "and counts as the controller's failure only if it still fails at the finest; 'none' counts "
+                   "failures at --dt (a study with perturbations always does)")
     p.add_argument("--settle-tol", dest="settle_tol", type=float, default=0.02,
                    help="practical bound on both errors for the settled fraction (rad or length unit, and per s)")
     each = (" This and each perturbation below take comma-separated values to sweep it (one at a time): one study "
@@ -247,6 +251,22 @@ def _loop(args, given: dict[str, list[float]]):
     return perturbations, verify.Settings(t_final=args.t_final, dt=dt, tol=args.tol, settle_tol=args.settle_tol)
 
 
+def _confirm(args) -> tuple[int, ...]:
+    """``--confirm``: the step divisors, or () for 'none'."""
+    if args.confirm.strip().lower() == "none":
+        return ()
+    try:
+        divisors = tuple(int(x) for x in args.confirm.split(","))
+    except ValueError:
+        raise ValueError(f"--confirm must be comma-separated integers or 'none', got {args.confirm!r}") from None
+    from homtrack.study.engine import check_confirm
+
+    try:
+        return check_confirm(divisors)
+    except ValueError as err:
+        raise ValueError(f"--confirm: {err}") from None
+
+
 def _sweep(args) -> int:
     from homtrack import study as verify
 
@@ -256,7 +276,7 @@ def _sweep(args) -> int:
         raise ValueError(f"a gain sweep takes one value per perturbation, got several for {', '.join(many)} "
                          "(sweep a perturbation with homtrack verify)")
     perturbations, settings = _loop(args, given)
-    result = verify.sweep_gains(args.system, _floats(args.kp, "--kp"), _floats(args.kd, "--kd"),
+    result = verify.sweep_gains(args.system, _floats(args.kp, "--kp"), _floats(args.kd, "--kd"), confirm=_confirm(args),
                                 controllers=tuple(args.controllers.split(",")) if args.controllers else None,
                                 speeds=_floats(args.speeds, "--speeds"), num=args.num, seed=args.seed,
                                 settings=settings, perturbations=perturbations, out=args.out, **_where(args))
@@ -302,7 +322,8 @@ def _verify(args) -> int:
               f"{args.out}")
         settled = [f for cell, fs in swept["fraction_settled"].items() if cell.startswith("homtrack@") for f in fs]
         return 0 if all(f == 1.0 for f in settled) else 1
-    result = verify.study(args.system, settings=settings, out=args.out, perturbations=perturbations, **common)
+    result = verify.study(args.system, settings=settings, out=args.out, perturbations=perturbations,
+                          confirm=_confirm(args), **common)
     print(verify.markdown_table(result))
     if perturbations.active:
         print()

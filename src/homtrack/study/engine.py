@@ -27,6 +27,9 @@ from homtrack.study.shards import SHARD_SIZE, Checkpoint, Plan, Tally, gather, r
 from homtrack.study.systems import SYSTEMS, System
 
 
+CONFIRM = (4, 16)  # the finer steps a failure is confirmed at: dt / 4, then dt / 16
+
+
 class _LazyStates:
     """The initial states of one speed scale, regenerated from their shards when a figure needs
     them (the S^2 basins): the shards return metrics, not states."""
@@ -56,9 +59,15 @@ def study(system_name: str, *, controllers: tuple[str, ...] | None = None, speed
           num: int = 10_000, seed: int = 0, settings: Settings = Settings(), out: str | None = None,
           progress: bool = True, keep_worst: int = 8, perturbations: Perturbations = Perturbations(),
           shard_size: int = SHARD_SIZE, dask=None, devices=None, checkpoint: str | None = None,
-          gains: tuple[float, float] | None = None) -> dict:
+          gains: tuple[float, float] | None = None, confirm: tuple[int, ...] = CONFIRM) -> dict:
     """Run every controller at every speed scale on the same seeded states, under the same
     ``perturbations`` (the same draws for every controller); return the summary.
+
+    A state a controller fails on (any outcome but converged, in a study without perturbations)
+    is run again at ``dt / confirm[0]``, those still failing at ``dt / confirm[1]``, and so on
+    (:func:`confirm_failures`); it counts as the controller's failure only if it fails at the
+    finest step. Each cell reports both counts (``counts`` confirmed, ``counts_at_dt`` at the
+    study's step); ``confirm=()`` counts the failures at ``dt``.
 
     The states are drawn and run in shards of ``shard_size`` (:mod:`homtrack.study.shards`): the
     report does not depend on where they run, in-process (default), on ``devices`` (``"all"``
@@ -74,19 +83,71 @@ def study(system_name: str, *, controllers: tuple[str, ...] | None = None, speed
     if system_name not in SYSTEMS:
         raise ValueError(f"system must be one of {sorted(SYSTEMS)}, got {system_name!r}")
     perturbations.hold_steps(settings.dt)  # dt must divide the control period
+    confirm = check_confirm(confirm)
     plan = Plan(system_name, tuple(controllers or system_for(system_name, gains).controllers), tuple(speeds), num, seed,
                 settings, perturbations, shard_size, None if gains is None else tuple(map(float, gains)))
     ck = None if checkpoint is None else Checkpoint(checkpoint, plan)
     (shards,), tally = run_plans([plan], checkpoints=[ck], dask=dask, devices=devices, progress=progress,
                                  label=f"{system_name} ({len(plan.controllers)} controllers x {len(speeds)} speeds)")
-    return reduce_plan(plan, shards, tally, out=out, keep_worst=keep_worst)
+    return reduce_plan(plan, shards, tally, out=out, keep_worst=keep_worst, confirm=confirm, progress=progress)
+
+
+def check_confirm(confirm) -> tuple[int, ...]:
+    """``confirm`` as a tuple of ints, or a ValueError: increasing step divisors, each >= 2."""
+    confirm = tuple(confirm)
+    if any(not isinstance(f, (int, np.integer)) or isinstance(f, bool) or f < 2 for f in confirm) or \
+            any(b <= a for a, b in zip(confirm, confirm[1:])):
+        raise ValueError(f"confirm must be increasing integers >= 2 (step divisors), got {confirm!r}")
+    return tuple(int(f) for f in confirm)
+
+
+def confirm_failures(plan: Plan, si: int, controller: str, metrics: dict[str, np.ndarray],
+                     confirm: tuple[int, ...] = CONFIRM, progress: bool = False) -> tuple[dict, np.ndarray]:
+    """Rerun the states ``controller`` fails on at finer steps before they count as its failures.
+
+    ``metrics`` are the cell's per-state metrics at the study's ``dt`` ``(num,)`` each. The
+    failing states (outcome not converged) run again, same states and horizon, at ``dt / f`` for
+    each ``f`` of ``confirm`` in turn, each time only those still failing. Returns the metrics
+    with each rerun state's replaced by those of the finest step it ran at, and ``refined (num,)``:
+    that step's divisor (1 where the state was not rerun). A failure that goes away at a finer
+    step is the integrator's, not the controller's (a fast transient under a fixed-step RK4)."""
+    settings = plan.settings
+    metrics = {k: np.array(v, copy=True) for k, v in metrics.items()}
+    refined = np.ones(plan.num, dtype=np.int64)
+    failing = np.flatnonzero(classify(metrics, settings) != 0)
+    system = plan.system_object()
+    for f in confirm:
+        if not failing.size:
+            break
+        fine = dataclasses.replace(settings, dt=settings.dt / f)
+        m = run_cell(system, controller, fine, _states(plan, si, failing), progress=progress,
+                     label=f"{controller}: {failing.size} failures at dt/{f}")
+        for k, v in m.items():
+            metrics[k][failing] = v
+        refined[failing] = f
+        failing = failing[classify(m, fine) != 0]
+    return metrics, refined
+
+
+def _states(plan: Plan, si: int, indices: np.ndarray):
+    """The initial states at global ``indices`` (sorted), gathered shard by shard."""
+    parts = []
+    for s in np.unique(indices // plan.shard_size):
+        local = indices[indices // plan.shard_size == s] % plan.shard_size
+        state = plan.shard_inputs(si, int(s))[0]
+        parts.append(jax.tree_util.tree_map(lambda a: np.asarray(a)[local], state))
+    return jax.tree_util.tree_map(lambda *xs: jnp.asarray(np.concatenate(xs)), *parts)
 
 
 def reduce_plan(plan: Plan, shards: dict, tally: Tally | None = None, *, out: str | None = None,
-                keep_worst: int = 8) -> dict:
+                keep_worst: int = 8, confirm: tuple[int, ...] = CONFIRM, progress: bool = False) -> dict:
     """The study's report from its shards' results (:func:`homtrack.study.shards.run_plans`);
     with ``out``, the files :func:`study` writes, and ``metrics.npz`` holding every state's metrics
-    (``"<controller>@<speed>/<metric>"``, ``(num,)`` each)."""
+    (``"<controller>@<speed>/<metric>"``, ``(num,)`` each; ``refined``: the step divisor of
+    :func:`confirm_failures` a state's metrics come from). Failures are confirmed at finer steps
+    in a study without perturbations (a perturbed loop is judged by settling, and its held
+    control and draws are tied to its step)."""
+    confirm = check_confirm(confirm) if not plan.perturbations.active else ()
     system, controllers, settings, perturbations = plan.system_object(), plan.controllers, plan.settings, plan.perturbations
     eig = system.linearised_eigenvalues()
     result = {
@@ -116,8 +177,12 @@ def reduce_plan(plan: Plan, shards: dict, tally: Tally | None = None, *, out: st
     for si, speed in enumerate(plan.speeds):
         draws = gather(plan, shards, si, "draws")
         for c in controllers:
-            metrics = gather(plan, shards, si, c)
+            coarse = gather(plan, shards, si, c)
+            metrics, refined = confirm_failures(plan, si, c, coarse, confirm, progress=progress)
             cell = summarise(metrics, settings)
+            cell["counts_at_dt"] = {name: int((classify(coarse, settings) == i).sum()) for i, name in enumerate(OUTCOMES)}
+            cell["confirmed_at"] = [settings.dt / f for f in confirm]
+            metrics["refined"] = refined
             # a fingerprint of the draws this cell ran under: equal across its controllers
             cell["draws_fingerprint"] = fingerprint(draws)
             outcome = classify(metrics, settings)

@@ -25,7 +25,7 @@ def sweep_gains(system_name: str, kp: tuple[float, ...], kd: tuple[float, ...], 
                 controllers: tuple[str, ...] | None = None, speeds: tuple[float, ...] = (1.0,), num: int = 1024,
                 seed: int = 0, settings: Settings = Settings(), perturbations: Perturbations = Perturbations(),
                 shard_size: int = SHARD_SIZE, dask=None, devices=None, checkpoint: str | None = None,
-                out: str | None = None, progress: bool = True) -> dict:
+                out: str | None = None, progress: bool = True, confirm: tuple[int, ...] | None = None) -> dict:
     """Run the study of ``system_name`` at every ``(kp, kd)`` of the grid (for S^2 and the
     satellite the gains themselves; for SO(3) and the aerial robot factors on the default
     diagonal gains, :meth:`System.with_gains`).
@@ -34,11 +34,12 @@ def sweep_gains(system_name: str, kp: tuple[float, ...], kd: tuple[float, ...], 
     {"fraction_converged", "fraction_settled", "median_time_to_converge", "decay_rate_median",
     "not_converged", "diverged", "nan"}}, "studies"}`` where each cell's entries are ``(len(kp), len(kd))`` nested
     lists and ``measure`` is the fraction a cell is judged by (settled under perturbations,
-    converged otherwise). With ``checkpoint``, each grid point keeps its shards in
+    converged otherwise); failures are confirmed at ``dt / confirm`` (default ``(4, 16)``) as in :func:`~homtrack.study.engine.study`. With ``checkpoint``, each grid point keeps its shards in
     ``checkpoint/kp<kp>_kd<kd>``; with ``out``, writes ``sweep.json``, ``sweep.md`` and the
     heatmaps ``sweep_<system>.png``."""
-    from homtrack.study.engine import reduce_plan
+    from homtrack.study.engine import CONFIRM, check_confirm, reduce_plan
 
+    confirm = check_confirm(CONFIRM if confirm is None else confirm)
     kp, kd = tuple(map(float, kp)), tuple(map(float, kd))
     if not kp or not kd:
         raise ValueError(f"kp and kd must each hold at least one gain, got kp={kp}, kd={kd}")
@@ -51,7 +52,7 @@ def sweep_gains(system_name: str, kp: tuple[float, ...], kd: tuple[float, ...], 
                    for (a, b), plan in zip(((a, b) for a in kp for b in kd), plans)]
     shards, tally = run_plans(plans, checkpoints=checkpoints, dask=dask, devices=devices, progress=progress,
                               label=f"{system_name} sweep ({len(kp)} x {len(kd)} gains)")
-    studies = [reduce_plan(plan, res) for plan, res in zip(plans, shards)]
+    studies = [reduce_plan(plan, res, confirm=confirm) for plan, res in zip(plans, shards)]
     measure = "fraction_settled" if perturbations.active else "fraction_converged"
     cells = {}
     for key in studies[0]["cells"]:

@@ -7,9 +7,11 @@ from pathlib import Path
 
 def markdown_table(result: dict) -> str:
     """One row per controller and speed, seven columns (fits a page at 1300 px): converged count,
-    share and Clopper-Pearson 95% interval; the failures by kind; convergence time (s); peak effort
-    ``|u|`` (the plant's force / torque units); measured median and linearised decay rates (1/s)."""
-    lines = ["| controller | speed std | converged (95% CI) | not conv. / diverged / NaN | t_conv median / max (s) "
+    share and Clopper-Pearson 95% interval; the failures by kind, confirmed at the finest step of
+    :func:`~homtrack.study.engine.confirm_failures`, with the number that failed at ``dt`` in
+    brackets where it differs; convergence time (s); peak effort ``|u|`` (the plant's force /
+    torque units); measured median and linearised decay rates (1/s)."""
+    lines = ["| controller | speed std | converged (95% CI) | not conv. / diverged / NaN (at dt) | t_conv median / max (s) "
              "| peak ‖u‖ median / max | decay rate measured / linearised (1/s) |",
              "|---|---|---|---|---|---|---|"]
     for c in result["controllers"]:
@@ -19,9 +21,12 @@ def markdown_table(result: dict) -> str:
             lo, hi = cell["ci95"]
             t = cell["time_to_converge_s"]
             e = cell["peak_effort"]
+            failed = cell["n"] - k["converged"]
+            at_dt = cell["n"] - cell.get("counts_at_dt", k)["converged"]
             lines.append(
                 f"| {c} | {s:g} | {k['converged']}/{cell['n']} ({100 * cell['fraction_converged']:.3f}%) "
-                f"[{100 * lo:.3f}, {100 * hi:.3f}] | {k['not_converged']} / {k['diverged']} / {k['nan']} | "
+                f"[{100 * lo:.3f}, {100 * hi:.3f}] | {k['not_converged']} / {k['diverged']} / {k['nan']}"
+                f"{f' ({at_dt} failed at dt)' if at_dt != failed else ''} | "
                 f"{t['median']:.2f} / {t['max']:.2f} | {e['median']:.3g} / {e['max']:.3g} | "
                 f"{cell['decay_rate_median']:.3f} / {result['linearised_rate'][c]:.3f} |"
             )
@@ -47,6 +52,16 @@ def practical_table(result: dict) -> str:
     return "\n".join(lines)
 
 
+def _confirmation_sentence(result: dict) -> str:
+    steps = next((cell.get("confirmed_at") for cell in result["cells"].values()), None)
+    if not steps:
+        return " Failures are counted at dt."
+    return (" A failure counts only if it persists when the state is run again at dt = "
+            + ", then ".join(f"{h:g} s" for h in steps)
+            + " (a failure that goes away at a finer step is the integrator's); the tables give the confirmed "
+            "counts, and in brackets how many failed at the study's step where that differs.")
+
+
 def markdown_report(result: dict) -> str:
     s = result["settings"]
     eig = ", ".join(f"{re:.3f}{im:+.3f}j" for re, im in result["linearised_eigenvalues"])
@@ -55,7 +70,8 @@ def markdown_report(result: dict) -> str:
         "",
         f"{result['num']} initial states per cell (seed {result['seed']}; configurations uniform, velocity "
         f"components N(0, speed^2)); RK4, dt = {s['dt']} s, horizon {s['t_final']} s; converged = both errors "
-        f"< {s['tol']:g} at the horizon; diverged = velocity error > {s['diverge']:g}; NaN = the state became non-finite.",
+        f"< {s['tol']:g} at the horizon; diverged = velocity error > {s['diverge']:g}; NaN = the state became non-finite."
+        + _confirmation_sentence(result),
         "",
         "Controllers:",
         "",
