@@ -303,3 +303,37 @@ def test_lie_torque_batch_shape_mismatch_is_a_value_error_naming_the_arguments()
     with pytest.raises(ValueError, match=r"batch shapes of g \(4,\), xi \(3,\).*do not broadcast"):
         hl.tracking_torque(hl.SO3(), np.stack([np.eye(3)] * 4), np.zeros((3, 3)), np.eye(3), np.zeros(3), np.zeros(3),
                            inertia=np.eye(3), damping=np.eye(3), nav=SO3Trace((1.0, 2.0, 3.0)))
+
+
+@dataclasses.dataclass
+class _MutableFigureEight:
+    def __call__(self, t):
+        return FigureEight()(t)
+
+
+@dataclasses.dataclass(frozen=True)
+class _ArrayTumbling:
+    axis: np.ndarray  # frozen, but an array field has no hash
+
+    def __call__(self, t):
+        return TumblingAttitude()(t)
+
+
+@pytest.mark.parametrize("where", ["simulate", "tracker"])
+def test_an_unhashable_reference_is_refused_saying_why(where):
+    # It was "reference(t) must be a jax.numpy function ... Non-hashable static arguments".
+    q0, qd0 = _sphere_states(2)
+    lie = dict(inertia=np.eye(3), damping=np.eye(3), nav=SO3Trace((1.0, 2.0, 3.0)))
+    if where == "simulate":
+        sphere = lambda r: hs.simulate(r, q0, qd0, kp=4.0, kd=4.0, t_final=0.1, dt=1e-2)  # noqa: E731
+        group = lambda r: hl.simulate(hl.SO3(), r, np.eye(3)[None], np.zeros((1, 3)), t_final=0.1, dt=1e-2, **lie)  # noqa: E731
+    else:
+        sphere = lambda r: hs.Tracker(r, kp=4.0, kd=4.0)  # noqa: E731
+        group = lambda r: hl.Tracker(hl.SO3(), r, **lie)  # noqa: E731
+    with pytest.raises(ValueError, match=r"reference must be hashable \(it is a compile-time constant of the compiled "
+                                         r"calls\): _MutableFigureEight is a dataclass that is not frozen.*"
+                                         r"@dataclasses.dataclass\(frozen=True\)"):
+        sphere(_MutableFigureEight())
+    with pytest.raises(ValueError, match=r"reference must be hashable.*hashing the _ArrayTumbling failed "
+                                         r"\(unhashable type: 'numpy.ndarray'\): hold arrays as tuples"):
+        group(_ArrayTumbling(np.ones(3)))

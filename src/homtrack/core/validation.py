@@ -4,6 +4,7 @@ loops."""
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from typing import Any, Callable
 
@@ -26,6 +27,9 @@ UNIT_TOL = MANIFOLD_TOL
 TANGENT_TOL = MANIFOLD_TOL
 ROTATION_TOL = MANIFOLD_TOL
 REFERENCE_TOL = 1e-8
+# A tracker (homtrack.sphere.Tracker, homtrack.lie.Tracker) has no horizon: it checks a reference
+# callable once, over this window (s) from the time it starts, with the checks simulate uses.
+TRACKER_WINDOW = 1.0
 
 
 def as_array(name: str, x: Any, *, ndim: int | None = None, last: int | None = None) -> np.ndarray:
@@ -185,11 +189,26 @@ def rotation(name: str, R: np.ndarray, tol: float = ROTATION_TOL) -> float:
     return float(err)
 
 
+def hashable(name: str, f: Any) -> None:
+    """``f`` (a reference, a static argument of the compiled calls) must be hashable; say why not."""
+    try:
+        hash(f)
+    except TypeError as err:
+        kind = type(f).__name__
+        if dataclasses.is_dataclass(f) and not type(f).__dataclass_params__.frozen:
+            why = (f"{kind} is a dataclass that is not frozen, and a mutable dataclass has no hash: declare it "
+                   "@dataclasses.dataclass(frozen=True)")
+        else:
+            why = f"hashing the {kind} failed ({err}): hold arrays as tuples, or define __hash__ and __eq__"
+        raise ValueError(f"{name} must be hashable (it is a compile-time constant of the compiled calls): {why}") from None
+
+
 def sphere_reference(reference: Callable, t_span: tuple[float, float], n: int | None = None) -> int:
     """Evaluate ``reference`` at a few times in ``t_span`` and check that it is a smooth curve on
     S^n with consistent derivatives; return n."""
     if not callable(reference):
         raise ValueError(f"reference must be callable as reference(t) -> (q_d, q_d_dot, q_d_ddot), got {reference!r}")
+    hashable("reference", reference)
     lo, hi = t_span
     returns_arrays(reference, ("q_d", "q_d_dot", "q_d_ddot"), range(3))
     times = np.unique(np.concatenate([[lo, hi], np.linspace(lo, hi, 17)]))
@@ -219,8 +238,8 @@ def sphere_reference(reference: Callable, t_span: tuple[float, float], n: int | 
             raise ValueError(f"reference(t): q_d_dot must be tangent (q_d . q_d_dot = 0); it is {q @ qd:.3g} at t = {t}")
         if abs(q @ qdd + qd @ qd) > 1e-6 * scale:
             raise ValueError(
-                "reference(t): q_d_ddot is not the second derivative of a curve on the sphere "
-                f"(q_d . q_d_ddot + |q_d_dot|^2 = {q @ qdd + qd @ qd:.3g} at t = {t})"
+                "reference(t): q_d_ddot is not the second derivative of a curve on the sphere with velocity "
+                f"q_d_dot (q_d . q_d_ddot + |q_d_dot|^2 = {q @ qdd + qd @ qd:.3g} at t = {t})"
             )
     assert n is not None
     # The derivatives must be those of the curve: central differences at three times.

@@ -95,6 +95,7 @@ def group_reference(reference: GroupReference, group: LieGroup, t_span: tuple[fl
     velocities match finite differences of its configuration."""
     if not callable(reference):
         raise ValueError(f"reference must be callable as reference(t) -> (g_d, xi_d, xi_d_dot), got {reference!r}")
+    check.hashable("reference", reference)
     lo, hi = t_span
     check.returns_arrays(reference, ("g_d", "xi_d", "xi_d_dot"), (1, 2))
     h = 1e-5 * max(1.0, hi - lo)
