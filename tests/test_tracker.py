@@ -1,6 +1,8 @@
 """The trackers for a user's own loop: the same force as the checked functions with the
 simulation's lift, a 1 kHz zero-order-hold loop that converges, the pure step inside a user's jit."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -175,3 +177,167 @@ def test_warmup_compiles_without_moving_the_tracker():
     tr(0.0, q, qd)  # time 0 after a warm-up at 5 s is allowed: the warm-up left no trace
     streamed = hs.Tracker(None, kp=4.0, kd=4.0, n=2).warmup()
     assert streamed.state is None
+
+
+# --- trust: the reference checked once, refused calls leave no trace, threads, dimensions ---------
+def _lie_tracker(ref=None, streamed=False):
+    ref = None if streamed else TumblingAttitude() if ref is None else ref
+    return hl.Tracker(hl.SO3(), ref, inertia=np.diag([1.0, 2.0, 3.0]), damping=np.eye(3), nav=SO3Trace((1.0, 2.0, 3.0)))
+
+
+def _spatial_tumbling(t):
+    R, w, a = TumblingAttitude()(t)
+    return R, R @ w, R @ a  # the spatial angular velocity, not the body one
+
+
+_BAD_REFERENCES = [
+    (lambda: hs.Tracker(lambda t: tuple(2 * x for x in FigureEight()(t)), kp=4.0, kd=4.0),
+     r"reference\(t\) must lie on the unit sphere; \|q_d\| = 2 at t = 0"),
+    (lambda: hs.Tracker(lambda t: (FigureEight()(t)[0], 2 * FigureEight()(t)[1], FigureEight()(t)[2]), kp=4.0, kd=4.0),
+     r"q_d_ddot is not the second derivative of a curve on the sphere with velocity q_d_dot"),
+    (lambda: _lie_tracker(_spatial_tumbling), r"xi_d disagrees with the finite difference of the configuration"),
+    (lambda: _lie_tracker(lambda t: (2 * jnp.eye(3), jnp.zeros(3), jnp.zeros(3))),
+     r"reference\(t\)\[0\] must be orthogonal: max \|reference\(t\)\[0\]\^T reference\(t\)\[0\] - I\| = 3 > 0.0001"),
+]
+
+
+@pytest.mark.parametrize("make, match", _BAD_REFERENCES, ids=["off_sphere", "qd_dot_doubled", "spatial_xi", "g_d_2I"])
+@pytest.mark.parametrize("at", ["warmup", "first_call"])
+def test_trackers_check_a_reference_callable_with_simulates_checks(make, match, at):
+    # The same checks as simulate: the off-sphere reference gave a force of ~1e16 N, the others a
+    # wrong force or torque silently. Refused whether or not the per-call checks are on.
+    tr = make()
+    x0, v0 = (np.array([0.0, 0.0, 1.0]), np.zeros(3)) if isinstance(tr, hs.Tracker) else (np.eye(3), np.zeros(3))
+    with pytest.raises(ValueError, match=match):
+        tr.warmup() if at == "warmup" else tr(0.0, x0, v0)
+
+
+def test_a_reference_callable_is_checked_once(monkeypatch):
+    from homtrack.core import validation
+
+    calls = []
+    real = validation.sphere_reference
+    monkeypatch.setattr(validation, "sphere_reference", lambda *a: calls.append(a[1]) or real(*a))
+    tr = hs.Tracker(FigureEight(), kp=4.0, kd=4.0).warmup(t0=2.0)
+    q, qd = _states(3)
+    for k in range(3):
+        tr(2.0 + 0.01 * k, q, qd)
+    tr.reset()
+    tr(0.0, q, qd)
+    assert calls == [(2.0, 2.0 + validation.TRACKER_WINDOW)]
+
+
+@pytest.mark.parametrize("bad_t", [float("nan"), float("inf"), -float("inf")])
+@pytest.mark.parametrize("kind", ["sphere", "sphere_streamed", "lie", "lie_streamed"])
+def test_a_non_finite_time_is_refused_and_the_tracker_goes_on_unchanged(kind, bad_t):
+    # A NaN time passed the monotone test (t < nan is False): it poisoned the S^2 lift (every later
+    # force NaN) and switched the monotone test off for good.
+    q, qd = _states(4)
+    R = np.asarray(hl.SO3().random(jax.random.key(4)))
+    w = np.random.default_rng(4).normal(size=3)
+    sphere_sample = lambda t: tuple(np.asarray(x) for x in FigureEight()(t))  # noqa: E731
+    lie_sample = lambda t: tuple(np.asarray(x) for x in TumblingAttitude()(t))  # noqa: E731
+    make, call = {
+        "sphere": (lambda: hs.Tracker(FigureEight(), kp=4.0, kd=4.0), lambda tr, t: tr(t, q, qd)),
+        "sphere_streamed": (lambda: hs.Tracker(None, kp=4.0, kd=4.0),
+                            lambda tr, t: tr(t, q, qd, sample=sphere_sample(0.0 if not np.isfinite(t) else t))),
+        "lie": (_lie_tracker, lambda tr, t: tr(t, R, w)),
+        "lie_streamed": (lambda: _lie_tracker(streamed=True),
+                         lambda tr, t: tr(t, R, w, sample=lie_sample(0.0 if not np.isfinite(t) else t))),
+    }[kind]
+    tr = make()
+    call(tr, 0.1)
+    with pytest.raises(ValueError, match=r"t must be finite, got -?(nan|inf)"):
+        call(tr, bad_t)
+    fresh = make()
+    call(fresh, 0.1)
+    np.testing.assert_array_equal(call(tr, 0.2), call(fresh, 0.2))
+    with pytest.raises(ValueError, match=r"t must not decrease between calls: got t = 0.15 after t = 0.2"):
+        call(tr, 0.15)
+
+
+def test_a_refused_call_leaves_the_tracker_as_it_was():
+    q, qd = _states(5)
+    tr = hs.Tracker(FigureEight(), kp=4.0, kd=4.0)
+    tr(0.1, q, qd)
+    before = tr.state
+    for bad in ([np.nan, 0.0, 1.0], [0.0, 0.0, 2.0]):
+        with pytest.raises(ValueError, match=r"q and qdot must be finite|q must have unit norm"):
+            tr(0.5, bad, np.zeros(3))
+    assert tr.state is before
+    # A streamed SO(3) sample refused at t = 1 does not move the last time: t = 0.5 is next.
+    streamed = hl.Tracker(hl.SO3(), None, inertia=np.eye(3), damping=np.eye(3), nav=SO3Trace((1.0, 2.0, 3.0)))
+    with pytest.raises(ValueError, match=r"sample g_d must be orthogonal"):
+        streamed(1.0, np.eye(3), np.zeros(3), sample=(2 * np.eye(3), np.zeros(3), np.zeros(3)))
+    streamed(0.5, np.eye(3), np.zeros(3), sample=(np.eye(3), np.zeros(3), np.zeros(3)))
+
+
+@dataclasses.dataclass(frozen=True)
+class _HoleyFigureEight:
+    """FigureEight, but NaN on (0.104, 0.106) only: between every probe of the tracker's check."""
+
+    def __call__(self, t):
+        q, v, a = FigureEight()(t)
+        return jnp.where((t > 0.104) & (t < 0.106), jnp.nan, q), v, a
+
+
+def test_a_non_finite_force_is_refused_and_the_tracker_goes_on():
+    q, qd = _states(6)
+    tr = hs.Tracker(_HoleyFigureEight(), kp=4.0, kd=4.0)
+    tr(0.1, q, qd)
+    with pytest.raises(ValueError, match=r"force at t = 0.105 is NaN or infinite because the reference is"):
+        tr(0.105, q, qd)
+    good = hs.Tracker(FigureEight(), kp=4.0, kd=4.0)
+    good(0.1, q, qd)
+    np.testing.assert_allclose(tr(0.11, q, qd), good(0.11, q, qd), atol=1e-14)
+
+
+def test_a_state_of_the_wrong_sphere_names_the_dimensions():
+    q3, v3 = np.array([0.0, 0.0, 0.0, 1.0]), np.zeros(4)
+    with pytest.raises(ValueError, match=r"q has n\+1 = 4 entries \(a point of S\^3\), but the reference's sphere is "
+                                         r"S\^2, with 3 entries"):
+        hs.Tracker(FigureEight(), kp=4.0, kd=4.0)(0.0, q3, v3)
+    with pytest.raises(ValueError, match=r"q has n\+1 = 4 entries \(a point of S\^3\), but the tracker's sphere \(its "
+                                         r"n\) is S\^2"):
+        hs.Tracker(None, kp=4.0, kd=4.0, n=2)(0.0, q3, v3, sample=FigureEight()(0.0))
+    with pytest.raises(ValueError, match=r"returns points of R\^3, but the state lives in R\^4"):
+        hs.Tracker(FigureEight(), kp=4.0, kd=4.0, n=3).warmup()
+
+
+@pytest.mark.parametrize("kind", ["sphere", "lie"])
+def test_calls_from_two_threads_are_atomic(kind, monkeypatch):
+    # Thread A's call is held inside its compiled step while thread B calls at a later time. With
+    # the lock B waits; without it B's state was overwritten by A's older one (time went back).
+    import threading
+    import time
+
+    from homtrack.lie import tracker as L
+
+    module, name = (T, "_call_reference") if kind == "sphere" else (L, "_jit_step_reference")
+    inside = threading.Event()
+    real = getattr(module, name)
+
+    def slow(*args):
+        if threading.current_thread().name == "A":
+            inside.set()
+            time.sleep(0.3)
+        return real(*args)
+
+    q, qd = _states(8)
+    tr = (hs.Tracker(FigureEight(), kp=4.0, kd=4.0) if kind == "sphere" else _lie_tracker()).warmup()
+    x, v = (q, qd) if kind == "sphere" else (np.eye(3), np.zeros(3))
+    monkeypatch.setattr(module, name, slow)
+    out = {}
+    a = threading.Thread(target=lambda: out.update(a=tr(1.0, x, v)), name="A")
+    b = threading.Thread(target=lambda: out.update(b=tr(2.0, x, v)), name="B")
+    a.start()
+    assert inside.wait(10)
+    b.start()
+    a.join(), b.join()
+    assert set(out) == {"a", "b"}
+    assert (tr._t_last if kind == "sphere" else tr.t_last) == 2.0
+    if kind == "sphere":
+        assert float(tr.state.t) == 2.0
+    # The calls in the other order, from another thread than the last: refused, saying so.
+    with pytest.raises(ValueError, match=r"got t = 1.5 after t = 2.0.*the last call came from another thread"):
+        tr(1.5, x, v)

@@ -17,12 +17,14 @@ against the Magnus-integrated lift of :func:`homtrack.sphere.horizontal_lift` to
 Hence one rotation per call suffices, with no Magnus step and no ``t_span``.
 
 :class:`Tracker` is the thin stateful wrapper a user calls as ``tracker(t, q, qdot) -> force``
-from numpy: compiled once, gains checked once, time monotone, cheap per-call checks. """
+from numpy: compiled once, gains and reference checked once, time monotone, cheap per-call
+checks, a lock around each call. """
 
 from __future__ import annotations
 
 import functools
 import math
+import threading
 from typing import Callable, NamedTuple
 
 import jax
@@ -135,12 +137,23 @@ class Tracker:
         kp, kd: gains (> 0); mass: ``m`` in ``kappa = m rho`` (> 0). Checked once, here.
         n: the sphere's dimension (needed to compile before the first call when streaming).
         R0: the lift at the first call (default: the section of the nearer chart).
-        check: check each call's state (unit ``q``, tangent ``qdot``, finite, monotone ``t``;
-            about 10 us). Input within the tolerance of :mod:`homtrack.core.validation` is
-            projected and used; ``check=False`` skips everything but the conversion.
+        check: check each call's input (finite ``t``, monotone between calls; unit ``q``,
+            tangent ``qdot``, finite; a streamed sample likewise) and its output (a finite
+            force); about 10 us. Input within the tolerance of :mod:`homtrack.core.validation`
+            is projected and used; a refused call raises ``ValueError`` and leaves the tracker as
+            it was, so the next good call goes on. ``check=False`` skips everything but the
+            conversion.
+
+    A reference callable is checked once, at :meth:`warmup` or the first call, with the checks
+    of :func:`homtrack.sphere.simulate` (on the sphere, derivatives those of the curve) over
+    ``validation.TRACKER_WINDOW`` s from that time, whatever ``check`` is. A streamed sample is
+    checked per call (``check=True``) for the point and its velocity; that its derivatives are
+    those of the planner's curve cannot be seen in one sample.
 
     The first call starts the lift at its time; each later call advances it from the previous
     call's time (which must not be later). :meth:`reset` starts again. :meth:`warmup` compiles.
+    Calls are serialised by a lock, so one tracker may be shared by threads (a ROS executor's,
+    say): the state is never torn, but their calls must still reach it in time order.
 
     For a loop at kHz rates, make JAX's CPU dispatch synchronous first thing in the program,
     ``jax.config.update("jax_cpu_enable_async_dispatch", False)``, before any JAX computation
@@ -150,9 +163,11 @@ class Tracker:
 
     def __init__(self, reference: Callable | None = None, *, kp: float, kd: float, mass: float = 1.0,
                  n: int | None = None, R0: ArrayLike | None = None, check: bool = True) -> None:
-        if reference is not None and not callable(reference):
-            raise ValueError(f"reference must be callable as reference(t) -> (q_d, q_d_dot, q_d_ddot) or None, "
-                             f"got {type(reference).__name__}")
+        if reference is not None:
+            if not callable(reference):
+                raise ValueError(f"reference must be callable as reference(t) -> (q_d, q_d_dot, q_d_ddot) or None, "
+                                 f"got {type(reference).__name__}")
+            validation.hashable("reference", reference)
         self.reference = reference
         self.gains = Gains(*(jnp.asarray(validation.positive(name, v)) for name, v in (("kp", kp), ("kd", kd),
                                                                                        ("mass", mass))))
@@ -162,68 +177,124 @@ class Tracker:
         if R0 is not None:
             R = validation.as_array("R0", R0, ndim=2)
             self._R0 = jnp.asarray(validation.project_rotation("R0", R))
+        self._reference_checked = False
+        self._lock = threading.Lock()
         self.state: TrackerState | None = None
         self._t_last = -np.inf  # a host copy of state.t: reading the device copy would sync
+        self._caller: int | None = None  # the thread of the last call, for the monotone-time error
 
     def reset(self) -> None:
         """Forget the lift: the next call starts it again at its time."""
-        self.state = None
-        self._t_last = -np.inf
+        with self._lock:
+            self.state = None
+            self._t_last = -np.inf
+
+    def _check_reference(self, t0: float) -> None:
+        # Once per tracker: the simulation's checks compile and evaluate the reference (~1 s).
+        if self.reference is not None and not self._reference_checked:
+            self.n = validation.sphere_reference(self.reference, (t0, t0 + validation.TRACKER_WINDOW), self.n)
+            self._reference_checked = True
+
+    @property
+    def _sphere_source(self) -> str:
+        return "the reference's sphere" if self._reference_checked else "the tracker's sphere (its n)"
 
     def warmup(self, t0: float = 0.0) -> "Tracker":
-        """Compile every program a call uses (about a second), without moving the tracker."""
+        """Check the reference callable (see the class notes) and compile every program a call
+        uses (about a second), without moving the tracker."""
+        t0 = float(validation.as_array("t0", t0, ndim=0))
         if self.reference is None and self.n is None:
             raise ValueError("warmup needs n (the sphere's dimension) when samples are streamed: Tracker(None, n=2, ...)")
-        saved = self.state, self._t_last
-        if self.reference is not None:
-            q_d, qd_dot, qd_ddot = (np.asarray(x) for x in _reference_start(self.reference, jnp.asarray(float(t0))))
-        else:
-            q_d = np.zeros(self.n + 1)
-            q_d[-1] = 1.0
-            qd_dot = qd_ddot = np.zeros(self.n + 1)
-        sample = None if self.reference is not None else (q_d, qd_dot, qd_ddot)
-        self.reset()
-        self(t0, q_d, np.zeros_like(q_d), sample=sample)
-        self(t0, q_d, np.zeros_like(q_d), sample=sample)
-        self.state, self._t_last = saved
+        with self._lock:
+            self._check_reference(t0)
+            saved = self.state, self._t_last, self._caller
+            if self.reference is not None:
+                q_d = np.asarray(_reference_start(self.reference, jnp.asarray(t0))[0])
+                sample = None
+            else:
+                q_d = np.zeros(self.n + 1)
+                q_d[-1] = 1.0
+                sample = (q_d, np.zeros_like(q_d), np.zeros_like(q_d))
+            self.state, self._t_last = None, -np.inf
+            try:
+                self._call(t0, q_d, np.zeros_like(q_d), sample)
+                self._call(t0, q_d, np.zeros_like(q_d), sample)
+            finally:
+                self.state, self._t_last, self._caller = saved
         return self
 
     def __call__(self, t: float, q: ArrayLike, qdot: ArrayLike, sample: Sample | None = None) -> np.ndarray:
         """The force ``(n+1,)`` (N) at time ``t`` (s) for the state ``q, qdot (n+1,)``."""
+        # An uncontended lock costs well under a microsecond; it keeps the time check and the
+        # state update of one call together when threads share the tracker.
+        with self._lock:
+            return self._call(t, q, qdot, sample)
+
+    def _call(self, t, q, qdot, sample) -> np.ndarray:
         t = float(t)
         q = np.asarray(q, dtype=float)
         qdot = np.asarray(qdot, dtype=float)
+        if self.reference is not None and not self._reference_checked:
+            if not math.isfinite(t):
+                raise ValueError(f"t must be finite, got {t}")
+            self._check_reference(t)
         if self.check:
-            q, qdot = _checked_state(q, qdot, self.n)
+            if not math.isfinite(t):  # also a NaN would pass the monotone test below, and poison the lift
+                raise ValueError(f"t must be finite, got {t}")
             if t < self._t_last:
-                raise ValueError(f"t must not decrease between calls: got t = {t} after t = {self._t_last} "
-                                 "(call reset() to start again)")
+                raise ValueError(_decreasing(t, self._t_last, self._caller))
+            q, qdot = _checked_state(q, qdot, self.n, source=self._sphere_source)
+        # Nothing below changes the tracker until the force is known to be good.
         if self.reference is None:
             if sample is None:
                 raise ValueError("this Tracker streams its reference: pass sample=(q_d, q_d_dot, q_d_ddot) at t")
             sample = _checked_sample(sample, q.shape[-1]) if self.check else tuple(np.asarray(x, float) for x in sample)
-            if self.state is None:
-                self.state = _jit_init(t, sample[0], self._R0)
-            f, self.state = _call_sampled(self.state, np.concatenate(((t,), q, qdot)), sample, self.gains)
+            state = self.state if self.state is not None else _jit_init(t, sample[0], self._R0)
+            f, state = _call_sampled(state, np.concatenate(((t,), q, qdot)), sample, self.gains)
         else:
             if sample is not None:
                 raise ValueError("this Tracker follows its reference callable: do not pass sample")
-            if self.state is None:
-                q_d0 = _reference_start(self.reference, jnp.asarray(t))[0]
-                self.state = _jit_init(t, q_d0, self._R0)
-            f, self.state = _call_reference(self.reference, self.state, np.concatenate(((t,), q, qdot)), self.gains)
-        self._t_last = t
-        return np.asarray(f)
+            state = self.state
+            if state is None:
+                state = _jit_init(t, _reference_start(self.reference, jnp.asarray(t))[0], self._R0)
+            f, state = _call_reference(self.reference, state, np.concatenate(((t,), q, qdot)), self.gains)
+        f = np.asarray(f)
+        if self.check and not np.isfinite(f).all():
+            raise ValueError(self._nonfinite_force(t, sample))
+        self.state, self._t_last, self._caller = state, t, threading.get_ident()
+        return f
+
+    def _nonfinite_force(self, t: float, sample) -> str:
+        """Why the force came out NaN or infinite (the failure path only)."""
+        if sample is None:
+            sample = _reference_start(self.reference, jnp.asarray(t))
+        if not all(np.isfinite(np.asarray(x)).all() for x in sample):
+            return (f"the force at t = {t} is NaN or infinite because the reference is: reference(t) returned NaN or "
+                    "infinite values there (the tracker is unchanged)")
+        return (f"the force at t = {t} is NaN or infinite for finite input (is |qdot| or the reference's speed "
+                "too large?); the tracker is unchanged")
+
+
+def _decreasing(t: float, t_last: float, caller: int | None) -> str:
+    msg = f"t must not decrease between calls: got t = {t} after t = {t_last} (call reset() to start again)"
+    if caller is not None and caller != threading.get_ident():
+        msg += ("; the last call came from another thread: threads sharing a tracker must call it in time order "
+                "(read the clock and call under one lock of yours), or each use a tracker of its own")
+    return msg
 
 
 def _checked_state(q: np.ndarray, qdot: np.ndarray, n: int | None, qname: str = "q",
-                   vname: str = "qdot") -> tuple[np.ndarray, np.ndarray]:
+                   vname: str = "qdot", source: str = "the tracker's sphere") -> tuple[np.ndarray, np.ndarray]:
     """The tolerance policy of :mod:`homtrack.core.validation` for one state, in three dot
     products (a control period's budget is microseconds): sums of squares are finite exactly
-    when every entry is, and |q|, q . qdot come out of the same products."""
-    if q.ndim != 1 or q.shape != qdot.shape or q.size < 2 or (n is not None and q.size != n + 1):
+    when every entry is, and |q|, q . qdot come out of the same products. ``source`` says where
+    ``n`` came from, for the error."""
+    if q.ndim != 1 or q.shape != qdot.shape or q.size < 2:
         want = "(n+1,)" if n is None else f"({n + 1},)"
         raise ValueError(f"{qname} and {vname} must both have shape {want}, got {q.shape} and {qdot.shape}")
+    if n is not None and q.size != n + 1:
+        raise ValueError(f"{qname} has n+1 = {q.size} entries (a point of S^{q.size - 1}), but {source} is "
+                         f"S^{n}, with {n + 1} entries: the dimensions of the state and the reference must agree")
     qq, vv, qv = float(q @ q), float(qdot @ qdot), float(q @ qdot)
     if not (math.isfinite(qq) and math.isfinite(vv)):
         raise ValueError(f"{qname} and {vname} must be finite, got {q} and {qdot}")
@@ -245,7 +316,7 @@ def _checked_sample(sample, d: int):
     if not (q_d.shape == qd_dot.shape == qd_ddot.shape == (d,)):
         raise ValueError(f"sample must hold three vectors of shape ({d},) like q, got {q_d.shape}, {qd_dot.shape}, "
                          f"{qd_ddot.shape}")
-    q_d, qd_dot = _checked_state(q_d, qd_dot, d - 1, "sample q_d", "sample q_d_dot")
+    q_d, qd_dot = _checked_state(q_d, qd_dot, d - 1, "sample q_d", "sample q_d_dot", source="q's sphere")
     if not np.isfinite(qd_ddot).all():
         raise ValueError("sample q_d_ddot must be finite")
     return q_d, qd_dot, qd_ddot
