@@ -158,7 +158,8 @@ class Tracker:
                 raise ValueError("this Tracker follows its reference callable: do not pass sample")
             tau = np.asarray(_jit_step_reference(self.group, self.nav, self.reference, t, g, xi, self.inertia,
                                                  self.damping))
-        if self.check and not np.isfinite(tau).all():
+        # One dot product (the cheapest test on the host); the exact one runs only when it fails.
+        if self.check and not math.isfinite(float(tau.dot(tau))) and not np.isfinite(tau).all():
             raise ValueError(f"the torque at t = {t} is NaN or infinite for finite input"
                              + (" because reference(t) is there" if sample is None and not _finite(self.reference(t))
                                 else " (is |xi| or the reference's velocity too large?)") + "; the tracker is unchanged")

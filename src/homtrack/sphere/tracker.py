@@ -178,6 +178,7 @@ class Tracker:
             R = validation.as_array("R0", R0, ndim=2)
             self._R0 = jnp.asarray(validation.project_rotation("R0", R))
         self._reference_checked = False
+        self._sphere_source = "the tracker's sphere (its n)"  # for the error of a state of another dimension
         self._lock = threading.Lock()
         self.state: TrackerState | None = None
         self._t_last = -np.inf  # a host copy of state.t: reading the device copy would sync
@@ -194,10 +195,7 @@ class Tracker:
         if self.reference is not None and not self._reference_checked:
             self.n = validation.sphere_reference(self.reference, (t0, t0 + validation.TRACKER_WINDOW), self.n)
             self._reference_checked = True
-
-    @property
-    def _sphere_source(self) -> str:
-        return "the reference's sphere" if self._reference_checked else "the tracker's sphere (its n)"
+            self._sphere_source = "the reference's sphere"
 
     def warmup(self, t0: float = 0.0) -> "Tracker":
         """Check the reference callable (see the class notes) and compile every program a call
@@ -259,7 +257,8 @@ class Tracker:
                 state = _jit_init(t, _reference_start(self.reference, jnp.asarray(t))[0], self._R0)
             f, state = _call_reference(self.reference, state, np.concatenate(((t,), q, qdot)), self.gains)
         f = np.asarray(f)
-        if self.check and not np.isfinite(f).all():
+        # One dot product (the cheapest test on the host); the exact one runs only when it fails.
+        if self.check and not math.isfinite(float(f.dot(f))) and not np.isfinite(f).all():
             raise ValueError(self._nonfinite_force(t, sample))
         self.state, self._t_last, self._caller = state, t, threading.get_ident()
         return f
