@@ -341,3 +341,17 @@ def test_calls_from_two_threads_are_atomic(kind, monkeypatch):
     # The calls in the other order, from another thread than the last: refused, saying so.
     with pytest.raises(ValueError, match=r"got t = 1.5 after t = 2.0.*the last call came from another thread"):
         tr(1.5, x, v)
+
+
+def test_a_spline_held_at_its_end_passes_the_trackers_check_across_the_end():
+    # The tracker's window runs past a spline's last waypoint, where it holds the end point and
+    # its acceleration jumps to zero; a probe on that kink is judged by the one-sided quotient.
+    from homtrack.splines import GroupSpline, SphereSpline
+
+    slew = GroupSpline(hl.SO3(), [0.0, 2.0, 4.0, 8.0], np.asarray(hl.SO3().random(jax.random.key(9), (4,))))
+    antenna = SphereSpline([0.0, 3.0, 6.0, 12.0], np.array([[0, 0, 1.0], [1, 0, 0], [0, 0, -1.0], [0, 1, 0]]))
+    _lie_tracker(slew).warmup(t0=7.5)  # a probe at 8.0 s, the last waypoint
+    hs.Tracker(antenna, kp=4.0, kd=4.0).warmup(t0=11.5)  # a probe at 12.0 s
+    # and still refused where no side agrees: the spatial angular velocity of the same slew
+    with pytest.raises(ValueError, match=r"xi_d disagrees with the finite difference of the configuration"):
+        _lie_tracker(lambda t: (slew(t)[0], slew(t)[0] @ slew(t)[1], slew(t)[2])).warmup(t0=1.0)

@@ -242,7 +242,7 @@ def sphere_reference(reference: Callable, t_span: tuple[float, float], n: int | 
                 f"q_d_dot (q_d . q_d_ddot + |q_d_dot|^2 = {q @ qdd + qd @ qd:.3g} at t = {t})"
             )
     assert n is not None
-    # The derivatives must be those of the curve: central differences at three times.
+    # The derivatives must be those of the curve: finite differences at three times.
     h = 1e-5 * max(1.0, hi - lo)
     probe = lo + (hi - lo) * np.array([0.21, 0.5, 0.83])
     stencil = np.concatenate([probe - h, probe, probe + h])
@@ -250,14 +250,29 @@ def sphere_reference(reference: Callable, t_span: tuple[float, float], n: int | 
     k = probe.size
     scale = 1.0 + np.abs(qdd).max()
     for name, f, df in (("q_d_dot", q, qd), ("q_d_ddot", qd, qdd)):
-        fd = (f[2 * k :] - f[:k]) / (2 * h)
-        gap = np.abs(fd - df[k : 2 * k]).max()
+        gap = derivative_gap(difference_quotients(f[:k], f[k : 2 * k], f[2 * k :], h), df[k : 2 * k])
         if gap > 1e-4 * scale * max(1.0, np.abs(df).max()):
             raise ValueError(
                 f"reference(t): {name} disagrees with the finite difference of the previous output by "
                 f"{gap:.3g}; the derivatives must be those of the curve"
             )
     return n
+
+
+def difference_quotients(before: Any, at: Any, after: Any, h: float) -> list[Any]:
+    """The central, forward and backward difference quotients of samples at ``t - h, t, t + h``
+    (arrays or pytrees of them, leading axis one per probe time)."""
+    tm = jax.tree_util.tree_map
+    return [tm(lambda a, b: (b - a) / (2 * h), before, after), tm(lambda a, b: (b - a) / h, at, after),
+            tm(lambda a, b: (b - a) / h, before, at)]
+
+
+def derivative_gap(quotients: list[np.ndarray], value: np.ndarray) -> float:
+    """``max |quotient - value|`` over the probes ``(k, ...)``, each probe judged by the quotient
+    nearest its value: the central one away from a kink, a one-sided one at a kink of a curve that
+    is smooth only piecewise (a spline holding its end point), whose value is one side's."""
+    per_probe = [np.abs(np.asarray(d) - value).reshape(value.shape[0], -1).max(axis=1) for d in quotients]
+    return float(np.min(per_probe, axis=0).max(initial=0.0))
 
 
 def returns_arrays(reference: Callable, names: tuple[str, ...], positions) -> None:

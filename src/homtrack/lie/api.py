@@ -111,13 +111,16 @@ def group_reference(reference: GroupReference, group: LieGroup, t_span: tuple[fl
     group.check("reference(t)[0]", jax.tree_util.tree_map(lambda x: np.asarray(x)[k : 2 * k], g))
     _check_velocity("reference(t)[1]", np.asarray(xi), group, (3 * k,))
     _check_velocity("reference(t)[2]", np.asarray(xid), group, (3 * k,))
-    mid = jax.tree_util.tree_map(lambda x: x[k : 2 * k], g)
-    g_fd = jax.tree_util.tree_map(lambda a, b: (b[2 * k :] - a[:k]) / (2 * h), g, g)
-    xi_fd = np.asarray(group.body_velocity(mid, g_fd))
-    xid_fd = (np.asarray(xi)[2 * k :] - np.asarray(xi)[:k]) / (2 * h)
+
+    def third(x, i):
+        return jax.tree_util.tree_map(lambda a: np.asarray(a)[i * k : (i + 1) * k], x)
+
+    mid = third(g, 1)
+    xi_fd = [np.asarray(group.body_velocity(mid, d)) for d in check.difference_quotients(third(g, 0), mid, third(g, 2), h)]
+    xid_fd = check.difference_quotients(third(xi, 0), third(xi, 1), third(xi, 2), h)
     scale = 1.0 + np.abs(np.asarray(xid)).max()
-    for name, fd, val in (("xi_d", xi_fd, np.asarray(xi)[k : 2 * k]), ("xi_d_dot", xid_fd, np.asarray(xid)[k : 2 * k])):
-        gap = np.abs(fd - val).max()
+    for name, fd, val in (("xi_d", xi_fd, third(xi, 1)), ("xi_d_dot", xid_fd, third(xid, 1))):
+        gap = check.derivative_gap(fd, val)
         if gap > 1e-4 * scale * max(1.0, np.abs(val).max()):
             raise ValueError(
                 f"reference(t): {name} disagrees with the finite difference of the configuration by {gap:.3g}; "
