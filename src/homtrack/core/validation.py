@@ -5,6 +5,7 @@ loops."""
 from __future__ import annotations
 
 import functools
+import os
 from typing import Any, Callable
 
 import jax
@@ -101,6 +102,50 @@ def num_steps(t_final: float, dt: float, save_every: int) -> int:
             f"save_every must divide the number of steps t_final / dt = {num}, got save_every = {save_every}"
         )
     return num
+
+
+SAVED_MEMORY_FRACTION = 0.5
+"""The share of the memory (a GPU's own, else the machine's) the saved samples of a simulate
+call may take: the run also holds the states, each chunk's samples and the reference's, and a
+caller's ``np.asarray`` of the result copies it once more."""
+
+SAVED_MEMORY_ENV = "HOMTRACK_SAVED_MEMORY_GIB"
+"""An environment variable that replaces that limit by a number of GiB (more for a machine
+with swap, less to share it)."""
+
+
+def memory_bytes() -> tuple[int, str]:
+    """``(bytes, what)``: the memory the saved samples go to: the default device's own where it
+    reports a limit (a GPU), else the machine's physical memory."""
+    stats = getattr(jax.devices()[0], "memory_stats", lambda: None)()
+    if stats and stats.get("bytes_limit"):
+        return int(stats["bytes_limit"]), f"{jax.devices()[0].platform} device memory"
+    return os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"), "physical memory"
+
+
+def saved_samples_fit(where: str, num_states: int, num_samples: int, floats_per_state: int, itemsize: int = 8) -> int:
+    """The bytes of ``num_samples`` saved samples of ``num_states`` states of
+    ``floats_per_state`` floats of ``itemsize`` bytes each, or a ValueError naming the size, the
+    limit and what to change, when they exceed :data:`SAVED_MEMORY_FRACTION` of
+    :func:`memory_bytes` (or :data:`SAVED_MEMORY_ENV` GiB): an allocation that large fails
+    inside XLA, after the checks, with no hint of why."""
+    need = num_states * num_samples * floats_per_state * itemsize
+    override = os.environ.get(SAVED_MEMORY_ENV)
+    if override:
+        try:
+            limit, what = float(override) * 2**30, f"${SAVED_MEMORY_ENV}"
+        except ValueError:
+            raise ValueError(f"{SAVED_MEMORY_ENV} must be a number of GiB, got {override!r}") from None
+    else:
+        total, what = memory_bytes()
+        limit, what = SAVED_MEMORY_FRACTION * total, f"{SAVED_MEMORY_FRACTION:g} of the {total / 2**30:.1f} GiB of {what}"
+    if need > limit:
+        raise ValueError(
+            f"{where}: the saved samples would take {need / 2**30:.1f} GiB ({num_states} states x {num_samples} saved "
+            f"steps x {floats_per_state} floats x {itemsize} bytes), more than {limit / 2**30:.1f} GiB ({what}); "
+            "raise save_every, simulate fewer states per call, or run a study (homtrack.study, homtrack verify), "
+            f"which keeps per-state metrics, not states (or set {SAVED_MEMORY_ENV})")
+    return need
 
 
 def spd(name: str, A: Any, dim: int, *, distinct: bool = False) -> np.ndarray:

@@ -156,6 +156,11 @@ def simulate(
     Returns:
         :class:`~homtrack.lie.closed_loop.LieRollout` with ``t_final / (dt save_every) + 1`` samples,
             the first being the initial state.
+
+    Raises:
+        ValueError: on bad input, naming it; also when the saved ``g, xi`` would exceed
+            :data:`homtrack.core.validation.SAVED_MEMORY_FRACTION` of the memory, naming the GiB
+            (:func:`homtrack.core.validation.saved_samples_fit`).
     """
     if not isinstance(group, LieGroup):
         raise ValueError(f"group must be a homtrack LieGroup, got {type(group).__name__}")
@@ -172,6 +177,9 @@ def simulate(
         raise ValueError(f"g0 must hold N >= 1 elements along one leading axis, got batch shape {batch}")
     xi0_ = _check_velocity("xi0", xi0, group, batch)
     num_steps = check.num_steps(t_final, dt, save_every)
+    # g's leaves and xi at every saved step and the initial one, before anything allocates them
+    per_state = sum(np.size(leaf) for leaf in jax.tree_util.tree_leaves(g0_)) // batch[0] + group.dim
+    check.saved_samples_fit("homtrack.lie.simulate", batch[0], num_steps // save_every + 1, per_state)
     group_reference(reference, group, (t0, t0 + t_final))
     if plant is None:
         plant = EulerPoincare(group, tuple(map(tuple, I.tolist())))

@@ -196,6 +196,11 @@ def simulate(
     Returns:
         :class:`SphereRollout` with ``T = t_final / (dt save_every) + 1`` samples, the first
             being the initial state at ``t0``.
+
+    Raises:
+        ValueError: on bad input, naming it; also when the saved ``q, qdot`` (``2 T N (n+1)``
+            floats) would exceed :data:`homtrack.core.validation.SAVED_MEMORY_FRACTION` of the
+            memory, naming the GiB (:func:`homtrack.core.validation.saved_samples_fit`).
     """
     kp = check.positive("kp", kp)
     kd = check.positive("kd", kd)
@@ -213,10 +218,13 @@ def simulate(
     check.unit_vectors("q0", q)
     check.tangent_vectors("qdot0", q, qd, "q0")
     n = q.shape[1] - 1
-    check.sphere_reference(reference, (t0, t0 + t_final), n)
     num_steps = check.num_steps(t_final, dt, save_every)
-    R_start = _check_initial_lift(R0, np.asarray(check.reference_at(reference, jnp.asarray(t0))[0], dtype=float))
     dtype = check.float_dtype("dtype", dtype)
+    # q and qdot (n+1 each) at every saved step and the initial one, before anything allocates them
+    check.saved_samples_fit("homtrack.sphere.simulate", q.shape[0], num_steps // save_every + 1, 2 * (n + 1),
+                            dtype.itemsize)
+    check.sphere_reference(reference, (t0, t0 + t_final), n)
+    R_start = _check_initial_lift(R0, np.asarray(check.reference_at(reference, jnp.asarray(t0))[0], dtype=float))
     # Projected once, in one compiled program: the only copy of the states the loop keeps
     # besides its chunks (memory at N = 1e6 is measured in make bench).
     qj, qdj = _projected(q, qd, dtype=dtype)
