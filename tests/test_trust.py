@@ -1,6 +1,8 @@
 """Trust at the boundary: no silent NaN, no wrong input accepted, right input not refused."""
 
 import dataclasses
+import json
+import os
 import warnings
 
 import jax
@@ -303,3 +305,157 @@ def test_lie_torque_batch_shape_mismatch_is_a_value_error_naming_the_arguments()
     with pytest.raises(ValueError, match=r"batch shapes of g \(4,\), xi \(3,\).*do not broadcast"):
         hl.tracking_torque(hl.SO3(), np.stack([np.eye(3)] * 4), np.zeros((3, 3)), np.eye(3), np.zeros(3), np.zeros(3),
                            inertia=np.eye(3), damping=np.eye(3), nav=SO3Trace((1.0, 2.0, 3.0)))
+
+
+# --- memory: a saved trajectory too large is refused with its size, before XLA runs out --------
+def test_simulate_refuses_saved_samples_beyond_the_memory_naming_the_gib_and_what_to_change(monkeypatch):
+    # 10^3 states x 10^7 saved steps: hundreds of GiB of samples, from inputs of kilobytes; the
+    # check runs on the shapes, so nothing of that size is ever allocated.
+    from homtrack.core import validation
+
+    q0, qd0 = _sphere_states(1000)
+    with pytest.raises(ValueError, match=r"homtrack.sphere.simulate: the saved samples would take 447.0 GiB \(1000 "
+                       r"states x 10000001 saved steps x 6 floats x 8 bytes\), more than .* GiB .*raise save_every, "
+                       r"simulate fewer states per call, or run a study"):
+        hs.simulate(FigureEight(), q0, qd0, kp=4.0, kd=4.0, t_final=1e3, dt=1e-4)
+    g0, xi0 = hl.SO3().random(jax.random.key(2), (1000,)), jnp.zeros((1000, 3))
+    lie = dict(inertia=np.diag([1.0, 2.0, 3.0]), damping=np.eye(3), nav=SO3Trace((1.0, 2.0, 3.0)), t_final=1e3, dt=1e-4)
+    # R (9 floats) and Omega (3) per state
+    with pytest.raises(ValueError, match=r"homtrack.lie.simulate: the saved samples would take 894.1 GiB .*x 12 floats"):
+        hl.simulate(hl.SO3(), TumblingAttitude(), g0, xi0, **lie)
+    # the limit is the environment's where it is set: 1 GiB refuses 1.1 GiB, not 0.9
+    monkeypatch.setenv(validation.SAVED_MEMORY_ENV, "1")
+    with pytest.raises(ValueError, match=r"more than 1.0 GiB \(\$HOMTRACK_SAVED_MEMORY_GIB\)"):
+        validation.saved_samples_fit("here", 1000, 25_000, 6)
+    assert validation.saved_samples_fit("here", 1000, 20_000, 6) == 1000 * 20_000 * 6 * 8
+    monkeypatch.setenv(validation.SAVED_MEMORY_ENV, "lots")
+    with pytest.raises(ValueError, match="HOMTRACK_SAVED_MEMORY_GIB must be a number of GiB, got 'lots'"):
+        validation.saved_samples_fit("here", 1, 1, 1)
+
+
+# --- the study commands: --out, --controllers, the horizon, Ctrl-C -------------------------------
+_TINY = ["--system", "sphere", "--controllers", "homtrack", "--n", "8", "--shard-size", "8", "--speeds", "1",
+         "--t-final", "0.2", "--dt", "0.05"]
+
+
+def test_verify_and_sweep_refuse_an_empty_controllers_list_naming_the_known_ones(tmp_path, capsys):
+    from homtrack.cli import main
+
+    for command in (["verify"], ["sweep", "--kp", "4", "--kd", "4"]):
+        assert main([*command, "--system", "sphere", "--controllers", "", "--out", str(tmp_path / "o")]) == 2
+        err = capsys.readouterr().err
+        assert "--controllers must name one or more controllers, comma-separated, got ''" in err
+        assert "known for sphere: homtrack, bullo_lewis, lee, spherical_angles" in err
+    assert main(["verify", "--system", "sphere", "--controllers", "homtrack,", "--out", str(tmp_path / "o")]) == 2
+    assert "got 'homtrack,'" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists() and not list(tmp_path.iterdir())  # nothing ran, nothing left
+
+
+def test_verify_and_sweep_refuse_an_unusable_out_before_running_in_one_line(tmp_path, capsys):
+    from homtrack.cli import main
+
+    (tmp_path / "a_file").write_text("x")
+    (tmp_path / "mine").mkdir()
+    (tmp_path / "mine" / "notes.txt").write_text("not a report")
+    cases = [(tmp_path / "a_file", "is a file, not a folder"),
+             (tmp_path / "a_file" / "out", "is a file, not a folder"),  # the parent is a file
+             (tmp_path / "mine", "holds files that are not a homtrack report")]
+    for out, why in cases:
+        for command in (["verify"], ["sweep", "--kp", "4", "--kd", "4"]):
+            # refused before the study runs: no progress bar, no horizon warning, one line
+            assert main([*command, *_TINY, "--out", str(out)]) == 2
+            err = capsys.readouterr().err
+            assert f"homtrack: error: --out '{out}'" in err and why in err and err.count("\n") == 1, err
+    assert (tmp_path / "mine" / "notes.txt").read_text() == "not a report"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a_file", "mine"]  # no staging folder left
+    assert main(["verify", "--checkpoint", str(tmp_path / "r" / "ck"), "--out", str(tmp_path / "r")]) == 2
+    assert "--checkpoint" in capsys.readouterr().err
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root writes into read-only folders")
+def test_verify_refuses_a_read_only_out_or_parent(tmp_path, capsys):
+    from homtrack.cli import main
+
+    (tmp_path / "ro").mkdir()
+    (tmp_path / "ro").chmod(0o500)
+    try:
+        for out in (tmp_path / "ro", tmp_path / "ro" / "out"):
+            assert main(["verify", "--system", "sphere", "--out", str(out)]) == 2
+            err = capsys.readouterr().err
+            assert "cannot write" in err or "cannot be written" in err, err
+    finally:
+        (tmp_path / "ro").chmod(0o700)
+
+
+@pytest.mark.slow
+def test_a_second_report_replaces_the_first_as_a_whole_and_warns_of_a_short_horizon(tmp_path, capsys):
+    from homtrack.cli import main
+
+    out = tmp_path / "out"
+    out.mkdir()
+    # an earlier, larger study's files: a report and a replay file of a controller not run now
+    (out / "report.json").write_text("{}")
+    (out / "replay_lee_v1.json").write_text("{}")
+    assert main(["verify", *_TINY, "--out", str(out)]) == 1  # 0.2 s: nothing converges
+    err = capsys.readouterr().err
+    assert ("homtrack: warning: --t-final 0.2 s is shorter than ln(1/tol)/rate = ln(1/1e-06)/2 = 6.91 s" in err
+            and "predicted decay rate 2 1/s" in err), err
+    names = sorted(p.name for p in out.iterdir())
+    assert "replay_lee_v1.json" not in names and "replay_homtrack_v1.json" in names
+    report = json.loads((out / "report.json").read_text())
+    assert report["num"] == 8 and all((out / name).is_file() for name in report["figures"].values())
+    # no staging folder, no checkpoint of its own left beside it
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
+
+
+def test_the_horizon_warning_is_silent_when_the_horizon_suffices(capsys):
+    import argparse
+
+    from homtrack import cli
+    from homtrack import study as V
+
+    args = argparse.Namespace(system="sphere")
+    cli._warn_horizon(args, V.Settings(t_final=7.0, dt=1e-2), V.Perturbations(), [None])
+    assert capsys.readouterr().err == ""
+    # a perturbed study is judged by settle_tol: ln(1/0.02)/2 = 1.96 s
+    cli._warn_horizon(args, V.Settings(t_final=1.5, dt=1e-2), V.Perturbations(noise=1e-3), [None])
+    assert "ln(1/settle_tol)/rate = ln(1/0.02)/2 = 1.96 s" in capsys.readouterr().err
+    # a sweep is warned by its slowest grid point: kp = 1, kd = 8 has the root -0.127
+    cli._warn_horizon(args, V.Settings(t_final=20.0, dt=1e-2), V.Perturbations(), [(8.0, 8.0), (1.0, 8.0)])
+    assert "/0.127 = 109 s" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_ctrl_c_in_verify_says_what_was_kept_and_how_to_resume_and_the_resume_completes(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    args = ["verify", "--system", "sphere", "--controllers", "homtrack", "--n", "512", "--shard-size", "64",
+            "--speeds", "1", "--t-final", "20", "--dt", "2e-3", "--out", str(tmp_path / "out")]
+    ck = tmp_path / ".out.checkpoint"  # where verify keeps its shards without --checkpoint
+    proc = subprocess.Popen([sys.executable, "-m", "homtrack.cli", *args], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 300
+    while not list(ck.glob("shard_*_*.npz")) and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.01)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
+    kept = len(list(ck.glob("shard_*_*.npz")))
+    assert 1 <= kept < 8, f"not interrupted mid-way: {kept} of 8 shards"
+    line = err.strip().splitlines()[-1]
+    resume = "homtrack " + " ".join(args)
+    assert line == (f"homtrack: interrupted: kept {kept} of 8 shards in {ck} (--out {tmp_path / 'out'} is as it "
+                    f"was); resume with: {resume}"), line
+    assert not (tmp_path / "out").exists()
+    # the command it names, run again, computes only the rest and leaves no checkpoint behind
+    from homtrack.cli import main
+
+    assert main(resume.split()[1:]) == 0
+    report = json.loads((tmp_path / "out" / "report.json").read_text())
+    assert report["shards"] == {"total": 8, "computed": 8 - kept, "from_checkpoint": kept, "placement": {}}
+    assert report["cells"]["homtrack@1"]["counts"]["converged"] == 512
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]

@@ -421,5 +421,6 @@ def test_a_tiny_gain_sweep_writes_its_tables_and_figures_and_each_point_is_that_
                                metrics["homtrack@1/ultimate_error"].max(), rtol=1e-12)
     assert "| homtrack | 1 | 0/8 (0.000%)" in (tmp_path / "study" / "report.md").read_text()  # 0.6 s: none yet
     assert "| 8 | " in (tmp_path / "sweep" / "sweep.md").read_text()
-    for png in [sweep["figure"], *report["figures"].values()]:
+    # report.json names its figures next to itself (the folder may be written elsewhere and moved)
+    for png in [sweep["figure"], *(tmp_path / "study" / name for name in report["figures"].values())]:
         assert Path(png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

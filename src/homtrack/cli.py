@@ -221,6 +221,55 @@ def _floats(text: str, flag: str) -> tuple[float, ...]:
         raise ValueError(f"{flag} must be a number or comma-separated numbers, got {text!r}") from None
 
 
+def _controllers(text: str | None, system: str) -> tuple[str, ...] | None:
+    """``--controllers`` as names (``None``: all the system's); an empty name is refused, naming
+    the known ones, rather than read as "all"."""
+    if text is None:
+        return None
+    names = tuple(name.strip() for name in text.split(","))
+    if not all(names):
+        from homtrack.study.shards import SYSTEMS, system_for
+
+        known = f"; known for {system}: {', '.join(system_for(system).controllers)}" if system in SYSTEMS else ""
+        raise ValueError(f"--controllers must name one or more controllers, comma-separated, got {text!r}{known} "
+                         "(leave the option out to run them all)")
+    return names
+
+
+def _replay_system(path: str) -> str | None:
+    """The system a replay file names, if it can be read (replay() reports a bad file itself)."""
+    import json
+
+    try:
+        with open(path) as fh:
+            return json.load(fh).get("system")
+    except (OSError, ValueError, AttributeError):
+        return None
+
+
+def _warn_horizon(args, settings, perturbations, gains: list[tuple[float, float] | None]) -> None:
+    """Warn (stderr) when the horizon is shorter than the slowest predicted linearised mode of the
+    paper's controller needs to fall from 1 to the tolerance: ln(1/tol)/rate, conservative for
+    initial errors of order one. A perturbed study is judged by settle_tol, a nominal one by tol."""
+    import math
+
+    from homtrack.study.shards import SYSTEMS, system_for
+
+    if args.system not in SYSTEMS:
+        return  # the study refuses it, naming the known systems
+    tol, name = (settings.settle_tol, "settle_tol") if perturbations.active else (settings.tol, "tol")
+    rates = [float(-system_for(args.system, g).linearised_eigenvalues().real.max()) for g in gains]
+    rate = min(rates)
+    if not (rate > 0 and tol < 1):
+        return
+    need = math.log(1 / tol) / rate
+    if settings.t_final < need:
+        print(f"homtrack: warning: --t-final {settings.t_final:g} s is shorter than ln(1/{name})/rate = "
+              f"ln(1/{tol:g})/{rate:.3g} = {need:.3g} s, the time the paper's controller's slowest linearised mode "
+              f"(predicted decay rate {rate:.3g} 1/s) takes to fall by {tol:g}: expect few states to "
+              f"{'settle' if perturbations.active else 'converge'} (raise --t-final)", file=sys.stderr)
+
+
 def _perturbation_values(args) -> dict[str, list[float]]:
     given = {}
     for name in ("control_rate", "delay", "mismatch", "saturation", "noise", "disturbance"):
@@ -247,7 +296,7 @@ def _loop(args, given: dict[str, list[float]]):
     return perturbations, verify.Settings(t_final=args.t_final, dt=dt, tol=args.tol, settle_tol=args.settle_tol)
 
 
-def _sweep(args) -> int:
+def _sweep(args, staged) -> int:
     from homtrack import study as verify
 
     given = _perturbation_values(args)
@@ -256,22 +305,24 @@ def _sweep(args) -> int:
         raise ValueError(f"a gain sweep takes one value per perturbation, got several for {', '.join(many)} "
                          "(sweep a perturbation with homtrack verify)")
     perturbations, settings = _loop(args, given)
-    result = verify.sweep_gains(args.system, _floats(args.kp, "--kp"), _floats(args.kd, "--kd"),
-                                controllers=tuple(args.controllers.split(",")) if args.controllers else None,
+    kp, kd = _floats(args.kp, "--kp"), _floats(args.kd, "--kd")
+    controllers = _controllers(args.controllers, args.system)
+    _warn_horizon(args, settings, perturbations, [(a, b) for a in kp for b in kd])
+    result = verify.sweep_gains(args.system, kp, kd, controllers=controllers,
                                 speeds=_floats(args.speeds, "--speeds"), num=args.num, seed=args.seed,
-                                settings=settings, perturbations=perturbations, out=args.out, **_where(args))
+                                settings=settings, perturbations=perturbations, out=str(staged.path), **_where(args))
     print(verify.markdown_sweep(result))
-    print(f"wrote {args.out}/sweep.md, sweep.json and {result['figure']}")
+    print(f"wrote {args.out}/sweep.md, sweep.json and {staged.final(result['figure'])}")
     paper = [f for key, cell in result["cells"].items() if key.startswith("homtrack@")
              for row in cell[result["measure"]] for f in row]
     return 0 if all(f == 1.0 for f in paper) else 1
 
 
-def _verify(args) -> int:
+def _verify(args, staged=None) -> int:
     from homtrack import study as verify
 
     if args.replay:
-        ctrls = tuple(args.controllers.split(",")) if args.controllers else None
+        ctrls = _controllers(args.controllers, _replay_system(args.replay) or args.system)
         results = verify.replay(args.replay, ctrls)
         for c, r in results.items():
             counts = {o: r["outcomes"].count(o) for o in verify.OUTCOMES}
@@ -285,24 +336,26 @@ def _verify(args) -> int:
     if len(swept_names) > 1:
         raise ValueError(f"sweep one perturbation at a time, got several values for {', '.join(swept_names)}")
     perturbations, settings = _loop(args, given)
-    common = dict(controllers=tuple(args.controllers.split(",")) if args.controllers else None,
+    common = dict(controllers=_controllers(args.controllers, args.system),
                   speeds=_floats(args.speeds, "--speeds"), num=args.num, seed=args.seed, **_where(args))
+    _warn_horizon(args, settings, perturbations, [None])
+    out = str(staged.path)
     if swept_names:
         name = swept_names[0]
         values = tuple(given[name])
         own_dt = args.dt is not None or name != "control_rate"
-        swept = verify.sweep(args.system, name, values, base=perturbations, out=args.out,
+        swept = verify.sweep(args.system, name, values, base=perturbations, out=out,
                              settings_for=(lambda v: settings) if own_dt else None, settings=settings, **common)
         print(f"| cell | {' | '.join(f'{v:g}' for v in values)} | fitted order |")
         print("|---|" + "---|" * (len(values) + 1))
         for cell, u in swept["ultimate_error"].items():
             order = swept["order"][cell]
             print(f"| {cell} | " + " | ".join(f"{x['max']:.3g}" for x in u) + (f" | {order:.2f} |" if order == order else " | - |"))
-        print(f"worst ultimate error per state against {name}; wrote {swept['figure']} and one study per value in "
+        print(f"worst ultimate error per state against {name}; wrote {staged.final(swept['figure'])} and one study per value in "
               f"{args.out}")
         settled = [f for cell, fs in swept["fraction_settled"].items() if cell.startswith("homtrack@") for f in fs]
         return 0 if all(f == 1.0 for f in settled) else 1
-    result = verify.study(args.system, settings=settings, out=args.out, perturbations=perturbations, **common)
+    result = verify.study(args.system, settings=settings, out=out, perturbations=perturbations, **common)
     print(verify.markdown_table(result))
     if perturbations.active:
         print()
@@ -313,6 +366,53 @@ def _verify(args) -> int:
     # Under perturbation the paper's controller cannot converge to --tol; it must settle instead.
     measure = "fraction_settled" if perturbations.active else "fraction_converged"
     return 0 if all(cell[measure] == 1.0 for cell in paper) else 1
+
+
+def _total_shards(args) -> int:
+    """The shards of the whole command: per study, speeds x ceil(N / shard size); one study per
+    swept perturbation value (verify) or per grid point (sweep)."""
+    per_study = len(_floats(args.speeds, "--speeds")) * -(-args.num // args.shard_size)
+    if args.command == "sweep":
+        return per_study * len(_floats(args.kp, "--kp")) * len(_floats(args.kd, "--kd"))
+    return per_study * max([1, *(len(v) for v in _perturbation_values(args).values())])
+
+
+def _study_command(args, argv: list[str]) -> int:
+    """``verify`` or ``sweep`` with ``--out`` checked before anything runs and written in a staging
+    folder beside it, moved into place at the end (:class:`homtrack.study.output.StagedOut`).
+
+    The shards are kept in ``--checkpoint`` or, without one, in a folder beside ``--out`` that
+    is removed once the report is in place. On Ctrl-C the finished shards stay there, ``--out``
+    is left as it was, and one line says how many were kept and the command that resumes: the
+    same command, which finds them (exit status 130, the shell's for SIGINT)."""
+    import shlex
+    import shutil
+    from pathlib import Path
+
+    from homtrack.study import output
+
+    staged = output.StagedOut(args.out)
+    implicit = args.checkpoint is None
+    if implicit:
+        args.checkpoint = str(output.default_checkpoint(args.out))
+    else:
+        output.check_checkpoint(args.checkpoint, args.out)
+    existed = Path(args.checkpoint).exists()
+    try:
+        with staged:
+            rc = (_verify if args.command == "verify" else _sweep)(args, staged)
+    except KeyboardInterrupt:
+        kept = len(list(Path(args.checkpoint).glob("**/shard_*_*.npz")))
+        print(f"\nhomtrack: interrupted: kept {kept} of {_total_shards(args)} shards in {args.checkpoint} "
+              f"(--out {args.out} is as it was); resume with: {shlex.join(['homtrack', *argv])}", file=sys.stderr)
+        return 130
+    except BaseException:
+        if implicit and not existed:
+            shutil.rmtree(args.checkpoint, ignore_errors=True)
+        raise
+    if implicit:
+        shutil.rmtree(args.checkpoint, ignore_errors=True)
+    return rc
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -327,7 +427,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     if args.command in ("verify", "sweep"):
         try:
-            return (_verify if args.command == "verify" else _sweep)(args)
+            if args.command == "verify" and args.replay:
+                return _verify(args)  # a replay writes nothing
+            return _study_command(args, sys.argv[1:] if argv is None else list(argv))
         except ValueError as err:
             print(f"homtrack: error: {err}", file=sys.stderr)
             return 2

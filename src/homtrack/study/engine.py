@@ -146,7 +146,10 @@ def reduce_plan(plan: Plan, shards: dict, tally: Tally | None = None, *, out: st
         # every state's metrics, compact, for analyses of one's own (and exact comparisons)
         np.savez_compressed(outdir / "metrics.npz", **{f"{key}/{k}": v for key, (_, m, _) in raw.items() for k, v in m.items()})
         result["metrics"] = "metrics.npz"
-        (outdir / "report.json").write_text(json.dumps(result, indent=2))
+        # figures by name, next to report.json (as the replay files and metrics.npz): a report
+        # folder written in staging and moved into place must not record where it was written
+        named = {k: Path(v).name for k, v in figures.items()}
+        (outdir / "report.json").write_text(json.dumps({**result, "figures": named}, indent=2))
         (outdir / "report.md").write_text(markdown_report(result))
     return result
 
@@ -247,5 +250,5 @@ def sweep(system_name: str, parameter: str, values: tuple[float, ...], *, base: 
         Path(out).mkdir(parents=True, exist_ok=True)
         result["figure"] = str(plot.sweep_figure(result, Path(out) / f"sweep_{system_name.replace(':', '_')}_{parameter}.png"))
         (Path(out) / f"sweep_{parameter}.json").write_text(json.dumps(
-            {k: v for k, v in result.items() if k != "studies"}, indent=2))
+            {k: v for k, v in result.items() if k != "studies"} | {"figure": Path(result["figure"]).name}, indent=2))
     return result

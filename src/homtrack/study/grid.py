@@ -75,7 +75,9 @@ def sweep_gains(system_name: str, kp: tuple[float, ...], kd: tuple[float, ...], 
         stem = system_name.replace(":", "_")
         result["figure"] = str(plot.gain_sweep_figure(result, outdir / f"sweep_{stem}.png"))
         (outdir / "sweep.md").write_text(markdown_sweep(result) + "\n")
-        (outdir / "sweep.json").write_text(json.dumps({k: v for k, v in result.items() if k != "studies"}, indent=2))
+        # the figure by name, next to sweep.json: the folder may be written in staging and moved
+        (outdir / "sweep.json").write_text(json.dumps({k: v for k, v in result.items() if k != "studies"}
+                                                      | {"figure": Path(result["figure"]).name}, indent=2))
     return result
 
 

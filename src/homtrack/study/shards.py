@@ -373,9 +373,28 @@ def run_plans(plans: list[Plan], *, checkpoints: list[Checkpoint | None] | None 
 
     with concurrent.futures.ThreadPoolExecutor(pool_devices.qsize()) as pool:
         futures = {pool.submit(work, t): t for t in todo}
-        for fut in concurrent.futures.as_completed(futures):
-            store(*futures[fut], fut.result())
+        pending = set(futures)
+        try:
+            for fut in concurrent.futures.as_completed(futures):
+                pending.discard(fut)
+                store(*futures[fut], fut.result())
+        except KeyboardInterrupt:
+            _finish_in_flight(pool, futures, pending, store)
+            raise
     return results, tally
+
+
+def _finish_in_flight(pool, futures: dict, pending: set, store) -> None:
+    """After a Ctrl-C: start no other shard, and keep (checkpoint) those already running, which
+    cannot be stopped mid-call and which the pool would wait for anyway; a second Ctrl-C stops
+    the keeping."""
+    pool.shutdown(wait=False, cancel_futures=True)
+    # a future cancelled in the queue is never marked done, so as_completed must not wait on it
+    running = [fut for fut in pending if not fut.cancelled()]
+    with contextlib.suppress(KeyboardInterrupt):
+        for fut in concurrent.futures.as_completed(running):
+            if fut.exception() is None:
+                store(*futures[fut], fut.result())
 
 
 def gather(plan: Plan, shards: dict[tuple[int, int], dict], si: int, prefix: str) -> dict[str, np.ndarray]:
