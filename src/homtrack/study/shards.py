@@ -24,7 +24,8 @@ Where the shards run (:func:`run_plans`):
 With a :class:`Checkpoint` folder, each finished shard is written atomically (a temporary file,
 then ``os.replace``) beside a fingerprint of the plan; a rerun skips finished shards and refuses
 a folder whose fingerprint differs, naming what changed. A study killed outright loses at most
-the shards in flight.
+the shards in flight; on Ctrl-C (KeyboardInterrupt) the in-process run starts no further shard
+and keeps those in flight as they finish, then re-raises.
 """
 
 from __future__ import annotations
