@@ -24,7 +24,8 @@ Where the shards run (:func:`run_plans`):
 With a :class:`Checkpoint` folder, each finished shard is written atomically (a temporary file,
 then ``os.replace``) beside a fingerprint of the plan; a rerun skips finished shards and refuses
 a folder whose fingerprint differs, naming what changed. A study killed outright loses at most
-the shards in flight.
+the shards in flight; on Ctrl-C (KeyboardInterrupt) the in-process run starts no further shard
+and keeps those in flight as they finish, then re-raises.
 """
 
 from __future__ import annotations
@@ -373,9 +374,28 @@ def run_plans(plans: list[Plan], *, checkpoints: list[Checkpoint | None] | None 
 
     with concurrent.futures.ThreadPoolExecutor(pool_devices.qsize()) as pool:
         futures = {pool.submit(work, t): t for t in todo}
-        for fut in concurrent.futures.as_completed(futures):
-            store(*futures[fut], fut.result())
+        pending = set(futures)
+        try:
+            for fut in concurrent.futures.as_completed(futures):
+                pending.discard(fut)
+                store(*futures[fut], fut.result())
+        except KeyboardInterrupt:
+            _finish_in_flight(pool, futures, pending, store)
+            raise
     return results, tally
+
+
+def _finish_in_flight(pool, futures: dict, pending: set, store) -> None:
+    """After a Ctrl-C: start no other shard, and keep (checkpoint) those already running, which
+    cannot be stopped mid-call and which the pool would wait for anyway; a second Ctrl-C stops
+    the keeping."""
+    pool.shutdown(wait=False, cancel_futures=True)
+    # a future cancelled in the queue is never marked done, so as_completed must not wait on it
+    running = [fut for fut in pending if not fut.cancelled()]
+    with contextlib.suppress(KeyboardInterrupt):
+        for fut in concurrent.futures.as_completed(running):
+            if fut.exception() is None:
+                store(*futures[fut], fut.result())
 
 
 def gather(plan: Plan, shards: dict[tuple[int, int], dict], si: int, prefix: str) -> dict[str, np.ndarray]:
