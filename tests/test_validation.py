@@ -132,3 +132,91 @@ def test_rigid_body_plants_refuse_a_mass_or_inertia_no_rigid_body_has(plant, kw,
         make(**kw)
     body = make(J=[3.65e-3, 3.68e-3, 7.03e-3])  # a list is kept as the tuple of floats it names
     assert body.J == (3.65e-3, 3.68e-3, 7.03e-3) and all(type(x) is float for x in body.J)
+
+
+def test_a_nonfinite_input_is_refused_naming_its_first_entries():
+    q0 = Q0.copy()
+    q0[1, 2] = np.nan
+    with pytest.raises(ValueError, match=r"q0 must be finite, but 1 entry is NaN or infinite: q0\[1, 2\] = nan"):
+        _sim(q0=q0)
+    many = np.full((4, 3), np.inf)
+    with pytest.raises(ValueError, match=r"12 entries are NaN or infinite: qdot0\[0, 0\] = inf, .* \(and 7 more\)"):
+        _sim(q0=np.tile(Q0[:1], (4, 1)), qdot0=many)
+
+
+@pytest.mark.parametrize("call", ["simulate", "tracking_torque"])
+@pytest.mark.parametrize(
+    "group, inertia, match",
+    [
+        ("SO3", [0.01, 0.01, 0.05], r"inertia must satisfy the triangle inequality"),
+        ("SE3", [1.0, 1.0, 1.0, 0.01, 0.01, 0.05], r"inertia\[3:6, 3:6\] \(the rotational block of the SE3 factor\) must satisfy"),
+        ("R3xSO3", [1.0, 1.0, 1.0, 0.01, 0.01, 0.05], r"inertia\[3:6, 3:6\] \(the rotational block of the SO3 factor\) must satisfy"),
+    ],
+)
+def test_lie_entry_points_refuse_an_inertia_no_rigid_body_has(call, group, inertia, match):
+    import jax
+
+    import homtrack.lie as hl
+    from homtrack.lie.navigation import ProductSum, QuadraticRn, SE3Navigation, SO3Trace
+    from homtrack.lie.references import TumblingAttitude
+
+    K = (0.5, 0.8, 1.1)
+    G, nav = {"SO3": (hl.SO3(), SO3Trace(K)), "SE3": (hl.SE3(), SE3Navigation(K, K)),
+              "R3xSO3": (hl.Product(hl.Rn(3), hl.SO3()), ProductSum(QuadraticRn(K), SO3Trace(K)))}[group]
+    g = G.random(jax.random.key(0), (2,))
+    xi = np.zeros((2, G.dim))
+    with pytest.raises(ValueError, match=match):
+        if call == "simulate":
+            hl.simulate(G, TumblingAttitude(), g, xi, inertia=inertia, damping=np.ones(G.dim), nav=nav, t_final=0.1, dt=0.01)
+        else:
+            hl.tracking_torque(G, g, xi, g, xi, xi, inertia=inertia, damping=np.ones(G.dim), nav=nav)
+    # A planar body (J_3 = J_1 + J_2, a thin plate) is a rigid body: accepted.
+    ok = inertia[:-1] + [inertia[-3] + inertia[-2]]
+    hl.tracking_torque(G, g, xi, g, xi, xi, inertia=ok, damping=np.ones(G.dim), nav=nav)
+
+
+@pytest.mark.parametrize(
+    "sample, match",
+    [
+        (lambda: hs.random_states(_key(), 3, 2, speed_std=-1.0), r"speed_std must be finite and >= 0, got -1.0"),
+        (lambda: hs.random_states(_key(), 3, 2, speed_std=np.nan), r"speed_std must be finite and >= 0"),
+        (lambda: _quadrotor().random_states(_key(), 3, speed_std=-0.5), r"speed_std must be finite and >= 0"),
+        (lambda: _quadrotor().random_states(_key(), 3, rate_std=-1.0), r"rate_std must be finite and >= 0"),
+        (lambda: _quadrotor().random_states(_key(), 3, position_std=-1.0), r"position_std must be finite and >= 0"),
+        (lambda: _satellite().random_states(_key(), 3, rate_std=-1.0), r"rate_std must be finite and >= 0"),
+        (lambda: _general_states(speed=-1.0), r"speed must be finite and >= 0"),
+        (lambda: _general_states(spread=-1.0), r"spread must be finite and >= 0"),
+    ],
+)
+def test_samplers_refuse_a_negative_speed(sample, match):
+    with pytest.raises(ValueError, match=match):
+        sample()
+
+
+def test_samplers_accept_a_zero_speed():
+    assert float(np.abs(hs.random_states(_key(), 3, 2, speed_std=0.0)[1]).max()) == 0.0
+    assert float(np.abs(_satellite().random_states(_key(), 3, rate_std=0.0)[1]).max()) == 0.0
+
+
+def _key():
+    import jax
+
+    return jax.random.key(0)
+
+
+def _quadrotor():
+    import homtrack.quadrotor as Q
+
+    return Q
+
+
+def _satellite():
+    import homtrack.satellite as sat
+
+    return sat
+
+
+def _general_states(speed=1.0, spread=1.0):
+    from homtrack.general.problems import PROBLEMS, random_states
+
+    return random_states(PROBLEMS["hyperbolic"]().space, _key(), 2, speed, spread)

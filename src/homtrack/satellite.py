@@ -273,7 +273,9 @@ def _rollout(reference, R0, Omega0, Rd0, params, *, t0, dt, num_steps, save_ever
 
 def random_states(key: Array, num: int, *, rate_std: float = 1.0, spin: float = 0.0) -> tuple[Array, Array]:
     """``num`` Haar-uniform attitudes ``(num, 3, 3)`` and body rates ``(num, 3)``: transverse
-    components Gaussian with std ``rate_std`` (rad/s), axial component ``spin``."""
+    components Gaussian with std ``rate_std`` (rad/s, >= 0, else a ValueError), axial component
+    ``spin`` (rad/s, either sign)."""
+    rate_std = check.nonnegative("rate_std", rate_std)
     k1, k2 = jax.random.split(key)
     R = SO3().random(k1, (num,))
     w = rate_std * jax.random.normal(k2, (num, 2))

@@ -44,9 +44,18 @@ def as_array(name: str, x: Any, *, ndim: int | None = None, last: int | None = N
     if last is not None and (arr.ndim == 0 or arr.shape[-1] != last):
         raise ValueError(f"{name} must have last axis of length {last}, got shape {arr.shape}")
     if not np.isfinite(arr).all():  # ndarray methods: a single-state call checks 3-vectors,
-        bad = int(np.size(arr) - np.count_nonzero(np.isfinite(arr)))
-        raise ValueError(f"{name} must be finite, but {bad} entries are NaN or infinite")
+        raise ValueError(f"{name} must be finite, but {_nonfinite_entries(name, arr)}")
     return arr
+
+
+def _nonfinite_entries(name: str, arr: np.ndarray, first: int = 5) -> str:
+    """How many entries of ``arr`` are NaN or infinite, naming the first ``first`` by index (the
+    row of a batch to look at), e.g. ``"3 entries are NaN or infinite: q0[0, 1] = nan, ..."``."""
+    where = np.argwhere(~np.isfinite(arr))
+    shown = ", ".join(f"{name}{list(map(int, i)) if arr.ndim else ''} = {arr[tuple(i)]}".replace("'", "")
+                      for i in where[:first])
+    more = f" (and {len(where) - first} more)" if len(where) > first else ""
+    return f"{len(where)} {'entry is' if len(where) == 1 else 'entries are'} NaN or infinite: {shown}{more}"
 
 
 def positive(name: str, value: Any) -> float:
@@ -62,14 +71,32 @@ def positive(name: str, value: Any) -> float:
     return v
 
 
+def nonnegative(name: str, value: Any) -> Any:
+    """``value`` as a float that is finite and >= 0 (a standard deviation, a spread). A JAX tracer
+    passes unchecked: a sampler called inside ``jax.jit`` is checked by its caller."""
+    if isinstance(value, jax.core.Tracer):
+        return value
+    if isinstance(value, (str, bytes, bool, np.bool_)) or np.iscomplexobj(value):
+        raise ValueError(f"{name} must be a real number >= 0, got {value!r}")
+    try:
+        v = float(value)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"{name} must be a real number >= 0, got {value!r}") from err
+    if not np.isfinite(v) or v < 0.0:
+        raise ValueError(f"{name} must be finite and >= 0, got {v}")
+    return v
+
+
 def principal_moments(name: str, J: Any) -> tuple[float, float, float]:
-    """``J`` as a rigid body's three principal moments of inertia (kg m^2): finite, > 0, and each
-    less than the sum of the other two (the strict triangle inequality a rigid body satisfies)."""
+    """``J`` as a rigid body's three principal moments of inertia (kg m^2): finite, > 0, and none
+    more than the sum of the other two (the triangle inequality every rigid body satisfies)."""
     arr = np.asarray(J, dtype=float)
     if arr.shape != (3,) or not np.all(np.isfinite(arr)) or np.any(arr <= 0):
         raise ValueError(f"{name} must be three positive principal moments of inertia (kg m^2), got {J}")
-    if np.any(arr.sum() - 2 * arr <= 0):
-        raise ValueError(f"{name} must satisfy the triangle inequality J_i < J_j + J_k of a rigid body, got {J}")
+    # J_j + J_k - J_i = 2 * integral of x_i^2 dm >= 0; equality is a planar body (a thin plate,
+    # e.g. diag(1, 2, 3)), allowed to round-off.
+    if np.any(arr.sum() - 2 * arr < -1e-12 * arr.sum()):
+        raise ValueError(f"{name} must satisfy the triangle inequality J_i <= J_j + J_k of a rigid body, got {J}")
     return tuple(float(x) for x in arr)
 
 

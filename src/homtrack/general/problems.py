@@ -20,6 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from homtrack.core import validation as check
 from homtrack.core.compile import setup_jit
 from homtrack.general import control as gc
 from homtrack.general import spaces as S
@@ -166,10 +167,15 @@ PROBLEMS = {name: functools.cache(factory) for name, factory in {
 }.items()}
 
 
-@functools.partial(setup_jit, static_argnames=("space", "num"))
 def random_states(space: HomogeneousSpace, key, num: int, speed: float, spread: float = 3.0):
     """``num`` states: ``q = Phi(expm(sum c_i B_i), 0_Q)`` with ``c ~ N(0, spread^2)`` (on a compact
-    space this covers it), and ``qdot`` an isotropic Gaussian of std ``speed`` projected onto T_q Q."""
+    space this covers it), and ``qdot`` an isotropic Gaussian of std ``speed`` projected onto T_q Q;
+    ``speed`` and ``spread`` must be >= 0 (else a ValueError). Returns ``(q, qdot)``, ``(num, N)`` each."""
+    return _random_states(space, key, num, check.nonnegative("speed", speed), check.nonnegative("spread", spread))
+
+
+@functools.partial(setup_jit, static_argnames=("space", "num"))
+def _random_states(space: HomogeneousSpace, key, num: int, speed: float, spread: float):
     m = space.basis.shape[0]
     k1, k2 = jax.random.split(key)
     coeffs = spread * jax.random.normal(k1, (num, m))

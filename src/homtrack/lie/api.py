@@ -16,7 +16,7 @@ from homtrack.core import validation as check
 from homtrack.core.compile import setup_jit
 from homtrack.core.shapes import Array
 from homtrack.lie import control
-from homtrack.lie.groups import LieGroup
+from homtrack.lie.groups import SE3, SO3, LieGroup, Product
 from homtrack.lie.navigation import NavigationFunction
 from homtrack.lie.closed_loop import EulerPoincare, Gains, LieRollout, Plant, rollout
 
@@ -35,6 +35,23 @@ def _check_velocity(name: str, xi: Any, group: LieGroup, batch: tuple[int, ...] 
     if batch is not None and v.shape[:-1] != batch:
         raise ValueError(f"{name} must have shape {batch + (group.dim,)}, got {v.shape}")
     return v
+
+
+def _check_rigid_body_inertia(group: LieGroup, I: np.ndarray) -> None:
+    """The rotational blocks of ``I (dim, dim)``, those of each SO(3) factor and the ``w`` block of
+    each SE(3) factor, must have principal moments (their eigenvalues, kg m^2) that a rigid body
+    can have: ``J_i <= J_j + J_k`` (:func:`homtrack.core.validation.principal_moments`). About a
+    point other than the centre of mass the block adds a point mass's inertia, which keeps it so."""
+    factors = group.factors if isinstance(group, Product) else (group,)
+    start = 0
+    for f in factors:
+        rot = {SO3: 0, SE3: 3}.get(type(f))
+        if rot is not None:
+            lo = start + rot
+            block = I[lo : lo + 3, lo : lo + 3]
+            where = "inertia" if block.shape == I.shape else f"inertia[{lo}:{lo + 3}, {lo}:{lo + 3}] (the rotational block of the {type(f).__name__} factor)"
+            check.principal_moments(where, np.linalg.eigvalsh(block))
+        start += f.dim
 
 
 _jit_torque = jax.jit(control.tracking_torque, static_argnums=(0, 8))
@@ -59,7 +76,9 @@ def tracking_torque(
         g, xi: state: configuration (an element, leading batch axes allowed) and body velocity
             ``(*batch, dim)``.
         g_d, xi_d, xi_d_dot: reference configuration, body velocity and its time derivative.
-        inertia, damping: ``dim x dim`` symmetric positive-definite ``I`` and ``D``.
+        inertia, damping: ``dim x dim`` symmetric positive-definite ``I`` and ``D`` (or their
+            ``dim`` diagonal entries); the rotational block of each SO(3) or SE(3) factor of ``I``
+            must be a rigid body's inertia (kg m^2, principal moments ``J_i <= J_j + J_k``).
         nav: a navigation function on ``group`` (``homtrack.navigation``).
 
     Returns:
@@ -69,6 +88,7 @@ def tracking_torque(
     if not isinstance(group, LieGroup):
         raise ValueError(f"group must be a homtrack LieGroup, got {type(group).__name__}")
     I = check.spd("inertia", inertia, group.dim)
+    _check_rigid_body_inertia(group, I)
     D = check.spd("damping", damping, group.dim)
     _check_nav(group, nav)
     g_, gd_ = group.check("g", g), group.check("g_d", g_d)
@@ -146,8 +166,10 @@ def simulate(
         group, reference: the group and ``reference(t) -> (g_d, xi_d, xi_d_dot)`` in jax.numpy
             (hashable; the shipped references are frozen dataclasses).
         g0, xi0: N initial states (leading axis N on every leaf; ``xi0 (N, dim)``).
-        inertia, damping, nav: Corollary 2's design data (``inertia`` is also the plant's, unless
-            ``plant`` is given).
+        inertia, damping, nav: Corollary 2's design data, ``(dim, dim)`` or ``dim`` diagonal
+            entries (``inertia`` is also the plant's, unless ``plant`` is given; the rotational
+            block of each SO(3) or SE(3) factor must be a rigid body's inertia, kg m^2, with
+            principal moments ``J_i <= J_j + J_k``).
         t_final, dt, save_every, t0: horizon (an integer multiple of ``dt``), step, decimation,
             start time (s).
         plant: the system driven by the controller; default ``EulerPoincare(group, inertia)``.
@@ -160,6 +182,7 @@ def simulate(
     if not isinstance(group, LieGroup):
         raise ValueError(f"group must be a homtrack LieGroup, got {type(group).__name__}")
     I = check.spd("inertia", inertia, group.dim)
+    _check_rigid_body_inertia(group, I)
     D = check.spd("damping", damping, group.dim)
     _check_nav(group, nav)
     dt = check.positive("dt", dt)

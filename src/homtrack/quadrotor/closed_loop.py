@@ -148,7 +148,10 @@ def random_states(key: Array, N: int, *, around=(0.0, 0.0, 1.0), position_std: f
                   speed_std: float = 0.5, rate_std: float = 1.0):
     """``(x0, v0, R0, Omega0)``: positions ``around + N(0, position_std^2)`` (m), velocities
     ``N(0, speed_std^2)`` (m/s), attitudes uniform on SO(3) (upside down included), body rates
-    ``N(0, rate_std^2)`` (rad/s)."""
+    ``N(0, rate_std^2)`` (rad/s); the three standard deviations must be >= 0 (else a ValueError)."""
+    position_std = check.nonnegative("position_std", position_std)
+    speed_std = check.nonnegative("speed_std", speed_std)
+    rate_std = check.nonnegative("rate_std", rate_std)
     k1, k2, k3, k4 = jax.random.split(key, 4)
     x0 = jnp.asarray(around) + position_std * jax.random.normal(k1, (N, 3))
     v0 = speed_std * jax.random.normal(k2, (N, 3))

@@ -21,6 +21,7 @@ import functools
 import jax
 import jax.numpy as jnp
 
+from homtrack.core import validation as check
 from homtrack.core.shapes import Array, ArrayLike
 
 
@@ -136,8 +137,10 @@ def random_states(
     """``num`` random states of TS^n: q uniform on S^n, qdot isotropic Gaussian in T_q S^n.
 
     Each tangent component has standard deviation ``speed_std`` (rad/s), so the speed follows a
-    chi distribution with n degrees of freedom. Returns arrays of shape ``(num, n+1)``.
+    chi distribution with n degrees of freedom (``speed_std >= 0``, else a ValueError). Returns
+    arrays of shape ``(num, n+1)``.
     """
+    speed_std = check.nonnegative("speed_std", speed_std)
     kq, kv = jax.random.split(key)
     q = jax.random.normal(kq, (num, n + 1))
     q = q / jnp.linalg.norm(q, axis=-1, keepdims=True)
