@@ -19,19 +19,24 @@ from homtrack.sphere.references import FigureEight, Loxodrome
 
 @dataclasses.dataclass(frozen=True)
 class HoleyFigureEight:
-    """FigureEight, but NaN on (0.104, 0.106) only: between every probe of the reference check."""
+    """FigureEight, but NaN within 1e-9 s of t = 0.1045 only: the midpoint stage of the step from
+    0.104 at dt = 1e-3, which the loop reads, between the probes of the reference check (seeded, one
+    in each 2e-4 s of a 0.2 s span, so 1e-5 of a chance to land in the hole)."""
 
     def __call__(self, t):
         q, v, a = FigureEight()(t)
-        hole = (t > 0.104) & (t < 0.106)
-        return jnp.where(hole, jnp.nan, q), v, a
+        return jnp.where(_hole(t), jnp.nan, q), v, a
+
+
+def _hole(t):
+    return jnp.abs(t - 0.1045) < 1e-9
 
 
 @dataclasses.dataclass(frozen=True)
 class HoleyTumbling:
     def __call__(self, t):
         R, w, a = TumblingAttitude()(t)
-        return R, jnp.where((t > 0.104) & (t < 0.106), jnp.nan, w), a
+        return R, jnp.where(_hole(t), jnp.nan, w), a
 
 
 def _sphere_states(n=8, speed=1.0):

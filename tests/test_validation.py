@@ -1,5 +1,8 @@
 """Bad input is refused at the API boundary with a ValueError naming the argument."""
 
+import dataclasses
+import warnings
+
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -220,3 +223,97 @@ def _general_states(speed=1.0, spread=1.0):
     from homtrack.general.problems import PROBLEMS, random_states
 
     return random_states(PROBLEMS["hyperbolic"]().space, _key(), 2, speed, spread)
+
+
+# --- references: checked across the whole span, in their own dtype; steps fit to them ------------
+@dataclasses.dataclass(frozen=True)
+class FlippedOnAnInterval:
+    """FigureEight (or TumblingAttitude's body rate) with the velocity's sign flipped on (6, 7.5) s only."""
+
+    group: bool = False
+
+    def __call__(self, t):
+        from homtrack.lie.references import TumblingAttitude
+
+        x, v, a = (TumblingAttitude() if self.group else FigureEight())(t)
+        return x, jnp.where((t > 6.0) & (t < 7.5), -v, v), a
+
+
+def test_a_velocity_wrong_on_part_of_the_span_is_refused_naming_when():
+    import homtrack.lie as hl
+    from homtrack.lie.navigation import SO3Trace
+
+    with pytest.raises(ValueError, match=r"q_d_dot disagrees with the finite difference of q_d by .* at t = 6\.00\d* s "
+                                         r"\(\d+ of 1024 probes across \[0, 10\] disagree, the last at t = 7\.49\d* s\)"):
+        _sim(reference=FlippedOnAnInterval(), t_final=10.0)
+    g = hl.SO3().random(__import__("jax").random.key(0), (2,))
+    with pytest.raises(ValueError, match=r"xi_d disagrees with the finite difference of the configuration by .* at "
+                                         r"t = 6\.00\d* s"):
+        hl.simulate(hl.SO3(), FlippedOnAnInterval(group=True), g, np.zeros((2, 3)), inertia=[1.0, 1.2, 0.8],
+                    damping=[1.0] * 3, nav=SO3Trace((0.5, 0.8, 1.1)), t_final=10.0, dt=0.01)
+
+
+def test_the_probes_cover_the_span_one_per_step_within_limits():
+    from homtrack.core import validation as check
+
+    t = check.probe_times(0.0, 10.0, 1e-5, 10_000)
+    assert t.size == check.MAX_REFERENCE_PROBES
+    assert 1e-5 <= t.min() and t.max() <= 10.0 - 1e-5 and np.all(np.diff(t) > 0)
+    assert np.diff(t).max() < 2 * 10.0 / t.size  # one in each stratum
+    assert check.probe_times(0.0, 1.0, 1e-5, 10).size == check.REFERENCE_PROBES
+    assert np.array_equal(check.probe_times(0.0, 10.0, 1e-5, 2000), check.probe_times(0.0, 10.0, 1e-5, 2000))
+
+
+@dataclasses.dataclass(frozen=True)
+class InDtype:
+    """FigureEight's outputs rounded to ``dtype``, and ``q_d`` scaled by ``1 + stretch``."""
+
+    dtype: str = "float32"
+    stretch: float = 0.0
+
+    def __call__(self, t):
+        q, v, a = FigureEight()(t)
+        return ((1.0 + self.stretch) * q).astype(self.dtype), v.astype(self.dtype), a.astype(self.dtype)
+
+
+def test_a_float32_reference_is_projected_and_used_in_float64():
+    out = _sim(reference=InDtype("float32"), t_final=0.5, dt=0.01)
+    q_d = np.asarray(out.q_d)
+    assert q_d.dtype == np.float64 and np.abs(np.linalg.norm(q_d, axis=-1) - 1.0).max() < 1e-15
+    exact = _sim(t_final=0.5, dt=0.01)
+    assert np.abs(q_d - np.asarray(exact.q_d)).max() < 1e-6  # float32 round-off, nothing more
+    assert np.abs(np.asarray(out.q) - np.asarray(exact.q)).max() < 1e-5
+    lift = hs.horizontal_lift(InDtype("float32"), (0.0, 1.0), dt=0.1)
+    assert np.asarray(lift(0.5)[0]).dtype == np.float64
+
+
+@pytest.mark.parametrize(
+    "ref, match",
+    [
+        (InDtype("float32", 1e-3), r"must lie on the unit sphere \(float32 output is held to 0\.0001; within it, it is "
+                                   r"cast to float64 and projected\); \|q_d\| = 1\.001"),
+        (InDtype("float64", 1e-6), r"must lie on the unit sphere \(float64 output is held to 1e-08"),
+        (InDtype("float16"), r"reference\(t\) must return float64 \(or float32\) arrays, got float16"),
+    ],
+)
+def test_a_reference_off_the_sphere_is_refused_naming_its_dtype(ref, match):
+    with pytest.raises(ValueError, match=match):
+        _sim(reference=ref)
+
+
+def test_a_step_too_coarse_for_the_reference_or_the_gains_warns():
+    from homtrack.sphere.references import GreatCircle
+
+    fast = GreatCircle(omega=30.0)  # a rate in degrees passed as rad/s
+    with pytest.warns(UserWarning, match=r"dt = 0\.01 s is too coarse for this loop: dt \* the reference's peak speed "
+                                         r"\|q_d_dot\| = 0\.3 > 0\.1 \(.*= 30 rad/s, sqrt\(kp / mass\) = 1 rad/s, "
+                                         r"kd / mass = 1 1/s\).*try dt = 0\.002 s or smaller"):
+        _sim(reference=fast)
+    with pytest.warns(UserWarning, match=r"dt \* kd / mass = 0\.2 > 0\.1 .* try dt = 0\.005 s"):
+        _sim(kd=40.0, mass=2.0)
+    with pytest.warns(UserWarning, match=r"dt \* sqrt\(kp / mass\) = 0\.3 > 0\.1"):
+        _sim(kp=900.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        _sim(reference=fast, dt=2e-3)
+        _sim(kp=100.0, kd=10.0)

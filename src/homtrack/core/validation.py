@@ -4,8 +4,10 @@ loops."""
 
 from __future__ import annotations
 
+import dataclasses
 import functools
-from typing import Any, Callable
+import math
+from typing import Any, Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -212,65 +214,198 @@ def rotation(name: str, R: np.ndarray, tol: float = ROTATION_TOL) -> float:
     return float(err)
 
 
+# The derivative checks of a reference probe it at seeded instants across the whole span, one in
+# each of PROBES equal strata (at least REFERENCE_PROBES, one per step up to MAX_REFERENCE_PROBES),
+# evaluated PROBE_CHUNK at a time so the vmapped evaluation compiles once per reference: an
+# error confined to a few strata (a sign flip on part of the span) is caught and its time named.
+REFERENCE_PROBES = 1024
+MAX_REFERENCE_PROBES = 4096
+PROBE_CHUNK = 1024
+
+
+def probe_times(lo: float, hi: float, h: float, num_steps: int | None = None) -> np.ndarray:
+    """``(P,)`` seeded instants in ``[lo + h, hi - h]``, one uniform in each of ``P`` equal strata,
+    ``P`` a multiple of :data:`PROBE_CHUNK` covering ``num_steps`` (one per step) within
+    ``[REFERENCE_PROBES, MAX_REFERENCE_PROBES]``. The same span gives the same instants."""
+    want = min(max(num_steps or 0, REFERENCE_PROBES), MAX_REFERENCE_PROBES)
+    P = -(-want // PROBE_CHUNK) * PROBE_CHUNK
+    u = np.random.default_rng(0).random(P)
+    return lo + h + (hi - lo - 2 * h) * (np.arange(P) + u) / P
+
+
+def difference_step(lo: float, hi: float, eps: float) -> float:
+    """The central-difference step (s) of the derivative checks for output of machine epsilon
+    ``eps``: ~``eps^(1/3)``, which balances truncation (~h^2) against round-off (~eps / h): 1e-5 s
+    for float64, 8e-3 s for float32; never more than a quarter of the span."""
+    return min(0.25 * (hi - lo), 1.65 * eps ** (1 / 3))
+
+
+def output_dtype(out: Any) -> np.dtype:
+    """The least precise floating dtype among ``out``'s leaves (ShapeDtypeStructs or arrays);
+    float64 when none is floating (integer zeros are exact)."""
+    floats = [np.dtype(x.dtype) for x in jax.tree_util.tree_leaves(out) if jnp.issubdtype(x.dtype, jnp.floating)]
+    return max(floats, key=lambda d: float(np.finfo(d).eps), default=np.dtype(np.float64))
+
+
+def reference_dtype(out: Any) -> np.dtype:
+    """``reference(t)``'s output dtype: float64 or float32, else a ValueError naming it."""
+    dt = output_dtype(out)
+    if dt not in (np.dtype(np.float32), np.dtype(np.float64)):
+        raise ValueError(f"reference(t) must return float64 (or float32) arrays, got {dt}: its round-off "
+                         f"(eps {float(np.finfo(dt).eps):.2g}) is more than the derivative checks can tell from an error")
+    return dt
+
+
+class SphereReferenceCheck(NamedTuple):
+    """What :func:`check_sphere_reference` learnt: ``n`` (the reference lives on S^n), the
+    reference to use (a float32 one wrapped to float64 by :class:`Float64SphereReference`), its
+    output ``dtype`` and ``peak_speed``, the largest ``|q_d_dot|`` probed (rad/s)."""
+
+    n: int
+    reference: Callable
+    dtype: np.dtype
+    peak_speed: float
+
+
+@dataclasses.dataclass(frozen=True)
+class Float64SphereReference:
+    """A float32 reference on S^n (within :data:`MANIFOLD_TOL` of it) in float64, projected:
+    ``q_d / |q_d|``, the tangent part of ``q_d_dot``, and ``q_d_ddot`` with the normal component
+    of a curve on the sphere (``q_d . q_d_ddot = -|q_d_dot|^2``); shapes as the wrapped one's.
+    Frozen, so equal wraps share compiled simulations."""
+
+    reference: Callable
+
+    def __call__(self, t):
+        q, qd, qdd = (jnp.asarray(x, jnp.float64) for x in self.reference(t))
+        q = q / jnp.linalg.norm(q, axis=-1, keepdims=True)
+        qd = qd - jnp.sum(q * qd, -1, keepdims=True) * q
+        qdd = qdd - (jnp.sum(q * qdd, -1, keepdims=True) + jnp.sum(qd * qd, -1, keepdims=True)) * q
+        return q, qd, qdd
+
+
 def sphere_reference(reference: Callable, t_span: tuple[float, float], n: int | None = None) -> int:
-    """Evaluate ``reference`` at a few times in ``t_span`` and check that it is a smooth curve on
-    S^n with consistent derivatives; return n."""
+    """:func:`check_sphere_reference`, returning only ``n``."""
+    return check_sphere_reference(reference, t_span, n).n
+
+
+def check_sphere_reference(reference: Callable, t_span: tuple[float, float], n: int | None = None, *,
+                           num_steps: int | None = None) -> SphereReferenceCheck:
+    """Check that ``reference(t) -> (q_d, q_d_dot, q_d_ddot)`` is a smooth curve on S^n over
+    ``t_span = (t0, t1)`` (s) whose outputs are its derivatives, at the ends and at
+    :func:`probe_times` (one per step of ``num_steps`` steps, within limits), all in a few
+    vectorised evaluations. float64 output is held to :data:`REFERENCE_TOL`; float32 output to
+    :data:`MANIFOLD_TOL` and then used through :class:`Float64SphereReference`."""
     if not callable(reference):
         raise ValueError(f"reference must be callable as reference(t) -> (q_d, q_d_dot, q_d_ddot), got {reference!r}")
-    lo, hi = t_span
-    returns_arrays(reference, ("q_d", "q_d_dot", "q_d_ddot"), range(3))
-    times = np.unique(np.concatenate([[lo, hi], np.linspace(lo, hi, 17)]))
-    try:
-        qs, qds, qdds = (np.asarray(x, dtype=float) for x in _evaluate_reference(reference, jnp.asarray(times)))
-    except Exception as err:  # any failure to trace is the user's reference, reported as such
-        raise ValueError(
-            "reference(t) must be a jax.numpy function of a scalar time returning three arrays "
-            f"(q_d, q_d_dot, q_d_ddot); evaluating it under jax.jit/vmap failed: {type(err).__name__}: {err}"
-        ) from err
-    for t, q, qd, qdd in zip(times, qs, qds, qdds):
-        if q.ndim != 1 or q.shape != qd.shape or q.shape != qdd.shape or q.size < 2:
+    lo, hi = (float(x) for x in t_span)
+    spec = returns_arrays(reference, ("q_d", "q_d_dot", "q_d_ddot"), range(3))
+    dtype = reference_dtype(spec) if spec is not None else np.dtype(np.float64)
+    f32 = dtype == np.dtype(np.float32)
+    tol, tol2 = (MANIFOLD_TOL, MANIFOLD_TOL) if f32 else (REFERENCE_TOL, 1e-6)
+    # float32 round-off divided by the step is ~1e-5 of the derivative: 1e-3 leaves a margin.
+    fd_tol = 1e-3 if f32 else 1e-4
+    about = (f" ({dtype} output is held to {tol:g}" + ("; within it, it is cast to float64 and projected)" if f32
+             else "; float32 output to the float32 tolerance MANIFOLD_TOL)"))
+    h = difference_step(lo, hi, float(np.finfo(dtype).eps))
+    centres = probe_times(lo, hi, h, num_steps)
+    times, q, qd, qdd = [], [], [], []
+    for c in centres.reshape(-1, PROBE_CHUNK):
+        # Stencils c - h, c, c + h of every probe, and the span's ends: one shape per reference.
+        ts = np.concatenate([[lo, hi], c - h, c, c + h])
+        try:
+            out = _evaluate_reference(reference, jnp.asarray(ts))
+        except Exception as err:  # any failure to trace is the user's reference, reported as such
             raise ValueError(
-                f"reference(t) must return three vectors of one length n+1 >= 2, got shapes "
-                f"{q.shape}, {qd.shape}, {qdd.shape} at t = {t}"
-            )
-        if n is None:
-            n = q.size - 1
-        if q.size != n + 1:
-            raise ValueError(f"reference(t) returns points of R^{q.size}, but the state lives in R^{n + 1}")
-        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(qd)) and np.all(np.isfinite(qdd))):
-            raise ValueError(f"reference(t) returned NaN or infinite values at t = {t}")
-        if abs(np.linalg.norm(q) - 1.0) > REFERENCE_TOL:
-            raise ValueError(f"reference(t) must lie on the unit sphere; |q_d| = {np.linalg.norm(q):.12g} at t = {t}")
-        scale = max(1.0, float(qd @ qd), float(np.linalg.norm(qdd)))
-        if abs(q @ qd) > REFERENCE_TOL * scale:
-            raise ValueError(f"reference(t): q_d_dot must be tangent (q_d . q_d_dot = 0); it is {q @ qd:.3g} at t = {t}")
-        if abs(q @ qdd + qd @ qd) > 1e-6 * scale:
+                "reference(t) must be a jax.numpy function of a scalar time returning three arrays "
+                f"(q_d, q_d_dot, q_d_ddot); evaluating it under jax.jit/vmap failed: {type(err).__name__}: {err}"
+            ) from err
+        shapes = [np.shape(x)[1:] for x in out]
+        if len(set(shapes)) != 1 or len(shapes[0]) != 1 or shapes[0][0] < 2:
+            raise ValueError(f"reference(t) must return three vectors of one length n+1 >= 2, got shapes "
+                             f"{', '.join(map(str, shapes))} at t = {lo}")
+        times.append(ts)
+        for acc, x in zip((q, qd, qdd), out):
+            acc.append(np.asarray(x, dtype=float))
+    ts, q, qd, qdd = (np.concatenate(x) for x in (times, q, qd, qdd))
+    if n is None:
+        n = q.shape[1] - 1
+    if q.shape[1] != n + 1:
+        raise ValueError(f"reference(t) returns points of R^{q.shape[1]}, but the state lives in R^{n + 1}")
+
+    def first(bad: np.ndarray) -> int | None:
+        """The index of the earliest time where ``bad``, or None."""
+        return int(np.flatnonzero(bad)[np.argmin(ts[bad])]) if bad.any() else None
+
+    ok = np.isfinite(q).all(1) & np.isfinite(qd).all(1) & np.isfinite(qdd).all(1)
+    if (i := first(~ok)) is not None:
+        raise ValueError(f"reference(t) returned NaN or infinite values at t = {ts[i]:.9g}")
+    norm = np.sqrt((q * q).sum(1))
+    if (i := first(np.abs(norm - 1.0) > tol)) is not None:
+        raise ValueError(f"reference(t) must lie on the unit sphere{about}; |q_d| = {norm[i]:.12g} at t = {ts[i]:.9g}")
+    speed2 = (qd * qd).sum(1)
+    scale = np.maximum(np.maximum(1.0, speed2), np.sqrt((qdd * qdd).sum(1)))
+    dot = (q * qd).sum(1)
+    if (i := first(np.abs(dot) > tol * scale)) is not None:
+        raise ValueError(f"reference(t): q_d_dot must be tangent (q_d . q_d_dot = 0){about}; it is {dot[i]:.3g} "
+                         f"at t = {ts[i]:.9g}")
+    curv = (q * qdd).sum(1) + speed2
+    if (i := first(np.abs(curv) > tol2 * scale)) is not None:
+        raise ValueError("reference(t): q_d_ddot is not the second derivative of a curve on the sphere "
+                         f"(q_d . q_d_ddot + |q_d_dot|^2 = {curv[i]:.3g} at t = {ts[i]:.9g}){about}")
+    # The derivatives must be those of the curve: central differences at every probe.
+    K = PROBE_CHUNK
+    blocks = lambda x: x.reshape(-1, 3 * K + 2, *x.shape[1:])[:, 2:].reshape(-1, 3, K, *x.shape[1:])  # noqa: E731
+    qs, qds, qdds = blocks(q), blocks(qd), blocks(qdd)
+    g = 1.0 + np.abs(qdd).max()
+    for name, prev, f, df in (("q_d_dot", "q_d", qs, qds), ("q_d_ddot", "q_d_dot", qds, qdds)):
+        gap = np.abs((f[:, 2] - f[:, 0]) / (2 * h) - df[:, 1]).max(-1).reshape(-1)
+        bad = gap > fd_tol * g * max(1.0, np.abs(df).max())
+        if bad.any():
+            i = int(np.argmax(bad))
             raise ValueError(
-                "reference(t): q_d_ddot is not the second derivative of a curve on the sphere "
-                f"(q_d . q_d_ddot + |q_d_dot|^2 = {q @ qdd + qd @ qd:.3g} at t = {t})"
+                f"reference(t): {name} disagrees with the finite difference of {prev} by {gap[i]:.3g} at "
+                f"t = {centres[i]:.6g} s ({int(bad.sum())} of {bad.size} probes across [{lo:g}, {hi:g}] disagree, "
+                f"the last at t = {centres[np.flatnonzero(bad)[-1]]:.6g} s); the derivatives must be those of the curve"
             )
-    assert n is not None
-    # The derivatives must be those of the curve: central differences at three times.
-    h = 1e-5 * max(1.0, hi - lo)
-    probe = lo + (hi - lo) * np.array([0.21, 0.5, 0.83])
-    stencil = np.concatenate([probe - h, probe, probe + h])
-    q, qd, qdd = (np.asarray(x, dtype=float) for x in _evaluate_reference(reference, jnp.asarray(stencil)))
-    k = probe.size
-    scale = 1.0 + np.abs(qdd).max()
-    for name, f, df in (("q_d_dot", q, qd), ("q_d_ddot", qd, qdd)):
-        fd = (f[2 * k :] - f[:k]) / (2 * h)
-        gap = np.abs(fd - df[k : 2 * k]).max()
-        if gap > 1e-4 * scale * max(1.0, np.abs(df).max()):
-            raise ValueError(
-                f"reference(t): {name} disagrees with the finite difference of the previous output by "
-                f"{gap:.3g}; the derivatives must be those of the curve"
-            )
-    return n
+    return SphereReferenceCheck(n, Float64SphereReference(reference) if f32 else reference, dtype,
+                                float(np.sqrt(speed2.max())))
 
 
-def returns_arrays(reference: Callable, names: tuple[str, ...], positions) -> None:
+# A fixed step dt resolves the closed loop when dt * rate <= STEP_RATE_LIMIT, rate = max(the
+# reference's peak speed, sqrt(kp/m), kd/m), its fastest rates: RK4's error per step is
+# ~(dt rate)^5 / 120, 1e-7 at 0.1, and it grows 32-fold per doubling (its stability limit, ~2.8, is
+# far beyond where the answer is already wrong).
+STEP_RATE_LIMIT = 0.1
+
+
+def warn_coarse_step(where: str, dt: float, peak_speed: float, kp: float, kd: float, mass: float = 1.0) -> None:
+    """One ``UserWarning`` when ``dt`` (s) is too coarse for a loop tracking a reference of
+    ``peak_speed`` (rad/s) with gains ``kp``, ``kd`` and mass ``mass``: ``dt * rate`` beyond
+    :data:`STEP_RATE_LIMIT`, naming the rates and a ``dt`` that resolves them."""
+    import warnings
+
+    rates = {"the reference's peak speed |q_d_dot|": (peak_speed, "rad/s"),
+             "sqrt(kp / mass)": (math.sqrt(kp / mass), "rad/s"), "kd / mass": (kd / mass, "1/s")}
+    name, (rate, unit) = max(rates.items(), key=lambda kv: kv[1][0])
+    if dt * rate <= STEP_RATE_LIMIT:
+        return
+    ideal = STEP_RATE_LIMIT / rate
+    exp = math.floor(math.log10(ideal))
+    suggest = max(m * 10.0**exp for m in (1, 2, 5) if m * 10.0**exp <= ideal)
+    listed = ", ".join(f"{k} = {v:.3g} {u}" for k, (v, u) in rates.items())
+    warnings.warn(
+        f"{where}: dt = {dt:g} s is too coarse for this loop: dt * {name} = {dt * rate:.3g} > {STEP_RATE_LIMIT:g} "
+        f"({listed}), where RK4's error per step, ~(dt * rate)^5 / 120, is no longer negligible; "
+        f"try dt = {suggest:.3g} s or smaller",
+        UserWarning, stacklevel=3,
+    )
+
+
+def returns_arrays(reference: Callable, names: tuple[str, ...], positions) -> Any:
     """``reference(t)`` must return ``len(names)`` outputs, those at ``positions`` JAX arrays (not
-    Python lists, which would be stacked silently here and fail later in the loop)."""
+    Python lists, which would be stacked silently here and fail later in the loop). Returns the
+    outputs' ``jax.ShapeDtypeStruct``s, or None when tracing failed (reported by the caller)."""
     try:
         out = jax.eval_shape(reference, jax.ShapeDtypeStruct((), jnp.float64))
     except (jax.errors.TracerArrayConversionError, jax.errors.ConcretizationTypeError,
@@ -278,7 +413,7 @@ def returns_arrays(reference: Callable, names: tuple[str, ...], positions) -> No
         raise ValueError(f"reference(t) must be written with jax.numpy (jnp), not numpy or Python branching on t: "
                          f"{type(err).__name__}: {str(err)[:300]}") from err
     except Exception:  # other failures are reported with context by the evaluation that follows
-        return
+        return None
     spec = ", ".join(names)
     if not isinstance(out, (tuple, list)) or len(out) != len(names):
         raise ValueError(f"reference(t) must return a tuple ({spec}), got {type(out).__name__}"
@@ -287,6 +422,7 @@ def returns_arrays(reference: Callable, names: tuple[str, ...], positions) -> No
         if not isinstance(out[i], jax.ShapeDtypeStruct):
             raise ValueError(f"reference(t) must return {names[i]} as a jax array, got a {type(out[i]).__name__}: "
                              "build it with jnp.array / jnp.stack")
+    return out
 
 
 @functools.partial(setup_jit, static_argnums=0)

@@ -110,37 +110,50 @@ def _evaluate_reference(reference: GroupReference, times: Array):
     return jax.vmap(reference)(times)
 
 
-def group_reference(reference: GroupReference, group: LieGroup, t_span: tuple[float, float]) -> None:
-    """Check that ``reference(t) -> (g_d, xi_d, xi_d_dot)`` is a valid curve on ``group`` whose
-    velocities match finite differences of its configuration."""
+def group_reference(reference: GroupReference, group: LieGroup, t_span: tuple[float, float], *,
+                    num_steps: int | None = None) -> None:
+    """Check that ``reference(t) -> (g_d, xi_d, xi_d_dot)`` is a valid curve on ``group`` over
+    ``t_span`` (s) whose velocities match finite differences of its configuration, at
+    :func:`homtrack.core.validation.probe_times` (one per step of ``num_steps``, within limits)."""
     if not callable(reference):
         raise ValueError(f"reference must be callable as reference(t) -> (g_d, xi_d, xi_d_dot), got {reference!r}")
-    lo, hi = t_span
-    check.returns_arrays(reference, ("g_d", "xi_d", "xi_d_dot"), (1, 2))
-    h = 1e-5 * max(1.0, hi - lo)
+    lo, hi = (float(x) for x in t_span)
+    spec = check.returns_arrays(reference, ("g_d", "xi_d", "xi_d_dot"), (1, 2))
+    if spec is not None and check.output_dtype(spec) != np.dtype(np.float64):
+        raise ValueError(f"reference(t) must return float64 arrays, got {check.output_dtype(spec)}: the derivative "
+                         "checks difference its configuration, which float32 round-off swamps")
+    h = check.difference_step(lo, hi, float(np.finfo(np.float64).eps))
     # Every stencil inside the span: the loop never reads the reference outside it, where a curve
     # may legitimately be less smooth (a spline that holds its end configuration).
-    probe = lo + h + (hi - lo - 2 * h) * np.array([0.0, 0.21, 0.5, 0.83, 1.0])
-    times = jnp.asarray(np.concatenate([probe - h, probe, probe + h]))
-    try:
-        g, xi, xid = _evaluate_reference(reference, times)
-    except Exception as err:  # a reference that cannot be traced is reported as the user's error
-        raise ValueError(f"reference(t) must be a jax.numpy function returning (g_d, xi_d, xi_d_dot): {type(err).__name__}: {err}") from err
-    k = probe.size
-    group.check("reference(t)[0]", jax.tree_util.tree_map(lambda x: np.asarray(x)[k : 2 * k], g))
-    _check_velocity("reference(t)[1]", np.asarray(xi), group, (3 * k,))
-    _check_velocity("reference(t)[2]", np.asarray(xid), group, (3 * k,))
-    mid = jax.tree_util.tree_map(lambda x: x[k : 2 * k], g)
-    g_fd = jax.tree_util.tree_map(lambda a, b: (b[2 * k :] - a[:k]) / (2 * h), g, g)
-    xi_fd = np.asarray(group.body_velocity(mid, g_fd))
-    xid_fd = (np.asarray(xi)[2 * k :] - np.asarray(xi)[:k]) / (2 * h)
-    scale = 1.0 + np.abs(np.asarray(xid)).max()
-    for name, fd, val in (("xi_d", xi_fd, np.asarray(xi)[k : 2 * k]), ("xi_d_dot", xid_fd, np.asarray(xid)[k : 2 * k])):
-        gap = np.abs(fd - val).max()
-        if gap > 1e-4 * scale * max(1.0, np.abs(val).max()):
+    centres = check.probe_times(lo, hi, h, num_steps)
+    k = check.PROBE_CHUNK
+    gaps: dict[str, list[np.ndarray]] = {"xi_d": [], "xi_d_dot": []}
+    peaks = {"xi_d": 0.0, "xi_d_dot": 0.0}
+    for c in centres.reshape(-1, k):
+        try:
+            g, xi, xid = _evaluate_reference(reference, jnp.asarray(np.concatenate([c - h, c, c + h])))
+        except Exception as err:  # a reference that cannot be traced is reported as the user's error
+            raise ValueError(f"reference(t) must be a jax.numpy function returning (g_d, xi_d, xi_d_dot): {type(err).__name__}: {err}") from err
+        group.check("reference(t)[0]", jax.tree_util.tree_map(lambda x: np.asarray(x)[k : 2 * k], g))
+        xi, xid = (_check_velocity(f"reference(t)[{i}]", np.asarray(x), group, (3 * k,)) for i, x in ((1, xi), (2, xid)))
+        mid = jax.tree_util.tree_map(lambda x: x[k : 2 * k], g)
+        g_fd = jax.tree_util.tree_map(lambda a: (a[2 * k :] - a[:k]) / (2 * h), g)
+        for name, fd, val in (("xi_d", np.asarray(group.body_velocity(mid, g_fd)), xi[k : 2 * k]),
+                              ("xi_d_dot", (xi[2 * k :] - xi[:k]) / (2 * h), xid[k : 2 * k])):
+            gaps[name].append(np.abs(fd - val).max(-1))
+        peaks["xi_d"] = max(peaks["xi_d"], float(np.abs(xi).max()))
+        peaks["xi_d_dot"] = max(peaks["xi_d_dot"], float(np.abs(xid).max()))
+    scale = 1.0 + peaks["xi_d_dot"]
+    for name in ("xi_d", "xi_d_dot"):
+        gap = np.concatenate(gaps[name])
+        bad = gap > 1e-4 * scale * max(1.0, peaks[name])
+        if bad.any():
+            i = int(np.argmax(bad))
             raise ValueError(
-                f"reference(t): {name} disagrees with the finite difference of the configuration by {gap:.3g}; "
-                "xi_d must be the body velocity vee(g_d^-1 g_d_dot) and xi_d_dot its derivative"
+                f"reference(t): {name} disagrees with the finite difference of the configuration by {gap[i]:.3g} at "
+                f"t = {centres[i]:.6g} s ({int(bad.sum())} of {bad.size} probes across [{lo:g}, {hi:g}] disagree, the "
+                f"last at t = {centres[np.flatnonzero(bad)[-1]]:.6g} s); xi_d must be the body velocity "
+                "vee(g_d^-1 g_d_dot) and xi_d_dot its derivative"
             )
 
 
@@ -195,7 +208,7 @@ def simulate(
         raise ValueError(f"g0 must hold N >= 1 elements along one leading axis, got batch shape {batch}")
     xi0_ = _check_velocity("xi0", xi0, group, batch)
     num_steps = check.num_steps(t_final, dt, save_every)
-    group_reference(reference, group, (t0, t0 + t_final))
+    group_reference(reference, group, (t0, t0 + t_final), num_steps=num_steps)
     if plant is None:
         plant = EulerPoincare(group, tuple(map(tuple, I.tolist())))
     elif not isinstance(plant, Plant) or plant.group != group:

@@ -146,7 +146,7 @@ def horizontal_lift(
     if not t1 > t0:
         raise ValueError(f"t_span must satisfy t1 > t0, got ({t0}, {t1})")
     dt = check.positive("dt", dt)
-    check.sphere_reference(reference, (t0, t1))
+    reference = check.check_sphere_reference(reference, (t0, t1), num_steps=math.ceil((t1 - t0) / dt - 1e-9)).reference
     q_d0 = np.asarray(check.reference_at(reference, jnp.asarray(t0))[0], dtype=float)
     R_start = _check_initial_lift(R0, q_d0)
     num = max(1, math.ceil((t1 - t0) / dt - 1e-9))
@@ -213,8 +213,10 @@ def simulate(
     check.unit_vectors("q0", q)
     check.tangent_vectors("qdot0", q, qd, "q0")
     n = q.shape[1] - 1
-    check.sphere_reference(reference, (t0, t0 + t_final), n)
     num_steps = check.num_steps(t_final, dt, save_every)
+    ref = check.check_sphere_reference(reference, (t0, t0 + t_final), n, num_steps=num_steps)
+    reference = ref.reference  # a float32 reference is used in float64, projected
+    check.warn_coarse_step("homtrack.sphere.simulate", dt, ref.peak_speed, kp, kd, mass)
     R_start = _check_initial_lift(R0, np.asarray(check.reference_at(reference, jnp.asarray(t0))[0], dtype=float))
     dtype = check.float_dtype("dtype", dtype)
     # Projected once, in one compiled program: the only copy of the states the loop keeps
