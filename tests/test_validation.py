@@ -317,3 +317,23 @@ def test_a_step_too_coarse_for_the_reference_or_the_gains_warns():
         warnings.simplefilter("error")
         _sim(reference=fast, dt=2e-3)
         _sim(kp=100.0, kd=10.0)
+
+
+def test_t_final_is_the_duration_from_t0_and_an_end_time_before_the_start_is_refused():
+    import jax
+
+    import homtrack.lie as hl
+    from homtrack.lie.navigation import SO3Trace
+    from homtrack.lie.references import TumblingAttitude
+
+    out = _sim(t0=5.0, t_final=5.5, dt=0.1)  # a duration: 5 .. 10.5 s
+    assert float(out.t[0]) == 5.0 and float(out.t[-1]) == 10.5
+    assert float(_sim(t0=-1.0, t_final=0.5, dt=0.1).t[-1]) == pytest.approx(-0.5, abs=1e-12)
+    match = (r"t_final is the duration of the run from t0, not its end time: t0 = 5 s with t_final = 3 s would run "
+             r"from 5 s to 8 s.*to end at T, pass t_final = T - t0")
+    with pytest.raises(ValueError, match=match):
+        _sim(t0=5.0, t_final=3.0)
+    g = hl.SO3().random(jax.random.key(0), (2,))
+    with pytest.raises(ValueError, match=match):
+        hl.simulate(hl.SO3(), TumblingAttitude(), g, np.zeros((2, 3)), inertia=[1.0, 1.2, 0.8], damping=[1.0] * 3,
+                    nav=SO3Trace((0.5, 0.8, 1.1)), t0=5.0, t_final=3.0, dt=0.01)

@@ -119,6 +119,17 @@ def float_dtype(name: str, value: Any) -> np.dtype:
     return dt
 
 
+def duration(t0: float, t_final: float) -> None:
+    """``t_final`` is a run's duration (s) from ``t0``, not its end time; with a start ``t0 > 0``
+    a ``t_final <= t0`` reads as an end time at or before the start, so it is refused."""
+    if t0 > 0.0 and t_final <= t0:
+        raise ValueError(
+            f"t_final is the duration of the run from t0, not its end time: t0 = {t0:g} s with t_final = "
+            f"{t_final:g} s would run from {t0:g} s to {t0 + t_final:g} s. A t_final <= t0 reads as an end time "
+            f"at or before the start, so it is refused: to end at T, pass t_final = T - t0"
+        )
+
+
 def num_steps(t_final: float, dt: float, save_every: int) -> int:
     """``t_final / dt`` as an integer that ``save_every`` divides, or a ValueError."""
     ratio = t_final / dt

@@ -183,14 +183,15 @@ def simulate(
             entries (``inertia`` is also the plant's, unless ``plant`` is given; the rotational
             block of each SO(3) or SE(3) factor must be a rigid body's inertia, kg m^2, with
             principal moments ``J_i <= J_j + J_k``).
-        t_final, dt, save_every, t0: horizon (an integer multiple of ``dt``), step, decimation,
-            start time (s).
+        t_final, dt, save_every, t0: the run's duration (s, an integer multiple of ``dt``; not its
+            end time: the run covers ``[t0, t0 + t_final]``, and with ``t0 > 0`` a ``t_final <= t0``
+            is refused as an end time before the start), step (s), decimation, start time (s).
         plant: the system driven by the controller; default ``EulerPoincare(group, inertia)``.
         progress: print a progress bar on stderr.
 
     Returns:
-        :class:`~homtrack.lie.closed_loop.LieRollout` with ``t_final / (dt save_every) + 1`` samples,
-            the first being the initial state.
+        :class:`~homtrack.lie.closed_loop.LieRollout` with ``t_final / (dt save_every) + 1`` samples
+            at times ``t0 .. t0 + t_final``, the first being the initial state.
     """
     if not isinstance(group, LieGroup):
         raise ValueError(f"group must be a homtrack LieGroup, got {type(group).__name__}")
@@ -202,6 +203,7 @@ def simulate(
     t_final = check.positive("t_final", t_final)
     save_every = check.positive_int("save_every", save_every)
     t0 = float(check.as_array("t0", t0, ndim=0))
+    check.duration(t0, t_final)
     g0_ = group.check("g0", g0)
     batch = group.batch_shape(g0_)
     if len(batch) != 1 or batch[0] < 1:

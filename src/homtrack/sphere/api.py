@@ -184,7 +184,12 @@ def simulate(
         q0, qdot0: initial states, ``(N, n+1)``, ``|q0| = 1``, ``q0 . qdot0 = 0``. They are
             projected onto TS^n (a change within the 1e-8 tolerance) before simulating.
         kp, kd, mass: gains and ``m`` of the metric ``m rho``, all > 0.
-        t_final: horizon (s), an integer multiple of ``dt``; dt: step (s) > 0.
+        t_final: the run's duration (s), not its end time: it covers ``[t0, t0 + t_final]``; an
+            integer multiple of ``dt``. With ``t0 > 0``, ``t_final <= t0`` is refused (it reads
+            as an end time before the start). dt: step (s) > 0, at most
+            :data:`~homtrack.core.validation.STEP_RATE_LIMIT` over the loop's fastest rate
+            (the reference's peak speed, ``sqrt(kp / mass)``, ``kd / mass``), else a
+            ``UserWarning`` suggests a finer one.
         save_every: keep every ``save_every``-th step (it must divide ``t_final / dt``).
         t0: start time (s); R0: the lift at ``t0`` (default: the section at ``q_d(t0)``).
         progress: print a progress bar on stderr.
@@ -194,8 +199,8 @@ def simulate(
             Inputs are checked in float64 either way.
 
     Returns:
-        :class:`SphereRollout` with ``T = t_final / (dt save_every) + 1`` samples, the first
-            being the initial state at ``t0``.
+        :class:`SphereRollout` with ``T = t_final / (dt save_every) + 1`` samples at times
+            ``t0 .. t0 + t_final``, the first being the initial state at ``t0``.
     """
     kp = check.positive("kp", kp)
     kd = check.positive("kd", kd)
@@ -204,6 +209,7 @@ def simulate(
     t_final = check.positive("t_final", t_final)
     save_every = check.positive_int("save_every", save_every)
     t0 = float(check.as_array("t0", t0, ndim=0))
+    check.duration(t0, t_final)
     q = check.as_array("q0", q0, ndim=2)
     qd = check.as_array("qdot0", qdot0, ndim=2)
     if q.shape[1] < 2 or q.shape[0] < 1:
