@@ -4,9 +4,11 @@
   page or a docstring mkdocstrings cannot render fails it) and checks that the key pages exist,
   that the API reference is generated from the docstrings, and that every image a page shows is
   in the site.
-* :func:`test_python_blocks_run` concatenates the fenced ``python`` blocks of README.md and of
-  each page under docs/ in order and runs each page as a ``__main__`` script in a namespace of its
-  own, so a page's blocks may build on each other and end with an ``assert`` on the result.
+* :func:`test_python_blocks_run` concatenates the fenced ``python`` blocks of each page under
+  docs/ in order and runs each page as a ``__main__`` script in a namespace of its own, so a
+  page's blocks may build on each other and end with an ``assert`` on the result.
+* :func:`test_each_readme_block_runs_alone_and_prints` runs each ``python`` block of README.md
+  alone, in a fresh interpreter: a newcomer copies one block, not the page.
   Snippets are kept cheap (tens of states, coarse steps): each page takes seconds, most of it JIT
   compilation.
 """
@@ -23,6 +25,7 @@ from pathlib import Path
 from urllib.parse import unquote, urlparse
 
 import pytest
+from conftest import fast_first
 
 ROOT = Path(__file__).resolve().parents[1]
 DOCS = ROOT / "docs"
@@ -65,7 +68,8 @@ def test_python_blocks_parser():
 
 
 def _pages() -> list[Path]:
-    pages = [ROOT / "README.md"]
+    # README.md's blocks run one by one, each alone (test_each_readme_block_runs_alone_and_prints).
+    pages = []
     for path in sorted(DOCS.rglob("*.md")):
         # The generated verification reports carry no code; any other page without a python
         # block has nothing to run either.
@@ -75,10 +79,12 @@ def _pages() -> list[Path]:
 
 
 PAGES = [str(page.relative_to(ROOT)) for page in _pages()]
+README_BLOCKS = python_blocks((ROOT / "README.md").read_text(encoding="utf-8"))
 
 
 def test_the_key_pages_are_among_those_run():
-    assert {"README.md", "docs/sphere.md", "docs/lie.md", "docs/verification/distributed.md"} <= set(PAGES)
+    assert {"docs/sphere.md", "docs/lie.md", "docs/verification/distributed.md"} <= set(PAGES)
+    assert len(README_BLOCKS) >= 7  # README.md's, each run alone below
 
 
 # Each page runs in this test process, as a ``__main__`` script in a namespace of its own and an
@@ -105,6 +111,29 @@ def test_python_blocks_run(page: str, tmp_path: Path, monkeypatch):
                              f" the code, as run:\n{numbered}") from err
     finally:
         plt.close("all")
+
+
+# A newcomer copies one block of the README, not the page: each must run alone (its imports and
+# data inside it) and print what it shows. Each runs in a fresh interpreter, with no compilation
+# cache, as the suite's processes do; blocks stay small (tens of states, coarse steps).
+@pytest.mark.parametrize("k", fast_first(range(len(README_BLOCKS)), [f"block{k + 1}" for k in range(len(README_BLOCKS))]))
+def test_each_readme_block_runs_alone_and_prints(k: int, tmp_path: Path):
+    block = README_BLOCKS[k]
+    env = {**os.environ, "HOMTRACK_COMPILATION_CACHE": "0"}
+    proc = subprocess.run([sys.executable, "-c", block], cwd=tmp_path, env=env, capture_output=True, text=True,
+                          timeout=300)
+    numbered = "\n".join(f"{i + 1:4d}  {line}" for i, line in enumerate(block.splitlines()))
+    assert proc.returncode == 0, f"README block {k + 1} failed alone:\n{numbered}\n{proc.stderr[-3000:]}"
+    assert proc.stdout.strip(), f"README block {k + 1} printed nothing:\n{numbered}"
+
+
+def test_the_readme_tracker_block_sets_synchronous_dispatch_first():
+    """The text tells a kHz loop to turn off asynchronous dispatch; the block that shows the loop
+    does so before its first computation (the setting is read when the backend starts)."""
+    (block,) = [b for b in README_BLOCKS if "Tracker(reference" in b]
+    lines = [line.split("#")[0].strip() for line in block.splitlines()]
+    first = lines.index('jax.config.update("jax_cpu_enable_async_dispatch", False)')
+    assert lines[:first] == ["import jax"]
 
 
 TEST_REF = re.compile(r"(tests/test_\w+\.py)::(test_\w+)")
