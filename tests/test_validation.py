@@ -337,3 +337,27 @@ def test_t_final_is_the_duration_from_t0_and_an_end_time_before_the_start_is_ref
     with pytest.raises(ValueError, match=match):
         hl.simulate(hl.SO3(), TumblingAttitude(), g, np.zeros((2, 3)), inertia=[1.0, 1.2, 0.8], damping=[1.0] * 3,
                     nav=SO3Trace((0.5, 0.8, 1.1)), t0=5.0, t_final=3.0, dt=0.01)
+
+
+def test_a_float32_reference_is_used_in_float64_by_the_satellite_and_refused_by_name_on_a_group():
+    import jax
+
+    import homtrack.lie as hl
+    import homtrack.satellite as sat
+    from homtrack.lie.navigation import SO3Trace
+    from homtrack.lie.references import TumblingAttitude
+
+    R0, Om0 = sat.random_states(jax.random.key(0), 2)
+    out = sat.simulate(InDtype("float32"), R0, Om0, J1=1.0, J3=0.6, kp=1.0, kd=1.0, t_final=0.1, dt=0.01)
+    y_d = np.asarray(out.y_d)
+    assert y_d.dtype == np.float64 and np.abs(np.linalg.norm(y_d, axis=-1) - 1.0).max() < 1e-15
+
+    @dataclasses.dataclass(frozen=True)
+    class Tumbling32:
+        def __call__(self, t):
+            return tuple(x.astype("float32") for x in TumblingAttitude()(t))
+
+    g = hl.SO3().random(jax.random.key(0), (2,))
+    with pytest.raises(ValueError, match=r"reference\(t\) must return float64 arrays, got float32"):
+        hl.simulate(hl.SO3(), Tumbling32(), g, np.zeros((2, 3)), inertia=[1.0, 1.2, 0.8], damping=[1.0] * 3,
+                    nav=SO3Trace((0.5, 0.8, 1.1)), t_final=0.1, dt=0.01)

@@ -238,8 +238,9 @@ def simulate(
     Om = check.as_array("Omega0", Omega0, ndim=2, last=3)
     if Om.shape[0] != R_.shape[0]:
         raise ValueError(f"Omega0 must have shape ({R_.shape[0]}, 3) like R0, got {Om.shape}")
-    check.sphere_reference(reference, (t0, t0 + t_final), 2)
     num_steps = check.num_steps(t_final, dt, save_every)
+    # A float32 reference comes back wrapped: cast to float64 and projected onto TS^2.
+    reference = check.check_sphere_reference(reference, (t0, t0 + t_final), 2, num_steps=num_steps).reference
     R_start = lifts.default_initial(check.reference_at(reference, jnp.asarray(t0))[0])
     params = tuple(jnp.asarray(x) for x in (J1, J3, kp, kd, dt))
     out = _rollout(reference, jnp.asarray(R_), jnp.asarray(Om), R_start, params, t0=t0, dt=dt, num_steps=num_steps,

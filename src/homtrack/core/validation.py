@@ -296,7 +296,9 @@ class Float64SphereReference:
 
 
 def sphere_reference(reference: Callable, t_span: tuple[float, float], n: int | None = None) -> int:
-    """:func:`check_sphere_reference`, returning only ``n``."""
+    """:func:`check_sphere_reference`, returning only ``n``; a caller that goes on to use the
+    reference takes :attr:`SphereReferenceCheck.reference` from that function instead (a float32
+    reference is used through its float64 projection)."""
     return check_sphere_reference(reference, t_span, n).n
 
 
