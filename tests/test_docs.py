@@ -116,7 +116,7 @@ def test_python_blocks_run(page: str, tmp_path: Path, monkeypatch):
 # A newcomer copies one block of the README, not the page: each must run alone (its imports and
 # data inside it) and print what it shows. Each runs in a fresh interpreter, with no compilation
 # cache, as the suite's processes do; blocks stay small (tens of states, coarse steps).
-@pytest.mark.parametrize("k", fast_first(range(len(README_BLOCKS)), [f"block{k + 1}" for k in range(len(README_BLOCKS))]))
+@pytest.mark.parametrize("k", fast_first(range(len(README_BLOCKS)), ids=[f"block{k + 1}" for k, _ in enumerate(README_BLOCKS)]))
 def test_each_readme_block_runs_alone_and_prints(k: int, tmp_path: Path):
     block = README_BLOCKS[k]
     env = {**os.environ, "HOMTRACK_COMPILATION_CACHE": "0"}

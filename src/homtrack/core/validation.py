@@ -262,8 +262,8 @@ def reference_dtype(out: Any) -> np.dtype:
     """``reference(t)``'s output dtype: float64 or float32, else a ValueError naming it."""
     dt = output_dtype(out)
     if dt not in (np.dtype(np.float32), np.dtype(np.float64)):
-        raise ValueError(f"reference(t) must return float64 (or float32) arrays, got {dt}: its round-off "
-                         f"(eps {float(np.finfo(dt).eps):.2g}) is more than the derivative checks can tell from an error")
+        raise ValueError(f"reference(t) must return float64 (or float32) arrays, got {dt}: its round-off (eps "
+                         f"{float(np.finfo(dt).eps):.2g}) is more than the derivative checks can tell from an error")
     return dt
 
 

@@ -49,7 +49,8 @@ def _check_rigid_body_inertia(group: LieGroup, I: np.ndarray) -> None:
         if rot is not None:
             lo = start + rot
             block = I[lo : lo + 3, lo : lo + 3]
-            where = "inertia" if block.shape == I.shape else f"inertia[{lo}:{lo + 3}, {lo}:{lo + 3}] (the rotational block of the {type(f).__name__} factor)"
+            where = "inertia" if block.shape == I.shape else (
+                f"inertia[{lo}:{lo + 3}, {lo}:{lo + 3}] (the rotational block of the {type(f).__name__} factor)")
             check.principal_moments(where, np.linalg.eigvalsh(block))
         start += f.dim
 
@@ -133,9 +134,11 @@ def group_reference(reference: GroupReference, group: LieGroup, t_span: tuple[fl
         try:
             g, xi, xid = _evaluate_reference(reference, jnp.asarray(np.concatenate([c - h, c, c + h])))
         except Exception as err:  # a reference that cannot be traced is reported as the user's error
-            raise ValueError(f"reference(t) must be a jax.numpy function returning (g_d, xi_d, xi_d_dot): {type(err).__name__}: {err}") from err
+            raise ValueError("reference(t) must be a jax.numpy function returning (g_d, xi_d, xi_d_dot): "
+                             f"{type(err).__name__}: {err}") from err
         group.check("reference(t)[0]", jax.tree_util.tree_map(lambda x: np.asarray(x)[k : 2 * k], g))
-        xi, xid = (_check_velocity(f"reference(t)[{i}]", np.asarray(x), group, (3 * k,)) for i, x in ((1, xi), (2, xid)))
+        xi = _check_velocity("reference(t)[1]", np.asarray(xi), group, (3 * k,))
+        xid = _check_velocity("reference(t)[2]", np.asarray(xid), group, (3 * k,))
         mid = jax.tree_util.tree_map(lambda x: x[k : 2 * k], g)
         g_fd = jax.tree_util.tree_map(lambda a: (a[2 * k :] - a[:k]) / (2 * h), g)
         for name, fd, val in (("xi_d", np.asarray(group.body_velocity(mid, g_fd)), xi[k : 2 * k]),
