@@ -324,8 +324,8 @@ def check_sphere_reference(reference: Callable, t_span: tuple[float, float], n: 
     centres = probe_times(lo, hi, h, num_steps)
     times, q, qd, qdd = [], [], [], []
     for c in centres.reshape(-1, PROBE_CHUNK):
-        # Stencils c - h, c, c + h of every probe, and the span's ends: one shape per reference.
-        ts = np.concatenate([[lo, hi], c - h, c, c + h])
+        # Stencils c -+ h of every probe, and the span's ends: one shape per reference.
+        ts = np.concatenate([[lo, hi], c - h, c + h])
         try:
             out = _evaluate_reference(reference, jnp.asarray(ts))
         except Exception as err:  # any failure to trace is the user's reference, reported as such
@@ -366,13 +366,14 @@ def check_sphere_reference(reference: Callable, t_span: tuple[float, float], n: 
     if (i := first(np.abs(curv) > tol2 * scale)) is not None:
         raise ValueError("reference(t): q_d_ddot is not the second derivative of a curve on the sphere "
                          f"(q_d . q_d_ddot + |q_d_dot|^2 = {curv[i]:.3g} at t = {ts[i]:.9g}){about}")
-    # The derivatives must be those of the curve: central differences at every probe.
+    # The derivatives must be those of the curve: at every probe c, the central difference of f
+    # over c -+ h against the mean of f' at c -+ h (both f'(c) + O(h^2): two evaluations, not three).
     K = PROBE_CHUNK
-    blocks = lambda x: x.reshape(-1, 3 * K + 2, *x.shape[1:])[:, 2:].reshape(-1, 3, K, *x.shape[1:])  # noqa: E731
+    blocks = lambda x: x.reshape(-1, 2 * K + 2, *x.shape[1:])[:, 2:].reshape(-1, 2, K, *x.shape[1:])  # noqa: E731
     qs, qds, qdds = blocks(q), blocks(qd), blocks(qdd)
     g = 1.0 + np.abs(qdd).max()
     for name, prev, f, df in (("q_d_dot", "q_d", qs, qds), ("q_d_ddot", "q_d_dot", qds, qdds)):
-        gap = np.abs((f[:, 2] - f[:, 0]) / (2 * h) - df[:, 1]).max(-1).reshape(-1)
+        gap = np.abs((f[:, 1] - f[:, 0]) / (2 * h) - 0.5 * (df[:, 0] + df[:, 1])).max(-1).reshape(-1)
         bad = gap > fd_tol * g * max(1.0, np.abs(df).max())
         if bad.any():
             i = int(np.argmax(bad))
