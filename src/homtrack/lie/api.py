@@ -106,9 +106,17 @@ def tracking_torque(
     return _jit_torque(group, g_, xi_, gd_, xid_, xidd_, jnp.asarray(I), jnp.asarray(D), nav)
 
 
-@functools.partial(setup_jit, static_argnums=0)
-def _evaluate_reference(reference: GroupReference, times: Array):
-    return jax.vmap(reference)(times)
+@functools.partial(setup_jit, static_argnums=(0, 1))
+def _probe_reference(reference: GroupReference, group: LieGroup, times: Array, h: Array):
+    """``reference`` at ``times = (c - h, c + h)`` (``2K``) in one program: the configurations and
+    velocities there, and at each ``c`` the body velocity ``log(g(c - h)^-1 g(c + h)) / 2h`` and
+    the central difference of ``xi_d`` (both their values at ``c`` + O(h^2), as is the mean of
+    ``xi_d``, ``xi_d_dot`` at ``c -+ h``), ``(K, dim)`` each: two evaluations per probe."""
+    g, xi, xid = jax.vmap(reference)(times)
+    k = times.shape[0] // 2
+    lo, hi = (jax.tree_util.tree_map(lambda x, s=s: x[s], g) for s in (slice(0, k), slice(k, 2 * k)))
+    xi_fd = group.log(group.compose(group.inverse(lo), hi)) / (2 * h)
+    return g, xi, xid, xi_fd, (xi[k:] - xi[:k]) / (2 * h)
 
 
 def group_reference(reference: GroupReference, group: LieGroup, t_span: tuple[float, float], *,
@@ -132,18 +140,16 @@ def group_reference(reference: GroupReference, group: LieGroup, t_span: tuple[fl
     peaks = {"xi_d": 0.0, "xi_d_dot": 0.0}
     for c in centres.reshape(-1, k):
         try:
-            g, xi, xid = _evaluate_reference(reference, jnp.asarray(np.concatenate([c - h, c, c + h])))
+            g, xi, xid, xi_fd, xid_fd = _probe_reference(reference, group, jnp.asarray(np.concatenate([c - h, c + h])),
+                                                         jnp.asarray(h))
         except Exception as err:  # a reference that cannot be traced is reported as the user's error
             raise ValueError("reference(t) must be a jax.numpy function returning (g_d, xi_d, xi_d_dot): "
                              f"{type(err).__name__}: {err}") from err
-        group.check("reference(t)[0]", jax.tree_util.tree_map(lambda x: np.asarray(x)[k : 2 * k], g))
-        xi = _check_velocity("reference(t)[1]", np.asarray(xi), group, (3 * k,))
-        xid = _check_velocity("reference(t)[2]", np.asarray(xid), group, (3 * k,))
-        mid = jax.tree_util.tree_map(lambda x: x[k : 2 * k], g)
-        g_fd = jax.tree_util.tree_map(lambda a: (a[2 * k :] - a[:k]) / (2 * h), g)
-        for name, fd, val in (("xi_d", np.asarray(group.body_velocity(mid, g_fd)), xi[k : 2 * k]),
-                              ("xi_d_dot", (xi[2 * k :] - xi[:k]) / (2 * h), xid[k : 2 * k])):
-            gaps[name].append(np.abs(fd - val).max(-1))
+        group.check("reference(t)[0]", jax.tree_util.tree_map(np.asarray, g))
+        xi = _check_velocity("reference(t)[1]", np.asarray(xi), group, (2 * k,))
+        xid = _check_velocity("reference(t)[2]", np.asarray(xid), group, (2 * k,))
+        for name, fd, val in (("xi_d", xi_fd, xi), ("xi_d_dot", xid_fd, xid)):
+            gaps[name].append(np.abs(np.asarray(fd) - 0.5 * (val[:k] + val[k:])).max(-1))
         peaks["xi_d"] = max(peaks["xi_d"], float(np.abs(xi).max()))
         peaks["xi_d_dot"] = max(peaks["xi_d_dot"], float(np.abs(xid).max()))
     scale = 1.0 + peaks["xi_d_dot"]
