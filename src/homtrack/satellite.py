@@ -238,8 +238,9 @@ def simulate(
     Om = check.as_array("Omega0", Omega0, ndim=2, last=3)
     if Om.shape[0] != R_.shape[0]:
         raise ValueError(f"Omega0 must have shape ({R_.shape[0]}, 3) like R0, got {Om.shape}")
-    check.sphere_reference(reference, (t0, t0 + t_final), 2)
     num_steps = check.num_steps(t_final, dt, save_every)
+    # A float32 reference comes back wrapped: cast to float64 and projected onto TS^2.
+    reference = check.check_sphere_reference(reference, (t0, t0 + t_final), 2, num_steps=num_steps).reference
     R_start = lifts.default_initial(check.reference_at(reference, jnp.asarray(t0))[0])
     params = tuple(jnp.asarray(x) for x in (J1, J3, kp, kd, dt))
     out = _rollout(reference, jnp.asarray(R_), jnp.asarray(Om), R_start, params, t0=t0, dt=dt, num_steps=num_steps,
@@ -273,7 +274,9 @@ def _rollout(reference, R0, Omega0, Rd0, params, *, t0, dt, num_steps, save_ever
 
 def random_states(key: Array, num: int, *, rate_std: float = 1.0, spin: float = 0.0) -> tuple[Array, Array]:
     """``num`` Haar-uniform attitudes ``(num, 3, 3)`` and body rates ``(num, 3)``: transverse
-    components Gaussian with std ``rate_std`` (rad/s), axial component ``spin``."""
+    components Gaussian with std ``rate_std`` (rad/s, >= 0, else a ValueError), axial component
+    ``spin`` (rad/s, either sign)."""
+    rate_std = check.nonnegative("rate_std", rate_std)
     k1, k2 = jax.random.split(key)
     R = SO3().random(k1, (num,))
     w = rate_std * jax.random.normal(k2, (num, 2))

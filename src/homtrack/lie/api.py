@@ -16,7 +16,7 @@ from homtrack.core import validation as check
 from homtrack.core.compile import setup_jit
 from homtrack.core.shapes import Array
 from homtrack.lie import control
-from homtrack.lie.groups import LieGroup
+from homtrack.lie.groups import SE3, SO3, LieGroup, Product
 from homtrack.lie.navigation import NavigationFunction
 from homtrack.lie.closed_loop import EulerPoincare, Gains, LieRollout, Plant, rollout
 
@@ -35,6 +35,24 @@ def _check_velocity(name: str, xi: Any, group: LieGroup, batch: tuple[int, ...] 
     if batch is not None and v.shape[:-1] != batch:
         raise ValueError(f"{name} must have shape {batch + (group.dim,)}, got {v.shape}")
     return v
+
+
+def _check_rigid_body_inertia(group: LieGroup, I: np.ndarray) -> None:
+    """The rotational blocks of ``I (dim, dim)``, those of each SO(3) factor and the ``w`` block of
+    each SE(3) factor, must have principal moments (their eigenvalues, kg m^2) that a rigid body
+    can have: ``J_i <= J_j + J_k`` (:func:`homtrack.core.validation.principal_moments`). About a
+    point other than the centre of mass the block adds a point mass's inertia, which keeps it so."""
+    factors = group.factors if isinstance(group, Product) else (group,)
+    start = 0
+    for f in factors:
+        rot = {SO3: 0, SE3: 3}.get(type(f))
+        if rot is not None:
+            lo = start + rot
+            block = I[lo : lo + 3, lo : lo + 3]
+            where = "inertia" if block.shape == I.shape else (
+                f"inertia[{lo}:{lo + 3}, {lo}:{lo + 3}] (the rotational block of the {type(f).__name__} factor)")
+            check.principal_moments(where, np.linalg.eigvalsh(block))
+        start += f.dim
 
 
 _jit_torque = jax.jit(control.tracking_torque, static_argnums=(0, 8))
@@ -59,7 +77,9 @@ def tracking_torque(
         g, xi: state: configuration (an element, leading batch axes allowed) and body velocity
             ``(*batch, dim)``.
         g_d, xi_d, xi_d_dot: reference configuration, body velocity and its time derivative.
-        inertia, damping: ``dim x dim`` symmetric positive-definite ``I`` and ``D``.
+        inertia, damping: ``dim x dim`` symmetric positive-definite ``I`` and ``D`` (or their
+            ``dim`` diagonal entries); the rotational block of each SO(3) or SE(3) factor of ``I``
+            must be a rigid body's inertia (kg m^2, principal moments ``J_i <= J_j + J_k``).
         nav: a navigation function on ``group`` (``homtrack.navigation``).
 
     Returns:
@@ -69,6 +89,7 @@ def tracking_torque(
     if not isinstance(group, LieGroup):
         raise ValueError(f"group must be a homtrack LieGroup, got {type(group).__name__}")
     I = check.spd("inertia", inertia, group.dim)
+    _check_rigid_body_inertia(group, I)
     D = check.spd("damping", damping, group.dim)
     _check_nav(group, nav)
     g_, gd_ = group.check("g", g), group.check("g_d", g_d)
@@ -85,46 +106,64 @@ def tracking_torque(
     return _jit_torque(group, g_, xi_, gd_, xid_, xidd_, jnp.asarray(I), jnp.asarray(D), nav)
 
 
-@functools.partial(setup_jit, static_argnums=0)
-def _evaluate_reference(reference: GroupReference, times: Array):
-    return jax.vmap(reference)(times)
+@functools.partial(setup_jit, static_argnums=(0, 1))
+def _probe_reference(reference: GroupReference, group: LieGroup, times: Array, h: Array):
+    """``reference`` at ``times = (c - h, c + h)`` (``2K``) in one program: the configurations and
+    velocities there, and at each ``c`` the body velocity ``log(g(c - h)^-1 g(c + h)) / 2h`` and
+    the central difference of ``xi_d`` (both their values at ``c`` + O(h^2), as is the mean of
+    ``xi_d``, ``xi_d_dot`` at ``c -+ h``), ``(K, dim)`` each: two evaluations per probe."""
+    g, xi, xid = jax.vmap(reference)(times)
+    k = times.shape[0] // 2
+    lo, hi = (jax.tree_util.tree_map(lambda x, s=s: x[s], g) for s in (slice(0, k), slice(k, 2 * k)))
+    xi_fd = group.log(group.compose(group.inverse(lo), hi)) / (2 * h)
+    return g, xi, xid, xi_fd, (xi[k:] - xi[:k]) / (2 * h)
 
 
-def group_reference(reference: GroupReference, group: LieGroup, t_span: tuple[float, float]) -> None:
-    """Check that ``reference(t) -> (g_d, xi_d, xi_d_dot)`` is a valid curve on ``group`` whose
-    velocities match finite differences of its configuration."""
+def group_reference(reference: GroupReference, group: LieGroup, t_span: tuple[float, float], *,
+                    num_steps: int | None = None) -> None:
+    """Check that ``reference(t) -> (g_d, xi_d, xi_d_dot)`` is a valid curve on ``group`` over
+    ``t_span`` (s) whose velocities match finite differences of its configuration, at
+    :func:`homtrack.core.validation.probe_times` (one per step of ``num_steps``, within limits)."""
     if not callable(reference):
         raise ValueError(f"reference must be callable as reference(t) -> (g_d, xi_d, xi_d_dot), got {reference!r}")
     check.hashable("reference", reference)
-    lo, hi = t_span
-    check.returns_arrays(reference, ("g_d", "xi_d", "xi_d_dot"), (1, 2))
-    h = 1e-5 * max(1.0, hi - lo)
+    lo, hi = (float(x) for x in t_span)
+    spec = check.returns_arrays(reference, ("g_d", "xi_d", "xi_d_dot"), (1, 2))
+    if spec is not None and check.output_dtype(spec) != np.dtype(np.float64):
+        raise ValueError(f"reference(t) must return float64 arrays, got {check.output_dtype(spec)}: the derivative "
+                         "checks difference its configuration, which float32 round-off swamps")
+    h = check.difference_step(lo, hi, float(np.finfo(np.float64).eps))
     # Every stencil inside the span: the loop never reads the reference outside it, where a curve
     # may legitimately be less smooth (a spline that holds its end configuration).
-    probe = lo + h + (hi - lo - 2 * h) * np.array([0.0, 0.21, 0.5, 0.83, 1.0])
-    times = jnp.asarray(np.concatenate([probe - h, probe, probe + h]))
-    try:
-        g, xi, xid = _evaluate_reference(reference, times)
-    except Exception as err:  # a reference that cannot be traced is reported as the user's error
-        raise ValueError(f"reference(t) must be a jax.numpy function returning (g_d, xi_d, xi_d_dot): {type(err).__name__}: {err}") from err
-    k = probe.size
-    group.check("reference(t)[0]", jax.tree_util.tree_map(lambda x: np.asarray(x)[k : 2 * k], g))
-    _check_velocity("reference(t)[1]", np.asarray(xi), group, (3 * k,))
-    _check_velocity("reference(t)[2]", np.asarray(xid), group, (3 * k,))
-
-    def third(x, i):
-        return jax.tree_util.tree_map(lambda a: np.asarray(a)[i * k : (i + 1) * k], x)
-
-    mid = third(g, 1)
-    xi_fd = [np.asarray(group.body_velocity(mid, d)) for d in check.difference_quotients(third(g, 0), mid, third(g, 2), h)]
-    xid_fd = check.difference_quotients(third(xi, 0), third(xi, 1), third(xi, 2), h)
-    scale = 1.0 + np.abs(np.asarray(xid)).max()
-    for name, fd, val in (("xi_d", xi_fd, third(xi, 1)), ("xi_d_dot", xid_fd, third(xid, 1))):
-        gap = check.derivative_gap(fd, val)
-        if gap > 1e-4 * scale * max(1.0, np.abs(val).max()):
+    centres = check.probe_times(lo, hi, h, num_steps)
+    k = check.PROBE_CHUNK
+    gaps: dict[str, list[np.ndarray]] = {"xi_d": [], "xi_d_dot": []}
+    peaks = {"xi_d": 0.0, "xi_d_dot": 0.0}
+    for c in centres.reshape(-1, k):
+        try:
+            g, xi, xid, xi_fd, xid_fd = _probe_reference(reference, group, jnp.asarray(np.concatenate([c - h, c + h])),
+                                                         jnp.asarray(h))
+        except Exception as err:  # a reference that cannot be traced is reported as the user's error
+            raise ValueError("reference(t) must be a jax.numpy function returning (g_d, xi_d, xi_d_dot): "
+                             f"{type(err).__name__}: {err}") from err
+        group.check("reference(t)[0]", jax.tree_util.tree_map(np.asarray, g))
+        xi = _check_velocity("reference(t)[1]", np.asarray(xi), group, (2 * k,))
+        xid = _check_velocity("reference(t)[2]", np.asarray(xid), group, (2 * k,))
+        for name, fd, val in (("xi_d", xi_fd, xi), ("xi_d_dot", xid_fd, xid)):
+            gaps[name].append(np.abs(np.asarray(fd) - 0.5 * (val[:k] + val[k:])).max(-1))
+        peaks["xi_d"] = max(peaks["xi_d"], float(np.abs(xi).max()))
+        peaks["xi_d_dot"] = max(peaks["xi_d_dot"], float(np.abs(xid).max()))
+    scale = 1.0 + peaks["xi_d_dot"]
+    for name in ("xi_d", "xi_d_dot"):
+        gap = np.concatenate(gaps[name])
+        bad = gap > 1e-4 * scale * max(1.0, peaks[name])
+        if bad.any():
+            i = int(np.argmax(bad))
             raise ValueError(
-                f"reference(t): {name} disagrees with the finite difference of the configuration by {gap:.3g}; "
-                "xi_d must be the body velocity vee(g_d^-1 g_d_dot) and xi_d_dot its derivative"
+                f"reference(t): {name} disagrees with the finite difference of the configuration by {gap[i]:.3g} at "
+                f"t = {centres[i]:.6g} s ({int(bad.sum())} of {bad.size} probes across [{lo:g}, {hi:g}] disagree, the "
+                f"last at t = {centres[np.flatnonzero(bad)[-1]]:.6g} s); xi_d must be the body velocity "
+                "vee(g_d^-1 g_d_dot) and xi_d_dot its derivative"
             )
 
 
@@ -150,16 +189,19 @@ def simulate(
         group, reference: the group and ``reference(t) -> (g_d, xi_d, xi_d_dot)`` in jax.numpy
             (hashable; the shipped references are frozen dataclasses).
         g0, xi0: N initial states (leading axis N on every leaf; ``xi0 (N, dim)``).
-        inertia, damping, nav: Corollary 2's design data (``inertia`` is also the plant's, unless
-            ``plant`` is given).
-        t_final, dt, save_every, t0: horizon (an integer multiple of ``dt``), step, decimation,
-            start time (s).
+        inertia, damping, nav: Corollary 2's design data, ``(dim, dim)`` or ``dim`` diagonal
+            entries (``inertia`` is also the plant's, unless ``plant`` is given; the rotational
+            block of each SO(3) or SE(3) factor must be a rigid body's inertia, kg m^2, with
+            principal moments ``J_i <= J_j + J_k``).
+        t_final, dt, save_every, t0: the run's duration (s, an integer multiple of ``dt``; not its
+            end time: the run covers ``[t0, t0 + t_final]``, and with ``t0 > 0`` a ``t_final <= t0``
+            is refused as an end time before the start), step (s), decimation, start time (s).
         plant: the system driven by the controller; default ``EulerPoincare(group, inertia)``.
         progress: print a progress bar on stderr.
 
     Returns:
-        :class:`~homtrack.lie.closed_loop.LieRollout` with ``t_final / (dt save_every) + 1`` samples,
-            the first being the initial state.
+        :class:`~homtrack.lie.closed_loop.LieRollout` with ``t_final / (dt save_every) + 1`` samples
+            at times ``t0 .. t0 + t_final``, the first being the initial state.
 
     Raises:
         ValueError: on bad input, naming it; also when the saved ``g, xi`` would exceed
@@ -169,12 +211,14 @@ def simulate(
     if not isinstance(group, LieGroup):
         raise ValueError(f"group must be a homtrack LieGroup, got {type(group).__name__}")
     I = check.spd("inertia", inertia, group.dim)
+    _check_rigid_body_inertia(group, I)
     D = check.spd("damping", damping, group.dim)
     _check_nav(group, nav)
     dt = check.positive("dt", dt)
     t_final = check.positive("t_final", t_final)
     save_every = check.positive_int("save_every", save_every)
     t0 = float(check.as_array("t0", t0, ndim=0))
+    check.duration(t0, t_final)
     g0_ = group.check("g0", g0)
     batch = group.batch_shape(g0_)
     if len(batch) != 1 or batch[0] < 1:
@@ -184,7 +228,7 @@ def simulate(
     # g's leaves and xi at every saved step and the initial one, before anything allocates them
     per_state = sum(np.size(leaf) for leaf in jax.tree_util.tree_leaves(g0_)) // batch[0] + group.dim
     check.saved_samples_fit("homtrack.lie.simulate", batch[0], num_steps // save_every + 1, per_state)
-    group_reference(reference, group, (t0, t0 + t_final))
+    group_reference(reference, group, (t0, t0 + t_final), num_steps=num_steps)
     if plant is None:
         plant = EulerPoincare(group, tuple(map(tuple, I.tolist())))
     elif not isinstance(plant, Plant) or plant.group != group:

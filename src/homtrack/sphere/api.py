@@ -146,7 +146,7 @@ def horizontal_lift(
     if not t1 > t0:
         raise ValueError(f"t_span must satisfy t1 > t0, got ({t0}, {t1})")
     dt = check.positive("dt", dt)
-    check.sphere_reference(reference, (t0, t1))
+    reference = check.check_sphere_reference(reference, (t0, t1), num_steps=math.ceil((t1 - t0) / dt - 1e-9)).reference
     q_d0 = np.asarray(check.reference_at(reference, jnp.asarray(t0))[0], dtype=float)
     R_start = _check_initial_lift(R0, q_d0)
     num = max(1, math.ceil((t1 - t0) / dt - 1e-9))
@@ -184,7 +184,12 @@ def simulate(
         q0, qdot0: initial states, ``(N, n+1)``, ``|q0| = 1``, ``q0 . qdot0 = 0``. They are
             projected onto TS^n (a change within the 1e-8 tolerance) before simulating.
         kp, kd, mass: gains and ``m`` of the metric ``m rho``, all > 0.
-        t_final: horizon (s), an integer multiple of ``dt``; dt: step (s) > 0.
+        t_final: the run's duration (s), not its end time: it covers ``[t0, t0 + t_final]``; an
+            integer multiple of ``dt``. With ``t0 > 0``, ``t_final <= t0`` is refused (it reads
+            as an end time before the start). dt: step (s) > 0, at most
+            :data:`~homtrack.core.validation.STEP_RATE_LIMIT` over the loop's fastest rate
+            (the reference's peak speed, ``sqrt(kp / mass)``, ``kd / mass``), else a
+            ``UserWarning`` suggests a finer one.
         save_every: keep every ``save_every``-th step (it must divide ``t_final / dt``).
         t0: start time (s); R0: the lift at ``t0`` (default: the section at ``q_d(t0)``).
         progress: print a progress bar on stderr.
@@ -194,8 +199,8 @@ def simulate(
             Inputs are checked in float64 either way.
 
     Returns:
-        :class:`SphereRollout` with ``T = t_final / (dt save_every) + 1`` samples, the first
-            being the initial state at ``t0``.
+        :class:`SphereRollout` with ``T = t_final / (dt save_every) + 1`` samples at times
+            ``t0 .. t0 + t_final``, the first being the initial state at ``t0``.
 
     Raises:
         ValueError: on bad input, naming it; also when the saved ``q, qdot`` (``2 T N (n+1)``
@@ -209,6 +214,7 @@ def simulate(
     t_final = check.positive("t_final", t_final)
     save_every = check.positive_int("save_every", save_every)
     t0 = float(check.as_array("t0", t0, ndim=0))
+    check.duration(t0, t_final)
     q = check.as_array("q0", q0, ndim=2)
     qd = check.as_array("qdot0", qdot0, ndim=2)
     if q.shape[1] < 2 or q.shape[0] < 1:
@@ -223,7 +229,9 @@ def simulate(
     # q and qdot (n+1 each) at every saved step and the initial one, before anything allocates them
     check.saved_samples_fit("homtrack.sphere.simulate", q.shape[0], num_steps // save_every + 1, 2 * (n + 1),
                             dtype.itemsize)
-    check.sphere_reference(reference, (t0, t0 + t_final), n)
+    ref = check.check_sphere_reference(reference, (t0, t0 + t_final), n, num_steps=num_steps)
+    reference = ref.reference  # a float32 reference is used in float64, projected
+    check.warn_coarse_step("homtrack.sphere.simulate", dt, ref.peak_speed, kp, kd, mass)
     R_start = _check_initial_lift(R0, np.asarray(check.reference_at(reference, jnp.asarray(t0))[0], dtype=float))
     # Projected once, in one compiled program: the only copy of the states the loop keeps
     # besides its chunks (memory at N = 1e6 is measured in make bench).
