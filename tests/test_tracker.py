@@ -192,7 +192,7 @@ def _spatial_tumbling(t):
 
 _BAD_REFERENCES = [
     (lambda: hs.Tracker(lambda t: tuple(2 * x for x in FigureEight()(t)), kp=4.0, kd=4.0),
-     r"reference\(t\) must lie on the unit sphere; \|q_d\| = 2 at t = 0"),
+     r"reference\(t\) must lie on the unit sphere \(float64 .*\); \|q_d\| = 2 at t = 0"),
     (lambda: hs.Tracker(lambda t: (FigureEight()(t)[0], 2 * FigureEight()(t)[1], FigureEight()(t)[2]), kp=4.0, kd=4.0),
      r"q_d_ddot is not the second derivative of a curve on the sphere with velocity q_d_dot"),
     (lambda: _lie_tracker(_spatial_tumbling), r"xi_d disagrees with the finite difference of the configuration"),
@@ -274,11 +274,13 @@ def test_a_refused_call_leaves_the_tracker_as_it_was():
 
 @dataclasses.dataclass(frozen=True)
 class _HoleyFigureEight:
-    """FigureEight, but NaN on (0.104, 0.106) only: between every probe of the tracker's check."""
+    """FigureEight, but NaN within 1e-9 s of t = 0.105 only: narrower than the spacing of the
+    tracker's seeded probes (about 1 ms over its 1 s window), so the check passes and the call at
+    0.105 meets the hole."""
 
     def __call__(self, t):
         q, v, a = FigureEight()(t)
-        return jnp.where((t > 0.104) & (t < 0.106), jnp.nan, q), v, a
+        return jnp.where(jnp.abs(t - 0.105) < 1e-9, jnp.nan, q), v, a
 
 
 def test_a_non_finite_force_is_refused_and_the_tracker_goes_on():

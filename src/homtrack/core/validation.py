@@ -427,8 +427,8 @@ def check_sphere_reference(reference: Callable, t_span: tuple[float, float], n: 
                          f"at t = {ts[i]:.9g}")
     curv = (q * qdd).sum(1) + speed2
     if (i := first(np.abs(curv) > tol2 * scale)) is not None:
-        raise ValueError("reference(t): q_d_ddot is not the second derivative of a curve on the sphere "
-                         f"(q_d . q_d_ddot + |q_d_dot|^2 = {curv[i]:.3g} at t = {ts[i]:.9g}){about}")
+        raise ValueError("reference(t): q_d_ddot is not the second derivative of a curve on the sphere with velocity "
+                         f"q_d_dot (q_d . q_d_ddot + |q_d_dot|^2 = {curv[i]:.3g} at t = {ts[i]:.9g}){about}")
     # The derivatives must be those of the curve: at every probe c, the central difference of f
     # over c -+ h against the mean of f' at c -+ h (both f'(c) + O(h^2): two evaluations, not three).
     K = PROBE_CHUNK
