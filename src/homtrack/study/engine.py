@@ -119,7 +119,10 @@ def confirm_failures(plan: Plan, si: int, controller: str, metrics: dict[str, np
     for f in confirm:
         if not failing.size:
             break
-        fine = dataclasses.replace(settings, dt=settings.dt / f)
+        # Chunks no larger than the failures need (a power of two, so few shapes compile): a few
+        # hundred failures padded to the study's chunk would cost several times their own run.
+        chunk = min(settings.chunk, 1 << max(3, int(failing.size - 1).bit_length()))
+        fine = dataclasses.replace(settings, dt=settings.dt / f, chunk=chunk)
         m = run_cell(system, controller, fine, _states(plan, si, failing), progress=progress,
                      label=f"{controller}: {failing.size} failures at dt/{f}")
         for k, v in m.items():
