@@ -471,8 +471,9 @@ def test_ctrl_c_in_verify_says_what_was_kept_and_how_to_resume_and_the_resume_co
     import sys
     import time
 
-    args = ["verify", "--system", "sphere", "--controllers", "homtrack", "--n", "512", "--shard-size", "64",
-            "--speeds", "1", "--t-final", "20", "--dt", "2e-3", "--out", str(tmp_path / "out")]
+    args = ["verify", "--system", "sphere", "--controllers", "homtrack", "--n", "1024", "--shard-size", "64",
+            "--speeds", "1", "--t-final", "20", "--dt", "1e-3", "--out", str(tmp_path / "out")]
+    # 16 shards of about a second each: the interrupt lands mid-run even on a loaded machine
     ck = tmp_path / ".out.checkpoint"  # where verify keeps its shards without --checkpoint
     proc = subprocess.Popen([sys.executable, "-m", "homtrack.cli", *args], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
@@ -484,10 +485,10 @@ def test_ctrl_c_in_verify_says_what_was_kept_and_how_to_resume_and_the_resume_co
     assert proc.returncode == 130, err
     assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
     kept = len(list(ck.glob("shard_*_*.npz")))
-    assert 1 <= kept < 8, f"not interrupted mid-way: {kept} of 8 shards"
+    assert 1 <= kept < 16, f"not interrupted mid-way: {kept} of 16 shards"
     line = err.strip().splitlines()[-1]
     resume = "homtrack " + " ".join(args)
-    assert line == (f"homtrack: interrupted: kept {kept} of 8 shards in {ck} (--out {tmp_path / 'out'} is as it "
+    assert line == (f"homtrack: interrupted: kept {kept} of 16 shards in {ck} (--out {tmp_path / 'out'} is as it "
                     f"was); resume with: {resume}"), line
     assert not (tmp_path / "out").exists()
     # the command it names, run again, computes only the rest and leaves no checkpoint behind
@@ -495,6 +496,6 @@ def test_ctrl_c_in_verify_says_what_was_kept_and_how_to_resume_and_the_resume_co
 
     assert main(resume.split()[1:]) == 0
     report = json.loads((tmp_path / "out" / "report.json").read_text())
-    assert report["shards"] == {"total": 8, "computed": 8 - kept, "from_checkpoint": kept, "placement": {}}
-    assert report["cells"]["homtrack@1"]["counts"]["converged"] == 512
+    assert report["shards"] == {"total": 16, "computed": 16 - kept, "from_checkpoint": kept, "placement": {}}
+    assert report["cells"]["homtrack@1"]["counts"]["converged"] == 1024
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
