@@ -273,6 +273,18 @@ def rotation(name: str, R: np.ndarray, tol: float = ROTATION_TOL) -> float:
     return float(err)
 
 
+def decreasing_time(t: float, t_last: float, caller: int | None) -> str:
+    """A tracker's message for a call at ``t`` after one at ``t_last`` (``caller``: the thread that
+    made it, which is named when it is another one)."""
+    import threading
+
+    msg = f"t must not decrease between calls: got t = {t} after t = {t_last} (call reset() to start again)"
+    if caller is not None and caller != threading.get_ident():
+        msg += ("; the last call came from another thread: threads sharing a tracker must call it in time order "
+                "(read the clock and call under one lock of yours), or each use a tracker of its own")
+    return msg
+
+
 def hashable(name: str, f: Any) -> None:
     """``f`` (a reference, a static argument of the compiled calls) must be hashable; say why not."""
     try:

@@ -136,7 +136,7 @@ class Tracker:
             if not math.isfinite(t):  # a NaN would also pass the monotone test and disable it for good
                 raise ValueError(f"t must be finite, got {t}")
             if self.t_last is not None and t < self.t_last:
-                raise ValueError(_decreasing(t, self.t_last, self._caller))
+                raise ValueError(validation.decreasing_time(t, self.t_last, self._caller))
             g = self.group.check("g", g)
             if self.group.batch_shape(g) != ():
                 raise ValueError(f"g must be one element of {self.group} (no batch axes); batch with jax.vmap over step")
@@ -171,9 +171,3 @@ def _finite(tree) -> bool:
     return all(np.isfinite(np.asarray(x)).all() for x in jax.tree_util.tree_leaves(tree))
 
 
-def _decreasing(t: float, t_last: float, caller: int | None) -> str:
-    msg = f"t must not decrease between calls: got t = {t} after t = {t_last} (call reset() to start again)"
-    if caller is not None and caller != threading.get_ident():
-        msg += ("; the last call came from another thread: threads sharing a tracker must call it in time order "
-                "(read the clock and call under one lock of yours), or each use a tracker of its own")
-    return msg

@@ -240,7 +240,7 @@ class Tracker:
             if not math.isfinite(t):  # also a NaN would pass the monotone test below, and poison the lift
                 raise ValueError(f"t must be finite, got {t}")
             if t < self._t_last:
-                raise ValueError(_decreasing(t, self._t_last, self._caller))
+                raise ValueError(validation.decreasing_time(t, self._t_last, self._caller))
             q, qdot = _checked_state(q, qdot, self.n, source=self._sphere_source)
         # Nothing below changes the tracker until the force is known to be good.
         if self.reference is None:
@@ -272,14 +272,6 @@ class Tracker:
                     "infinite values there (the tracker is unchanged)")
         return (f"the force at t = {t} is NaN or infinite for finite input (is |qdot| or the reference's speed "
                 "too large?); the tracker is unchanged")
-
-
-def _decreasing(t: float, t_last: float, caller: int | None) -> str:
-    msg = f"t must not decrease between calls: got t = {t} after t = {t_last} (call reset() to start again)"
-    if caller is not None and caller != threading.get_ident():
-        msg += ("; the last call came from another thread: threads sharing a tracker must call it in time order "
-                "(read the clock and call under one lock of yours), or each use a tracker of its own")
-    return msg
 
 
 def _checked_state(q: np.ndarray, qdot: np.ndarray, n: int | None, qname: str = "q",
