@@ -475,8 +475,11 @@ def test_ctrl_c_in_verify_says_what_was_kept_and_how_to_resume_and_the_resume_co
             "--speeds", "1", "--t-final", "20", "--dt", "1e-3", "--out", str(tmp_path / "out")]
     # 16 shards of about a second each: the interrupt lands mid-run even on a loaded machine
     ck = tmp_path / ".out.checkpoint"  # where verify keeps its shards without --checkpoint
+    # A shell's background job (nohup make test &) ignores SIGINT, and a child inherits that: give
+    # the child the default disposition, as a terminal's foreground command has.
     proc = subprocess.Popen([sys.executable, "-m", "homtrack.cli", *args], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+                            stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.monotonic() + 300
     while not list(ck.glob("shard_*_*.npz")) and proc.poll() is None and time.monotonic() < deadline:
         time.sleep(0.01)
