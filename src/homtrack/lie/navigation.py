@@ -143,14 +143,17 @@ class SE3Navigation(NavigationFunction):
         object.__setattr__(self, "K_R", _spd("K_R", self.K_R, 3, distinct=True))
         object.__setattr__(self, "K_x", _spd("K_x", self.K_x, 3))
 
+    # The parts' formulas on the gains directly (not through SO3Trace/QuadraticRn objects, whose
+    # construction validates numbers): the gains may be traced, as in the generated C's.
     def value(self, g):
         R, x = g[..., :3, :3], g[..., :3, 3]
-        return SO3Trace(self.K_R).value(R) + QuadraticRn(self.K_x).value(x)
+        K_R, K_x = jnp.asarray(self.K_R), jnp.asarray(self.K_x)
+        return jnp.trace(K_R) - jnp.einsum("ij,...ji->...", K_R, R) + jnp.einsum("...i,ij,...j->...", x, K_x, x)
 
     def zeta(self, g):
         R, x = g[..., :3, :3], g[..., :3, 3]
-        zx = QuadraticRn(self.K_x).zeta(x)
-        return jnp.concatenate([jnp.einsum("...ji,...j->...i", R, zx), SO3Trace(self.K_R).zeta(R)], -1)
+        zx = 2.0 * jnp.einsum("ij,...j->...i", jnp.asarray(self.K_x), x)
+        return jnp.concatenate([jnp.einsum("...ji,...j->...i", R, zx), 2.0 * vee(jnp.asarray(self.K_R) @ R)], -1)
 
     def stiffness(self):
         S = jnp.zeros((6, 6))

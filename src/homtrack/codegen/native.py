@@ -1,0 +1,77 @@
+"""Generated C called from Python through ctypes: the exports as native functions.
+
+:func:`load` translates the exports, compiles them with the system's C compiler into one
+shared library (cached by content under ``~/.cache/homtrack/c``, or ``$HOMTRACK_CACHE_DIR``)
+and returns a :class:`NativeFunction` per export. A call copies its inputs into buffers
+allocated once and passes their addresses, so it costs a few microseconds.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import threading
+
+import numpy as np
+
+from homtrack.codegen import build
+from homtrack.codegen.exports import Export
+
+_LOADED: dict = {}
+_LOCK = threading.Lock()
+
+
+class NativeFunction:
+    """One export's C function: ``f(*inputs) -> (*outputs, status)`` on float64 numpy arrays.
+
+    The output arrays are reused by the next call (copy them to keep them). Not reentrant: one
+    caller at a time (the trackers hold a lock)."""
+
+    def __init__(self, lib: ctypes.CDLL, export: Export, work_size: int) -> None:
+        self.export = export
+        self._fn = getattr(lib, export.prefix + "_packed")
+        self._fn.argtypes = [ctypes.c_void_p]
+        self._fn.restype = ctypes.c_int
+        sizes = [p.size for p in export.inputs + export.outputs]
+        self.memory = np.zeros(sum(sizes) + max(work_size, 1))
+        cuts = np.cumsum([0, *sizes])
+        views = [self.memory[a:b] for a, b in zip(cuts[:-1], cuts[1:])]
+        self._in, self._out = views[: len(export.inputs)], views[len(export.inputs) :]
+        self._address = self.memory.ctypes.data
+
+    def __call__(self, *inputs) -> tuple:
+        if len(inputs) != len(self._in):
+            raise ValueError(f"{self.export.prefix} takes {len(self._in)} inputs "
+                             f"({', '.join(p.name for p in self.export.inputs)}), got {len(inputs)}")
+        for buf, x in zip(self._in, inputs):
+            np.copyto(buf, np.ravel(x))
+        return (*self._out, self._fn(self._address))
+
+    def call_in_place(self) -> int:
+        """Call on whatever the input views (:attr:`inputs`) hold; the status."""
+        return self._fn(self._address)
+
+    @property
+    def inputs(self) -> list[np.ndarray]:
+        """Views of the memory block the inputs are read from (write into them in place)."""
+        return self._in
+
+    @property
+    def outputs(self) -> list[np.ndarray]:
+        return self._out
+
+
+def load(exports: list[Export]) -> list[NativeFunction]:
+    """The exports compiled into one shared library (cached) and loaded."""
+    texts = {}
+    work = {}
+    for e in exports:
+        f = build.casadi_function(e)
+        header, source = build.c_source(e, f)
+        texts[f"{e.prefix}.h"], texts[f"{e.prefix}.c"] = header, source
+        work[e.prefix] = max(int(f.sz_w()), 1)
+    path = build.shared_library(texts)
+    with _LOCK:
+        lib = _LOADED.get(path)
+        if lib is None:
+            lib = _LOADED[path] = ctypes.CDLL(str(path))
+    return [NativeFunction(lib, e, work[e.prefix]) for e in exports]
