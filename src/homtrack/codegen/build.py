@@ -86,7 +86,7 @@ def shared_library(sources: dict[str, str], flags: tuple[str, ...] = ()) -> path
             (tmp / name).write_text(text)
         c_files = [str(tmp / n) for n in sources if n.endswith(".c")]
         out = tmp / lib.name
-        cmd = [cc, *CFLAGS, "-O3", "-fPIC", "-shared", *flags, *c_files, "-o", str(out), "-lm"]
+        cmd = [cc, *CFLAGS, "-fPIC", "-shared", *flags, *c_files, "-o", str(out), "-lm"]
         run = subprocess.run(cmd, capture_output=True, text=True)
         if run.returncode != 0:
             raise RuntimeError(f"the C compiler failed on homtrack's generated code ({' '.join(cmd)}):\n{run.stderr}")

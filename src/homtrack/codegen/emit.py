@@ -114,6 +114,8 @@ def source(prefix: str, title: str, f: ca.Function, inputs: list[Port], outputs:
     names_in = [p.name for p in inputs]
     names_out = [p.name for p in outputs] + ["status"]
     lines, n_w = body(f, names_in, names_out)
+    n_parts = max(1, -(-len(lines) // PART_SIZE))
+    call_args = ", ".join([p.name for p in inputs + outputs] + ["work"])
     P = prefix.upper()
     args = ", ".join([f"const {prefix}_real *restrict {p.name}" for p in inputs]
                      + [f"{prefix}_real *restrict {p.name}" for p in outputs]
@@ -177,10 +179,10 @@ def source(prefix: str, title: str, f: ca.Function, inputs: list[Port], outputs:
         "#endif",
         f"typedef {prefix}_real homtrack_real;",
         "",
+        *_parts(prefix, args, [p.name for p in inputs + outputs], lines),
         f"int {prefix}({args}) {{",
-        f"  {prefix}_real *restrict w = work;",
         f"  {prefix}_real status[1];",
-        *("  " + line for line in lines),
+        *(f"  {prefix}_part{k}({call_args}, status);" for k in range(n_parts)),
         f"  return (int)status[0];",
         "}",
         "",
@@ -190,3 +192,23 @@ def source(prefix: str, title: str, f: ca.Function, inputs: list[Port], outputs:
         "",
     ])
     return header, src
+
+
+PART_SIZE = 1500
+"""Statements per C function: a compiler's time grows faster than linearly with a function's
+size, so a long export is a sequence of parts sharing the work array (its intermediates live
+there anyway), which costs a call per part."""
+
+
+def _parts(prefix: str, args: str, names: list[str], lines: list[str]) -> list[str]:
+    out = []
+    for k in range(max(1, -(-len(lines) // PART_SIZE))):
+        chunk = lines[k * PART_SIZE : (k + 1) * PART_SIZE]
+        out += [f"static void {prefix}_part{k}({args}, {prefix}_real *restrict status) {{",
+                f"  {prefix}_real *restrict w = work;",
+                # each part reads and writes only some arrays; the rest are named to keep -Wextra quiet
+                *(f"  (void){n};" for n in names + ["status"]),
+                *("  " + line for line in chunk),
+                "}",
+                ""]
+    return out

@@ -34,7 +34,7 @@ def _source(eqn) -> str:
     try:
         from jax._src import source_info_util
 
-        return source_info_util.summarize(eqn.source_info)
+        return source_info_util.summarize(eqn.source_info) or "an unknown source line"
     except Exception:  # noqa: BLE001 - the location is a courtesy; the primitive is the message
         return "an unknown source line"
 
@@ -120,7 +120,7 @@ _UNARY: dict[str, Callable] = {
 }
 
 _BINARY: dict[str, Callable] = {
-    "add": lambda a, b: a + b, "sub": lambda a, b: a - b, "mul": lambda a, b: a * b,
+    "add": lambda a, b: a + b, "add_any": lambda a, b: a + b, "sub": lambda a, b: a - b, "mul": lambda a, b: a * b,
     "pow": lambda a, b: a ** b, "atan2": ca.atan2, "max": ca.fmax, "min": ca.fmin,
     "eq": lambda a, b: a == b, "ne": lambda a, b: a != b, "lt": lambda a, b: a < b, "le": lambda a, b: a <= b,
     "gt": lambda a, b: a > b, "ge": lambda a, b: a >= b, "copysign": ca.copysign, "nextafter": None,
@@ -373,76 +373,106 @@ _MAX_CASES = 4096
 
 def _dynamic_index(eqn, args):
     """Gather or dynamic_slice with symbolic indices: every entry of the result is a selection,
-    over the values its index can take, of what the numeric operation gives for each value."""
+    over the values its index can take, of what the numeric operation gives for each value.
+
+    A gather's result entries each depend on one index vector (their batch position), so each
+    position is enumerated on its own, with the others held: the cases grow with the positions,
+    not as their product. Values below 0 and at or past the axis's length stand for the ranges
+    the primitive clamps or fills."""
     name = eqn.primitive.name
-    if name == "gather":
-        operand, indices = args
-    elif name == "dynamic_slice":
-        operand, *starts = args
-    else:
+    if name not in ("gather", "dynamic_slice"):
         raise _refuse(eqn, "symbolic indices")
-    operand_obj = _obj(operand)
-    ids = np.arange(operand_obj.size, dtype=np.int64).reshape(operand_obj.shape)
+    operand_obj = _obj(args[0])
+    ids = jnp.asarray(np.arange(operand_obj.size, dtype=np.int64).reshape(operand_obj.shape))
     pool = operand_obj.reshape(-1)
+    fill = SX(np.nan) if jnp.issubdtype(eqn.outvars[0].aval.dtype, jnp.inexact) else SX(0.0)
+    bound = max(operand_obj.shape) if operand_obj.ndim else 1
+    values = list(range(-1, bound + 1))
+    dtype = eqn.invars[1].aval.dtype
 
-    def apply(idx_values):
-        if name == "gather":
-            return np.asarray(eqn.primitive.bind(jnp.asarray(ids), jnp.asarray(idx_values), **_int_params(eqn)))
-        return np.asarray(eqn.primitive.bind(jnp.asarray(ids), *[jnp.asarray(s) for s in idx_values], **eqn.params))
+    def cond_for(sym, case):
+        cond = None
+        for sv, v in zip(sym, case):
+            c = sv <= -1 if v == -1 else (sv >= bound if v == bound else sv == v)
+            cond = c if cond is None else ca.logic_and(cond, c)
+        return cond
+
+    def entry(i):
+        return pool[i] if i >= 0 else fill
 
     if name == "gather":
-        idx = np.asarray(indices, dtype=object) if is_symbolic(indices) else np.asarray(indices)
-        flat = idx.reshape(-1)
-        positions = [k for k in range(flat.size) if isinstance(flat[k], SX) and not flat[k].is_constant()]
-        base_int = np.array([0 if k in positions else int(flat[k]) if not isinstance(flat[k], SX)
-                             else int(float(flat[k])) for k in range(flat.size)], dtype=np.int64)
-        dtype = eqn.invars[1].aval.dtype
-        bound = max(operand_obj.shape) if operand_obj.ndim else 1
+        idx = _obj(args[1]) if is_symbolic(args[1]) else np.asarray(args[1])
+        K = idx.shape[-1] if idx.ndim else 1
+        batch = idx.reshape(-1, K)
+        base = np.zeros(batch.shape, dtype=np.int64)
+        symbolic_pos = []
+        for b in range(batch.shape[0]):
+            for k in range(K):
+                e = batch[b, k]
+                if isinstance(e, SX) and not e.is_constant():
+                    symbolic_pos.append(b)
+                    break
+        for b in range(batch.shape[0]):
+            for k in range(K):
+                e = batch[b, k]
+                if b not in symbolic_pos:
+                    base[b, k] = int(float(e)) if isinstance(e, SX) else int(e)
 
-        def build(vals):
-            arr = base_int.copy()
-            for p, v in zip(positions, vals):
-                arr[p] = v
-            return arr.reshape(idx.shape).astype(dtype)
-        sym = [flat[k] for k in positions]
-    else:
-        starts_flat = list(starts)
-        positions = [k for k, s in enumerate(starts_flat) if is_symbolic(s)]
-        dtype = eqn.invars[1].aval.dtype
-        bound = max(operand_obj.shape)
+        def apply(arr):
+            return np.asarray(eqn.primitive.bind(ids, jnp.asarray(arr.reshape(idx.shape).astype(dtype)),
+                                                 **_int_params(eqn)))
 
-        def build(vals):
-            out = [np.asarray(s, dtype=dtype) if not is_symbolic(s) else None for s in starts_flat]
-            for p, v in zip(positions, vals):
-                out[p] = np.asarray(v, dtype=dtype)
-            return out
-        sym = [np.asarray(starts_flat[k]).reshape(()).item() for k in positions]
-    # Values outside [0, bound) are clamped or filled by the primitive: covered by the edge values
-    # (-1 and bound stand for "below" and "above" when the mode fills).
-    values = list(range(-1, bound + 1))
+        first = apply(base)
+        result = _take_filled(pool, first, fill)
+        if len(values) ** K > _MAX_CASES:
+            raise _refuse(eqn, f"indexing with {K} symbolic indices per entry into an array of shape "
+                               f"{operand_obj.shape}: too many cases to select among")
+        for b in sorted(set(symbolic_pos)):
+            sym = [batch[b, k] for k in range(K)]
+            cases = list(itertools.product(values, repeat=K))
+            outs = []
+            for case in cases:
+                arr = base.copy()
+                arr[b] = case
+                outs.append(apply(arr))
+            stacked = np.stack(outs)
+            moved = np.any(stacked != stacked[:1], axis=0)
+            for o in zip(*np.nonzero(moved)):
+                acc = entry(int(stacked[0][o]))
+                for case, out in zip(cases[1:], outs[1:]):
+                    acc = ca.if_else(cond_for(sym, case), entry(int(out[o])), acc)
+                result[o] = acc
+        return result
+    starts = list(args[1:])
+    positions = [k for k, st in enumerate(starts) if is_symbolic(st)]
     if len(values) ** len(positions) > _MAX_CASES:
-        raise _refuse(eqn, f"indexing with {len(positions)} symbolic indices into an array of shape "
+        raise _refuse(eqn, f"slicing at {len(positions)} symbolic offsets into an array of shape "
                            f"{operand_obj.shape}: too many cases to select among")
-    base_case = tuple(values[0] for _ in positions)
-    first = apply(build(base_case))
-    result = _take(pool, np.where(first < 0, 0, first))
-    fill = _obj(np.zeros(()))[()]
-    for case in itertools.product(values, repeat=len(positions)):
-        out_ids = apply(build(case))
-        cond = None
-        for s, v in zip(sym, case):
-            if v == -1:
-                c = s <= -1
-            elif v == bound:
-                c = s >= bound
-            else:
-                c = s == v
-            cond = c if cond is None else ca.logic_and(cond, c)
-        for o in np.ndindex(result.shape):
-            picked = pool[out_ids[o]] if out_ids[o] >= 0 else fill
-            if not ca.is_equal(picked, result[o], 0):
-                result[o] = ca.if_else(cond, picked, result[o])
+    sym = [np.asarray(starts[k]).reshape(()).item() for k in positions]
+
+    def apply_slice(case):
+        vals = [jnp.asarray(np.asarray(st, dtype=dtype)) if not is_symbolic(st) else None for st in starts]
+        for p_, v in zip(positions, case):
+            vals[p_] = jnp.asarray(np.asarray(v, dtype=dtype))
+        return np.asarray(eqn.primitive.bind(ids, *vals, **eqn.params))
+
+    cases = list(itertools.product(values, repeat=len(positions)))
+    outs = [apply_slice(c) for c in cases]
+    result = _take_filled(pool, outs[0], fill)
+    for o in np.ndindex(result.shape):
+        acc = entry(int(outs[0][o]))
+        for case, out in zip(cases[1:], outs[1:]):
+            if out[o] != outs[0][o] or True:
+                acc = ca.if_else(cond_for(sym, case), entry(int(out[o])), acc)
+        result[o] = acc
     return result
+
+
+def _take_filled(pool: np.ndarray, ids: np.ndarray, fill) -> np.ndarray:
+    out = np.empty(ids.shape, dtype=object)
+    for i in np.ndindex(ids.shape):
+        out[i] = pool[int(ids[i])] if ids[i] >= 0 else fill
+    return out
 
 
 # --- the interpreter --------------------------------------------------------------------------
@@ -605,25 +635,36 @@ def _while(eqn, ins):
 def _scan(eqn, ins):
     p = eqn.params
     j = p["jaxpr"]
-    nconsts, ncarry, length = p["num_consts"], p["num_carry"], int(p["length"])
-    reverse = bool(p["reverse"])
-    consts, carry, xs = ins[:nconsts], list(ins[nconsts : nconsts + ncarry]), ins[nconsts + ncarry :]
+    length, reverse = int(p["length"]), bool(p["reverse"])
+    if "ft_in" in p:  # the argument groups as a flat tree (JAX 0.12)
+        consts, carry, xs = (list(g) for g in p["ft_in"].update(list(ins)).unpack())
+
+        def split(out):
+            c, y = p["ft_out"].update(list(out)).unpack()
+            return list(c), list(y)
+    else:
+        nconsts, ncarry = p["num_consts"], p["num_carry"]
+        consts, carry, xs = ins[:nconsts], list(ins[nconsts : nconsts + ncarry]), ins[nconsts + ncarry :]
+
+        def split(out):
+            return list(out[:ncarry]), list(out[ncarry:])
     ys_acc: list[list] = []
     order = range(length - 1, -1, -1) if reverse else range(length)
     for i in order:
-        x_i = [x[i] for x in xs]
-        out = _eval(j.jaxpr, [np.asarray(c) for c in j.consts], [*consts, *carry, *x_i])
-        carry, ys = list(out[:ncarry]), out[ncarry:]
+        x_i = [np.asarray(x)[i] if not is_symbolic(x) else x[i] for x in xs]
+        x_i = [v if isinstance(v, np.ndarray) else _scalar(v) for v in x_i]
+        carry, ys = split(_eval(j.jaxpr, [np.asarray(c) for c in j.consts], [*consts, *carry, *x_i]))
         ys_acc.append(ys)
     if reverse:
         ys_acc.reverse()
-    n_ys = len(j.jaxpr.outvars) - ncarry
+    n_ys = len(eqn.outvars) - len(carry)
     stacked = []
     for k in range(n_ys):
         items = [y[k] for y in ys_acc]
-        if all(not is_symbolic(it) for it in items):
-            stacked.append(np.stack([np.asarray(it) for it in items]) if items else
-                           np.zeros((0,) + tuple(eqn.outvars[ncarry + k].aval.shape[1:])))
+        if not items:
+            stacked.append(np.zeros(tuple(eqn.outvars[len(carry) + k].aval.shape)))
+        elif all(not is_symbolic(it) for it in items):
+            stacked.append(np.stack([np.asarray(it) for it in items]))
         else:
             stacked.append(np.stack([_obj(it) for it in items]))
     return [*carry, *stacked]
