@@ -22,10 +22,10 @@ PYTEST_RUN := $(PY) -m pytest -n $(PYTEST_WORKERS) --dist loadfile --no-loadscop
 
 .PHONY: install demo test test-fast docs bench clean
 
-# The suite builds the docs, drives MuJoCo and rotorpy and starts a Dask cluster: those extras are
+# The suite builds the docs, drives MuJoCo and rotorpy, starts a Dask cluster and compiles generated C: those extras are
 # part of every install. uv installs (pip is the fallback); bytecode is compiled on first import
 # into $(VENV)/pycache rather than at install, which keeps the source tree free of __pycache__.
-SUITE_EXTRAS := ".[dev,docs,mujoco,dask,rotorpy]"
+SUITE_EXTRAS := ".[dev,docs,mujoco,dask,rotorpy,codegen]"
 BENCH_EXTRAS := ".[dev,bench]"
 INSTALL = $(PY) -m uv pip install --quiet --python $(PY) -e $(1) || \
 	{ echo "uv failed; installing with pip"; $(PY) -m pip install --quiet --no-compile -e $(1); }

@@ -16,6 +16,11 @@ os.environ.setdefault("JAX_DISABLE_MOST_OPTIMIZATIONS", "1")
 # The suite's processes (the CLI's included) write no compilation cache into the user's home;
 # tests/test_cache.py turns it on in folders of its own.
 os.environ["HOMTRACK_COMPILATION_CACHE"] = "0"
+# Nor the generated C's shared libraries (homtrack.codegen): a folder per test process.
+if "HOMTRACK_CACHE_DIR" not in os.environ:
+    import tempfile
+
+    os.environ["HOMTRACK_CACHE_DIR"] = tempfile.mkdtemp(prefix="homtrack-test-c-")
 
 # Every MLIR operation's location carries the Python traceback, up to 100 frames, when it is
 # lowered: debugging metadata no test reads. Off here (and in the suite's subprocesses).

@@ -645,3 +645,43 @@ def general(space, design, actual=None, prefix: str = "homtrack_general") -> tup
                          (Port("state", (d * d + N,), state_doc),), "homtrack.general.closed_loop.initial_lift",
                          (origin,))
     return step_export, init_export
+
+
+# --- a reference evaluated inside the step ------------------------------------------------
+
+def with_reference(step: Export, reference: Callable, flatten_sample: Callable, prefix: str | None = None) -> Export:
+    """``step`` with its ``sample`` input replaced by the time ``t`` (s): the sample is
+    ``flatten_sample(reference(t))``, traced into the same C function (a whole mission: the
+    reference's coefficients are baked in, its time is a run-time input)."""
+    names = [p.name for p in step.inputs]
+    k = names.index("sample")
+
+    def fn(*args):
+        t = args[k][0]
+        sample = flatten_sample(reference(t))
+        finite_t = jnp.isfinite(t)
+        sample = jnp.where(finite_t, sample, jnp.full(sample.shape, jnp.nan))
+        return step.fn(*args[:k], sample.reshape(np.shape(step.example[k])), *args[k + 1 :])
+
+    inputs = list(step.inputs)
+    inputs[k] = Port("t", (1,), "the time (s) at which the baked-in reference is evaluated")
+    example = list(step.example)
+    example[k] = np.zeros(1)
+    ref_name = getattr(reference, "__name__", type(reference).__name__)
+    return Export(prefix or step.prefix + "_mission", step.title + f", following the reference {ref_name}", fn,
+                  tuple(inputs), step.outputs, step.provenance + " with the reference traced in", tuple(example))
+
+
+def sphere_sample(sample) -> jax.Array:
+    """``(q_d, q_d_dot, q_d_ddot)`` as the S^n step's flat sample."""
+    return jnp.concatenate([jnp.ravel(x) for x in sample])
+
+
+def lie_sample(group) -> Callable:
+    """``(g_d, xi_d, xi_d_dot)`` as :func:`lie_group`'s flat sample."""
+    def flat(sample):
+        g_d, xi_d, xi_d_dot = sample
+        parts = g_d if isinstance(g_d, tuple) else (g_d,)
+        return jnp.concatenate([jnp.ravel(x) for x in (*parts, xi_d, xi_d_dot)])
+    del group
+    return flat

@@ -30,13 +30,22 @@ class UnsupportedPrimitive(ValueError):
     """A primitive (or a use of one) that the translator cannot turn into C."""
 
 
-def _source(eqn) -> str:
-    try:
-        from jax._src import source_info_util
+_ENCLOSING: list = []  # the call equations (jit, custom_jvp, ...) being interpreted, outermost first
 
-        return source_info_util.summarize(eqn.source_info) or "an unknown source line"
-    except Exception:  # noqa: BLE001 - the location is a courtesy; the primitive is the message
-        return "an unknown source line"
+
+def _source(eqn) -> str:
+    """The user's line for ``eqn``: its own, else that of the innermost enclosing call (JAX's
+    library functions, ``jnp.sort`` say, are a call whose body has no user frame)."""
+    from jax._src import source_info_util
+
+    for e in [eqn, *reversed(_ENCLOSING)]:
+        try:
+            where = source_info_util.summarize(e.source_info)
+        except Exception:  # noqa: BLE001 - the location is a courtesy; the primitive is the message
+            where = ""
+        if where:
+            return where
+    return "an unknown source line"
 
 
 def _refuse(eqn, why: str = "") -> UnsupportedPrimitive:
@@ -540,7 +549,11 @@ def _eqn_rule(eqn, ins):
         if sub is None:
             raise _refuse(eqn)
         n = len(sub.jaxpr.invars)
-        return _eval(sub.jaxpr, [np.asarray(c) for c in sub.consts], ins[:n])
+        _ENCLOSING.append(eqn)
+        try:
+            return _eval(sub.jaxpr, [np.asarray(c) for c in sub.consts], ins[:n])
+        finally:
+            _ENCLOSING.pop()
     if name == "while":
         return _while(eqn, ins)
     if name == "scan":

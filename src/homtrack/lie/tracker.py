@@ -51,6 +51,10 @@ class Tracker:
             ``None`` to stream samples: each call then passes ``sample=(g_d, xi_d, xi_d_dot)``.
         inertia, damping: ``dim x dim`` SPD ``I`` and ``D``; nav: a navigation function on
             ``group``. Checked once, here.
+        backend: ``"jax"`` (default) or ``"c"``: the same step as generated C
+            (:mod:`homtrack.codegen`), compiled at first use (cached) and called through ctypes.
+            The C applies the tolerance policy itself (``g`` projected within the tolerance,
+            refused beyond it); a refused call raises ``ValueError`` naming the C's status.
         check: check each call's input (finite ``t``, monotone between calls; ``g`` on the group
             to the tolerance policy, then projected; finite ``xi``; a streamed sample likewise)
             and its output (a finite torque). A refused call raises ``ValueError`` and leaves
@@ -69,7 +73,7 @@ class Tracker:
     """
 
     def __init__(self, group: LieGroup, reference: Callable | None = None, *, inertia: Any, damping: Any,
-                 nav: NavigationFunction, check: bool = True) -> None:
+                 nav: NavigationFunction, check: bool = True, backend: str = "jax") -> None:
         from homtrack.lie.api import _check_nav
 
         if not isinstance(group, LieGroup):
@@ -84,6 +88,10 @@ class Tracker:
         self.inertia = jnp.asarray(validation.spd("inertia", inertia, group.dim))
         self.damping = jnp.asarray(validation.spd("damping", damping, group.dim))
         self.check = bool(check)
+        if backend not in ("jax", "c"):
+            raise ValueError(f"backend must be 'jax' or 'c', got {backend!r}")
+        self.backend = backend
+        self._native = None
         self.t_last: float | None = None
         self._reference_checked = False
         self._lock = threading.Lock()
@@ -93,6 +101,8 @@ class Tracker:
         """Forget the last time (the next call may be at any time)."""
         with self._lock:
             self.t_last = None
+            if self._native is not None:
+                self._native.reset()
 
     def _check_reference(self, t0: float) -> None:
         # Once per tracker: the simulation's checks compile and evaluate the reference (~1 s).
@@ -111,6 +121,9 @@ class Tracker:
         sample = None if self.reference is not None else (e, xi, xi)
         with self._lock:
             self._check_reference(t0)
+            if self.backend == "c":
+                self._native_step()
+                return self
             saved = self.t_last, self._caller
             self.t_last = None
             try:
@@ -126,6 +139,33 @@ class Tracker:
         with self._lock:
             return self._call(t, g, xi, sample)
 
+    def _native_step(self):
+        if self._native is None:
+            from homtrack.codegen.trackers import LieStep
+
+            self._native = LieStep(self.group, self.nav, self.reference, np.asarray(self.inertia),
+                                   np.asarray(self.damping))
+        return self._native
+
+    def _call_c(self, t: float, g: Any, xi: Any, sample) -> np.ndarray:
+        from homtrack.codegen import exports
+
+        size = exports.element_size(self.group)
+        try:
+            flat = exports.flatten(self.group, g)
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"g must be one element of {self.group}") from err
+        xi = np.asarray(xi, dtype=float)
+        if flat.size != size or xi.shape != (self.group.dim,):
+            raise ValueError(f"g must be one element of {self.group} ({size} entries) and xi have shape "
+                             f"({self.group.dim},), got {flat.size} entries and {xi.shape}")
+        if (self.reference is None) != (sample is not None):
+            raise ValueError("this Tracker streams its reference: pass sample=(g_d, xi_d, xi_d_dot) at t"
+                             if self.reference is None else "this Tracker follows its reference callable: do not pass sample")
+        tau = self._native_step()(t, g, xi, sample)
+        self.t_last, self._caller = t, threading.get_ident()
+        return tau
+
     def _call(self, t, g, xi, sample) -> np.ndarray:
         t = float(t)
         if self.reference is not None and not self._reference_checked:
@@ -137,6 +177,9 @@ class Tracker:
                 raise ValueError(f"t must be finite, got {t}")
             if self.t_last is not None and t < self.t_last:
                 raise ValueError(validation.decreasing_time(t, self.t_last, self._caller))
+        if self.backend == "c":
+            return self._call_c(t, g, xi, sample)
+        if self.check:
             g = self.group.check("g", g)
             if self.group.batch_shape(g) != ():
                 raise ValueError(f"g must be one element of {self.group} (no batch axes); batch with jax.vmap over step")

@@ -137,6 +137,11 @@ class Tracker:
         kp, kd: gains (> 0); mass: ``m`` in ``kappa = m rho`` (> 0). Checked once, here.
         n: the sphere's dimension (needed to compile before the first call when streaming).
         R0: the lift at the first call (default: the section of the nearer chart).
+        backend: ``"jax"`` (default) or ``"c"``: the same step as generated C
+            (:mod:`homtrack.codegen`), compiled with the system's C compiler at first use (cached)
+            and called through ctypes, a few microseconds a call. The C applies the same
+            tolerance policy itself (``check`` then only governs the time checks); a refused call
+            raises ``ValueError`` naming the C's status and leaves the tracker as it was.
         check: check each call's input (finite ``t``, monotone between calls; unit ``q``,
             tangent ``qdot``, finite; a streamed sample likewise) and its output (a finite
             force); about 10 us. Input within the tolerance of :mod:`homtrack.core.validation`
@@ -162,7 +167,12 @@ class Tracker:
     """
 
     def __init__(self, reference: Callable | None = None, *, kp: float, kd: float, mass: float = 1.0,
-                 n: int | None = None, R0: ArrayLike | None = None, check: bool = True) -> None:
+                 n: int | None = None, R0: ArrayLike | None = None, check: bool = True,
+                 backend: str = "jax") -> None:
+        if backend not in ("jax", "c"):
+            raise ValueError(f"backend must be 'jax' or 'c', got {backend!r}")
+        self.backend = backend
+        self._native = None
         if reference is not None:
             if not callable(reference):
                 raise ValueError(f"reference must be callable as reference(t) -> (q_d, q_d_dot, q_d_ddot) or None, "
@@ -189,6 +199,8 @@ class Tracker:
         with self._lock:
             self.state = None
             self._t_last = -np.inf
+            if self._native is not None:
+                self._native.reset()
 
     def _check_reference(self, t0: float) -> None:
         # Once per tracker: the simulation's checks compile and evaluate the reference (~1 s).
@@ -205,6 +217,9 @@ class Tracker:
             raise ValueError("warmup needs n (the sphere's dimension) when samples are streamed: Tracker(None, n=2, ...)")
         with self._lock:
             self._check_reference(t0)
+            if self.backend == "c":
+                self._native_step(self.n)
+                return self
             saved = self.state, self._t_last, self._caller
             if self.reference is not None:
                 q_d = np.asarray(_reference_start(self.reference, jnp.asarray(t0))[0])
@@ -241,7 +256,10 @@ class Tracker:
                 raise ValueError(f"t must be finite, got {t}")
             if t < self._t_last:
                 raise ValueError(validation.decreasing_time(t, self._t_last, self._caller))
-            q, qdot = _checked_state(q, qdot, self.n, source=self._sphere_source)
+            if self.backend == "jax":
+                q, qdot = _checked_state(q, qdot, self.n, source=self._sphere_source)
+        if self.backend == "c":
+            return self._call_c(t, q, qdot, sample)
         # Nothing below changes the tracker until the force is known to be good.
         if self.reference is None:
             if sample is None:
@@ -261,6 +279,33 @@ class Tracker:
         if self.check and not math.isfinite(float(f.dot(f))) and not np.isfinite(f).all():
             raise ValueError(self._nonfinite_force(t, sample))
         self.state, self._t_last, self._caller = state, t, threading.get_ident()
+        return f
+
+    def _native_step(self, n: int):
+        if self._native is None:
+            from homtrack.codegen.trackers import SphereStep
+
+            R0 = None if self._R0 is None else np.asarray(self._R0)
+            self._native = SphereStep(n, self.reference, np.array([float(g) for g in self.gains]), R0)
+        return self._native
+
+    def _call_c(self, t: float, q: np.ndarray, qdot: np.ndarray, sample) -> np.ndarray:
+        d = (self.n + 1) if self.n is not None else q.shape[-1]
+        if q.shape != (d,) or qdot.shape != (d,):
+            raise ValueError(f"q and qdot must both have shape ({d},), got {q.shape} and {qdot.shape}")
+        if self.reference is None:
+            if sample is None:
+                raise ValueError("this Tracker streams its reference: pass sample=(q_d, q_d_dot, q_d_ddot) at t")
+            sample = tuple(np.asarray(x, dtype=float) for x in sample)
+            if len(sample) != 3 or any(x.shape != (d,) for x in sample):
+                raise ValueError(f"sample must hold three vectors of shape ({d},) like q")
+            first = lambda: sample[0]  # noqa: E731
+        else:
+            if sample is not None:
+                raise ValueError("this Tracker follows its reference callable: do not pass sample")
+            first = lambda: np.asarray(_reference_start(self.reference, jnp.asarray(t))[0])  # noqa: E731
+        f = self._native_step(d - 1)(t, q, qdot, sample, first)
+        self._t_last, self._caller = t, threading.get_ident()
         return f
 
     def _nonfinite_force(self, t: float, sample) -> str:
