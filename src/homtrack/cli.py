@@ -202,7 +202,34 @@ def build_parser() -> argparse.ArgumentParser:
         "shapes starts without compiling. The folder is $HOMTRACK_CACHE_DIR, else $XDG_CACHE_HOME/homtrack, else "
         "~/.cache/homtrack, one sub-folder per JAX release; HOMTRACK_COMPILATION_CACHE=0 turns it off.")
     c.add_argument("--clear", action="store_true", help="remove this JAX release's cached programs")
+    x = sub.add_parser(
+        "export", help="a controller as generated C: .c/.h, a Makefile and a test harness",
+        description="Write a family's stepping function step(state, sample, measurement, gains) -> (output, "
+        "new_state, status) as C99 generated from homtrack's JAX implementation (needs homtrack[codegen]). "
+        "`make -C OUT check` builds and runs the harness.")
+    x.add_argument("--system", required=True,
+                   help="sphere, so3, se3, r3so3, satellite, quadrotor or general:<problem> (e.g. general:stiefel)")
+    x.add_argument("--n", type=int, default=2, help="the sphere's dimension (--system sphere)")
+    x.add_argument("--controller", default="homtrack", help="the quadrotor's controller: homtrack or lee")
+    x.add_argument("--out", required=True, help="the folder to write into")
     return parser
+
+
+def _export(args) -> int:
+    try:
+        from homtrack.codegen import command
+    except ImportError as err:
+        print(f"homtrack: error: homtrack export needs the codegen extra (pip install 'homtrack[codegen]'): {err}",
+              file=sys.stderr)
+        return 2
+    try:
+        paths = command.run(args.system, args.out, n=args.n, controller=args.controller)
+    except ValueError as err:
+        print(f"homtrack: error: {err}", file=sys.stderr)
+        return 2
+    for path in paths:
+        print(path)
+    return 0
 
 
 def _cache(args) -> int:
@@ -440,6 +467,8 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.command == "cache":
         return _cache(args)
+    if args.command == "export":
+        return _export(args)
     from homtrack.core.cache import enable_compilation_cache
 
     enable_compilation_cache()  # before anything compiles: JAX reads the setting once
