@@ -120,7 +120,7 @@ _UNARY: dict[str, Callable] = {
 }
 
 _BINARY: dict[str, Callable] = {
-    "add": lambda a, b: a + b, "sub": lambda a, b: a - b, "mul": lambda a, b: a * b,
+    "add": lambda a, b: a + b, "add_any": lambda a, b: a + b, "sub": lambda a, b: a - b, "mul": lambda a, b: a * b,
     "pow": lambda a, b: a ** b, "atan2": ca.atan2, "max": ca.fmax, "min": ca.fmin,
     "eq": lambda a, b: a == b, "ne": lambda a, b: a != b, "lt": lambda a, b: a < b, "le": lambda a, b: a <= b,
     "gt": lambda a, b: a > b, "ge": lambda a, b: a >= b, "copysign": ca.copysign, "nextafter": None,
