@@ -241,6 +241,11 @@ class TrackingController(_JointController):
         damping: ``D``, SPD ``(nv, nv)`` (``nv`` entries: a diagonal).
         inertia: the invariant design metric ``I``, SPD ``(nv, nv)``; default the model's mass
             matrix at ``model.qpos0``.
+        backend: ``"jax"`` (default) or ``"c"``: :meth:`qfrc` calls the same force as generated
+            C (:mod:`homtrack.mujoco.native`), compiled at the first call (needs a C compiler:
+            the ``RuntimeError`` of :func:`homtrack.codegen.build.compiler` otherwise). The C call
+            is guarded: a non-finite or off-manifold state returns the last good force and sets
+            :attr:`status` (codes in :mod:`homtrack.codegen.exports`).
 
     ``controller.group`` is the configuration group (:mod:`homtrack.mujoco.joints`). Set
     ``data.qfrc_applied[:] = controller.qfrc(model, data)`` inside ``mujoco.set_mjcb_control`` for
@@ -249,12 +254,17 @@ class TrackingController(_JointController):
     """
 
     def __init__(self, model: Any, reference: Callable, *, nav: NavigationFunction, damping: Any,
-                 inertia: Any = None) -> None:
+                 inertia: Any = None, backend: str = "jax") -> None:
         import mujoco
 
         from homtrack.lie.api import _check_nav
 
         _check_model(model)
+        if backend not in ("jax", "c"):
+            raise ValueError(f"backend must be 'jax' or 'c', got {backend!r}")
+        self.backend = backend
+        self._c = None  # the compiled C call, made at the first qfrc with backend="c"
+        self.status = 0
         if not callable(reference):
             raise ValueError(f"reference must be callable as reference(t) -> (g_d, xi_d, xi_d_dot), "
                              f"got {type(reference).__name__}")
@@ -282,6 +292,15 @@ class TrackingController(_JointController):
         the mass matrix, bias and passive forces ``data`` holds (current inside the control
         callback; call ``mj_forward`` first elsewhere)."""
         self._check_data(model, data)
+        if self.backend == "c":
+            if self._c is None:
+                from homtrack.mujoco.native import CBackend
+
+                self._c = CBackend(self)
+            qfrc = self._c(data.time, data.qpos, data.qvel, mass_matrix(model, data),
+                           data.qfrc_bias - data.qfrc_passive)
+            self.status = self._c.status
+            return qfrc
         x = np.concatenate([(data.time,), data.qpos, data.qvel, data.M, data.qfrc_bias - data.qfrc_passive])
         return np.asarray(self._one(x))
 
