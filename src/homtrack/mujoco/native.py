@@ -35,6 +35,8 @@ from homtrack.codegen.exports import Export
 
 __all__ = ["tracking_export", "tracking_gains", "CBackend", "NativeCallback", "rollout"]
 
+OK = exports.OK
+
 
 def _quaternion_slices(lay) -> list[int]:
     """The first ``qpos`` index of each quaternion (free and ball joints)."""
@@ -126,9 +128,6 @@ def tracking_export(controller: Any, prefix: str | None = None) -> Export:
     return Export(prefix, f"Corollary 2 through Remark 1 on the MuJoCo joint group {lay.group!r}: the generalised "
                           "force, eq. (lie_group_tracking_control) and eq. (feedback_transformation)",
                   step, inputs, outputs, "homtrack.mujoco.control.generalized_force", example)
-
-
-OK = exports.OK
 
 
 def tracking_gains(controller: Any) -> np.ndarray:
