@@ -297,8 +297,7 @@ class TrackingController(_JointController):
                 from homtrack.mujoco.native import CBackend
 
                 self._c = CBackend(self)
-            qfrc = self._c(data.time, data.qpos, data.qvel, mass_matrix(model, data),
-                           data.qfrc_bias - data.qfrc_passive)
+            qfrc = self._c.from_data(model, data)
             self.status = self._c.status
             return qfrc
         x = np.concatenate([(data.time,), data.qpos, data.qvel, data.M, data.qfrc_bias - data.qfrc_passive])

@@ -141,9 +141,10 @@ def tracking_gains(controller: Any) -> np.ndarray:
 class CBackend:
     """A controller's export compiled and loaded (``TrackingController(backend="c")``).
 
-    ``__call__(t, qpos (nq), qvel (nv), M (nv, nv), bias (nv)) -> qfrc (nv,)``; the status of the
-    last call is :attr:`status` (0 ok; a refused call returns the last good force). Compiling
-    needs a C compiler (``RuntimeError`` from :func:`homtrack.codegen.build.compiler` otherwise)."""
+    ``__call__(t, qpos (nq), qvel (nv), M (nv, nv), bias (nv)) -> qfrc (nv,)`` and
+    :meth:`from_data`; the status of the last call is :attr:`status` (0 ok; a refused call returns
+    the last good force). Compiling needs a C compiler (``RuntimeError`` from
+    :func:`homtrack.codegen.build.compiler` otherwise)."""
 
     def __init__(self, controller: Any) -> None:
         from homtrack.codegen import native
@@ -151,17 +152,42 @@ class CBackend:
         self.export = tracking_export(controller)
         (self.function,) = native.load([self.export])
         self.gains = tracking_gains(controller)
-        self._state = np.zeros(controller.layout.nv)
+        self.nq, self.nv = controller.layout.nq, controller.layout.nv
+        self.function.inputs[0][:] = 0.0  # no good force yet
         self._lock = threading.Lock()  # the native function's buffers are shared
         self.status = OK
 
+    def _run(self) -> np.ndarray:
+        # Written into the function's own buffers in place: copying six arrays in costs more
+        # than the controller itself. The gains are rewritten too, so nothing written into the
+        # buffers by another caller of the function lingers.
+        state, gains = self.function.inputs[0], self.function.inputs[5]
+        qfrc, new_state = self.function.outputs
+        gains[:] = self.gains
+        self.status = self.function.call_in_place()
+        state[:] = new_state
+        return qfrc.copy()
+
     def __call__(self, t: float, qpos: np.ndarray, qvel: np.ndarray, M: np.ndarray, bias: np.ndarray) -> np.ndarray:
+        _, t_in, x, M_in, bias_in, _ = self.function.inputs
         with self._lock:
-            qfrc, new_state, status = self.function(self._state, (t,), np.concatenate([qpos, qvel]), M, bias,
-                                                    self.gains)
-            self._state = new_state.copy()
-            self.status = int(status)
-            return qfrc.copy()
+            t_in[0] = t
+            x[: self.nq], x[self.nq :] = qpos, qvel
+            M_in[:] = np.ravel(M)
+            bias_in[:] = bias
+            return self._run()
+
+    def from_data(self, model: Any, data: Any) -> np.ndarray:
+        """The force for ``data``'s state: ``M`` by ``mj_fullM``, ``bias = qfrc_bias - qfrc_passive``."""
+        import mujoco
+
+        _, t_in, x, M_in, bias_in, _ = self.function.inputs
+        with self._lock:
+            t_in[0] = data.time
+            x[: self.nq], x[self.nq :] = data.qpos, data.qvel
+            mujoco.mj_fullM(model, data, M_in.reshape(self.nv, self.nv))
+            np.subtract(data.qfrc_bias, data.qfrc_passive, out=bias_in)
+            return self._run()
 
 
 # --- MuJoCo's control callback in C --------------------------------------------------------
