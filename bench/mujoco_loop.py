@@ -9,7 +9,10 @@ synchronous CPU dispatch (as a control program sets it), all side by side:
 * ``mj_step`` without a controller, and with the controller in the control callback (RK4: four
   calls a step);
 * the held batch: ``homtrack.mujoco.rollout(..., control_dt=...)`` of N states stepped by
-  ``mujoco.batch``, ns per state-period.
+  ``mujoco.batch``, ns per state-period;
+* the generated C (:mod:`homtrack.mujoco.native`): ``qfrc`` with ``backend="c"``, ``mj_step``
+  with the C function installed as ``mjcb_control`` (no Python in the loop), and
+  ``native.rollout`` of N states on 1 and on every CPU's thread, ns per state-step.
 
 Run alone: ``python bench/mujoco_loop.py [--quick] [--json PATH]``.
 """
@@ -69,7 +72,38 @@ def run(quick: bool) -> dict:
     periods = round(t_final / 0.002)
     out["held_batch"] = dict(states=n, periods=periods, control_rate_hz=500.0, median_s=float(np.median(walls)),
                              ns_per_state_period=float(np.median(walls) / (n * periods) * 1e9))
+    _native(out, model, ctrl, qpos, qvel, calls, quick)
     return out
+
+
+def _native(out: dict, model, ctrl, qpos, qvel, calls: int, quick: bool) -> None:
+    import os
+
+    from homtrack.mujoco import native
+
+    c = hm.TrackingController(model, ctrl.reference, nav=ctrl.nav, damping=ctrl.damping, inertia=ctrl.inertia,
+                              backend="c")
+    data = mujoco.MjData(model)
+    data.qpos[:], data.qvel[:] = qpos[0], qvel[0]
+    mujoco.mj_forward(model, data)
+    out["qfrc_c"] = _stats_us(lambda: c.qfrc(model, data), calls)
+    cb = native.NativeCallback(ctrl)
+    with cb.installed():
+        out["mj_step_with_native_callback"] = _stats_us(lambda: mujoco.mj_step(model, data), calls)
+    n, t_final = (16, 0.5) if quick else (64, 2.0)
+    steps = round(t_final / model.opt.timestep)
+    for nthread in sorted({1, os.cpu_count() or 1}):
+        walls, cpus = [], []
+        for _ in range(3):
+            start, cpu = time.perf_counter(), time.process_time()
+            native.rollout(model, ctrl, qpos[:n], qvel[:n], t_final=t_final, save_every=steps, nthread=nthread,
+                           callback=cb)
+            walls.append(time.perf_counter() - start)
+            cpus.append(time.process_time() - cpu)
+        k = int(np.argmin(walls))
+        out[f"native_rollout_{nthread}_threads"] = dict(
+            states=n, steps=steps, wall_s=walls[k], cpu_s=cpus[k],
+            ns_per_state_step=walls[k] / (n * steps) * 1e9)
 
 
 def main() -> None:
@@ -78,10 +112,15 @@ def main() -> None:
     parser.add_argument("--json", default=None)
     args = parser.parse_args()
     res = run(args.quick)
-    for key in ("qfrc", "compiled_core", "mj_step", "mj_step_with_callback"):
-        print(f"{key:24s} p50 {res[key]['p50_us']:8.1f} us   p99 {res[key]['p99_us']:8.1f} us")
+    for key in ("qfrc", "compiled_core", "mj_step", "mj_step_with_callback", "qfrc_c",
+                "mj_step_with_native_callback"):
+        print(f"{key:28s} p50 {res[key]['p50_us']:8.1f} us   p99 {res[key]['p99_us']:8.1f} us")
     hb = res["held_batch"]
     print(f"held batch ({hb['states']} states, 500 Hz)  {hb['ns_per_state_period']:.0f} ns per state-period")
+    for key in [k for k in res if k.startswith("native_rollout_")]:
+        r = res[key]
+        print(f"{key:28s} {r['states']} states x {r['steps']} steps: {r['ns_per_state_step']:.0f} ns per state-step "
+              f"(wall {r['wall_s']:.3f} s, process CPU {r['cpu_s']:.3f} s)")
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(res, fh, indent=2)

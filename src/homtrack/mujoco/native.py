@@ -16,6 +16,7 @@ bindings' ``callbacks.cc``), so ``mj_step`` runs the controller at every integra
 entering Python. The shim keeps no per-call state: the held output is ``d->qfrc_applied`` itself
 (the last force it wrote), the work array is on the stack and the gains are read-only while it
 is installed, so threads stepping their own ``MjData`` may share it (:func:`rollout`).
+``mjcb_control`` is one process-global pointer: one controller's callback at a time.
 """
 
 from __future__ import annotations
@@ -335,15 +336,20 @@ class NativeCallback:
 def rollout(model: Any, controller: Any, qpos0: Any, qvel0: Any, *, t_final: float, save_every: int | None = None,
             t0: float = 0.0, nthread: int | None = None, callback: NativeCallback | None = None):
     """:func:`homtrack.mujoco.rollout` in continuous time (``control_dt=None``) with the native
-    callback, ``N`` states on ``mujoco.rollout``'s threads (each with its own ``MjData``).
+    callback: the same loop (``mj_resetData``, the initial state, ``mj_step``), with the ``N``
+    states shared among ``nthread`` Python threads, each stepping its own ``MjData``.
 
-    Same arguments and result (:class:`homtrack.mujoco.MujocoRollout`); ``nthread`` threads
-    (default: the CPUs, at most ``N``); ``callback`` reuses a compiled :class:`NativeCallback`.
+    The bindings release the GIL inside ``mj_step`` and the callback never enters Python, so the
+    threads run at once. (``mujoco.rollout`` also runs the callback on its threads, but it clears
+    ``qfrc_applied`` at the start of every call, where the callback keeps its held force.)
+
+    Same arguments and result as :func:`homtrack.mujoco.rollout` (a
+    :class:`homtrack.mujoco.MujocoRollout`); ``nthread``: default the CPUs, at most ``N``;
+    ``callback``: a compiled :class:`NativeCallback` of ``controller`` to reuse.
     """
     import os
 
     import mujoco
-    from mujoco import rollout as mj_rollout
 
     from homtrack.core import validation
     from homtrack.mujoco.joints import check_qpos
@@ -353,6 +359,8 @@ def rollout(model: Any, controller: Any, qpos0: Any, qvel0: Any, *, t_final: flo
     if model.nq != lay.nq or model.nv != lay.nv:
         raise ValueError(f"model (nq = {model.nq}, nv = {model.nv}) is not the controller's model "
                          f"(nq = {lay.nq}, nv = {lay.nv})")
+    if callback is not None and callback.controller is not controller:
+        raise ValueError("callback must be a NativeCallback of this controller")
     qpos = np.atleast_2d(check_qpos(lay, "qpos0", qpos0, validation.MANIFOLD_TOL))
     qvel = np.atleast_2d(validation.as_array("qvel0", qvel0, last=lay.nv))
     if qpos.ndim != 2 or qvel.shape != (qpos.shape[0], lay.nv) or qpos.shape[0] == 0:
@@ -366,27 +374,34 @@ def rollout(model: Any, controller: Any, qpos0: Any, qvel0: Any, *, t_final: flo
     if save_every > num_steps:
         raise ValueError(f"save_every = {save_every} must not exceed the {num_steps} steps of the horizon")
     n = qpos.shape[0]
-    nthread = validation.positive_int("nthread", nthread or min(n, os.cpu_count() or 1))
+    nthread = min(n, validation.positive_int("nthread", nthread or os.cpu_count() or 1))
     cb = NativeCallback(controller) if callback is None else callback
-    spec = int(mujoco.mjtState.mjSTATE_FULLPHYSICS)
-    size = mujoco.mj_stateSize(model, spec)
-    data = mujoco.MjData(model)
-    state = np.empty((n, size))
-    for i in range(n):
-        mujoco.mj_resetData(model, data)
-        data.time, data.qpos[:], data.qvel[:] = t0, qpos[i], qvel[i]
-        mujoco.mj_getState(model, data, state[i], spec)
-    datas = [mujoco.MjData(model) for _ in range(nthread)]
     num_saves = num_steps // save_every
     Q = np.empty((num_saves + 1, n, model.nq))
     V = np.empty((num_saves + 1, n, model.nv))
-    # FULLPHYSICS is [time, qpos, qvel, ...] in mjtState's bit order.
-    Q[0], V[0] = state[:, 1 : 1 + model.nq], state[:, 1 + model.nq : 1 + model.nq + model.nv]
+    errors: list[BaseException] = []
+
+    def run(states: range) -> None:
+        try:
+            data = mujoco.MjData(model)
+            for i in states:
+                mujoco.mj_resetData(model, data)
+                data.time, data.qpos[:], data.qvel[:] = t0, qpos[i], qvel[i]
+                Q[0, i], V[0, i] = data.qpos, data.qvel
+                for s in range(1, num_saves + 1):
+                    mujoco.mj_step(model, data, nstep=save_every)
+                    Q[s, i], V[s, i] = data.qpos, data.qvel
+        except BaseException as exc:  # re-raised in the caller's thread
+            errors.append(exc)
+
     with cb.installed():
-        for s in range(1, num_saves + 1):
-            out, _ = mj_rollout.rollout(model, datas if nthread > 1 else datas[0], state, nstep=save_every)
-            state = out[:, -1]
-            Q[s], V[s] = state[:, 1 : 1 + model.nq], state[:, 1 + model.nq : 1 + model.nq + model.nv]
+        threads = [threading.Thread(target=run, args=(range(k, n, nthread),)) for k in range(nthread)]
+        for th in threads:
+            th.start()
+        for th in threads:
+            th.join()
+    if errors:
+        raise errors[0]
     t = t0 + h * save_every * np.arange(num_saves + 1)
     pe, ve = (np.stack(x) for x in zip(*(controller.errors_batch(tk, qk, vk) for tk, qk, vk in zip(t, Q, V))))
     return MujocoRollout(t, Q, V, pe, ve, None)
