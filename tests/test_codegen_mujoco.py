@@ -136,3 +136,27 @@ def test_the_callback_is_restored_after_an_error_and_refuses_another_model():
         np.testing.assert_array_equal(d.qfrc_applied, 0.25)
     finally:
         mujoco.set_mjcb_control(None)
+
+
+def test_the_callback_holds_the_last_force_on_a_nan_state(rng):
+    """Inside MuJoCo (mj_forward runs the control callback): a good state writes the force, a NaN
+    in qpos leaves qfrc_applied at that force and counts one refusal with status 1."""
+    model, ctrl, _ = _pair("double_pendulum")
+    cb = _callback("double_pendulum")
+    qpos, qvel = random_states(model, rng, 1, 1.0)
+    d = mujoco.MjData(model)
+    d.qpos[:], d.qvel[:], d.time = qpos[0], qvel[0], 0.3
+    try:
+        with cb.installed():
+            mujoco.mj_forward(model, d)
+            good = d.qfrc_applied.copy()
+            assert cb.refused == (0, 0)
+            d.qpos[5] = np.nan
+            mujoco.mj_forward(model, d)
+            assert cb.refused == (1, exports.NONFINITE_INPUT)
+        np.testing.assert_array_equal(d.qfrc_applied, good)
+        d.qpos[:] = qpos[0]
+        mujoco.mj_forward(model, d)  # no callback now: the JAX force at the same state
+        np.testing.assert_allclose(good, ctrl.qfrc(model, d), rtol=0, atol=1e-12 * np.abs(good).max())
+    finally:
+        mujoco.set_mjcb_control(None)

@@ -295,8 +295,11 @@ class NativeCallback:
         include, lib = _mujoco_paths()
         texts = {f"{p}.h": header, f"{p}.c": source, f"{p}_mjcb.c": callback_source(self.export, lay.nq, lay.nv)}
         # -isystem: MuJoCo's headers are not -pedantic clean; --no-as-needed keeps the link to
-        # the very libmujoco the bindings use (its mjcb_control is the one MuJoCo reads).
-        flags = ("-isystem", str(include), "-Wl,--no-as-needed", str(lib), f"-Wl,-rpath,{lib.parent}")
+        # the very libmujoco the bindings use (its mjcb_control is the one MuJoCo reads);
+        # -Bsymbolic: the shim calls this library's own function, even where another loaded
+        # controller's library exports the same name (the prefix names the joints, not the reference).
+        flags = ("-isystem", str(include), "-Wl,-Bsymbolic", "-Wl,--no-as-needed", str(lib),
+                 f"-Wl,-rpath,{lib.parent}")
         self.path = build.shared_library(texts, flags)
         self._lib = lib = ctypes.CDLL(str(self.path))
         # getattr, not lib[name]: indexing makes a fresh function object without these types.
