@@ -290,7 +290,8 @@ class TrackingController(_JointController):
     def qfrc(self, model: Any, data: Any) -> np.ndarray:
         """The generalised force ``(nv,)`` (N m, N) at ``data.time`` for ``data``'s state, with
         the mass matrix, bias and passive forces ``data`` holds (current inside the control
-        callback; call ``mj_forward`` first elsewhere)."""
+        callback; call ``mj_forward`` first elsewhere). With ``backend="c"``, :attr:`status` is
+        the call's status (0 ok; otherwise the last good force was returned)."""
         self._check_data(model, data)
         if self.backend == "c":
             if self._c is None:
