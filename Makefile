@@ -67,6 +67,7 @@ bench: install
 	$(call INSTALL,$(BENCH_EXTRAS))
 	$(PY) bench/bench.py
 	$(PY) bench/compile_cache.py --json bench/compile_cache.json
+	$(PY) bench/codegen.py --json bench/codegen.json
 
 clean:
 	rm -rf $(VENV) out site .cache .pytest_cache .hypothesis

@@ -96,6 +96,7 @@ nav:
       - MuJoCo models: mujoco.md
       - References from waypoints: splines.md
       - Define your own space: tutorial_new_space.md
+  - On the flight computer: flight_computer.md
   - Verification study:
       - verification/index.md
       - S^2: verification/sphere/report.md

@@ -1,0 +1,125 @@
+"""Generated C against JAX: ns per controller step called from C, per tracker call from Python
+(backend="c" and "jax"), and each export's code size and stack use.
+
+    python bench/codegen.py [--json bench/codegen.json]
+
+Medians of repeated timings, all measured in this one run (the machine is shared)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import statistics
+import subprocess
+import tempfile
+import timeit
+
+import jax
+
+jax.config.update("jax_cpu_enable_async_dispatch", False)
+
+import numpy as np  # noqa: E402
+
+import homtrack.lie as hl  # noqa: E402
+import homtrack.sphere as hs  # noqa: E402
+from homtrack.codegen import build, command, exports  # noqa: E402
+from homtrack.lie import navigation as nv  # noqa: E402
+from homtrack.lie import references as lr  # noqa: E402
+from homtrack.sphere import references as sr  # noqa: E402
+
+TIMING_MAIN = r"""
+#define _POSIX_C_SOURCE 199309L
+#include <stdio.h>
+#include <time.h>
+#include "{prefix}.h"
+{arrays}
+int main(void) {{
+  {real} work[{P}_WORK_SIZE];
+  struct timespec a, b;
+  double best[7];
+  int r, k, n = {reps};
+  volatile int sink = 0;
+  for (r = 0; r < 7; ++r) {{
+    clock_gettime(CLOCK_MONOTONIC, &a);
+    for (k = 0; k < n; ++k) {{
+      {perturb}
+      sink += {prefix}({args}, work);
+    }}
+    clock_gettime(CLOCK_MONOTONIC, &b);
+    best[r] = ((b.tv_sec - a.tv_sec) * 1e9 + (b.tv_nsec - a.tv_nsec)) / n;
+  }}
+  for (r = 0; r < 7; ++r) printf("%.2f\n", best[r]);
+  return sink == -1;
+}}
+"""
+
+
+def c_timing(export: exports.Export, folder: pathlib.Path, reps: int = 200_000) -> dict:
+    build.write([export], folder)
+    real, P = f"{export.prefix}_real", export.prefix.upper()
+    arrays = []
+    for port, value in zip(export.inputs, export.example):
+        body = ", ".join(repr(float(v)) for v in np.ravel(value))
+        arrays.append(f"static {real} {port.name}[{port.size}] = {{{body}}};")
+    for port in export.outputs:
+        arrays.append(f"static {real} {port.name}[{port.size}];")
+    meas = export.inputs[2].name
+    # a changing measurement, so the compiler cannot hoist the call out of the loop
+    perturb = f"{meas}[{export.inputs[2].size - 1}] = 1e-9 * k;"
+    src = TIMING_MAIN.format(prefix=export.prefix, P=P, real=real, reps=reps, perturb=perturb, arrays="\n".join(arrays),
+                             args=", ".join(p.name for p in export.inputs + export.outputs))
+    (folder / "time.c").write_text(src)
+    exe = folder / "time"
+    subprocess.run(["cc", *build.CFLAGS, "-fstack-usage", "-I", str(folder), str(folder / "time.c"),
+                    str(folder / f"{export.prefix}.c"), "-o", str(exe), "-lm"], check=True, cwd=folder)
+    runs = [float(x) for x in subprocess.run([str(exe)], capture_output=True, text=True, check=True).stdout.split()]
+    obj = folder / "obj.o"
+    subprocess.run(["cc", *build.CFLAGS, "-fstack-usage", "-c", str(folder / f"{export.prefix}.c"), "-o", str(obj)],
+                   check=True, cwd=folder)
+    text = int(subprocess.run(["size", str(obj)], capture_output=True, text=True, check=True).stdout.split("\n")[1].split()[0])
+    stack = max(int(line.split()[-2]) for line in (folder / "obj.su").read_text().splitlines())
+    work = int([ln for ln in (folder / f"{export.prefix}.h").read_text().splitlines() if "_WORK_SIZE " in ln][0].split()[-1])
+    return dict(ns_per_step_c=statistics.median(runs), text_bytes=text, max_stack_bytes=stack, work_entries=work)
+
+
+def tracker_timing(make, call, number: int = 2000) -> float:
+    tracker = make()
+    call(tracker)  # compile, check the reference
+    return statistics.median(timeit.repeat(lambda: call(tracker), number=number, repeat=7)) / number * 1e9
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--json", default=None)
+    args = parser.parse_args()
+    rng = np.random.default_rng(0)
+    results = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for system in ("sphere", "so3", "satellite", "quadrotor", "general:heavy_top"):
+            export = command.select(system)[0]
+            folder = pathlib.Path(tmp) / system.replace(":", "_")
+            folder.mkdir()
+            results[system] = c_timing(export, folder, reps=20_000 if system.startswith("general") else 200_000)
+            print(system, results[system], flush=True)
+    q = rng.normal(size=3)
+    q /= np.linalg.norm(q)
+    v = np.cross(q, rng.normal(size=3))
+    ref_s = sr.FigureEight()
+    for backend in ("c", "jax"):
+        results["sphere"][f"ns_per_tracker_call_{backend}"] = tracker_timing(
+            lambda b=backend: hs.Tracker(ref_s, kp=4.0, kd=3.0, n=2, backend=b), lambda t: t(1.0, q, v))
+    R = np.asarray(hl.SO3().exp(np.array([0.3, -0.2, 0.5])))
+    xi = rng.normal(size=3)
+    for backend in ("c", "jax"):
+        results["so3"][f"ns_per_tracker_call_{backend}"] = tracker_timing(
+            lambda b=backend: hl.Tracker(hl.SO3(), lr.TumblingAttitude(), inertia=np.diag([1.0, 2.0, 3.0]),
+                                         damping=2 * np.eye(3), nav=nv.SO3Trace(), backend=b), lambda t: t(1.0, R, xi))
+    for name, row in results.items():
+        print(name, {k: round(v, 1) if isinstance(v, float) else v for k, v in row.items()})
+    if args.json:
+        pathlib.Path(args.json).write_text(json.dumps(results, indent=2) + "\n")
+
+
+if __name__ == "__main__":
+    main()
