@@ -125,6 +125,12 @@ def source(prefix: str, title: str, f: ca.Function, inputs: list[Port], outputs:
         offsets.append(at)
         at += p.size
     packed = ", ".join(f"memory + {o}" for o in offsets) + f", memory + {at}"
+    names = [p.name for p in inputs + outputs]
+    carry = None
+    if "state" in names and "new_state" in names:
+        i, o = names.index("state"), names.index("new_state")
+        if (inputs + outputs)[i].size == (inputs + outputs)[o].size:
+            carry = (offsets[i], offsets[o], (inputs + outputs)[i].size)
     sizes = [f"#define {P}_{p.name.upper()}_SIZE {p.size}" for p in inputs + outputs]
     header = "\n".join([
         f"/* {title}",
@@ -156,7 +162,8 @@ def source(prefix: str, title: str, f: ca.Function, inputs: list[Port], outputs:
         "#endif",
         f"int {prefix}({args});",
         f"/* The same with every array in one block, in the order above (inputs, outputs, work): one pointer",
-        f" * for a foreign-function caller. */",
+        f" * for a foreign-function caller." + (" Then new_state is copied into state, so the block is ready"
+                                              " for the next call. */" if carry else " */"),
         f"int {prefix}_packed({prefix}_real *memory);",
         "#ifdef __cplusplus",
         "}",
@@ -187,7 +194,9 @@ def source(prefix: str, title: str, f: ca.Function, inputs: list[Port], outputs:
         "}",
         "",
         f"int {prefix}_packed({prefix}_real *memory) {{",
-        f"  return {prefix}({packed});",
+        *([f"  int k, status = {prefix}({packed});",
+           f"  for (k = 0; k < {carry[2]}; ++k) memory[{carry[0]} + k] = memory[{carry[1]} + k];",
+           "  return status;"] if carry else [f"  return {prefix}({packed});"]),
         "}",
         "",
     ])

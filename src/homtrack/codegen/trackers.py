@@ -27,6 +27,30 @@ def _raise(status: int, t: float, what: str) -> None:
                      "the tracker is unchanged")
 
 
+def fast_call(fn, address: int, views: list[np.ndarray], t_view: np.ndarray | None, output: np.ndarray):
+    """The C backend's common call as one short function: ``(t, t_last, *arrays) -> output``, or
+    ``None`` where the arrays are not float64 of the views' shapes, or time went back or is
+    not finite; the caller then takes its full path, which raises the right error. Microseconds
+    count here: a control loop at kHz spends its budget on Python lines."""
+    shapes = [v.shape for v in views]
+    f64 = np.dtype(np.float64)
+
+    def call(t, t_last, *arrays):
+        if not t >= t_last:  # also NaN
+            return None
+        for a, shape, view in zip(arrays, shapes, views):
+            if type(a) is not np.ndarray or a.shape != shape or a.dtype != f64:
+                return None
+            view[...] = a
+        if t_view is not None:
+            t_view[0] = t
+        if fn(address):
+            return None
+        return output.copy()
+
+    return call
+
+
 class SphereStep:
     """Corollary 1 on S^n in C: ``(t, q, qdot, sample) -> force`` with the lift kept here."""
 
@@ -41,6 +65,11 @@ class SphereStep:
         self._gains[:] = gains
         self.reference, self.R0 = reference, R0
         self.started = False  # the state lives in the C call's memory block, between calls too
+        d = self.d
+        self._q, self._qdot = self._meas[:d], self._meas[d:]  # views made once: a call is microseconds
+        self._sample_views = [self._time_or_sample[k * d : (k + 1) * d] for k in range(3)]
+        self.fast = (fast_call(self._step._fn, self._step._address, [self._q, self._qdot], self._time_or_sample,
+                               self._force) if reference is not None else None)
 
     def reset(self) -> None:
         self.started = False
@@ -57,15 +86,15 @@ class SphereStep:
             self._state_in[:] = state
             self.started = True
         if self.reference is None:
-            self._time_or_sample[:d], self._time_or_sample[d : 2 * d], self._time_or_sample[2 * d :] = sample
+            for view, x in zip(self._sample_views, sample):
+                view[...] = x
         else:
             self._time_or_sample[0] = t
-        self._meas[:d] = q
-        self._meas[d:] = qdot
-        status = self._step.call_in_place()
+        self._q[...] = q
+        self._qdot[...] = qdot
+        status = self._step.call_in_place()  # the C also moves new_state into state
         if status:
             _raise(status, t, "q, qdot" + (" or the sample" if self.reference is None else " or reference(t)"))
-        self._state_in[:] = self._new_state
         return self._force.copy()
 
 
@@ -82,23 +111,49 @@ class LieStep:
         self._state_in, self._time_or_sample, self._meas, gains = self._step.inputs
         self._torque, self._new_state = self._step.outputs
         gains[:] = exports.lie_gains(group, nav, inertia, damping)
-        self._size = exports.element_size(group)
+        self._size = size = exports.element_size(group)
+        # views of the element's place in the measurement and the sample, one per factor
+        self._g_views = self._views(self._meas)
+        self._gd_views = self._views(self._time_or_sample) if reference is None else None
+        self.fast = (fast_call(self._step._fn, self._step._address, [self._g_views[0], self._meas[size:]],
+                               self._time_or_sample, self._torque)
+                     if reference is not None and len(self._g_views) == 1 else None)
+
+    def _views(self, block: np.ndarray) -> list[np.ndarray]:
+        views, at = [], 0
+        for factor in exports._factors(self.group):
+            shape = exports._element_shape(factor)
+            size = int(np.prod(shape))
+            views.append(block[at : at + size].reshape(shape))
+            at += size
+        return views
+
+    def _write(self, views: list[np.ndarray], g: Any) -> None:
+        parts = g if isinstance(g, (tuple, list)) else (g,)
+        if len(parts) != len(views):
+            raise ValueError(f"{len(parts)} factors for {len(views)}")
+        for view, part in zip(views, parts):
+            view[...] = part
 
     def reset(self) -> None:
         self._state_in[:] = 0.0
 
     def __call__(self, t: float, g: Any, xi: np.ndarray, sample) -> np.ndarray:
-        size = self._size
-        self._meas[:size] = exports.flatten(self.group, g)
-        self._meas[size:] = xi
-        if self.reference is None:
-            g_d, xi_d, xi_d_dot = sample
-            self._time_or_sample[:size] = exports.flatten(self.group, g_d)
-            self._time_or_sample[size:] = np.concatenate([np.ravel(xi_d), np.ravel(xi_d_dot)])
-        else:
-            self._time_or_sample[0] = t
-        status = self._step.call_in_place()
+        size, dim = self._size, self.group.dim
+        try:  # numpy's broadcasting refuses any shape but the element's
+            self._write(self._g_views, g)
+            self._meas[size:] = xi
+            if self.reference is None:
+                g_d, xi_d, xi_d_dot = sample
+                self._write(self._gd_views, g_d)
+                self._time_or_sample[size : size + dim] = xi_d
+                self._time_or_sample[size + dim :] = xi_d_dot
+            else:
+                self._time_or_sample[0] = t
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"g (and a sample's g_d) must be one element of {self.group} and xi (xi_d, xi_d_dot) "
+                             f"have shape ({dim},): {err}") from None
+        status = self._step.call_in_place()  # the C also moves new_state into state
         if status:
             _raise(status, t, "g, xi" + (" or the sample" if self.reference is None else " or reference(t)"))
-        self._state_in[:] = self._new_state
         return self._torque.copy()

@@ -137,6 +137,13 @@ class Tracker:
         # An uncontended lock costs well under a microsecond; it keeps the time check and the
         # update of the last time of one call together when threads share the tracker.
         with self._lock:
+            native = self._native
+            if native is not None and native.fast is not None and sample is None:
+                tau = native.fast(t, -np.inf if self.t_last is None else self.t_last, g, xi)
+                if tau is not None:
+                    self.t_last = t
+                    self._caller = threading.get_ident()
+                    return tau
             return self._call(t, g, xi, sample)
 
     def _native_step(self):
@@ -148,17 +155,6 @@ class Tracker:
         return self._native
 
     def _call_c(self, t: float, g: Any, xi: Any, sample) -> np.ndarray:
-        from homtrack.codegen import exports
-
-        size = exports.element_size(self.group)
-        try:
-            flat = exports.flatten(self.group, g)
-        except (TypeError, ValueError) as err:
-            raise ValueError(f"g must be one element of {self.group}") from err
-        xi = np.asarray(xi, dtype=float)
-        if flat.size != size or xi.shape != (self.group.dim,):
-            raise ValueError(f"g must be one element of {self.group} ({size} entries) and xi have shape "
-                             f"({self.group.dim},), got {flat.size} entries and {xi.shape}")
         if (self.reference is None) != (sample is not None):
             raise ValueError("this Tracker streams its reference: pass sample=(g_d, xi_d, xi_d_dot) at t"
                              if self.reference is None else "this Tracker follows its reference callable: do not pass sample")

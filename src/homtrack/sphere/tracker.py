@@ -241,6 +241,13 @@ class Tracker:
         # An uncontended lock costs well under a microsecond; it keeps the time check and the
         # state update of one call together when threads share the tracker.
         with self._lock:
+            native = self._native
+            if native is not None and native.fast is not None and native.started and sample is None:
+                f = native.fast(t, self._t_last, q, qdot)
+                if f is not None:
+                    self._t_last = t
+                    self._caller = threading.get_ident()
+                    return f
             return self._call(t, q, qdot, sample)
 
     def _call(self, t, q, qdot, sample) -> np.ndarray:
@@ -291,8 +298,12 @@ class Tracker:
 
     def _call_c(self, t: float, q: np.ndarray, qdot: np.ndarray, sample) -> np.ndarray:
         d = (self.n + 1) if self.n is not None else q.shape[-1]
-        if q.shape != (d,) or qdot.shape != (d,):
+        if q.shape != qdot.shape or q.shape != (d,):
             raise ValueError(f"q and qdot must both have shape ({d},), got {q.shape} and {qdot.shape}")
+        if self.reference is not None and sample is None and self._native is not None and self._native.started:
+            f = self._native(t, q, qdot, None, None)  # the common case, kept short
+            self._t_last, self._caller = t, threading.get_ident()
+            return f
         if self.reference is None:
             if sample is None:
                 raise ValueError("this Tracker streams its reference: pass sample=(q_d, q_d_dot, q_d_ddot) at t")
