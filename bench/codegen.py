@@ -23,7 +23,7 @@ import numpy as np  # noqa: E402
 
 import homtrack.lie as hl  # noqa: E402
 import homtrack.sphere as hs  # noqa: E402
-from homtrack.codegen import build, command, exports  # noqa: E402
+from homtrack.codegen import build, command, exports, native  # noqa: E402
 from homtrack.lie import navigation as nv  # noqa: E402
 from homtrack.lie import references as lr  # noqa: E402
 from homtrack.sphere import references as sr  # noqa: E402
@@ -83,6 +83,39 @@ def c_timing(export: exports.Export, folder: pathlib.Path, reps: int = 200_000) 
     return dict(ns_per_step_c=statistics.median(runs), text_bytes=text, max_stack_bytes=stack, work_entries=work)
 
 
+def so3_torque_numpy(R, xi, R_d, xi_d, xi_d_dot, I, D, K):
+    """Corollary 2 on SO(3) with P = tr(K (I - R)) in plain numpy (the baseline formula)."""
+    e = R_d.T @ R
+    xi_e = xi - e.T @ xi_d
+    W = K @ e
+    zeta = np.array([W[2, 1] - W[1, 2], W[0, 2] - W[2, 0], W[1, 0] - W[0, 1]])
+    ff = e.T @ xi_d_dot + np.cross(xi, xi_e)
+    return -zeta - D @ xi_e + I @ ff + np.cross(I @ xi_e, xi_e) - np.cross(I @ xi, xi)
+
+
+def sphere_force_numpy(q, qdot, Rd, Rd_dot, Rd_ddot, kp, kd, m):
+    """Corollary 1 for one state in plain numpy, the lift's jet given (as ``bench/common.py``)."""
+    qd = Rd[:, 2]
+    z = Rd @ (Rd_ddot.T @ q + 2.0 * (Rd_dot.T @ qdot))
+    return -kp * ((qd @ q) * q - qd) - kd * (qdot + Rd @ (Rd_dot.T @ q)) + m * ((z @ q) * q - z)
+
+
+def from_python(export: exports.Export) -> dict:
+    """ns per call of the export's C through ctypes, and of its JAX function jitted, from Python."""
+    import jax.numpy as jnp
+
+    (cfun,) = native.load([export])
+    args = [np.asarray(x, dtype=float) for x in export.example]
+    jitted = jax.jit(export.fn)
+    jitted(*args)
+    number = 2000
+    c = statistics.median(timeit.repeat(lambda: cfun(*args), number=number, repeat=7)) / number * 1e9
+    j = statistics.median(timeit.repeat(lambda: [np.asarray(o) for o in jitted(*args)], number=number // 4,
+                                        repeat=7)) / (number // 4) * 1e9
+    del jnp
+    return dict(ns_per_call_c_from_python=c, ns_per_call_jax_from_python=j)
+
+
 def tracker_timing(make, call, number: int = 2000) -> float:
     tracker = make()
     call(tracker)  # compile, check the reference
@@ -102,6 +135,8 @@ def main() -> None:
             folder.mkdir()
             results[system] = c_timing(export, folder, reps=20_000 if system.startswith("general") else 200_000)
             print(system, results[system], flush=True)
+    for system in ("quadrotor", "general:heavy_top"):
+        results[system].update(from_python(command.select(system)[0]))
     q = rng.normal(size=3)
     q /= np.linalg.norm(q)
     v = np.cross(q, rng.normal(size=3))
@@ -115,6 +150,19 @@ def main() -> None:
         results["so3"][f"ns_per_tracker_call_{backend}"] = tracker_timing(
             lambda b=backend: hl.Tracker(hl.SO3(), lr.TumblingAttitude(), inertia=np.diag([1.0, 2.0, 3.0]),
                                          damping=2 * np.eye(3), nav=nv.SO3Trace(), backend=b), lambda t: t(1.0, R, xi))
+    # the plain numpy formulas, one state (S^2 with the lift's jet given; SO(3) Corollary 2)
+    from homtrack.sphere import lift as lifts
+
+    Rd = np.asarray(lifts.default_initial(np.array([0.0, 0.6, 0.8])))
+    Rd_dot, Rd_ddot = (np.asarray(x) for x in lifts.derivatives(Rd, np.array([0.0, 0.8, -0.6]) * 0.3, np.zeros(3)))
+    number = 5000
+    results["sphere"]["ns_per_call_numpy_formula"] = statistics.median(timeit.repeat(
+        lambda: sphere_force_numpy(q, v, Rd, Rd_dot, Rd_ddot, 4.0, 3.0, 1.0), number=number, repeat=7)) / number * 1e9
+    I, D, K = np.diag([1.0, 2.0, 3.0]), 2 * np.eye(3), np.diag([1.0, 1.5, 2.0])
+    want = np.asarray(hl.tracker.step(hl.SO3(), nv.SO3Trace(), R, xi, (np.eye(3), xi, xi), I, D))
+    assert np.allclose(so3_torque_numpy(R, xi, np.eye(3), xi, xi, I, D, K), want, rtol=1e-12, atol=1e-12)
+    results["so3"]["ns_per_call_numpy_formula"] = statistics.median(timeit.repeat(
+        lambda: so3_torque_numpy(R, xi, np.eye(3), xi, xi, I, D, K), number=number, repeat=7)) / number * 1e9
     for name, row in results.items():
         print(name, {k: round(v, 1) if isinstance(v, float) else v for k, v in row.items()})
     if args.json:
