@@ -120,10 +120,12 @@ _UNARY: dict[str, Callable] = {
 }
 
 _BINARY: dict[str, Callable] = {
-    "add": lambda a, b: a + b, "sub": lambda a, b: a - b, "mul": lambda a, b: a * b,
+    "add": lambda a, b: a + b, "add_any": lambda a, b: a + b, "sub": lambda a, b: a - b, "mul": lambda a, b: a * b,
     "pow": lambda a, b: a ** b, "atan2": ca.atan2, "max": ca.fmax, "min": ca.fmin,
     "eq": lambda a, b: a == b, "ne": lambda a, b: a != b, "lt": lambda a, b: a < b, "le": lambda a, b: a <= b,
-    "gt": lambda a, b: a > b, "ge": lambda a, b: a >= b, "copysign": ca.copysign, "nextafter": None,
+    "gt": lambda a, b: a > b, "ge": lambda a, b: a >= b,
+    # total-order comparisons (searchsorted's): the same as lt/le except on NaN and -0 vs +0
+    "lt_to": lambda a, b: a < b, "le_to": lambda a, b: a <= b, "copysign": ca.copysign, "nextafter": None,
 }
 
 
@@ -511,6 +513,13 @@ def _eqn_rule(eqn, ins):
             raise _refuse(eqn)
         n = len(sub.jaxpr.invars)
         return _eval(sub.jaxpr, [np.asarray(c) for c in sub.consts], ins[:n])
+    if name == "call_hi_primitive":
+        # A high-level primitive (jnp.searchsorted's in recent JAX) is its expansion into ordinary
+        # primitives, traced at its operands' shapes and interpreted like any other jaxpr.
+        prim = eqn.params["_prim"]
+        avals = [jax.ShapeDtypeStruct(v.aval.shape, v.aval.dtype) for v in eqn.invars]
+        sub = jax.make_jaxpr(prim.expand)(*avals)
+        return _eval(sub.jaxpr, [np.asarray(c) for c in sub.consts], ins)
     if name == "while":
         return _while(eqn, ins)
     if name == "scan":
@@ -532,8 +541,13 @@ def _eqn_rule(eqn, ins):
         return [_triangular_solve(eqn, *ins)]
     if name == "scatter-add" or name == "scatter_add":
         return [_scatter_add(eqn, ins)]
+    if name == "scatter-mul" or name == "scatter_mul":
+        return [_scatter_mul(eqn, ins)]
     if name == "split":
         return _split(eqn, ins[0])
+    if name == "unstack":  # x -> the slices along an axis (the transpose of a stack)
+        x = np.moveaxis(_obj(ins[0]), int(eqn.params["axis"]), 0)
+        return [x[k] for k in range(x.shape[0])]
     out = _structural(eqn, ins)
     if out is not None:
         return [out]
@@ -572,6 +586,26 @@ def _scatter_add(eqn, ins):
             term = pool_u[j] if Cu[i, j] == 1 else Cu[i, j] * pool_u[j]
             acc = term if acc is None else acc + term
         out[i] = SX(0.0) if acc is None else acc
+    return out.reshape(op.shape)
+
+
+def _scatter_mul(eqn, ins):
+    """``operand.at[idx].multiply(updates)`` at fixed indices (a spline's ``lam.at[1:]``):
+    each entry is its operand entry times the updates that land on it, found by JAX itself
+    (one numeric scatter per update: on ones, only that update set to 2)."""
+    operand, indices, updates = ins
+    if is_symbolic(indices):
+        raise _refuse(eqn, "scatter-mul at symbolic indices")
+    op, up = _obj(operand), _obj(updates)
+    ones_op, idx = jnp.ones(op.shape), jnp.asarray(indices)
+    out = op.reshape(-1).copy()
+    pool_u = up.reshape(-1)
+    for j in range(up.size):
+        probe = np.ones(up.size)
+        probe[j] = 2.0
+        hit = np.asarray(eqn.primitive.bind(ones_op, idx, jnp.asarray(probe.reshape(up.shape)), **eqn.params))
+        for i in np.flatnonzero(hit.reshape(-1) != 1.0):
+            out[i] = out[i] * pool_u[j]
     return out.reshape(op.shape)
 
 
