@@ -135,6 +135,40 @@ def sphere_closed_loop(n: int, prefix: str | None = None) -> Export:
                    np.array([1.0, 1.0, 1.0, 0.01])))
 
 
+def sphere_closed_loop_lifted(n: int, prefix: str | None = None) -> Export:
+    """:func:`sphere_closed_loop` with the lift data given instead of the reference samples: one
+    step of ``homtrack.sphere.closed_loop._state_step`` exactly (``simulate``'s chunk step), for a
+    batch whose states share one table (:func:`homtrack.sphere.closed_loop.lift_table`).
+
+    Inputs ``state [q, qdot] (2, n+1)``; ``lift (3, 3, n+1, n+1)``: ``[Rd, Rd_dot, Rd_ddot]`` at
+    ``t, t + dt/2, t + dt`` (row-major; checked finite once by whoever builds the table, not per
+    state: the check would cost a tenth of the step); ``params [kp, kd, mass, dt]``. Output
+    ``new_state [q, qdot]``, projected onto TS^n."""
+    from homtrack.sphere.closed_loop import _state_step
+
+    d = n + 1
+    prefix = prefix or f"homtrack_s{n}_loop_lifted"
+
+    def step(state, lift, params):
+        state = state.reshape(-1)
+        lift = lift.reshape(len(STAGE_NODES), 3, d, d)
+        ctx = tuple(lift[:, j] for j in range(3))  # (Rd, Rd_dot, Rd_ddot), each (nodes, d, d)
+        ok = _finite(state, params)
+        q1, v1 = _state_step(tuple(params[k] for k in range(4)), ctx, (state[:d], state[d:]))
+        return _guard(ok, jnp.concatenate([q1, v1]), state)
+
+    e_n = np.zeros(d)
+    e_n[-1] = 1.0
+    lift = np.zeros((len(STAGE_NODES), 3, d, d))
+    lift[:, 0] = np.eye(d)
+    return Export(prefix, f"Corollary 1 on S^{n} closed around the mechanical system: one RK4 step on a lift table",
+                  step, (Port("state", (2, d), "[q, qdot]: unit q, qdot tangent at q (1/s)"),
+                         Port("lift", (len(STAGE_NODES), 3, d, d), "[Rd, Rd_dot, Rd_ddot] at t, t + dt/2, t + dt"),
+                         Port("params", (4,), "[kp, kd, mass (kg), dt (s)]")),
+                  (Port("new_state", (2, d), "[q, qdot] at t + dt, projected onto TS^n"),),
+                  "homtrack.sphere.closed_loop._state_step", (np.stack([e_n, 0 * e_n]), lift, np.array([1.0, 1.0, 1.0, 0.01])))
+
+
 # --- Lie groups ------------------------------------------------------------------------------
 
 def _lie_state(group, flat):
