@@ -21,7 +21,9 @@ RK4 with fixed dt = 1e-3 unless stated; sizes and problems in ``common.py``):
 8. ``general_spaces.py``: Theorem 1 on user-defined spaces against the corollaries, and the
    compile time and cost of every shipped general problem;
 9. ``lie_loop.py``: the SO(3) loop against a hand-fused numba RKMK4 kernel, and a profile of the
-   Lie-group loops.
+   Lie-group loops;
+10. ``c_batch.py``: the generated-C batch backend (``homtrack.codegen.batch``) on the S^2 problem
+    at N = 1e4, beside XLA and the numba kernel.
 
 numba is optional: without it the numba baselines are recorded as skipped.
 """
@@ -47,6 +49,7 @@ import homtrack
 # The questions' scripts, beside this one (bench/ is on the path when it runs).
 import baselines
 import batch
+import c_batch
 import flops
 import float32
 import general_spaces
@@ -123,6 +126,7 @@ def report(res: dict) -> str:
         L += [""] + section.report(res)
     L += [""] + general_spaces.report(res["general"])
     L += [""] + lie_loop.report(res["lie_loop"])
+    L += [""] + c_batch.report(res)
     L += ["", f"total wall time {res['total_wall_s']:.1f} s"]
     return "\n".join(L)
 
@@ -156,6 +160,7 @@ def main(argv: list[str] | None = None) -> dict:
     res["flops"] = flops.bench_flops(cfg)
     res["general"] = general_spaces.bench_general(cfg["quick"], progress=progress)
     res["lie_loop"] = lie_loop.bench_lie_loop(cfg["quick"], progress=progress)
+    res.update(c_batch.run(cfg, cache))
     res["total_wall_s"] = time.perf_counter() - t_start
     print(report(res))
     args.out.parent.mkdir(parents=True, exist_ok=True)
