@@ -35,26 +35,32 @@ def bench_c_batch(cfg: dict, cache: dict) -> dict:
     q0, qdot0 = (np.asarray(x) for x in sphere_states(N))
     out: dict = dict(N=N, steps=steps)
 
-    t = time.perf_counter()
-    backend = batch.SphereBatch(2)
-    out["build_s"] = time.perf_counter() - t  # translation + compilation (cached compile after the first)
     ref = FigureEight()
     R0 = np.asarray(lifts.default_initial(jnp.asarray(ref(0.0)[0])))
     tab = _timed(lambda: batch.lift_table(ref, R0, 0.0, DT, steps), cfg["repeats"])
     table = tab.pop("result")[0]
+    out["table_s"], out["table_ns_per_step"] = tab["median_s"], tab["median_s"] / steps * 1e9
     states = np.concatenate([q0, qdot0], axis=1)
-    rc = _timed(lambda: backend.run(states, table, [KP, KD, MASS, DT]), max(3, cfg["repeats"]))
-    final, status = rc.pop("result")
-    out["c"] = dict(ns_per_state_step=rc["median_s"] / (N * steps) * 1e9, runs_s=rc["runs_s"], openmp=backend.openmp,
-                    threads=backend.threads, refused=int(np.count_nonzero(status)),
-                    table_s=tab["median_s"], table_ns_per_step=tab["median_s"] / steps * 1e9)
-    progress(f"C batch: {out['c']['ns_per_state_step']:.1f} ns per state-step ({backend.threads} threads)")
+    finals = {}
+    # The portable build (baseline x86-64 vectors) and the machine's own (-march=native).
+    for key, flags in (("c", ()), ("c_native", ("-march=native",))):
+        t = time.perf_counter()
+        backend = batch.SphereBatch(2, flags=flags)
+        build_s = time.perf_counter() - t  # translation + compilation (the compile is cached after the first)
+        rc = _timed(lambda b=backend: b.run(states, table, [KP, KD, MASS, DT]), max(3, cfg["repeats"]))
+        finals[key], status = rc.pop("result")
+        out[key] = dict(ns_per_state_step=rc["median_s"] / (N * steps) * 1e9, runs_s=rc["runs_s"],
+                        flags=list(backend.flags), openmp=backend.openmp, threads=backend.threads,
+                        refused=int(np.count_nonzero(status)), build_s=build_s)
+        progress(f"C batch {' '.join(backend.flags)}: {out[key]['ns_per_state_step']:.1f} ns per state-step "
+                 f"({backend.threads} threads)")
 
     rx = _timed(lambda: sphere_run(jnp.asarray(q0), jnp.asarray(qdot0), steps), cfg["repeats"])
     sim = rx.pop("result")
     out["xla"] = dict(ns_per_state_step=rx["median_s"] / (N * steps) * 1e9, runs_s=rx["runs_s"])
-    out["c"]["max_q_diff_vs_xla"] = float(np.abs(final[:, :3] - np.asarray(sim.q[-1])).max())
-    out["c"]["max_qdot_diff_vs_xla"] = float(np.abs(final[:, 3:] - np.asarray(sim.qdot[-1])).max())
+    for key, final in finals.items():
+        out[key]["max_q_diff_vs_xla"] = float(np.abs(final[:, :3] - np.asarray(sim.q[-1])).max())
+        out[key]["max_qdot_diff_vs_xla"] = float(np.abs(final[:, 3:] - np.asarray(sim.qdot[-1])).max())
     progress(f"XLA: {out['xla']['ns_per_state_step']:.1f} ns per state-step")
 
     if numba is None:
@@ -79,20 +85,21 @@ def run(cfg: dict, cache: dict) -> dict:
 
 def report(res: dict) -> list[str]:
     r = res["c_batch"]
-    c = r["c"]
     L = [f"C batch backend on S^2 (homtrack.codegen.batch), N={r['N']}, {r['steps']} steps, same problem as above:",
-         f"  {'backend':<44} {'ns/state-step':>14} {'max|dq| vs XLA':>15}",
-         f"  {'generated C, -O3, ' + str(c['threads']) + ' thread(s)' + (' (OpenMP)' if c['openmp'] else ''):<44} "
-         f"{c['ns_per_state_step']:>14.1f} {c['max_q_diff_vs_xla']:>15.2e}",
-         f"  {'homtrack.sphere.simulate (XLA)':<44} {r['xla']['ns_per_state_step']:>14.1f} {'':>15}"]
+         f"  {'backend':<52} {'ns/state-step':>14} {'max|dq| vs XLA':>15}"]
+    for key, label in (("c", "generated C, -O3"), ("c_native", "generated C, -O3 -march=native")):
+        c = r[key]
+        label += f", {c['threads']} thread(s)" + (" (OpenMP)" if c["openmp"] else "")
+        L.append(f"  {label:<52} {c['ns_per_state_step']:>14.1f} {c['max_q_diff_vs_xla']:>15.2e}")
+    L.append(f"  {'homtrack.sphere.simulate (XLA)':<52} {r['xla']['ns_per_state_step']:>14.1f} {'':>15}")
     n = r["numba"]
     if "skipped" in n:
-        L.append(f"  {'numba RK4 (prange)':<44} skipped: {n['skipped']}")
+        L.append(f"  {'numba RK4 (prange)':<52} skipped: {n['skipped']}")
     else:
-        L.append(f"  {'numba RK4 (prange), ' + str(n['threads']) + ' threads':<44} {n['ns_per_state_step']:>14.1f} "
+        L.append(f"  {'numba RK4 (prange), ' + str(n['threads']) + ' threads':<52} {n['ns_per_state_step']:>14.1f} "
                  f"{n['max_q_diff_vs_xla']:>15.2e}")
-    L.append(f"  (the C reads a lift table built once in JAX: {c['table_s']:.3f} s for the run, "
-             f"{c['table_ns_per_step']:.0f} ns per step for all states; translation and build {r['build_s']:.1f} s)")
+    L.append(f"  (the C reads a lift table built once in JAX: {r['table_s']:.3f} s for the run, "
+             f"{r['table_ns_per_step']:.0f} ns per step for all states)")
     return L
 
 

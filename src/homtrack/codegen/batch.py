@@ -102,9 +102,13 @@ def _block_body(f) -> tuple[str, str]:
     text = re.sub(r"\bstate\[(\d+)\]", r"X[\1 * B + i]", text)
     text = re.sub(r"\bnew_state\[(\d+)\]", r"Y[\1 * B + i]", text)
     text = text.replace("status[0]", "status[i]")
-    # Short-circuit && and || are branches, which stop the vectoriser; on 0/1 values & and | agree.
-    text = re.sub(r"\((w\d+)&&(w\d+)\)", r"((\1!=0)&(\2!=0))", text)
-    text = re.sub(r"\((w\d+)\|\|(w\d+)\)", r"((\1!=0)|(\2!=0))", text)
+    # Short-circuit && and || are branches, and int/bool arithmetic mixed with double leaves GCC
+    # without a vector type for the loop: either stops the vectoriser. The same truth values in
+    # double arithmetic on 0/1 (x != 0 is 1.0 for NaN too, as in C's &&): a && b = A B and
+    # a || b = 1 - (1 - A)(1 - B), with A = (double)(a != 0).
+    text = re.sub(r"\(homtrack_real\)\((w\d+)&&(w\d+)\)", r"((homtrack_real)(\1!=0)*(homtrack_real)(\2!=0))", text)
+    text = re.sub(r"\(homtrack_real\)\((w\d+)\|\|(w\d+)\)",
+                  r"(1.0-(1.0-(homtrack_real)(\1!=0))*(1.0-(homtrack_real)(\2!=0)))", text)
     used = sorted({int(k) for k in re.findall(r"\bw(\d+)\b", text)})
     return ", ".join(f"w{k}" for k in used) or "w0", text
 
@@ -131,7 +135,14 @@ class SphereBatch:
 
     Args:
         n: the sphere's dimension. openmp: try ``-fopenmp`` (falls back to a serial build when
-            the compiler refuses it). flags: extra compiler flags (e.g. ``("-march=native",)``).
+            the compiler refuses it). flags: extra compiler flags. ``("-march=native",)`` lets
+            the block loop use the machine's widest vectors (AVX2: about four times faster than
+            the baseline x86-64 build, ``bench/c_batch.py``); it is not the default because the
+            compiled library is cached by source and flags, not by CPU, and would fault on an
+            older CPU sharing the cache. C99 mode keeps ``-ffp-contract=off``, so no build
+            contracts to FMA and every build gives the same numbers.
+
+    Attributes: ``flags`` (what the library was built with), ``openmp``, ``threads``.
     """
 
     def __init__(self, n: int = 2, openmp: bool = True, flags: tuple[str, ...] = ()) -> None:
@@ -145,20 +156,25 @@ class SphereBatch:
         batch = _BATCH_C.format(prefix=p, S=self.state_size, W=self.table_row, block=BLOCK, scalars=scalars,
                                 body=body)
         sources = {f"{p}_batch.c": batch}
-        # Neither flag changes a result: sqrt gives NaN for a negative argument with or without
-        # errno, and nothing here reads the floating-point exception flags. Without them GCC keeps
-        # the guard's comparisons as branches (a comparison may trap, so it is not speculated).
-        flags = ("-fno-math-errno", "-fno-trapping-math", *flags)
-        self.openmp = False
+        # None of these changes a result: sqrt gives NaN for a negative argument with or without
+        # errno, nothing here reads the floating-point exception flags, and jump threading is an
+        # optimisation. Without them GCC keeps the guard's comparisons as branches (a comparison
+        # may trap, so it is not speculated; threading duplicates paths), and a loop with branches
+        # is not vectorised. Compilers that refuse a flag fall back to the next set.
+        fast = ("-fno-math-errno", "-fno-trapping-math")
+        candidates = [("-fopenmp",) * openmp + fast + ("-fno-thread-jumps",), ("-fopenmp",) * openmp + fast,
+                      fast, ()]
         path = None
-        if openmp:
+        for extra in candidates:
             try:
-                path = build.shared_library(sources, ("-fopenmp", *flags))
-                self.openmp = True
+                path = build.shared_library(sources, (*extra, *flags))
             except RuntimeError:
-                path = None
+                continue
+            self.flags = (*extra, *flags)
+            break
         if path is None:
-            path = build.shared_library(sources, tuple(flags))
+            raise RuntimeError(f"the C compiler failed on the batch loop with every flag set in {candidates}")
+        self.openmp = "-fopenmp" in self.flags
         self._lib = ctypes.CDLL(str(path))
         self._fn = getattr(self._lib, p + "_batch")
         self._fn.argtypes = [ctypes.c_long, ctypes.c_long] + [ctypes.c_void_p] * 4
