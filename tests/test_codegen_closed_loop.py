@@ -107,7 +107,8 @@ def test_plant_steps_follow_closed_form_motions():
 
 
 def _load_generate():
-    spec = importlib.util.spec_from_file_location("homtrack_c_example_generate", ROOT / "examples" / "c" / "generate.py")
+    path = ROOT / "examples" / "c" / "generate.py"
+    spec = importlib.util.spec_from_file_location("homtrack_c_example_generate", path)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
@@ -166,7 +167,8 @@ def test_c_example_converges_and_follows_simulate(tmp_path):
     # The sampled-data loop (controller once per period, held force) settles at O(dt): the great
     # circle needs no tangential force, so on S^2 it too reaches round-off; SO(3)'s tumbling
     # reference leaves a ~1e-3 error (measured 7.5e-4 at dt = 0.005).
-    summary = {m.group(1): float(m.group(2)) for m in re.finditer(r"(\w+): converged .* sampled-data loop worst (\S+)", out)}
+    pattern = r"(\w+): converged .* sampled-data loop worst (\S+)"
+    summary = {m.group(1): float(m.group(2)) for m in re.finditer(pattern, out)}
     assert summary["s2"] < 1e-6 and summary["so3"] < 5e-3
 
 

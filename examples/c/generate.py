@@ -114,7 +114,8 @@ def config_header(states: dict[str, np.ndarray]) -> str:
         "#ifndef CLOSED_LOOP_CONFIG_H", "#define CLOSED_LOOP_CONFIG_H", "",
         f"#define N_STATES {n}", f"#define N_STEPS {steps}", f"#define SAVE_EVERY {SAVE_EVERY}",
         f"#define TRACE {min(TRACE, n)}", f"#define DT {DT!r}", f"#define TOL {TOL!r}",
-        f"#define S2_KP {S2_GAINS['kp']!r}", f"#define S2_KD {S2_GAINS['kd']!r}", f"#define S2_MASS {S2_GAINS['mass']!r}",
+        f"#define S2_KP {S2_GAINS['kp']!r}", f"#define S2_KD {S2_GAINS['kd']!r}",
+        f"#define S2_MASS {S2_GAINS['mass']!r}",
         "", _c_array("SO3_GAINS", gains), _c_array("S2_Q0", states["q0"]), _c_array("S2_QDOT0", states["qdot0"]),
         _c_array("SO3_R0", states["R0"]), _c_array("SO3_XI0", states["xi0"]), "#endif", ""])
 

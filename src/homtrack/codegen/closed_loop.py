@@ -166,7 +166,8 @@ def sphere_closed_loop_lifted(n: int, prefix: str | None = None) -> Export:
                          Port("lift", (len(STAGE_NODES), 3, d, d), "[Rd, Rd_dot, Rd_ddot] at t, t + dt/2, t + dt"),
                          Port("params", (4,), "[kp, kd, mass (kg), dt (s)]")),
                   (Port("new_state", (2, d), "[q, qdot] at t + dt, projected onto TS^n"),),
-                  "homtrack.sphere.closed_loop._state_step", (np.stack([e_n, 0 * e_n]), lift, np.array([1.0, 1.0, 1.0, 0.01])))
+                  "homtrack.sphere.closed_loop._state_step",
+                  (np.stack([e_n, 0 * e_n]), lift, np.array([1.0, 1.0, 1.0, 0.01])))
 
 
 # --- Lie groups ------------------------------------------------------------------------------
