@@ -28,8 +28,12 @@ from homtrack.sphere.references import FigureEight
 
 def bench_c_batch(cfg: dict, cache: dict) -> dict:
     """ns per state-step of the C batch, XLA and numba at N = ``cfg["rk4_source"]``."""
-    from homtrack.codegen import batch
+    from homtrack.codegen import batch, build
 
+    try:
+        build.compiler()
+    except RuntimeError as e:
+        return dict(skipped=str(e))
     N = cfg["rk4_source"]
     steps = cfg["sphere"][N]
     q0, qdot0 = (np.asarray(x) for x in sphere_states(N))
@@ -85,6 +89,8 @@ def run(cfg: dict, cache: dict) -> dict:
 
 def report(res: dict) -> list[str]:
     r = res["c_batch"]
+    if "skipped" in r:
+        return [f"C batch backend on S^2: skipped: {r['skipped']}"]
     L = [f"C batch backend on S^2 (homtrack.codegen.batch), N={r['N']}, {r['steps']} steps, same problem as above:",
          f"  {'backend':<52} {'ns/state-step':>14} {'max|dq| vs XLA':>15}"]
     for key, label in (("c", "generated C, -O3"), ("c_native", "generated C, -O3 -march=native")):

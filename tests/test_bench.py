@@ -31,7 +31,7 @@ def test_bench_quick(tmp_path):
     res = json.loads(out.read_text())
 
     for key in ("mode", "machine", "sphere", "so3", "r3xso3", "baselines", "latency", "own_loop", "mujoco", "memory",
-                "compile", "float32", "general", "lie_loop", "total_wall_s"):
+                "compile", "float32", "general", "lie_loop", "c_batch", "total_wall_s"):
         assert key in res, key
     assert res["mode"] == "quick"
     assert res["machine"]["cpu_count"] >= 1
@@ -70,6 +70,13 @@ def test_bench_quick(tmp_path):
         (r,) = lo["so3_vs_numba"]
         assert r["max_R_diff"] < 1e-12 and r["max_w_diff"] < 1e-12 and r["max_orthogonality_error"] < 1e-12, r
         assert _positive_finite(r["ratio"])
+
+    # The generated-C batch runs simulate's step on simulate's lift table: XLA's states to round-off.
+    cb = res["c_batch"]
+    if "skipped" not in cb:
+        for key in ("c", "c_native"):
+            assert cb[key]["max_q_diff_vs_xla"] < 1e-12 and _positive_finite(cb[key]["ns_per_state_step"]), cb[key]
+        assert _positive_finite(cb["xla"]["ns_per_state_step"])
 
     lat = res["latency"]
     for name in ("homtrack.sphere.tracking_force", "numpy formula", "homtrack.lie.tracking_torque (SO3)"):
