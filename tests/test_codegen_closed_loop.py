@@ -229,8 +229,10 @@ def _float_build(export):
 
 
 # Float builds against float64 on the same (float32-rounded) inputs, 1e4 random calls each:
-# measured worst relative errors 1.4e-5 (S^2 force; its terms of size ~10 cancel to a force of
-# ~0.05 there) and 2.4e-6 (SO(3) torque), medians ~1e-7, a few float epsilons.
+# measured worst relative errors 2.4e-5 (S^2 force, where its terms cancel to a small force) and
+# 4.2e-6 (SO(3) torque), medians 1.0e-7 and 8.3e-8, about one float epsilon (6e-8). A lift far
+# from the new q_d (not what a control loop passes) loses more: rotation_between is then
+# ill-conditioned (measured 4e-3 with an unrelated lift).
 FLOAT_BOUND = 1e-4
 
 
