@@ -214,13 +214,13 @@ def test_general_export_equals_jax(name, rng):
     pr = problems.PROBLEMS[name]()
     step, init = exports.general(pr.space, pr.design, pr.actual, prefix=f"homtrack_{name}")
     cstep, cinit = native.load([step, init])
-    n = 1000  # Theorem 1 by autodiff: ~10^4 instructions a step, so fewer states than the others
+    n = N_RANDOM
     qs, vs = problems.random_states(pr.space, jax.random.PRNGKey(int(rng.integers(1 << 30))), n, 1.5)
     h = 0.01
     t = rng.uniform(0, 5, n)
-    jets = np.stack([np.stack([np.stack([np.asarray(x) for x in pr.reference(tt + dt)]) for dt in (-h, -h / 2, 0.0)])
-                     for tt in t])
-    states = np.stack([cinit(np.asarray(pr.reference(tt - h)[0]))[0].copy() for tt in t])
+    nodes = jnp.asarray(t[:, None] + np.array([-h, -h / 2, 0.0]))
+    jets = np.stack([np.asarray(x) for x in jax.vmap(jax.vmap(pr.reference))(nodes)], axis=2)  # (n, node, jet, N)
+    states = np.stack([cinit(q0)[0].copy() for q0 in jets[:, 0, 0]])
     samples = np.concatenate([np.full((n, 1), h), jets.reshape(n, -1)], 1)
     inputs = [states, samples, np.concatenate([np.asarray(qs), np.asarray(vs)], 1), np.full((n, 1), 4.0)]
     assert _compare(step, inputs, cstep) <= TOL
@@ -353,3 +353,19 @@ def test_no_compiler_is_a_clear_error(monkeypatch, tmp_path):
         hs.Tracker(None, kp=1.0, kd=1.0, n=3, backend="c").warmup()
     with pytest.raises(ValueError, match="backend must be"):
         hs.Tracker(None, kp=1.0, kd=1.0, n=2, backend="cuda")
+
+
+def test_export_command_writes_a_harness_that_builds_and_runs(tmp_path, capsys):
+    from homtrack.cli import main
+
+    assert main(["export", "--system", "so3", "--out", str(tmp_path / "so3")]) == 0
+    written = sorted(p.name for p in (tmp_path / "so3").iterdir())
+    assert written == ["Makefile", "homtrack_so3.c", "homtrack_so3.h", "test_homtrack_so3.c"]
+    for extra in ([], ["FLOAT=1"]):
+        run = subprocess.run(["make", "-s", "-C", str(tmp_path / "so3"), "check", *extra], capture_output=True, text=True)
+        assert run.returncode == 0, run.stderr
+        assert "status 0" in run.stdout
+        subprocess.run(["make", "-s", "-C", str(tmp_path / "so3"), "clean"], check=True)
+    assert main(["export", "--system", "so4", "--out", str(tmp_path / "x")]) == 2
+    assert "--system must be one of" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()

@@ -152,16 +152,6 @@ def sphere(n: int, prefix: str | None = None) -> tuple[Export, Export]:
         (f, new_state), code = _guarded(status, compute, [last, state])
         return f, new_state, code
 
-    def init(q_d0):
-        finite = _all_finite(q_d0)
-        q = _safe(finite, q_d0, e_n)
-        norm = jnp.sqrt(q @ q)
-        status = jnp.where(~finite, NONFINITE_INPUT,
-                           jnp.where(jnp.abs(norm - 1.0) > validation.UNIT_TOL, OFF_MANIFOLD, OK))
-        Rd = lifts.default_initial(q / norm)
-        state = jnp.concatenate([Rd.reshape(-1), jnp.zeros(d)])
-        return jnp.where(status == OK, state, jnp.zeros(d * d + d)), status.astype(float)
-
     state_doc = (f"[Rd ({d}x{d}, row-major), last force ({d})]: the lift at the last call (Rd e_n = q_d) "
                  "and the last good force; start it with the _init function")
     ports_state = Port("state", (d * d + d,), state_doc)
@@ -178,10 +168,8 @@ def sphere(n: int, prefix: str | None = None) -> tuple[Export, Export]:
         (Port("force", (d,), "the force (N), tangent at q"), Port("new_state", (d * d + d,), "the state after this call "
                                                                   "(a different array from state)")),
         "homtrack.sphere.tracker.step", (ex_state, ex_sample, np.stack([e_n, 0 * e_n]), np.ones(3)))
-    init_export = Export(
-        prefix + "_init", f"The starting state of {prefix}: the lift at the first reference point",
-        lambda q: init(q), (Port("q_d0", (d,), "the reference's first point (unit vector)"),),
-        (Port("state", (d * d + d,), state_doc),), "homtrack.sphere.lift.default_initial", (e_n,))
+    init_export = _lift_init(d, prefix + "_init", d * d + d, state_doc,
+                             lambda Rd: jnp.concatenate([Rd.reshape(-1), jnp.zeros(d)]), lifts.default_initial)
     return step_export, init_export
 
 
