@@ -366,6 +366,18 @@ def test_export_command_writes_a_harness_that_builds_and_runs(tmp_path, capsys):
         assert run.returncode == 0, run.stderr
         assert "status 0" in run.stdout
         subprocess.run(["make", "-s", "-C", str(tmp_path / "so3"), "clean"], check=True)
+    # a spline through a waypoints file, exported beside the controller
+    waypoints = tmp_path / "waypoints.json"
+    waypoints.write_text('{"times": [0, 1, 2.5, 4], "points": [[0, 0, 1], [1, 0, 0], [0, 1, 0], [0, 0, -1]]}')
+    assert main(["export", "--system", "sphere", "--waypoints", str(waypoints), "--out", str(tmp_path / "s2")]) == 0
+    run = subprocess.run(["make", "-s", "-C", str(tmp_path / "s2"), "check"], capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr
+    from homtrack.splines import SphereSpline
+
+    sample = [ln.split()[1:] for ln in run.stdout.splitlines() if ln.startswith("sample")][0]
+    want = np.concatenate([np.asarray(x) for x in SphereSpline([0, 1, 2.5, 4], [[0, 0, 1], [1, 0, 0], [0, 1, 0],
+                                                                                [0, 0, -1]])(0.0)])
+    np.testing.assert_allclose(np.array(sample, dtype=float), want, rtol=1e-12, atol=1e-12)
     assert main(["export", "--system", "so4", "--out", str(tmp_path / "x")]) == 2
     assert "--system must be one of" in capsys.readouterr().err
     assert not (tmp_path / "x").exists()

@@ -211,6 +211,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="sphere, so3, se3, r3so3, satellite, quadrotor or general:<problem> (e.g. general:stiefel)")
     x.add_argument("--n", type=int, default=2, help="the sphere's dimension (--system sphere)")
     x.add_argument("--controller", default="homtrack", help="the quadrotor's controller: homtrack or lee")
+    x.add_argument("--waypoints", default=None,
+                   help="also export the spline through these waypoints as a C function of t: a JSON file "
+                   "{\"times\": [...], \"points\": [...], \"degree\": 3} (sphere, so3, se3, r3so3)")
     x.add_argument("--out", required=True, help="the folder to write into")
     return parser
 
@@ -223,7 +226,7 @@ def _export(args) -> int:
               file=sys.stderr)
         return 2
     try:
-        paths = command.run(args.system, args.out, n=args.n, controller=args.controller)
+        paths = command.run(args.system, args.out, n=args.n, controller=args.controller, waypoints=args.waypoints)
     except ValueError as err:
         print(f"homtrack: error: {err}", file=sys.stderr)
         return 2

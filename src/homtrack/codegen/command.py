@@ -40,6 +40,36 @@ def select(system: str, n: int = 2, controller: str = "homtrack") -> list[export
     raise ValueError(f"--system must be one of {', '.join(SYSTEMS)}, got {system!r}")
 
 
+def spline_reference(system: str, path: str, n: int = 2) -> exports.Export:
+    """The spline through a waypoints file as a C function of ``t`` (:mod:`homtrack.codegen.references`).
+
+    The file is JSON: ``{"times": [...], "points": [...], "degree": 3}``; on the sphere each point
+    is a unit vector ``(n+1,)``, on SO(3) and SE(3) a matrix, on R^3 x SO(3) a pair
+    ``[[x, y, z], R]``."""
+    import json
+
+    from homtrack.codegen import references
+    from homtrack.lie.groups import SE3, SO3, Product, Rn
+    from homtrack.splines import GroupSpline, SphereSpline
+
+    try:
+        data = json.loads(pathlib.Path(path).read_text())
+        times, points, degree = data["times"], data["points"], int(data.get("degree", 3))
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        raise ValueError(f"--waypoints must name a JSON file with 'times' and 'points' (and optionally 'degree'): "
+                         f"{path}: {err}") from None
+    if system == "sphere":
+        return references.reference(SphereSpline(times, points, degree=degree), "sphere", prefix="homtrack_spline")
+    groups = {"so3": SO3(), "se3": SE3(), "r3so3": Product(Rn(3), SO3())}
+    if system not in groups:
+        raise ValueError(f"--waypoints goes with --system sphere, so3, se3 or r3so3, not {system!r}")
+    group = groups[system]
+    if isinstance(group, Product):
+        points = (np.array([p[0] for p in points], dtype=float), np.array([p[1] for p in points], dtype=float))
+    spline = GroupSpline(group, times, points, degree=degree)
+    return references.reference(spline, "lie", group=group, prefix="homtrack_spline", t_example=float(times[0]))
+
+
 def _array(name: str, values: np.ndarray, real: str) -> str:
     body = ", ".join(repr(float(v)) for v in np.ravel(values))
     return f"  {real} {name}[{max(values.size, 1)}] = {{{body or '0'}}};"
@@ -93,9 +123,13 @@ def makefile(prefixes: list[str]) -> str:
     ])
 
 
-def run(system: str, out: str, n: int = 2, controller: str = "homtrack") -> list[pathlib.Path]:
-    """Write ``system``'s exports, harnesses and Makefile into ``out``; the paths written."""
+def run(system: str, out: str, n: int = 2, controller: str = "homtrack",
+        waypoints: str | None = None) -> list[pathlib.Path]:
+    """Write ``system``'s exports (and the spline through ``waypoints``), harnesses and Makefile
+    into ``out``; the paths written."""
     chosen = select(system, n, controller)
+    if waypoints is not None:
+        chosen.append(spline_reference(system, waypoints, n))
     texts = {}
     for e in chosen:  # translate everything before writing anything
         header, source = build.c_source(e)
