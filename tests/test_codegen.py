@@ -180,7 +180,7 @@ def test_satellite_and_quadrotor_exports_equal_jax_upside_down(rng):
     sat, sat_init = exports.satellite()
     quad = exports.quadrotor()
     csat, cinit, cquad = native.load([sat, sat_init, quad])
-    n = N_RANDOM // 4
+    n = N_RANDOM
     R = _rotations(rng, n)
     R[: n // 4] = R[: n // 4] @ np.diag([1.0, -1.0, -1.0])  # flipped
     y_d = rng.normal(size=(n, 3))

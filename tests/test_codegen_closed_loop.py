@@ -57,11 +57,12 @@ def test_reference_export_is_the_reference_in_c(make, kind):
     ex = references.reference(ref, kind)
     (c,) = native.load([ex])
     rng = np.random.default_rng(0)
-    ts = np.concatenate([rng.uniform(-1.0, 5.0, 40), TIMES, TIMES + 1e-9])
-    for t in ts:
+    ts = np.concatenate([rng.uniform(-1.0, 5.0, 10_000), TIMES, TIMES + 1e-9])
+    wants = jax.tree_util.tree_map(np.asarray, jax.jit(jax.vmap(ref))(jnp.asarray(ts)))
+    for i, t in enumerate(ts):
         sample, status = c(np.array([t]))
         assert status == exports.OK
-        a, b, d = ref(t)
+        a, b, d = jax.tree_util.tree_map(lambda x: x[i], wants)
         if kind == "sphere":
             want = np.concatenate([a, b, d])
             assert abs(np.linalg.norm(sample[:3]) - 1) < 1e-13 and abs(sample[:3] @ sample[3:6]) < 1e-12

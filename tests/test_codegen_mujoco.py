@@ -42,8 +42,9 @@ def test_the_c_force_is_the_jax_force_on_random_states(name, rng):
     """Two ball joints under gravity (M(q) coupled), and a free body: Corollary 2 through Remark 1
     in C equals the JAX path to 1e-12 relative at random states, speeds and times."""
     model, ctrl, c = _pair(name)
-    qpos, qvel = random_states(model, rng, 6, 3.0)
-    for q, v, t in zip(qpos, qvel, rng.uniform(0.0, 10.0, 6)):
+    n = 10_000
+    qpos, qvel = random_states(model, rng, n, 3.0)
+    for q, v, t in zip(qpos, qvel, rng.uniform(0.0, 10.0, n)):
         d = _data(model, q, v, t)
         expect = ctrl.qfrc(model, d)
         got = c.qfrc(model, d)
