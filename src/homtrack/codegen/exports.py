@@ -568,7 +568,6 @@ def general(space, design, actual=None, prefix: str = "homtrack_general") -> tup
 
     State ``[g_d (d x d), last force (N)]``; sample ``[h, (q_d, q_d_dot, q_d_ddot) at the three
     nodes]``; measurement ``[q, qdot]``; gains ``[kd]`` (the design's potential is exported as is)."""
-    from homtrack.general import closed_loop as gcl
     from homtrack.general import control as gc
 
     N, d = space.ambient_dim, space.group_size
@@ -613,7 +612,6 @@ def general(space, design, actual=None, prefix: str = "homtrack_general") -> tup
         state = jnp.concatenate([g0.reshape(-1), jnp.zeros(N)])
         return jnp.where(status == OK, state, jnp.zeros(d * d + N)), status.astype(float)
 
-    del gcl
     state_doc = f"[g_d ({d}x{d}, row-major), last force ({N})]: the lift and the last good force"
     inputs = (Port("state", (d * d + N,), state_doc + "; start it with the _init function"),
               Port("sample", (1 + 9 * N,), f"[h (s), then at t - h, t - h/2, t: q_d, q_d_dot, q_d_ddot ({N} each)]: "
@@ -665,11 +663,8 @@ def sphere_sample(sample) -> jax.Array:
     return jnp.concatenate([jnp.ravel(x) for x in sample])
 
 
-def lie_sample(group) -> Callable:
-    """``(g_d, xi_d, xi_d_dot)`` as :func:`lie_group`'s flat sample."""
-    def flat(sample):
-        g_d, xi_d, xi_d_dot = sample
-        parts = g_d if isinstance(g_d, tuple) else (g_d,)
-        return jnp.concatenate([jnp.ravel(x) for x in (*parts, xi_d, xi_d_dot)])
-    del group
-    return flat
+def lie_sample(sample) -> jax.Array:
+    """``(g_d, xi_d, xi_d_dot)`` as :func:`lie_group`'s flat sample (a product's factors in order)."""
+    g_d, xi_d, xi_d_dot = sample
+    parts = g_d if isinstance(g_d, tuple) else (g_d,)
+    return jnp.concatenate([jnp.ravel(x) for x in (*parts, xi_d, xi_d_dot)])

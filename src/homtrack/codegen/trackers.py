@@ -105,7 +105,7 @@ class LieStep:
                  damping: np.ndarray) -> None:
         step = exports.lie_group(group, nav)
         if reference is not None:
-            step = exports.with_reference(step, reference, exports.lie_sample(group))
+            step = exports.with_reference(step, reference, exports.lie_sample)
         (self._step,) = native.load([step])
         self.group, self.reference = group, reference
         self._state_in, self._time_or_sample, self._meas, gains = self._step.inputs

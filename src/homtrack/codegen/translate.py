@@ -134,7 +134,7 @@ _BINARY: dict[str, Callable] = {
     "eq": lambda a, b: a == b, "ne": lambda a, b: a != b, "lt": lambda a, b: a < b, "le": lambda a, b: a <= b,
     "gt": lambda a, b: a > b, "ge": lambda a, b: a >= b,
     # total-order comparisons (searchsorted's): the same as lt/le except on NaN and -0 vs +0
-    "lt_to": lambda a, b: a < b, "le_to": lambda a, b: a <= b, "copysign": ca.copysign, "nextafter": None,
+    "lt_to": lambda a, b: a < b, "le_to": lambda a, b: a <= b, "copysign": ca.copysign,
 }
 
 
@@ -164,7 +164,7 @@ def _elementwise(eqn, args):
             raise _refuse(eqn, "bitwise operations on symbolic integers")
         fn = {"and": ca.logic_and, "or": ca.logic_or, "xor": lambda a, b: a != b, "not": ca.logic_not}[name]
         return _map(fn, *args)
-    if name in _BINARY and _BINARY[name] is not None:
+    if name in _BINARY:
         return _map(_BINARY[name], *args)
     if name == "select_n":
         which, *cases = args
@@ -473,7 +473,7 @@ def _dynamic_index(eqn, args):
     for o in np.ndindex(result.shape):
         acc = entry(int(outs[0][o]))
         for case, out in zip(cases[1:], outs[1:]):
-            if out[o] != outs[0][o] or True:
+            if out[o] != outs[0][o]:
                 acc = ca.if_else(cond_for(sym, case), entry(int(out[o])), acc)
         result[o] = acc
     return result
