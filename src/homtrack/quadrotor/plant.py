@@ -17,6 +17,10 @@ GROUP = Product(Rn(3), SO3())
 E3 = (0.0, 0.0, 1.0)
 
 
+MIXERS = ("torque_first", "tilt_first")
+"""What :meth:`Quadrotor.mix` keeps first when the rotors cannot realise the wrench."""
+
+
 @dataclasses.dataclass(frozen=True)
 class Quadrotor:
     """A quadrotor's physical parameters (SI units). Defaults: the AscTec Hummingbird as rotorpy
@@ -24,7 +28,8 @@ class Quadrotor:
 
     ``rotors``: body-frame rotor positions ``(4, 3)`` (m); ``directions``: each rotor's spin sign
     (its drag torque about ``b3`` is ``direction k_m w^2``); ``k_eta`` (N / (rad/s)^2) thrust and
-    ``k_m`` (N m / (rad/s)^2) drag-torque coefficients; ``speed_limits`` (rad/s).
+    ``k_m`` (N m / (rad/s)^2) drag-torque coefficients; ``speed_limits`` (rad/s); ``mixer``: what
+    :meth:`mix` keeps first when the rotors saturate (:data:`MIXERS`).
     """
 
     mass: float = 0.5
@@ -36,6 +41,7 @@ class Quadrotor:
     k_m: float = 1.36e-7
     speed_limits: tuple[float, float] = (0.0, 1500.0)
     gravity: float = 9.81
+    mixer: str = "torque_first"
 
     def __post_init__(self) -> None:
         check.positive("mass", self.mass)
@@ -45,6 +51,8 @@ class Quadrotor:
             raise ValueError(f"rotors must be 4 finite body-frame positions (4, 3), got shape {r.shape}")
         if not (self.k_eta > 0 and self.k_m > 0):
             raise ValueError(f"k_eta and k_m must be > 0, got {self.k_eta}, {self.k_m}")
+        if self.mixer not in MIXERS:
+            raise ValueError(f"mixer must be one of {MIXERS}, got {self.mixer!r}")
         lo, hi = self.speed_limits
         if not (0 <= lo < hi and np.isfinite(hi)):
             raise ValueError(f"speed_limits must be 0 <= min < max < inf (rad/s), got {self.speed_limits}")
@@ -73,22 +81,39 @@ class Quadrotor:
         return 4.0 * self.thrust_limits[1]
 
     def mix(self, f: Array, M: Array) -> Array:
-        """Rotor thrust commands ``(4,)`` (N) for the wrench ``(f, M)``, torque first (the mixer
-        both controllers go through, as PX4's "airmode"): the torque's rotor thrusts ``A^-1 (0,
-        M)`` are scaled down only if their spread exceeds the rotors' range, and the collective
-        thrust is the one closest to ``f`` that keeps every rotor within its limits. Without
-        this, a commanded ``f <= 0`` (upside down: ``F_d . b3 < 0``) clips every rotor to zero
-        and leaves no torque to turn over with."""
+        """Rotor thrust commands ``(4,)`` (N) for the wrench ``(f, M)``: ``A^-1 (f, M)`` exactly
+        whenever that is within the rotors' range, else what :attr:`mixer` keeps first.
+
+        * ``"torque_first"`` (PX4's "airmode"): the torque's rotor thrusts ``A^-1 (0, M)`` are
+          scaled down only if their spread exceeds the rotors' range, and the collective thrust
+          is the one closest to ``f`` that keeps every rotor within its limits. Without this, a
+          commanded ``f <= 0`` (upside down: ``F_d . b3 < 0``) clips every rotor to zero and
+          leaves no torque to turn over with.
+        * ``"tilt_first"``: roll and pitch first (the thrust direction's torque, scaled down only
+          if it alone does not fit), the collective thrust next (closest to ``f``), and of the yaw
+          torque whatever still fits: yaw is given up first, as PX4's sequential
+          desaturation does."""
         lo, hi = self.thrust_limits
         Ainv = jnp.asarray(np.linalg.inv(self.allocation()))
         d = Ainv[:, 0]  # rotor thrusts per newton of collective thrust (all > 0 for a quadrotor)
-        a = (Ainv[:, 1:] @ M) / d
-        spread = jnp.max(a) - jnp.min(a)
         width = jnp.min((hi - lo) / d)
+        tilt = (Ainv[:, 1:] @ M) / d if self.mixer == "torque_first" else (Ainv[:, 1:3] @ M[:2]) / d
+        spread = jnp.max(tilt) - jnp.min(tilt)
         s = jnp.where(spread > width, width / jnp.where(spread > 0, spread, 1.0), 1.0)
-        c_lo, c_hi = jnp.max(lo / d - s * a), jnp.min(hi / d - s * a)
+        c_lo, c_hi = jnp.max(lo / d - s * tilt), jnp.min(hi / d - s * tilt)
         c = jnp.clip(f, c_lo, jnp.maximum(c_lo, c_hi))
-        return d * (c + s * a)
+        base = c + s * tilt
+        if self.mixer == "torque_first":
+            return d * base  # A^-1 (f, M) to round-off when feasible: s = 1 and c = f there
+        # the largest share k of the yaw torque that keeps every rotor within its limits
+        yaw = Ainv[:, 3] * M[2] / d
+        room = jnp.where(yaw > 0, (hi / d - base) / jnp.where(yaw > 0, yaw, 1.0),
+                         jnp.where(yaw < 0, (lo / d - base) / jnp.where(yaw < 0, yaw, 1.0), jnp.inf))
+        k = jnp.clip(jnp.min(room), 0.0, 1.0)
+        exact = Ainv @ jnp.concatenate([jnp.reshape(f, (1,)), M])
+        # a feasible command is realised as it is: without yaw the collective could have been
+        # clipped where only the yaw torque's share made the command fit
+        return jnp.where(jnp.all((exact >= lo) & (exact <= hi)), exact, d * (base + k * yaw))
 
     def acceleration(self, g, xi: Array, T: Array, *, mass: Array | None = None, J: Array | None = None,
                      disturbance: Array | None = None) -> Array:
