@@ -104,3 +104,45 @@ def test_the_x2_like_vehicle_recovers_64_of_64_with_tilt_first(controller):
 def test_an_unknown_mixer_is_refused_by_name():
     with pytest.raises(ValueError, match="mixer must be one of"):
         Quadrotor(mixer="px4")
+
+
+# --- the tilt-prioritised attitude law (Brescianini & D'Andrea 2018; PX4) --------------------
+
+def _torque_jacobian(controller: str, gains) -> np.ndarray:
+    """d M / d (attitude rotation vector, body rate, position, velocity) at hover on the hover
+    reference: the controllers' linearisations."""
+    import jax.numpy as jnp
+
+    from homtrack.core.so import so3_exp
+
+    quad = Q.hummingbird()
+    wrench = Q.CONTROLLERS[controller][0]
+    ref = Q.Hover()
+    t = jnp.zeros(())
+    jets = ref(t)
+
+    def M(z):
+        R = so3_exp(z[:3])
+        xi = jnp.concatenate([z[9:12], z[3:6]])
+        return wrench(quad, gains, (ref.position(t) + z[6:9], R), xi, jets)[1]
+
+    return np.asarray(jax.jacfwd(M)(jnp.zeros(12)))
+
+
+def test_the_tilt_prioritised_law_has_lees_linearisation_at_hover():
+    """The fair gain mapping of ``TiltGains``: the torque's Jacobian in attitude, rate, position
+    and velocity at hover equals Lee's (the same kR, kOmega) to round-off, yaw included."""
+    lee = _torque_jacobian("lee", Q.LeeGains())
+    tilt = _torque_jacobian("tilt", Q.TiltGains())
+    assert np.abs(lee).max() > 1.0  # a linearisation, not zeros
+    np.testing.assert_allclose(tilt, lee, rtol=1e-9, atol=1e-9 * np.abs(lee).max())
+
+
+def test_the_tilt_prioritised_law_recovers_random_attitudes():
+    """From 64 uniform attitudes (upside down included) on the Hummingbird with its rotor limits:
+    every state reaches hover to 0.02 m / 0.02 rad within 12 s."""
+    states = Q.random_states(jax.random.PRNGKey(3), 64)
+    out = Q.simulate(Q.Hover(), *states, controller="tilt", quad=Quadrotor(mixer="tilt_first"), t_final=12.0,
+                     dt=2e-3, save_every=100)
+    ok = (np.asarray(out.position_error)[-1] < 0.02) & (np.asarray(out.attitude_error)[-1] < 0.02)
+    assert ok.sum() == 64, int(ok.sum())

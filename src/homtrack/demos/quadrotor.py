@@ -80,7 +80,7 @@ def _flights_figure(out, path: Path, count: int = 24, shown: int = 6) -> None:
     # Azimuthal equidistant about e_3: the radius is the thrust-direction error, the angle where
     # it points; a path reaching the centre is a flight on the reference.
     ax = fig.add_subplot(1, 2, 2, projection="polar")
-    r = np.arccos(np.clip(rel[..., 2], -1.0, 1.0))
+    r = np.arctan2(np.hypot(rel[..., 0], rel[..., 1]), rel[..., 2])  # accurate at every angle, unlike arccos
     theta = np.arctan2(rel[..., 1], rel[..., 0])
     for i in range(rel.shape[1]):
         ax.plot(theta[:, i], r[:, i], lw=1.1, color=f"C{i}")

@@ -57,7 +57,7 @@ The package holds, from the vehicle up:
 * :mod:`~homtrack.quadrotor.rotorpy`: rotorpy's client (extra ``homtrack[rotorpy]``; not imported here).
 """
 
-from homtrack.quadrotor.plant import E3, GROUP, Quadrotor, hummingbird
+from homtrack.quadrotor.plant import E3, GROUP, MIXERS, Quadrotor, hummingbird
 from homtrack.quadrotor.flatness import (
     _EPS,
     Circle,
@@ -77,14 +77,17 @@ from homtrack.quadrotor.control import (
     YAW_GATE,
     CascadeGains,
     LeeGains,
+    TiltGains,
     _outer_loop,
+    _shortest_arc,
     _smoothstep,
     cascade_wrench,
     lee_wrench,
     thrust_direction_force,
+    tilt_prioritized_wrench,
 )
 from homtrack.quadrotor.closed_loop import QuadrotorRollout, _field, _run_chunk, _table_block, random_states, simulate
 
 __all__ = ["Quadrotor", "hummingbird", "FlatReference", "Hover", "Circle", "Loop", "flat_state", "CascadeGains",
-           "LeeGains", "thrust_direction_force", "cascade_wrench", "lee_wrench", "simulate", "random_states",
-           "QuadrotorRollout", "GROUP"]
+           "LeeGains", "TiltGains", "thrust_direction_force", "cascade_wrench", "lee_wrench", "tilt_prioritized_wrench",
+           "simulate", "random_states", "QuadrotorRollout", "GROUP", "MIXERS"]

@@ -8,7 +8,7 @@ import dataclasses
 import jax.numpy as jnp
 
 from homtrack.core.shapes import Array
-from homtrack.core.so import vee
+from homtrack.core.so import hat, matrix_to_quat, vee
 from homtrack.quadrotor.flatness import _attitude_jets, _frame_jets, _heading_jets, _unit_jets
 from homtrack.quadrotor.plant import E3, Quadrotor
 
@@ -37,6 +37,21 @@ class LeeGains:
     kv: tuple[float, float, float] = (4.0, 4.0, 9.0)
     kR: float = 544.0
     kOmega: float = 46.64
+
+
+@dataclasses.dataclass(frozen=True)
+class TiltGains:
+    """Gains of :func:`tilt_prioritized_wrench`: position ``kx, kv`` as in :class:`CascadeGains`,
+    and the attitude gains as Lee's (``kR`` 1/s^2, ``kOmega`` 1/s), mapped so that the two
+    controllers' linearisations at hover are equal: body-rate gain ``kOmega``, attitude gain
+    ``kR / kOmega`` on roll and pitch and ``kR / (kOmega yaw_weight)`` on yaw, which the law
+    weights by ``yaw_weight`` (PX4's ``MC_YAW_WEIGHT``)."""
+
+    kx: tuple[float, float, float] = (6.5, 6.5, 15.0)
+    kv: tuple[float, float, float] = (4.0, 4.0, 9.0)
+    kR: float = 544.0
+    kOmega: float = 46.64
+    yaw_weight: float = 0.4
 
 
 def thrust_direction_force(b3: Array, b3_dot: Array, b3c: Array, w_c: Array, w_c_dot: Array,
@@ -129,4 +144,43 @@ def lee_wrench(quad: Quadrotor, gains: LeeGains, g, xi: Array, jets) -> tuple[Ar
     return f, M
 
 
-CONTROLLERS = {"homtrack": (cascade_wrench, CascadeGains), "lee": (lee_wrench, LeeGains)}
+def _shortest_arc(a: Array, b: Array) -> Array:
+    """The rotation taking unit ``a`` to unit ``b`` about ``a x b`` (``b . a > -1``)."""
+    c = a @ b
+    K = hat(jnp.cross(a, b))
+    return jnp.eye(3) + K + (K @ K) / jnp.where(1.0 + c > 1e-12, 1.0 + c, 1.0)
+
+
+def tilt_prioritized_wrench(quad: Quadrotor, gains: TiltGains, g, xi: Array, jets) -> tuple[Array, Array]:
+    """The tilt-prioritised attitude law (Brescianini & D'Andrea, IEEE TCST 2018), as PX4's
+    ``AttitudeControl::update`` writes it, on the shared outer loop: the reduced attitude ``R_red``
+    (the shortest rotation taking ``b3`` to the commanded ``b3_c``, applied to ``R``) first, the
+    yaw between ``R_red`` and ``R_c`` weighted by ``yaw_weight``, the error quaternion ``q_e`` of
+    ``R^T R_d`` as the rate setpoint ``Omega_sp = P (2 sgn(w_e) v_e) + E Omega_c`` (``E = R^T R_c``),
+    and a body-rate loop ``M = J (kOmega (Omega_sp - Omega) + E Omega_c_dot - Omega x E Omega_c) +
+    Omega x J Omega`` with Lee's feedforward. Within 1e-6 of a half-turn of the thrust axis the
+    shortest arc is undefined and the full attitude is used, as PX4 does."""
+    (F, F1, F2), f, b3, _, _ = _outer_loop(quad, gains.kx, gains.kv, g, xi, jets)
+    _, R = g
+    Rc, Om_c, Om_c_dot = _attitude_jets(_unit_jets(F, F1, F2), _heading_jets(jets[1]))
+    b3c = Rc[:, 2]
+    flipped = 1.0 + b3 @ b3c < 1e-12
+    R_red = _shortest_arc(b3, b3c) @ R
+    mix = R_red.T @ Rc  # a turn about the common thrust axis
+    psi = jnp.arctan2(mix[1, 0], mix[0, 0])
+    w = gains.yaw_weight * psi
+    Rz = jnp.array([[jnp.cos(w), -jnp.sin(w), 0.0], [jnp.sin(w), jnp.cos(w), 0.0], [0.0, 0.0, 1.0]])
+    R_d = jnp.where(flipped, Rc, R_red @ Rz)
+    q_e = matrix_to_quat(R.T @ R_d)  # (x, y, z, w) with w >= 0: the canonical error
+    e = 2.0 * q_e[:3]
+    P = gains.kR / gains.kOmega * jnp.array([1.0, 1.0, 1.0 / gains.yaw_weight])
+    Om = xi[3:]
+    J = jnp.asarray(quad.J)
+    E = R.T @ Rc
+    Om_sp = P * e + E @ Om_c
+    M = J * (gains.kOmega * (Om_sp - Om) + E @ Om_c_dot - jnp.cross(Om, E @ Om_c)) + jnp.cross(Om, J * Om)
+    return f, M
+
+
+CONTROLLERS = {"homtrack": (cascade_wrench, CascadeGains), "lee": (lee_wrench, LeeGains),
+               "tilt": (tilt_prioritized_wrench, TiltGains)}

@@ -110,4 +110,4 @@ def hover_flight(controller, R0, Omega0, x0, *, hover=(0.0, 0.0, 2.0), t_final: 
     res = env.run(t_final=t_final, terminate=False)
     R = Rotation.from_quat(res["state"]["q"]).as_matrix()
     return dict(t=np.asarray(res["time"]), position_error=np.linalg.norm(res["state"]["x"] - res["flat"]["x"], axis=1),
-                tilt=np.arccos(np.clip(R[:, 2, 2], -1.0, 1.0)), exit=res["exit"].name)
+                tilt=np.arctan2(np.hypot(R[:, 0, 2], R[:, 1, 2]), R[:, 2, 2]), exit=res["exit"].name)

@@ -45,7 +45,9 @@ def retime(waypoints: Any, *, max_speed: Any, max_acceleration: Any, group: LieG
     if group is None:
         P = validation.as_array("waypoints", waypoints, ndim=2)
         P = P / np.linalg.norm(P, axis=-1, keepdims=True)
-        length = np.arccos(np.clip(np.sum(P[:-1] * P[1:], -1), -1.0, 1.0))
+        # 2 atan2(|a - b|, |a + b|): the angle between unit vectors, accurate at every angle (arccos of
+        # the dot product loses half the digits near 0 and pi)
+        length = 2.0 * np.arctan2(np.linalg.norm(P[1:] - P[:-1], axis=-1), np.linalg.norm(P[1:] + P[:-1], axis=-1))
         dim = 1
     else:
         W = _as_elements(group, waypoints)
