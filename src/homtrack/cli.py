@@ -107,7 +107,8 @@ def _study_options(p: argparse.ArgumentParser, *, sweepable: bool, num: int = 10
     perturbations and where the shards run."""
     p.add_argument("--system", default="sphere",
                    help="sphere, so3, aerial, satellite (spin 0), satellite_spin (2 rad/s), quadrotor (the cascade "
-                   "against Lee 2010; --saturation is the rotors' thrust limit, N per rotor) or general:PROBLEM "
+                   "against Lee 2010 and the tilt-prioritised law; --saturation is the rotors' thrust limit, N per rotor), "
+                   "quadrotor_tilt_first (the same with the mixer that gives up yaw first) or general:PROBLEM "
                    "(a problem of homtrack.general.problems: stiefel, double_pendulum, ...)")
     p.add_argument("--controllers", default=None, help="comma-separated (default: all for the system)")
     p.add_argument("--n", dest="num", type=int, default=num, help="initial states per cell")
@@ -210,7 +211,7 @@ def build_parser() -> argparse.ArgumentParser:
     x.add_argument("--system", required=True,
                    help="sphere, so3, se3, r3so3, satellite, quadrotor or general:<problem> (e.g. general:stiefel)")
     x.add_argument("--n", type=int, default=2, help="the sphere's dimension (--system sphere)")
-    x.add_argument("--controller", default="homtrack", help="the quadrotor's controller: homtrack or lee")
+    x.add_argument("--controller", default="homtrack", help="the quadrotor's controller: homtrack, lee or tilt")
     x.add_argument("--waypoints", default=None,
                    help="also export the spline through these waypoints as a C function of t: a JSON file "
                    "{\"times\": [...], \"points\": [...], \"degree\": 3} (sphere, so3, se3, r3so3)")

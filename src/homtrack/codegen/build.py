@@ -14,7 +14,7 @@ import casadi as ca
 import numpy as np
 
 from homtrack.codegen import emit, translate
-from homtrack.codegen.exports import STATUS_DOC, Export
+from homtrack.codegen.guard import STATUS_DOC, Export
 
 CFLAGS = ("-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic")
 

@@ -99,9 +99,9 @@ def sphere_closed_loop(n: int, prefix: str | None = None) -> Export:
     ``samples (3, 3, n+1)``: the reference's ``[q_d, q_d_dot, q_d_ddot]`` at ``t, t + dt/2,
     t + dt``; ``params [kp, kd, mass, dt]``. Output ``new_state`` in the state's layout (the lift
     at ``t + dt``)."""
-    from homtrack.sphere import lift as lifts
+    import homtrack.sphere.lift as lifts
     from homtrack.sphere.closed_loop import _closed_loop_field
-    from homtrack.sphere.tracker import advance_sampled
+    from homtrack.sphere.stepping import advance_sampled
 
     d = n + 1
     prefix = prefix or f"homtrack_s{n}_loop"

@@ -14,7 +14,8 @@ import threading
 import numpy as np
 
 from homtrack.codegen import build
-from homtrack.codegen.exports import Export
+from homtrack.codegen import guard
+from homtrack.codegen.guard import Export
 
 _LOADED: dict = {}
 _LOCK = threading.Lock()
@@ -75,3 +76,41 @@ def load(exports: list[Export]) -> list[NativeFunction]:
         if lib is None:
             lib = _LOADED[path] = ctypes.CDLL(str(path))
     return [NativeFunction(lib, e, work[e.prefix]) for e in exports]
+
+
+def refuse(status: int, t: float, what: str) -> None:
+    """Raise the ``ValueError`` a tracker's C backend gives for a nonzero ``status`` at ``t``;
+    ``what`` names the call's input."""
+    reason = guard.STATUS_NAMES.get(status, f"status {status}")
+    hints = {guard.NONFINITE_INPUT: f"{what} or the gains hold NaN or infinite values",
+             guard.OFF_MANIFOLD: f"{what} is off the manifold beyond the tolerance "
+                                   f"(homtrack.core.validation.MANIFOLD_TOL)",
+             guard.BAD_GAINS: "the gains are not positive (definite)",
+             guard.NONFINITE_OUTPUT: "the output is NaN or infinite for finite input (is the velocity or the "
+                                       "reference's speed too large?)"}
+    raise ValueError(f"the C tracker refused the call at t = {t} ({reason}): {hints.get(status, '')}; "
+                     "the tracker is unchanged")
+
+
+def fast_call(fn, address: int, views: list[np.ndarray], t_view: np.ndarray | None, output: np.ndarray):
+    """The C backend's common call as one short function: ``(t, t_last, *arrays) -> output``, or
+    ``None`` where the arrays are not float64 of the views' shapes, or time went back or is
+    not finite; the caller then takes its full path, which raises the right error. Microseconds
+    count here: a control loop at kHz spends its budget on Python lines."""
+    shapes = [v.shape for v in views]
+    f64 = np.dtype(np.float64)
+
+    def call(t, t_last, *arrays):
+        if not t >= t_last:  # also NaN
+            return None
+        for a, shape, view in zip(arrays, shapes, views):
+            if type(a) is not np.ndarray or a.shape != shape or a.dtype != f64:
+                return None
+            view[...] = a
+        if t_view is not None:
+            t_view[0] = t
+        if fn(address):
+            return None
+        return output.copy()
+
+    return call

@@ -19,23 +19,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from homtrack.core import validation
-from homtrack.core.shapes import Array
-from homtrack.lie.control import tracking_torque
 from homtrack.lie.groups import LieGroup
 from homtrack.lie.navigation import NavigationFunction
-
-
-def step(group: LieGroup, nav: NavigationFunction, g: Any, xi: Array, sample, inertia: Array, damping: Array) -> Array:
-    """Corollary 2's body torque/force ``(dim,)`` for one state and a reference sample
-    ``(g_d, xi_d, xi_d_dot)`` (eq. ``lie_group_tracking_control``)."""
-    g_d, xi_d, xi_d_dot = sample
-    return tracking_torque(group, g, xi, g_d, xi_d, xi_d_dot, inertia, damping, nav)
-
-
-def step_reference(group: LieGroup, nav: NavigationFunction, reference: Callable, t: Array, g: Any, xi: Array,
-                   inertia: Array, damping: Array) -> Array:
-    """As :func:`step`, with the sample ``reference(t)``."""
-    return step(group, nav, g, xi, reference(t), inertia, damping)
+from homtrack.lie.stepping import step, step_reference
 
 
 _jit_step = jax.jit(step, static_argnums=(0, 1))
@@ -148,7 +134,7 @@ class Tracker:
 
     def _native_step(self):
         if self._native is None:
-            from homtrack.codegen.trackers import LieStep
+            from homtrack.lie.native import LieStep
 
             self._native = LieStep(self.group, self.nav, self.reference, np.asarray(self.inertia),
                                    np.asarray(self.damping))

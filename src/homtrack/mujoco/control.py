@@ -31,30 +31,12 @@ import numpy as np
 from homtrack.core import validation
 from homtrack.core.shapes import Array
 from homtrack.lie.control import errors as group_errors
-from homtrack.lie.control import tracking_torque
 from homtrack.lie.groups import LieGroup
 from homtrack.lie.navigation import NavigationFunction
-from homtrack.lie.plant import acceleration
+from homtrack.mujoco.force import generalized_force
 from homtrack.mujoco.joints import JointLayout, dense_mass_index, layout, to_group
 
 __all__ = ["TrackingController", "SatelliteController", "generalized_force", "error_norms", "design_gains"]
-
-
-def generalized_force(lay: JointLayout, nav: NavigationFunction, reference: Callable, t: Array, qpos: Array,
-                      qvel: Array, M: Array, bias: Array, inertia: Array, inertia_inv: Array, damping: Array) -> Array:
-    """``qfrc (nv,)`` for one state: Corollary 2 (eq. ``lie_group_tracking_control``) on the joint
-    group with design metric ``inertia``, through Remark 1 (eq. ``feedback_transformation``).
-
-    Args:
-        t: time (s); ``qpos (nq,)``, ``qvel (nv,)``: MuJoCo's state.
-        M: the model's mass matrix ``(nv, nv)`` at ``qpos``; bias: ``qfrc_bias - qfrc_passive (nv,)``.
-        inertia, inertia_inv, damping: ``I``, ``I^-1``, ``D`` ``(nv, nv)``.
-    """
-    group = lay.group
-    g, xi = to_group(lay, qpos), qvel
-    g_d, xi_d, xi_d_dot = reference(t)
-    tau = tracking_torque(group, g, xi, g_d, xi_d, xi_d_dot, inertia, damping, nav)
-    return M @ acceleration(group, xi, tau, inertia, inertia_inv) + bias
 
 
 def error_norms(lay: JointLayout, reference: Callable, t: Array, qpos: Array, qvel: Array) -> tuple[Array, Array]:
@@ -295,7 +277,7 @@ class TrackingController(_JointController):
         self._check_data(model, data)
         if self.backend == "c":
             if self._c is None:
-                from homtrack.mujoco.native import CBackend
+                from homtrack.mujoco.cbackend import CBackend
 
                 self._c = CBackend(self)
             qfrc = self._c.from_data(model, data)

@@ -20,6 +20,7 @@ import functools
 from typing import Callable
 
 from homtrack.general.problems import PROBLEMS
+from homtrack.quadrotor import Quadrotor
 from homtrack.study.systems.base import System
 from homtrack.study.systems.general import GeneralSystem
 from homtrack.study.systems.groups import GROUP_CONTROLLERS, GroupSystem
@@ -39,6 +40,9 @@ SYSTEMS: dict[str, Callable[[], System]] = {
     "satellite": SatelliteSystem,
     "satellite_spin": functools.partial(SatelliteSystem, spin=2.0),
     "quadrotor": QuadrotorSystem,
+    # the same vehicle with the mixer that keeps roll and pitch, then thrust, and gives up yaw first
+    "quadrotor_tilt_first": functools.partial(QuadrotorSystem, quad=Quadrotor(mixer="tilt_first"),
+                                              name="quadrotor_tilt_first"),
     **{f"general:{name}": functools.partial(GeneralSystem, problem=name) for name in PROBLEMS},
 }
 

@@ -17,7 +17,8 @@ from homtrack.lie.control import errors as group_errors
 from homtrack.lie.groups import SO3
 from homtrack.lie.plant import rkmk_step
 from homtrack.quadrotor import GROUP as QUADROTOR_GROUP
-from homtrack.quadrotor import CascadeGains, Circle, LeeGains, Quadrotor, cascade_wrench, flat_state, lee_wrench
+from homtrack.quadrotor import (CascadeGains, Circle, LeeGains, Quadrotor, TiltGains, cascade_wrench, flat_state,
+                                lee_wrench, tilt_prioritized_wrench)
 from homtrack.study.metrics import Settings, modal_norm
 from homtrack.study.perturbations import Loop, Perturbations
 from homtrack.study.systems.base import System, _group_measure, _perturbed_scan, _reference_rows, _rigid_bodies
@@ -27,6 +28,7 @@ QUADROTOR_CONTROLLERS = {
     "homtrack": "cascade: Lee's thrust, Corollary 1 on the thrust direction in S^2, yaw on S^1 (Welde & Kumar 2024)",
     "lee": "geometric SE(3) controller, rotorpy SE3Control's gains (Lee, Leok & McClamroch 2010)",
     "homtrack_lee_yaw": "the cascade with Lee's attitude gains on its yaw loop too (the same linearisation as lee)",
+    "tilt": "tilt-prioritised attitude control, PX4's law (Brescianini & D'Andrea 2018), Lee's linearisation at hover",
 }
 
 
@@ -66,7 +68,8 @@ class QuadrotorSystem(System):
         lee = self.lee_gains
         shared = dict(kx=lee.kx, kv=lee.kv, kp=lee.kR, kd=lee.kOmega)
         return {"homtrack": CascadeGains(**shared), "lee": lee,
-                "homtrack_lee_yaw": CascadeGains(**shared, k_psi=lee.kR, k_psi_d=lee.kOmega)}
+                "homtrack_lee_yaw": CascadeGains(**shared, k_psi=lee.kR, k_psi_d=lee.kOmega),
+                "tilt": TiltGains(kx=lee.kx, kv=lee.kv, kR=lee.kR, kOmega=lee.kOmega)}
 
     def sample(self, key, num, speed):
         """Positions ``x_d(0) + N(0, position_spread^2)`` (m), attitudes uniform on SO(3) (upside
@@ -114,7 +117,7 @@ class QuadrotorSystem(System):
 
     def _thrusts(self, controller, quad):
         gains = self.gains[controller]
-        wrench = cascade_wrench if isinstance(gains, CascadeGains) else lee_wrench
+        wrench = {CascadeGains: cascade_wrench, LeeGains: lee_wrench, TiltGains: tilt_prioritized_wrench}[type(gains)]
         return lambda g, xi, jets: quad.mix(*wrench(quad, gains, g, xi, jets))
 
     def closed_loop_field(self, controller):
