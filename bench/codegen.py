@@ -89,8 +89,8 @@ def so3_torque_numpy(R, xi, R_d, xi_d, xi_d_dot, I, D, K):
     xi_e = xi - e.T @ xi_d
     W = K @ e
     zeta = np.array([W[2, 1] - W[1, 2], W[0, 2] - W[2, 0], W[1, 0] - W[0, 1]])
-    ff = e.T @ xi_d_dot + np.cross(xi, xi_e)
-    return -zeta - D @ xi_e + I @ ff + np.cross(I @ xi_e, xi_e) - np.cross(I @ xi, xi)
+    ff = e.T @ xi_d_dot + _cross(xi, xi_e)
+    return -zeta - D @ xi_e + I @ ff + _cross(I @ xi_e, xi_e) - _cross(I @ xi, xi)
 
 
 def sphere_force_numpy(q, qdot, Rd, Rd_dot, Rd_ddot, kp, kd, m):
@@ -98,6 +98,94 @@ def sphere_force_numpy(q, qdot, Rd, Rd_dot, Rd_ddot, kp, kd, m):
     qd = Rd[:, 2]
     z = Rd @ (Rd_ddot.T @ q + 2.0 * (Rd_dot.T @ qdot))
     return -kp * ((qd @ q) * q - qd) - kd * (qdot + Rd @ (Rd_dot.T @ q)) + m * ((z @ q) * q - z)
+
+
+def _cross(a, b):
+    # np.cross costs ~10 us a call on 3-vectors; the formula written out is the fair baseline
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
+def _unit_jets(F, F1, F2):
+    f = np.sqrt(F @ F)
+    b = F / f
+    f1 = b @ F1
+    b1 = (F1 - f1 * b) / f
+    f2 = b1 @ F1 + b @ F2
+    return b, b1, (F2 - 2.0 * f1 * b1 - f2 * b) / f
+
+
+def cascade_numpy(m, J, g0, gains, x, R, v, Om, jets, Ainv, lo, hi):
+    """homtrack's cascade and the torque-first mixer in plain numpy, every derivative in closed
+    form (the baseline formula; ``homtrack.quadrotor.control.cascade_wrench`` and ``Quadrotor.mix``
+    are the library's). Returns the rotor thrusts ``(4,)``."""
+    (xd, vd, ad, jd, sd), (psi, psi1, psi2) = jets
+    kx, kv, kp, kd, k_psi, k_psi_d = gains
+    e3 = np.array([0.0, 0.0, 1.0])
+    b3 = R[:, 2]
+    omega = R @ Om
+    b3_dot = _cross(omega, b3)
+    ex, ev = x - xd, v - vd
+    F = m * (-kx * ex - kv * ev + ad + g0 * e3)
+    f = F @ b3
+    ev1 = f / m * b3 - g0 * e3 - ad
+    F1 = m * (-kx * ev - kv * ev1 + jd)
+    f1 = F1 @ b3 + F @ b3_dot
+    ev2 = (f1 * b3 + f * b3_dot) / m - jd
+    F2 = m * (-kx * ev1 - kv * ev2 + sd)
+    b3c, b3c1, b3c2 = _unit_jets(F, F1, F2)
+    w_c, w_c_dot = _cross(b3c, b3c1), _cross(b3c, b3c2)
+    z = -_cross(w_c_dot, b3) + _cross(w_c, _cross(w_c, b3)) - 2.0 * _cross(w_c, b3_dot)
+    u = -kp * ((b3 @ b3c) * b3 - b3c) - kd * (b3_dot + _cross(b3, w_c)) + ((z @ b3) * b3 - z)
+    w_par = omega @ b3
+    wdot_perp = _cross(b3, u - w_par * (omega - w_par * b3))
+    b3_ddot = -(b3_dot @ b3_dot) * b3 + u
+    c, sn = np.cos(psi), np.sin(psi)
+    h, h1 = np.array([c, sn, 0.0]), psi1 * np.array([-sn, c, 0.0])
+    h2 = psi2 * np.array([-sn, c, 0.0]) - psi1 ** 2 * h
+    # the frame (b1c, b2c): b2c = unit(b3 x h), b1c = b2c x b3, and their derivatives
+    q0 = _cross(b3, h)
+    q1 = _cross(b3_dot, h) + _cross(b3, h1)
+    q2 = _cross(b3_ddot, h) + 2.0 * _cross(b3_dot, h1) + _cross(b3, h2)
+    b2c, b2c1, b2c2 = _unit_jets(q0, q1, q2)
+    b1c = _cross(b2c, b3)
+    b1c1 = _cross(b2c1, b3) + _cross(b2c, b3_dot)
+    b1c2 = _cross(b2c2, b3) + 2.0 * _cross(b2c1, b3_dot) + _cross(b2c, b3_ddot)
+    b1 = R[:, 0]
+    phi = np.arctan2(b1 @ b2c, b1 @ b1c)
+    phi_dot = w_par - b1c1 @ b2c
+    r = min(max((q0 @ q0 - 0.1) / 0.3, 0.0), 1.0)
+    w = r * r * (3.0 - 2.0 * r)
+    yaw = -k_psi * np.sin(phi) - k_psi_d * phi_dot + b1c2 @ b2c + b1c1 @ b2c1
+    wdot_par = (w * yaw if w > 0 else 0.0) - (1.0 - w) * k_psi_d * w_par
+    Om_dot = R.T @ (wdot_perp + wdot_par * b3)
+    M = J * Om_dot + _cross(Om, J * Om)
+    d = Ainv[:, 0]
+    a = (Ainv[:, 1:] @ M) / d
+    spread, width = a.max() - a.min(), np.min((hi - lo) / d)
+    s = width / spread if spread > width else 1.0
+    c_lo, c_hi = np.max(lo / d - s * a), np.min(hi / d - s * a)
+    return d * (min(max(f, c_lo), max(c_lo, c_hi)) + s * a)
+
+
+def quadrotor_numpy_timing(rng) -> float:
+    """ns per call of :func:`cascade_numpy`, checked against the export's JAX function first."""
+    from homtrack.quadrotor.control import CascadeGains
+    from homtrack.quadrotor.plant import Quadrotor
+
+    quad, gains = Quadrotor(), CascadeGains()
+    export = exports.quadrotor()
+    x, v, Om = rng.normal(size=3), rng.normal(size=3), rng.normal(size=3)
+    R = np.asarray(hl.SO3().exp(rng.normal(size=3)))
+    sample = rng.normal(size=18)
+    jets = (tuple(sample[3 * k : 3 * k + 3] for k in range(5)), (sample[15], sample[16], sample[17]))
+    args = (quad.mass, np.asarray(quad.J), quad.gravity,
+            (np.asarray(gains.kx), np.asarray(gains.kv), gains.kp, gains.kd, gains.k_psi, gains.k_psi_d),
+            x, R, v, Om, jets, np.linalg.inv(quad.allocation()), *quad.thrust_limits)
+    want = np.asarray(export.fn(np.zeros(8), sample, np.concatenate([x, R.reshape(-1), v, Om]),
+                                exports.quadrotor_gains())[0])[4:]
+    assert np.allclose(cascade_numpy(*args), want, rtol=1e-10, atol=1e-10), (cascade_numpy(*args), want)
+    number = 2000
+    return statistics.median(timeit.repeat(lambda: cascade_numpy(*args), number=number, repeat=7)) / number * 1e9
 
 
 def from_python(export: exports.Export) -> dict:
@@ -161,6 +249,7 @@ def main() -> None:
     I, D, K = np.diag([1.0, 2.0, 3.0]), 2 * np.eye(3), np.diag([1.0, 1.5, 2.0])
     want = np.asarray(hl.tracker.step(hl.SO3(), nv.SO3Trace(), R, xi, (np.eye(3), xi, xi), I, D))
     assert np.allclose(so3_torque_numpy(R, xi, np.eye(3), xi, xi, I, D, K), want, rtol=1e-12, atol=1e-12)
+    results["quadrotor"]["ns_per_call_numpy_formula"] = quadrotor_numpy_timing(rng)
     results["so3"]["ns_per_call_numpy_formula"] = statistics.median(timeit.repeat(
         lambda: so3_torque_numpy(R, xi, np.eye(3), xi, xi, I, D, K), number=number, repeat=7)) / number * 1e9
     for name, row in results.items():
