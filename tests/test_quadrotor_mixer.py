@@ -146,3 +146,14 @@ def test_the_tilt_prioritised_law_recovers_random_attitudes():
                      dt=2e-3, save_every=100)
     ok = (np.asarray(out.position_error)[-1] < 0.02) & (np.asarray(out.attitude_error)[-1] < 0.02)
     assert ok.sum() == 64, int(ok.sum())
+
+
+def test_the_studys_tilt_controller_has_lees_closed_loop_at_hover_with_either_mixer():
+    """In the study (``--system quadrotor`` and ``quadrotor_tilt_first``) the tilt-prioritised
+    law's closed-loop matrix at hover is Lee's: the fair comparison of the saturated tables."""
+    from homtrack.study.systems import SYSTEMS
+
+    for name in ("quadrotor", "quadrotor_tilt_first"):
+        system = SYSTEMS[name]()
+        np.testing.assert_allclose(system.closed_loop_matrix("tilt"), system.closed_loop_matrix("lee"), atol=1e-9)
+    assert SYSTEMS["quadrotor_tilt_first"]().quad.mixer == "tilt_first"
