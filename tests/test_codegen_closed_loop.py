@@ -167,7 +167,7 @@ def test_c_example_converges_and_follows_simulate(tmp_path):
     assert worst < 1e-9, worst
     # The sampled-data loop (controller once per period, held force) settles at O(dt): the great
     # circle needs no tangential force, so on S^2 it too reaches round-off; SO(3)'s tumbling
-    # reference leaves a ~1e-3 error (measured 7.5e-4 at dt = 0.005).
+    # reference leaves an O(dt) error (docs/flight_computer.md has the figure).
     pattern = r"(\w+): converged .* sampled-data loop worst (\S+)"
     summary = {m.group(1): float(m.group(2)) for m in re.finditer(pattern, out)}
     assert summary["s2"] < 1e-6 and summary["so3"] < 5e-3
@@ -229,11 +229,9 @@ def _float_build(export):
     return call
 
 
-# Float builds against float64 on the same (float32-rounded) inputs, 1e4 random calls each:
-# measured worst relative errors 2.4e-5 (S^2 force, where its terms cancel to a small force) and
-# 4.2e-6 (SO(3) torque), medians 1.0e-7 and 8.3e-8, about one float epsilon (6e-8). A lift far
-# from the new q_d (not what a control loop passes) loses more: rotation_between is then
-# ill-conditioned (measured 4e-3 with an unrelated lift).
+# Float builds against float64 on the same (float32-rounded) inputs, 1e4 random calls each; the
+# errors are on docs/flight_computer.md. The inputs keep the lift near the new q_d, as a control
+# loop does: from an unrelated lift rotation_between is ill-conditioned in float.
 FLOAT_BOUND = 1e-4
 
 

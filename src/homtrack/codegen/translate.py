@@ -199,7 +199,7 @@ def _structural(eqn, args):
     # Each of these takes the symbolic operand(s) first and numeric parameters (or none) after.
     movers = {"broadcast_in_dim": 1, "reshape": 1, "squeeze": 1, "expand_dims": 1, "transpose": 1,
               "slice": 1, "rev": 1, "concatenate": None, "stack": None, "pad": 2, "dynamic_slice": 1,
-              "dynamic_update_slice": 2, "gather": 1, "scatter": None, "select_and_gather_add": None}
+              "dynamic_update_slice": 2, "gather": 1, "scatter": None}
     if name not in movers:
         return None
     if name in ("concatenate", "stack"):
@@ -237,15 +237,7 @@ def _structural(eqn, args):
     else:
         call = [*ids, *params_args]
     out_ids = np.asarray(eqn.primitive.bind(*[jnp.asarray(c) for c in call], **_int_params(eqn)))
-    return _take(pool, out_ids)
-
-
-def _take(pool: np.ndarray, ids: np.ndarray) -> np.ndarray:
-    """``pool[ids]`` as an object array of ``ids``'s shape (numpy returns a bare element for 0-d ``ids``)."""
-    out = np.empty(ids.shape, dtype=object)
-    for i in np.ndindex(ids.shape):
-        out[i] = pool[int(ids[i])]
-    return out
+    return _take_filled(pool, out_ids, None)
 
 
 def _int_params(eqn) -> dict:
@@ -480,6 +472,8 @@ def _dynamic_index(eqn, args):
 
 
 def _take_filled(pool: np.ndarray, ids: np.ndarray, fill) -> np.ndarray:
+    """``pool[ids]`` as an object array of ``ids``'s shape (numpy returns a bare element for 0-d
+    ``ids``), ``fill`` where an id is negative (a gather's out-of-bounds fill)."""
     out = np.empty(ids.shape, dtype=object)
     for i in np.ndindex(ids.shape):
         out[i] = pool[int(ids[i])] if ids[i] >= 0 else fill
@@ -612,10 +606,8 @@ def _scatter_add(eqn, ins):
         raise _refuse(eqn, "scatter-add at symbolic indices")
     op, up = _obj(operand), _obj(updates)
     # Linear in (operand, updates) for fixed indices: the 0/1 coefficients come from JAX.
-    ids_op = np.arange(op.size, dtype=np.int64).reshape(op.shape)
     coeff = jax.jacfwd(lambda a, u: eqn.primitive.bind(a, jnp.asarray(indices), u, **eqn.params),
                            argnums=(0, 1))(jnp.zeros(op.shape), jnp.zeros(up.shape))
-    del ids_op
     Ca = np.asarray(coeff[0]).reshape(op.size, op.size)
     Cu = np.asarray(coeff[1]).reshape(op.size, up.size)
     pool_a, pool_u = op.reshape(-1), up.reshape(-1)

@@ -245,10 +245,6 @@ class Tracker:
         d = (self.n + 1) if self.n is not None else q.shape[-1]
         if q.shape != qdot.shape or q.shape != (d,):
             raise ValueError(f"q and qdot must both have shape ({d},), got {q.shape} and {qdot.shape}")
-        if self.reference is not None and sample is None and self._native is not None and self._native.started:
-            f = self._native(t, q, qdot, None, None)  # the common case, kept short
-            self._t_last, self._caller = t, threading.get_ident()
-            return f
         if self.reference is None:
             if sample is None:
                 raise ValueError("this Tracker streams its reference: pass sample=(q_d, q_d_dot, q_d_ddot) at t")
