@@ -20,6 +20,7 @@ import jax
 jax.config.update("jax_cpu_enable_async_dispatch", False)
 
 import numpy as np  # noqa: E402
+import scipy.linalg  # noqa: E402
 
 import homtrack.lie as hl  # noqa: E402
 import homtrack.sphere as hs  # noqa: E402
@@ -98,6 +99,41 @@ def sphere_force_numpy(q, qdot, Rd, Rd_dot, Rd_ddot, kp, kd, m):
     qd = Rd[:, 2]
     z = Rd @ (Rd_ddot.T @ q + 2.0 * (Rd_dot.T @ qdot))
     return -kp * ((qd @ q) * q - qd) - kd * (qdot + Rd @ (Rd_dot.T @ q)) + m * ((z @ q) * q - z)
+
+
+def sphere_pair_numpy(q, qdot, g, Xi, Xi_dot, k, m, kd):
+    """Theorem 1 on S^2 x S^2 (``homtrack.general``'s ``sphere_pair`` problem) in plain numpy, the
+    lift's jet given: with the product metric and ``P = sum k_i (1 - q_i . e_3)`` it is Corollary 1
+    on each factor, with ``kp = k_i``, ``kd = kd m_i`` and ``m = m_i``."""
+    g_dot, g_ddot = g @ Xi, g @ (Xi @ Xi + Xi_dot)
+    return np.concatenate([sphere_force_numpy(q[i : i + 3], qdot[i : i + 3], g[i : i + 3, i : i + 3],
+                                              g_dot[i : i + 3, i : i + 3], g_ddot[i : i + 3, i : i + 3],
+                                              k[j], kd * m[j], m[j]) for j, i in enumerate((0, 3))])
+
+
+def _hat(w):
+    return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+
+
+def sphere_pair_numpy_timing(rng) -> float:
+    """ns per call of :func:`sphere_pair_numpy`, checked against Theorem 1 by autodiff first (on
+    the tangent space, where the ambient covector is defined)."""
+    import homtrack.general.control as gc
+    from homtrack.general import problems
+
+    pr = problems.PROBLEMS["sphere_pair"]()
+    q = np.concatenate([v / np.linalg.norm(v) for v in rng.normal(size=(2, 3))])
+    qdot = np.concatenate([np.cross(q[i : i + 3], rng.normal(size=3)) for i in (0, 3)])
+    g = scipy.linalg.block_diag(*(np.asarray(hl.SO3().exp(rng.normal(size=3))) for _ in range(2)))
+    Xi = scipy.linalg.block_diag(*(_hat(rng.normal(size=3)) for _ in range(2)))
+    Xi_dot = scipy.linalg.block_diag(*(_hat(rng.normal(size=3)) for _ in range(2)))
+    args = (q, qdot, g, Xi, Xi_dot, (6.0, 3.0), (1.0, 0.5), pr.design.kd)
+    want = np.asarray(gc.tracking_force(pr.space, pr.design, q, qdot, g, Xi, Xi_dot))
+    got = sphere_pair_numpy(*args)
+    P = scipy.linalg.block_diag(*(np.eye(3) - np.outer(q[i : i + 3], q[i : i + 3]) for i in (0, 3)))
+    assert np.allclose(P @ got, P @ want, rtol=1e-10, atol=1e-10), (P @ got, P @ want)
+    number = 5000
+    return statistics.median(timeit.repeat(lambda: sphere_pair_numpy(*args), number=number, repeat=7)) / number * 1e9
 
 
 def _cross(a, b):
@@ -217,13 +253,13 @@ def main() -> None:
     rng = np.random.default_rng(0)
     results = {}
     with tempfile.TemporaryDirectory() as tmp:
-        for system in ("sphere", "so3", "satellite", "quadrotor", "general:heavy_top"):
+        for system in ("sphere", "so3", "satellite", "quadrotor", "general:sphere_pair", "general:heavy_top"):
             export = command.select(system)[0]
             folder = pathlib.Path(tmp) / system.replace(":", "_")
             folder.mkdir()
             results[system] = c_timing(export, folder, reps=20_000 if system.startswith("general") else 200_000)
             print(system, results[system], flush=True)
-    for system in ("quadrotor", "general:heavy_top"):
+    for system in ("quadrotor", "general:sphere_pair", "general:heavy_top"):
         results[system].update(from_python(command.select(system)[0]))
     q = rng.normal(size=3)
     q /= np.linalg.norm(q)
@@ -250,6 +286,7 @@ def main() -> None:
     want = np.asarray(hl.tracker.step(hl.SO3(), nv.SO3Trace(), R, xi, (np.eye(3), xi, xi), I, D))
     assert np.allclose(so3_torque_numpy(R, xi, np.eye(3), xi, xi, I, D, K), want, rtol=1e-12, atol=1e-12)
     results["quadrotor"]["ns_per_call_numpy_formula"] = quadrotor_numpy_timing(rng)
+    results["general:sphere_pair"]["ns_per_call_numpy_formula"] = sphere_pair_numpy_timing(rng)
     results["so3"]["ns_per_call_numpy_formula"] = statistics.median(timeit.repeat(
         lambda: so3_torque_numpy(R, xi, np.eye(3), xi, xi, I, D, K), number=number, repeat=7)) / number * 1e9
     for name, row in results.items():

@@ -4,6 +4,7 @@ trackers' C backend against the JAX one, and the refusals (unsupported primitive
 
 from __future__ import annotations
 
+import functools
 import shutil
 import subprocess
 import textwrap
@@ -344,6 +345,57 @@ def test_lie_tracker_c_backend_equals_jax(stream, rng):
     bad[0, 0] = np.nan
     with pytest.raises(ValueError, match="non-finite input"):
         b(10.0, bad, xi, sample=smp)
+
+
+def _fast_pair(monkeypatch):
+    """The S^2 tracker's fast call through the extension and through ctypes, on one memory block."""
+    step = hs.Tracker(sr.FigureEight(), kp=4.0, kd=3.0, n=2, backend="c").warmup()._native
+    ext = step.fast
+    monkeypatch.setattr(native, "_EXTENSION", [None])
+    slow = native.fast_call(step._step._fn, step._step._address, [step._q, step._qdot], step._time_or_sample,
+                            step._force)
+    return step, ext, slow
+
+
+def test_fast_call_extension_is_the_ctypes_call(monkeypatch, rng):
+    step, ext, slow = _fast_pair(monkeypatch)
+    assert isinstance(ext, functools.partial)  # the extension, not the ctypes closure
+    step.started = True
+    step._state_in[:] = np.concatenate([np.eye(3).ravel(), np.zeros(3)])
+    for k in range(200):
+        q = _unit(rng.normal(size=3))
+        v = np.cross(q, rng.normal(size=3))
+        saved = step._state_in.copy()
+        fa = ext(0.01 * k, 0.0, q, v)
+        state_a = step._state_in.copy()
+        step._state_in[:] = saved
+        fb = slow(0.01 * k, 0.0, q, v)
+        assert np.array_equal(fa, fb) and np.array_equal(state_a, step._state_in)
+        assert not np.shares_memory(fa, step._step.memory)
+    q = _unit(rng.normal(size=3))
+    v = np.cross(q, rng.normal(size=3))
+    # whatever the full path must decide, the extension hands back (None), touching nothing
+    declined = [(1.0, 2.0, q, v), (np.nan, 0.0, q, v), (1.0, 0.0, q.astype(np.float32), v), (1.0, 0.0, list(q), v),
+                (1.0, 0.0, q[:2], v), (1.0, 0.0, np.tile(q, (2, 1))[:, 0], v), (1.0, 0.0, q.reshape(3, 1), v),
+                (1.0, 0.0, q.astype(">f8"), v), (1.0, 0.0, q), ("one", 0.0, q, v), (1.0, 0.0, 1.1 * q, v)]
+    state = step._state_in.copy()
+    for args in declined:
+        assert ext(*args) is None, args
+        assert np.array_equal(step._state_in, state)
+
+
+def test_fast_call_falls_back_to_ctypes_with_a_warning(monkeypatch):
+    monkeypatch.setattr(native, "_EXTENSION", [])
+    monkeypatch.setattr(native.sysconfig, "get_paths", lambda: {"include": "/nonexistent"})
+    with pytest.warns(RuntimeWarning, match="Python.h is not in /nonexistent"):
+        assert native.extension() is None
+    a = hs.Tracker(sr.FigureEight(), kp=4.0, kd=3.0, n=2, backend="c")
+    b = hs.Tracker(sr.FigureEight(), kp=4.0, kd=3.0, n=2)
+    q, v = np.array([0.0, 0.6, 0.8]), np.array([0.3, 0.0, 0.0])
+    for t in (0.0, 0.1, 0.2):
+        fa, fb = a(t, q, v), b(t, q, v)
+        assert np.abs(fa - fb).max() <= TOL * max(1.0, np.abs(fb).max())
+    assert not isinstance(a._native.fast, functools.partial)
 
 
 def test_no_compiler_is_a_clear_error(monkeypatch, tmp_path):

@@ -9,7 +9,18 @@ allocated once and passes their addresses, so it costs a few microseconds.
 from __future__ import annotations
 
 import ctypes
+import functools
+import hashlib
+import importlib.machinery
+import importlib.util
+import os
+import pathlib
+import subprocess
+import sys
+import sysconfig
+import tempfile
 import threading
+import warnings
 
 import numpy as np
 
@@ -96,7 +107,18 @@ def fast_call(fn, address: int, views: list[np.ndarray], t_view: np.ndarray | No
     """The C backend's common call as one short function: ``(t, t_last, *arrays) -> output``, or
     ``None`` where the arrays are not float64 of the views' shapes, or time went back or is
     not finite; the caller then takes its full path, which raises the right error. Microseconds
-    count here: a control loop at kHz spends its budget on Python lines."""
+    count here: a control loop at kHz spends its budget on Python lines, so the call goes through
+    a small CPython extension (``fastcall.c``, built once with the C compiler) and through
+    ctypes only where that cannot be built."""
+    ext = extension()
+    if ext is not None:
+        memory = _base(output)
+        spec = [ctypes.cast(fn, ctypes.c_void_p).value, -1 if t_view is None else _offset(memory, t_view),
+                _offset(memory, output), output.size, len(views)]
+        for v in views:
+            spec += [_offset(memory, v), v.size, v.ndim, *v.shape]
+        spec = np.array(spec, dtype=np.int64)
+        return functools.partial(ext.call, spec, memory)
     shapes = [v.shape for v in views]
     f64 = np.dtype(np.float64)
 
@@ -114,3 +136,60 @@ def fast_call(fn, address: int, views: list[np.ndarray], t_view: np.ndarray | No
         return output.copy()
 
     return call
+
+
+def _base(view: np.ndarray) -> np.ndarray:
+    while view.base is not None:
+        view = view.base
+    return view
+
+
+def _offset(memory: np.ndarray, view: np.ndarray) -> int:
+    if view.dtype != np.float64 or not view.flags.c_contiguous or _base(view) is not memory:
+        raise ValueError("fast_call's views must be contiguous float64 views of one export's memory block")
+    return (view.ctypes.data - memory.ctypes.data) // 8
+
+
+_EXTENSION: list = []  # [module or None] once built or found unbuildable
+
+
+def extension():
+    """The ``homtrack_fastcall`` CPython extension (built into the cache at first use), or
+    ``None``, with a warning saying why, where there are no Python headers or the build fails."""
+    with _LOCK:
+        if not _EXTENSION:
+            module, why = _build_extension()
+            if module is None:
+                warnings.warn(f"the C trackers' calls go through ctypes, a few microseconds slower: {why}",
+                              RuntimeWarning, stacklevel=3)
+            _EXTENSION.append(module)
+        return _EXTENSION[0]
+
+
+def _build_extension():
+    source = (pathlib.Path(__file__).parent / "fastcall.c").read_text()
+    include = sysconfig.get_paths()["include"]
+    if not os.path.exists(os.path.join(include, "Python.h")):
+        return None, f"Python.h is not in {include} (install the Python development headers)"
+    try:
+        cc = build.compiler()
+    except RuntimeError as e:
+        return None, str(e)
+    key = hashlib.sha256(repr((source, sys.version, np.__version__, cc)).encode()).hexdigest()[:24]
+    path = build.cache_dir() / f"fastcall_{key}{sysconfig.get_config_var('EXT_SUFFIX')}"
+    if not path.exists():
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory(dir=path.parent) as tmp:
+            (pathlib.Path(tmp) / "fastcall.c").write_text(source)
+            out = pathlib.Path(tmp) / path.name
+            cmd = [cc, "-O2", "-Wall", "-fPIC", "-shared", "-I", include, "-I", np.get_include(),
+                   str(pathlib.Path(tmp) / "fastcall.c"), "-o", str(out)]
+            run = subprocess.run(cmd, capture_output=True, text=True)
+            if run.returncode != 0:
+                return None, f"the C compiler failed on fastcall.c ({' '.join(cmd)}):\n{run.stderr}"
+            os.replace(out, path)
+    loader = importlib.machinery.ExtensionFileLoader("homtrack_fastcall", str(path))
+    spec = importlib.util.spec_from_file_location("homtrack_fastcall", str(path), loader=loader)
+    module = importlib.util.module_from_spec(spec)
+    loader.exec_module(module)
+    return module, None
