@@ -68,6 +68,34 @@ def _random_state(sp, rng):
     return q, qdot
 
 
+BLOCKS = {"S2": ((0, 3, True),), "V2R4": ((0, 4, True),), "H2": ((0, 3, False),),
+          "S2xS2": ((0, 3, True), (3, 6, True)), "R3xS2": ((0, 4, False), (4, 7, True)), "SO3": ((0, 3, True),)}
+
+
+@pytest.mark.parametrize("name", list(BLOCKS))
+def test_group_inverse_by_blocks_is_the_inverse(rng, name):
+    sp = space(name)
+    assert sp.inverse_blocks == BLOCKS[name]
+    for scale in (0.0, 1e-8, 0.6, 3.0):
+        m = sp.basis.shape[0]
+        g = expm(sp.algebra(jnp.asarray(scale * rng.standard_normal(m))))
+        g, g_inv = np.asarray(g), np.asarray(sp.group_inverse(g))
+        cond = np.linalg.cond(g)  # large for boosts on H^2; expm is orthogonal to ~1e-13, no better
+        assert np.abs(g_inv @ g - np.eye(len(g))).max() <= 1e-12 * cond
+        assert np.abs(g_inv - np.linalg.inv(g)).max() <= 1e-12 * cond * np.abs(g_inv).max()
+
+
+def test_inverse_blocks_merge_what_the_basis_couples():
+    B = np.zeros((2, 4, 4))
+    B[0, 0, 2], B[0, 2, 0] = 1.0, -1.0  # couples 0 and 2 across 1: one block [0, 3)
+    B[1, 3, 3] = 1.0  # a scaling: not skew
+    from homtrack.general.space import _inverse_blocks
+
+    assert _inverse_blocks(B) == ((0, 3, True), (3, 4, False))
+    B[1, 3, 3], B[1, 1, 3] = 0.0, 1.0  # now 1 and 3 couple too, not skew: one block
+    assert _inverse_blocks(B) == ((0, 4, False),)
+
+
 @pytest.mark.parametrize("n", fast_first([1, 2, 3]))
 def test_theorem1_reduces_to_corollary1_on_spheres(rng, n):
     sp = space(f"S{n}")

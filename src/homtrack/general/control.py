@@ -37,14 +37,16 @@ class TrackingDesign:
         return self.kd * space.metric(q) if self.dissipation is None else self.dissipation(q)
 
 
-def inverse_lift_jet(g_d: Array, Xi: Array, Xi_dot: Array) -> tuple[Array, Array, Array]:
+def inverse_lift_jet(g_d: Array, Xi: Array, Xi_dot: Array, *,
+                     inverse: Callable[[Array], Array] = linalg.inv) -> tuple[Array, Array, Array]:
     """``(A0, A1, A2)``, each ``(d, d)``, with ``g_d(r)^-1 = A0 + r A1 + r^2 A2`` to second order for
     the lift with 2-jet ``(g_d, g_d Xi, g_d (Xi^2 + Xi_dot))``: ``A0 = g_d^-1``, ``A1 = -Xi g_d^-1``,
     ``A2 = (Xi^2 - Xi_dot) g_d^-1 / 2``. Only this jet enters Theorem 1 (the covariant derivative at
     ``r = 0`` uses two derivatives of ``e^q`` and one of ``X^qdot``), and the polynomial is far
     cheaper to differentiate than a matrix exponential and an inverse. It depends on the lift
-    alone, so a batch loop computes it once per RK stage for all states (the lift table)."""
-    g_inv = linalg.inv(g_d)
+    alone, so a batch loop computes it once per RK stage for all states (the lift table).
+    ``inverse``: the group's inverse (:meth:`HomogeneousSpace.group_inverse` exploits its blocks)."""
+    g_inv = inverse(g_d)
     return g_inv, -Xi @ g_inv, 0.5 * (Xi @ Xi - Xi_dot) @ g_inv
 
 
@@ -55,7 +57,7 @@ def _inverse_curve(jet) -> Callable[[Array], Array]:
 
 def error_state(space: HomogeneousSpace, q, qdot, g_d, Xi, Xi_dot) -> tuple[Array, Array]:
     """``e = Phi(g_d^-1, q)`` (eq. ``error_curve``) and ``e_dot`` for the moving lift."""
-    gd_inv = _inverse_curve(inverse_lift_jet(g_d, Xi, Xi_dot))
+    gd_inv = _inverse_curve(inverse_lift_jet(g_d, Xi, Xi_dot, inverse=space.group_inverse))
     curve = lambda r: space.action(gd_inv(r), q + r * qdot)  # noqa: E731
     return jax.jvp(curve, (jnp.zeros(()),), (jnp.ones(()),))
 
@@ -70,7 +72,8 @@ def tracking_force(space: HomogeneousSpace, design: TrackingDesign, q, qdot, g_d
     defined up to the annihilator of ``T_q Q``; ``space.sharp(q, f)`` is the acceleration it asks for.
     The lift ``g_d (d, d)`` enters through its 2-jet (:func:`inverse_lift_jet`).
     """
-    return tracking_force_from_jet(space, design, q, qdot, inverse_lift_jet(g_d, Xi, Xi_dot))
+    jet = inverse_lift_jet(g_d, Xi, Xi_dot, inverse=space.group_inverse)
+    return tracking_force_from_jet(space, design, q, qdot, jet)
 
 
 def tracking_force_from_jet(space: HomogeneousSpace, design: TrackingDesign, q, qdot, jet, *,
@@ -113,7 +116,7 @@ def error_dynamics(space: HomogeneousSpace, design: TrackingDesign, e: Array, e_
 
 # --- the general horizontal lift (Proposition 2 with a fiber correction, Remark 3) -----------
 def _horizontal_coeffs(space: HomogeneousSpace, g: Array, q_d: Array, qd_dot: Array) -> Array:
-    v = jax.jvp(lambda x: space.action(linalg.inv(g), x), (q_d,), (qd_dot,))[1]
+    v = jax.jvp(lambda x: space.action(space.group_inverse(g), x), (q_d,), (qd_dot,))[1]
     return jnp.asarray(space.complement_action_pinv) @ v
 
 
@@ -136,7 +139,7 @@ def correct_fiber(space: HomogeneousSpace, g: Array, q_d: Array, iterations: int
     pinv = jnp.asarray(space.complement_action_pinv)
 
     def newton(_, g):
-        c = pinv @ (space.action(linalg.inv(g), q_d) - o)
+        c = pinv @ (space.action(space.group_inverse(g), q_d) - o)
         return g @ expm(jnp.einsum("i,ijk->jk", c, Q))
 
     # a loop, not unrolled: the step (an inverse, the action, an exponential) compiles once

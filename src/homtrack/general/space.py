@@ -69,6 +69,29 @@ def expm(X: Array, squarings: int = 10, order: int = 10) -> Array:
     return jax.lax.fori_loop(0, squarings, lambda _, m: m @ m, out)
 
 
+def _inverse_blocks(basis: np.ndarray) -> tuple[tuple[int, int, bool], ...]:
+    """The finest split of ``0..d`` into intervals ``[a, b)`` that no basis matrix couples, each
+    with whether its block of the basis is skew-symmetric. G is block-diagonal in that split
+    (exponentials and products keep it), and a block's group lies in SO(b - a) where its basis is
+    skew."""
+    d = basis.shape[1]
+    coupled = np.any(np.abs(basis) > 0.0, axis=0)
+    coupled = coupled | coupled.T
+    blocks, a, reach = [], 0, 0
+    for i in range(d):
+        reach = max(reach, i, int(np.flatnonzero(coupled[i]).max(initial=i)))
+        if reach == i:
+            B = basis[:, a : i + 1, a : i + 1]
+            blocks.append((a, i + 1, bool(np.allclose(B, -np.swapaxes(B, 1, 2), rtol=0.0, atol=1e-14))))
+            a = i + 1
+    return tuple(blocks)
+
+
+def _block_inverse(g: Array, a: int, b: int, orthogonal: bool) -> Array:
+    block = g[a:b, a:b]
+    return block.T if orthogonal else linalg.inv(block)
+
+
 @dataclasses.dataclass(frozen=True, eq=False)
 class HomogeneousSpace:
     """A user-defined homogeneous Riemannian manifold; hashable by identity (a static jit argument).
@@ -94,12 +117,14 @@ class HomogeneousSpace:
     complement_action_pinv: np.ndarray = dataclasses.field(init=False, repr=False)
     metric_inverse: np.ndarray | None = dataclasses.field(init=False, repr=False)
     metric_spd: bool = dataclasses.field(init=False, repr=False)
+    inverse_blocks: tuple = dataclasses.field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         basis = np.asarray(self.basis, dtype=float)
         if basis.ndim != 3 or basis.shape[1] != basis.shape[2]:
             raise ValueError(f"{self.name}: basis must have shape (m, d, d), got {basis.shape}")
         object.__setattr__(self, "basis", basis)
+        object.__setattr__(self, "inverse_blocks", _inverse_blocks(basis))
         object.__setattr__(self, "origin", np.asarray(self.origin, dtype=float))
         with user_code(f"{self.name}: the action"):
             if self.complement is None:
@@ -140,6 +165,17 @@ class HomogeneousSpace:
         """``sum_i coeffs_i B_i`` for ``coeffs (*b, m)``."""
         B = jnp.asarray(self.basis if basis is None else basis)
         return jnp.einsum("...i,ijk->...jk", coeffs, B)
+
+    def group_inverse(self, g: Array) -> Array:
+        """``g^-1`` for ``g (d, d)`` in G, block by block (:attr:`inverse_blocks`): a transpose
+        where the block's group is orthogonal, else Gauss-Jordan elimination with partial
+        pivoting. (A pivoted elimination's symbolic row swaps cost O(d^4) in generated C.)"""
+        if len(self.inverse_blocks) == 1:
+            return _block_inverse(g, *self.inverse_blocks[0])
+        d = self.group_size
+        rows = [jnp.concatenate([jnp.zeros((b - a, a)), _block_inverse(g, a, b, orth), jnp.zeros((b - a, d - b))],
+                                axis=1) for a, b, orth in self.inverse_blocks]
+        return jnp.concatenate(rows, axis=0)
 
     def group_exp(self, X: Array) -> Array:
         return expm(X)
