@@ -386,3 +386,44 @@ def test_the_thrust_direction_error_is_accurate_at_tiny_and_large_angles():
     z = np.zeros((1, len(angles), 3))
     out = Q.QuadrotorRollout(t=np.zeros(1), x=z, v=z, R=R[None], Omega=z, x_d=np.zeros((1, 3)), R_d=Rd[None])
     np.testing.assert_allclose(np.asarray(out.thrust_direction_error)[0], angles, rtol=1e-9, atol=1e-15)
+
+
+@pytest.mark.slow
+def test_a_motor_lag_tends_to_instant_rotors_at_first_order_and_applies_to_rotors_only():
+    from homtrack import study as V
+
+    system = _study_system()
+    # a short horizon: a recovery from upside down amplifies any difference over seconds
+    settings = V.Settings(t_final=0.25, dt=5e-4, chunk=64)
+    state = system.sample(jax.random.key(7), 8, 1.0)
+    instant = system.run("homtrack", settings, state)["final_error"]
+    gaps = [np.abs(system.run("homtrack", settings, state, perturbations=V.Perturbations(motor_lag=tau))["final_error"]
+                   - instant).max() for tau in (2e-3, 1e-3, 5e-4)]
+    # the lagged thrust differs from the command by O(tau), and so does the flight
+    ratios = np.array(gaps[:-1]) / np.array(gaps[1:])
+    assert gaps[-1] > 0 and np.all((ratios > 1.7) & (ratios < 2.3)), (gaps, ratios)
+    with pytest.raises(ValueError, match="motor_lag must be finite and >= 0"):
+        V.Perturbations(motor_lag=-0.01)
+    from homtrack.study.systems import SYSTEMS
+
+    other = SYSTEMS["so3"]()
+    with pytest.raises(ValueError, match="motor_lag applies to a system with rotors"):
+        other.run("homtrack", settings, other.sample(jax.random.key(0), 2, 1.0),
+                  perturbations=V.Perturbations(motor_lag=0.03))
+
+
+@pytest.mark.slow
+def test_the_studys_position_extremes_are_the_maxima_over_simulates_samples():
+    from homtrack import study as V
+
+    system = _study_system()
+    settings = V.Settings(t_final=3.0, dt=1e-2, chunk=64)
+    (x, R), xi = system.sample(jax.random.key(3), 4, 1.0)
+    metrics = V.run_cell(system, "homtrack", settings, ((x, R), xi), progress=False)
+    out = Q.simulate(Q.Circle(), x, xi[:, :3], R, xi[:, 3:], gains=system.gains["homtrack"], t_final=3.0, dt=1e-2)
+    np.testing.assert_allclose(metrics["max_position_error"], np.max(np.asarray(out.position_error), axis=0), rtol=1e-9)
+    below = np.maximum(np.asarray(out.x_d)[:, None, 2] - np.asarray(out.x)[..., 2], 0.0).max(axis=0)
+    np.testing.assert_allclose(metrics["max_height_below_reference"], below, rtol=1e-9, atol=1e-12)
+    assert np.all(metrics["max_position_error"] >= np.asarray(out.position_error)[0])
+    cell = V.summarise(metrics, settings)["extremes"]
+    assert cell["position_error"]["max"] == pytest.approx(float(np.max(metrics["max_position_error"])))

@@ -142,6 +142,9 @@ def _study_options(p: argparse.ArgumentParser, *, sweepable: bool, num: int = 10
                    help="measurement noise std per coordinate on configuration (re-projected) and velocity, per sample")
     p.add_argument("--disturbance", default=None,
                    help="a constant unknown force/torque of this size, in a seeded direction per state")
+    p.add_argument("--motor-lag", dest="motor_lag", default=None,
+                   help="rotors follow their thrust command as a first-order lag of this time constant (s); "
+                   "systems with rotors only (quadrotor)")
     p.add_argument("--shard-size", dest="shard_size", type=int, default=4096,
                    help="states per shard: the unit of work, of checkpoints and of the random draws (the states of a "
                    "seed depend on it, not on where the shards run)")
@@ -307,7 +310,7 @@ def _warn_horizon(args, settings, perturbations, gains: list[tuple[float, float]
 
 def _perturbation_values(args) -> dict[str, list[float]]:
     given = {}
-    for name in ("control_rate", "delay", "mismatch", "saturation", "noise", "disturbance"):
+    for name in ("control_rate", "delay", "mismatch", "saturation", "noise", "disturbance", "motor_lag"):
         text = getattr(args, name)
         if text is not None:
             given[name] = list(_floats(text, f"--{name.replace('_', '-')}"))
@@ -412,6 +415,9 @@ def _verify(args, staged=None) -> int:
     if perturbations.active:
         print()
         print(verify.practical_table(result))
+    if verify.extremes_table(result):
+        print()
+        print(verify.extremes_table(result))
     print(f"predicted decay rate (slowest linearised mode) {result['predicted_decay_rate']:.3f} 1/s")
     print(f"wrote {args.out}/report.md, report.json, figures and replay files")
     paper = [cell for key, cell in result["cells"].items() if key.startswith("homtrack@")]

@@ -18,12 +18,12 @@ from homtrack.study.engine import reduce_plan, replay, study, sweep
 from homtrack.study.grid import markdown_sweep, sweep_gains
 from homtrack.study.metrics import OUTCOMES, Settings, classify, clopper_pearson, decay_rate, settled, summarise
 from homtrack.study.perturbations import Perturbations
-from homtrack.study.report import markdown_report, markdown_table, practical_table
+from homtrack.study.report import extremes_table, markdown_report, markdown_table, practical_table
 from homtrack.study.shards import SHARD_SIZE, Checkpoint, Plan, run_plans
 from homtrack.study.systems import SYSTEMS, GroupSystem, SphereSystem, System
 
 __all__ = [
     "study", "sweep", "sweep_gains", "markdown_sweep", "replay", "run_cell", "reduce_plan", "Plan", "Checkpoint",
     "run_plans", "SHARD_SIZE", "Settings", "Perturbations", "OUTCOMES", "classify", "settled", "clopper_pearson", "decay_rate",
-    "summarise", "markdown_table", "markdown_report", "practical_table", "SYSTEMS", "System", "SphereSystem", "GroupSystem",
+    "summarise", "markdown_table", "markdown_report", "practical_table", "extremes_table", "SYSTEMS", "System", "SphereSystem", "GroupSystem",
 ]

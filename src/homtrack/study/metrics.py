@@ -83,14 +83,19 @@ def modal_norm(e: jax.Array, e_dot: jax.Array, form: tuple[float, float]) -> jax
 TAIL = 0.1  # the ultimate bound is the largest error over this last fraction of the horizon
 
 
-def start_metrics(like: jax.Array) -> tuple:
+def start_metrics(like: jax.Array, extremes: dict | None = None) -> tuple:
+    """The metrics' carry: ten per-state arrays, and the running maxima of a system's
+    ``extremes`` (``{name: (N,)}``, see :func:`track`), here their values at ``t = 0``."""
     zeros = jnp.zeros_like(like)
-    return (zeros,) * 9 + (jnp.full_like(like, jnp.inf),)
+    return (zeros,) * 9 + (jnp.full_like(like, jnp.inf), dict(extremes or {}))
 
 
-def track(carry_metrics, t, err, verr, z, effort, settings: Settings, saturated=False):
+def track(carry_metrics, t, err, verr, z, effort, settings: Settings, saturated=False, extremes=None):
     """Update the per-state metrics with the errors at time ``t`` (``z``: :func:`modal_norm`),
-    the effort applied over the step from ``t`` and whether the actuators saturated there."""
+    the effort applied over the step from ``t``, whether the actuators saturated there, and a
+    system's ``extremes`` at ``t`` (``{name: value}``, e.g. the quadrotor's position error):
+    their maxima over time are reported as ``max_<name>`` (a non-finite value as ``inf``)."""
+    *carry_metrics, peaks = carry_metrics
     last_bad, peak, t_hi, t_lo, ult, ult_v, unsettled, sat_steps, effort_sum, t_div = carry_metrics
     # the first time the velocity error passed the divergence threshold: a state that runs off
     # and then overflows to NaN diverged, it did not hit a singularity
@@ -110,24 +115,26 @@ def track(carry_metrics, t, err, verr, z, effort, settings: Settings, saturated=
     unsettled = jnp.where(out, t, unsettled)
     sat_steps = sat_steps + jnp.asarray(saturated, err.dtype)
     effort_sum = effort_sum + effort
-    return last_bad, peak, t_hi, t_lo, ult, ult_v, unsettled, sat_steps, effort_sum, t_div
+    peaks = {k: jnp.maximum(v, jnp.where(jnp.isnan(extremes[k]), jnp.inf, extremes[k])) for k, v in peaks.items()}
+    return last_bad, peak, t_hi, t_lo, ult, ult_v, unsettled, sat_steps, effort_sum, t_div, peaks
 
 
 def scan_with_metrics(step, state, errors, settings: Settings, xs):
     """Run ``step((*state, metrics), x)`` over ``xs`` (one entry per step) from
     ``state = (.., config, velocity)``, the metrics starting from the errors at t = 0; return
     the per-state metrics at the horizon."""
-    err0, verr0, z0 = errors(0.0, *state[-2:])
+    err0, verr0, z0, *extremes = errors(0.0, *state[-2:])
+    extremes = extremes[0] if extremes else None
     zeros = jnp.zeros_like(err0)
-    metrics = track(start_metrics(err0), 0.0, err0, verr0, z0, zeros, settings)
+    metrics = track(start_metrics(err0, extremes), 0.0, err0, verr0, z0, zeros, settings, extremes=extremes)
     final, _ = jax.lax.scan(step, (*state, metrics), xs)
-    err, verr, _ = errors(settings.num_steps * settings.dt, *final[-3:-1])
+    err, verr, *_ = errors(settings.num_steps * settings.dt, *final[-3:-1])
     return metrics_out(final[-1], err, verr, settings) | {"initial_error": err0}
 
 
 def metrics_out(metrics, err, verr, settings: Settings):
-    last_bad, peak, t_hi, t_lo, ult, ult_v, unsettled, sat_steps, effort_sum, t_div = metrics
-    return {"time_to_diverge": t_div, "final_error": err, "final_velocity_error": verr, "time_to_converge": last_bad,
+    last_bad, peak, t_hi, t_lo, ult, ult_v, unsettled, sat_steps, effort_sum, t_div, peaks = metrics
+    return {f"max_{k}": v for k, v in peaks.items()} | {"time_to_diverge": t_div, "final_error": err, "final_velocity_error": verr, "time_to_converge": last_bad,
             "peak_effort": peak, "t_band_enter": t_hi, "t_band_exit": t_lo, "ultimate_error": ult,
             "ultimate_velocity_error": ult_v, "time_to_settle": unsettled,
             "saturation_duty": sat_steps / settings.num_steps, "mean_effort": effort_sum / settings.num_steps}
@@ -192,7 +199,14 @@ def summarise(metrics: dict[str, np.ndarray], settings: Settings) -> dict:
                         if np.isfinite(metrics["peak_effort"]).any() else float("nan")},
         "decay_rate_median": float(np.nanmedian(rate)) if np.isfinite(rate).any() else float("nan"),
         "decay_rate_states": int(np.isfinite(rate).sum()),
+        "extremes": {k[len("max_"):]: _quantiles(np.where(np.isnan(v), np.inf, v)) for k, v in sorted(metrics.items())
+                     if k.startswith("max_")},
     } | _practical(metrics, outcome, settings)
+
+
+def _quantiles(x: np.ndarray) -> dict:
+    """Median, p95 and max over every state (a diverged state's ``inf`` included)."""
+    return {"median": float(np.quantile(x, 0.5)), "p95": float(np.quantile(x, 0.95)), "max": float(x.max())}
 
 
 def _practical(metrics: dict[str, np.ndarray], outcome: np.ndarray, settings: Settings) -> dict:

@@ -18,6 +18,9 @@ identically to every controller of a study's cell (the same seeded draws for eac
   i.i.d. ``N(0, noise^2)`` per coordinate (rad/s, m/s).
 * ``disturbance``: a constant force or torque of this size, unknown to the controller, in a
   direction drawn per state.
+* ``motor_lag`` (s): rotors reach their commanded thrust as a first-order lag of this time
+  constant, ``T_dot = (T_cmd - T) / motor_lag``, integrated with the plant from hover thrust
+  (systems with rotors only: the quadrotor).
 
 A delay or noise with no ``control_rate`` samples the controller once per plant step (a hold of
 one step ``dt``), since a measurement exists only at the steps.
@@ -50,13 +53,14 @@ class Perturbations:
     saturation_norm: bool = False
     noise: float = 0.0
     disturbance: float = 0.0
+    motor_lag: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("control_rate", "saturation"):
             v = getattr(self, name)
             if v is not None and not (math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be finite and > 0 (or None), got {v}")
-        for name in ("delay", "noise", "disturbance"):
+        for name in ("delay", "noise", "disturbance", "motor_lag"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"{name} must be finite and >= 0, got {v}")
@@ -101,7 +105,8 @@ class Perturbations:
         hold = self.hold_steps(dt)
         return Loop(sampled=hold is not None, lag=self.delay_samples(dt), noisy=self.noise > 0,
                     clipped=self.saturation is not None, clip_norm=self.saturation_norm,
-                    hold=hold or 1, noise=float(self.noise), saturation=float(self.saturation or 0.0))
+                    lagged=self.motor_lag > 0, hold=hold or 1, noise=float(self.noise),
+                    saturation=float(self.saturation or 0.0), motor_lag=float(self.motor_lag))
 
     def disturbances(self, key: Array, num: int, dim: int) -> Array:
         """``(num, dim)`` constant disturbances of size ``disturbance`` in uniform directions."""
@@ -134,16 +139,17 @@ class Perturbations:
                 "noise": jax.random.key_data(jax.random.split(kn, num))}
 
 
-@functools.partial(jax.tree_util.register_dataclass, data_fields=["hold", "noise", "saturation"],
-                   meta_fields=["sampled", "lag", "noisy", "clipped", "clip_norm"])
+@functools.partial(jax.tree_util.register_dataclass, data_fields=["hold", "noise", "saturation", "motor_lag"],
+                   meta_fields=["sampled", "lag", "noisy", "clipped", "clip_norm", "lagged"])
 @dataclasses.dataclass(frozen=True)
 class Loop:
     """:class:`Perturbations` as a compiled rollout sees them (:meth:`Perturbations.loop`), a pytree.
 
     Its structure is static and decides the program: whether the controller is sampled, the delay
     line's length ``lag`` (samples), whether measurements are ``noisy``, whether outputs are
-    ``clipped`` and by their norm (``clip_norm``). Its sizes are traced: the ``hold`` period (plant
-    steps per sample), the ``noise`` level and the ``saturation`` level. So cells that differ only
+    ``clipped`` and by their norm (``clip_norm``), whether rotors lag (``lagged``). Its sizes are
+    traced: the ``hold`` period (plant steps per sample), the ``noise`` level, the ``saturation``
+    level and the ``motor_lag`` time constant. So cells that differ only
     in those sizes, or only in their draws (a mismatch, a disturbance), share one compiled program:
     a sweep of a noise or saturation level compiles once."""
 
@@ -152,9 +158,11 @@ class Loop:
     noisy: bool = False
     clipped: bool = False
     clip_norm: bool = False
+    lagged: bool = False
     hold: int = 1
     noise: float = 0.0
     saturation: float = 0.0
+    motor_lag: float = 0.0
 
     def saturate(self, u: Array, *, norm: bool = False) -> tuple[Array, Array]:
         """``u (..., k)`` clipped, and whether the clip was active ``(...)``: per channel, or by

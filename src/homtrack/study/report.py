@@ -52,6 +52,22 @@ def practical_table(result: dict) -> str:
     return "\n".join(lines)
 
 
+def extremes_table(result: dict) -> str:
+    """The systems' extremes over each flight (the quadrotor's largest position error and
+    height below the reference), median / p95 / max over every state; empty where there are none."""
+    names = sorted({n for cell in result["cells"].values() for n in cell.get("extremes", {})})
+    if not names:
+        return ""
+    lines = ["| controller | speed std | " + " | ".join(f"max {n.replace('_', ' ')} median / p95 / max" for n in names)
+             + " |", "|---|---|" + "---|" * len(names)]
+    for c in result["controllers"]:
+        for s in result["speeds"]:
+            ex = result["cells"][f"{c}@{s:g}"]["extremes"]
+            lines.append(f"| {c} | {s:g} | " + " | ".join(f"{ex[n]['median']:.3g} / {ex[n]['p95']:.3g} / "
+                                                           f"{ex[n]['max']:.3g}" for n in names) + " |")
+    return "\n".join(lines)
+
+
 def _confirmation_sentence(result: dict) -> str:
     steps = next((cell.get("confirmed_at") for cell in result["cells"].values()), None)
     if not steps:
@@ -81,6 +97,7 @@ def markdown_report(result: dict) -> str:
         "",
         *([f"Perturbations: {result['perturbations']}.", "", practical_table(result), ""]
           if any(v not in (None, False, 0.0) for v in result["perturbations"].values()) else []),
+        *([extremes_table(result), ""] if extremes_table(result) else []),
         "Each controller's closed loop linearised at the reference at rest (forward-mode derivatives, in the paper's "
         "error coordinates): the table's linearised rate is its slowest mode; the largest distance of its eigenvalues "
         "from the paper's controller's: " + ", ".join(f"{c} {g:.1e}" for c, g in result["linearisation_gap"].items())

@@ -7,7 +7,7 @@ from __future__ import annotations
 import abc
 import dataclasses
 import functools
-from typing import Any, Callable
+from typing import Any, Callable, ClassVar
 
 import jax
 import jax.numpy as jnp
@@ -26,6 +26,7 @@ class System(abc.ABC):
     """A plant, a reference, gains, and the controllers that may drive it."""
 
     name: str
+    rotors: ClassVar[bool] = False  # whether a motor lag applies (Perturbations.motor_lag)
 
     @property
     @abc.abstractmethod
@@ -131,6 +132,8 @@ class System(abc.ABC):
             if tuple(np.shape(draws[k])) != shape:
                 raise ValueError(f"draws[{k!r}] must have shape {shape}, got {tuple(np.shape(draws[k]))}")
         perturbations.hold_steps(settings.dt)  # dt must divide the control period, the delay be whole samples
+        if perturbations.motor_lag and not self.rotors:
+            raise ValueError(f"motor_lag applies to a system with rotors (quadrotor), not {self.name}")
         out = self._run(controller, settings, perturbations, state, {k: jnp.asarray(v) for k, v in draws.items()})
         return {k: np.asarray(v) for k, v in out.items()}
 
@@ -206,7 +209,8 @@ def _perturbed_scan(loop: Loop, settings: Settings, table, draws, y0, u0, *, con
     For one state ``y = (config, velocity)`` and its ``draw`` (a row of ``draws``):
     ``control(ctx, y) -> (u, saturated)``; ``field(draw) -> (ctx, y, u) -> y_dot``, the true
     plant; ``noisy(y, key) -> y``; ``advance(vector_field, context, y) -> y`` one step;
-    ``measure(ctx, y) -> (err, verr, z)`` the errors against the table row's node ``1.0``;
+    ``measure(ctx, y) -> (err, verr, z)`` the errors against the table row's node ``1.0``, or
+    ``(err, verr, z, extremes)`` with a dict whose maxima are metrics (:func:`track`);
     ``effort(y, u)`` of the step from ``y``. ``y0 (N, ...)``, ``u0 (N, k)`` the held output
     before the first sample; ``errors(t, *y)`` as :func:`_per_state_scan`'s."""
     dt = settings.dt
@@ -221,8 +225,9 @@ def _perturbed_scan(loop: Loop, settings: Settings, table, draws, y0, u0, *, con
         _, actuate, vector_field = actuation(draw)
         u, saturated, memory = actuate(k, context(0.0), y, memory, draw["noise"])
         y_next = advance(vector_field(u), context, y)
-        err, verr, z = measure(context(1.0), y_next)
-        return (draw, memory, *y_next), track(metrics, (k + 1) * dt, err, verr, z, effort(y, u), settings, saturated)
+        err, verr, z, *extremes = measure(context(1.0), y_next)
+        return (draw, memory, *y_next), track(metrics, (k + 1) * dt, err, verr, z, effort(y, u), settings, saturated,
+                                              extremes[0] if extremes else None)
 
     memory = jax.vmap(lambda d, y, u: actuation(d)[0](y, u))(draws, y0, u0)
     return _per_state_scan(step_one, table, (draws, memory, *y0), errors, settings)

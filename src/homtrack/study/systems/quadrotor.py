@@ -6,16 +6,16 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
-from typing import Any
+from typing import Any, ClassVar
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from homtrack.core.integrators import RK4
+from homtrack.core.integrators import RK4, rk_step
 from homtrack.lie.control import errors as group_errors
 from homtrack.lie.groups import SO3
-from homtrack.lie.plant import rkmk_step
+from homtrack.lie.plant import dexpinv_neg, rkmk_step
 from homtrack.quadrotor import GROUP as QUADROTOR_GROUP
 from homtrack.quadrotor import (CascadeGains, Circle, LeeGains, Quadrotor, TiltGains, cascade_wrench, flat_state,
                                 lee_wrench, tilt_prioritized_wrench)
@@ -56,6 +56,7 @@ class QuadrotorSystem(System):
     lee_gains: LeeGains = LeeGains()
     position_spread: float = 0.5
     name: str = "quadrotor"
+    rotors: ClassVar[bool] = True
 
     @property
     def controllers(self):
@@ -148,36 +149,69 @@ class QuadrotorSystem(System):
 @functools.partial(jax.jit, static_argnames=("system", "controller", "settings", "quad"))
 def _quadrotor_run(system: QuadrotorSystem, controller, settings: Settings, loop: Loop,
                    quad: Quadrotor, table, g0, xi0, draws):
+    """The study's rollout. Under a motor lag the state is ``(T, g, xi)``, with the rotors'
+    thrust ``T (4,)`` first (the metrics read the last two), ``T_dot = (clip(T_cmd) - T) /
+    motor_lag``, integrated with the rigid body (RKMK4 on its chart, RK4 on ``T``) from hover
+    thrust; otherwise the state is ``(g, xi)`` and the rotors give the command at once."""
     ref, dt = system.reference, settings.dt
     thrusts = system._thrusts(controller, quad)
     lo, hi = quad.thrust_limits
     J = jnp.asarray(quad.J)
 
     def control(ctx, y):
-        T = thrusts(*y, ctx)
+        T = thrusts(y[-2], y[-1], ctx)
         return T, jnp.any((T <= lo + 1e-9 * hi) | (T >= hi * (1.0 - 1e-9)))
 
     def field(draw):
         scale = draw["model"]
-        return lambda c, s, T: quad.acceleration(*s, T, mass=quad.mass * scale[0], J=J * scale[1:],
-                                                 disturbance=draw["disturbance"])
+
+        def acceleration(s, T):
+            return quad.acceleration(s[-2], s[-1], T, mass=quad.mass * scale[0], J=J * scale[1:],
+                                     disturbance=draw["disturbance"])
+
+        if not loop.lagged:
+            return lambda c, s, T: acceleration(s, T)
+        return lambda c, s, T: ((jnp.clip(T, lo, hi) - s[0]) / loop.motor_lag, acceleration(s, s[0]))
 
     form = system.rate_form
 
-    def errors_at(jets, g, xi):
+    def errors_at(jets, *y):
+        g, xi = y[-2:]
         flat = flat_state(system.quad, jets)
         g_d, xi_d = (jets[0][0], flat["R"]), jnp.concatenate([jets[0][1], flat["Omega"]])
         e, xi_e = group_errors(QUADROTOR_GROUP, g, xi, g_d, xi_d)
         log_e = QUADROTOR_GROUP.log(e)
         err = jnp.linalg.norm(log_e, axis=-1)
         verr = jnp.linalg.norm(xi_e, axis=-1)
+        # the largest position error and height below the reference over the flight are metrics
+        away = {"position_error": jnp.linalg.norm(g[0] - jets[0][0], axis=-1), "height_below_reference":
+                jnp.maximum(jets[0][0][..., 2] - g[0][..., 2], 0.0)}
         # off to infinity in R^3 counts as divergence, like a runaway speed
-        return err, jnp.maximum(verr, jnp.where(err > settings.diverge, err, 0.0)), modal_norm(log_e, xi_e, form)
+        return (err, jnp.maximum(verr, jnp.where(err > settings.diverge, err, 0.0)), modal_norm(log_e, xi_e, form),
+                away)
 
     def advance(vector_field, context, y):
-        return rkmk_step(RK4, QUADROTOR_GROUP, lambda c, a, b: vector_field(c, (a, b)), context, *y, dt)
+        if not loop.lagged:
+            return rkmk_step(RK4, QUADROTOR_GROUP, lambda c, a, b: vector_field(c, (a, b)), context, *y, dt)
+        T, g, xi = y
 
-    return _perturbed_scan(loop, settings, table, draws, (g0, xi0), jnp.zeros(xi0.shape[:-1] + (4,)),
-                           control=control, field=field, noisy=lambda y, key: system.measure(y, key, loop.noise),
+        def chart(c, z):  # rkmk_step's chart u -> g exp(u), with the rotors alongside
+            Tz, u, v = z
+            T_dot, acc = vector_field(c, (Tz, QUADROTOR_GROUP.retract(g, u), v))
+            return T_dot, dexpinv_neg(QUADROTOR_GROUP, u, v), acc
+
+        T1, u1, xi1 = rk_step(RK4, chart, context, (T, jnp.zeros_like(xi), xi), dt)
+        return T1, QUADROTOR_GROUP.retract(g, u1), xi1
+
+    y0 = (g0, xi0)
+    if loop.lagged:
+        hover = np.linalg.inv(quad.allocation())[:, 0] * quad.mass * quad.gravity
+        y0 = (jnp.broadcast_to(jnp.asarray(hover), xi0.shape[:-1] + (4,)), g0, xi0)
+
+    def noisy(y, key):
+        return (*y[:-2], *system.measure(y[-2:], key, loop.noise))
+
+    return _perturbed_scan(loop, settings, table, draws, y0, jnp.zeros(xi0.shape[:-1] + (4,)),
+                           control=control, field=field, noisy=noisy,
                            advance=advance, measure=lambda ctx, y: errors_at(ctx, *y),
-                           effort=lambda y, u: jnp.linalg.norm(u, axis=-1), errors=lambda t, g, xi: errors_at(ref(t), g, xi))
+                           effort=lambda y, u: jnp.linalg.norm(u, axis=-1), errors=lambda t, *y: errors_at(ref(t), *y))
