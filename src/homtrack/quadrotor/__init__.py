@@ -77,12 +77,16 @@ from homtrack.quadrotor.control import (
     YAW_GATE,
     CascadeGains,
     LeeGains,
+    RateGains,
     TiltGains,
     _outer_loop,
     _shortest_arc,
     _smoothstep,
+    cascade_rates,
     cascade_wrench,
     lee_wrench,
+    rate_loop_torque,
+    rate_mode_wrench,
     thrust_direction_force,
     tilt_prioritized_wrench,
 )
@@ -90,4 +94,5 @@ from homtrack.quadrotor.closed_loop import QuadrotorRollout, _field, _run_chunk,
 
 __all__ = ["Quadrotor", "hummingbird", "FlatReference", "Hover", "Circle", "Loop", "flat_state", "CascadeGains",
            "LeeGains", "TiltGains", "thrust_direction_force", "cascade_wrench", "lee_wrench", "tilt_prioritized_wrench",
-           "simulate", "random_states", "QuadrotorRollout", "GROUP", "MIXERS"]
+           "simulate", "random_states", "QuadrotorRollout", "GROUP", "MIXERS", "RateGains", "cascade_rates",
+           "rate_loop_torque", "rate_mode_wrench"]

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import jax
 import jax.numpy as jnp
 
 from homtrack.core.shapes import Array
@@ -182,5 +183,82 @@ def tilt_prioritized_wrench(quad: Quadrotor, gains: TiltGains, g, xi: Array, jet
     return f, M
 
 
+@dataclasses.dataclass(frozen=True)
+class RateGains:
+    """Gains of :func:`cascade_rates` and the modelled rate loop of :func:`rate_loop_torque`:
+    position ``kx, kv`` as in :class:`CascadeGains`; the thrust direction's first-order loop
+    ``k_tilt`` (1/s) and the yaw's ``k_yaw`` (1/s); the rate loop's gains ``k_rate`` per body axis
+    (1/s), and whether it feeds the setpoint's derivative forward (``feedforward``).
+
+    With the feedforward the linearisation at hover has the double tilt pole ``-k_tilt = -k_rate``
+    (the defaults: -23.32, half Lee's ``kOmega``, beside Lee's -23.32 +- 0.42j) and the cascade's
+    double yaw pole -10."""
+
+    kx: tuple[float, float, float] = (6.5, 6.5, 15.0)
+    kv: tuple[float, float, float] = (4.0, 4.0, 9.0)
+    k_tilt: float = 23.32
+    k_yaw: float = 10.0
+    k_rate: tuple[float, float, float] = (23.32, 23.32, 10.0)
+    feedforward: bool = True
+
+
+def _rate_setpoint(quad: Quadrotor, gains: RateGains, x, v, R, jets):
+    """``(f, Omega_sp)``: the thrust, and body rates that move ``b3`` by Corollary 1's first-order
+    (gradient) law on S^2 and yaw by ``phi_dot = -k_yaw sin(phi)``. A function of ``(x, v, R)``
+    and the jets, not of ``Omega``, so its time derivative needs no angular acceleration."""
+    g = (x, R)
+    (F, F1, _), f, b3, _, _ = _outer_loop(quad, gains.kx, gains.kv, g, jnp.concatenate([v, jnp.zeros(3)]), jets)
+    b3c, b3c1, _ = _unit_jets(F, F1, jnp.zeros(3))
+    w_c = jnp.cross(b3c, b3c1)  # the horizontal lift's world angular velocity
+    # e = R_d^T b3 obeys e_dot = k_tilt (e3 - (e . e3) e): the gradient flow of k_tilt (1 - e . e3)
+    b3_dot = jnp.cross(w_c, b3) + gains.k_tilt * (b3c - (b3 @ b3c) * b3)
+    w_perp = jnp.cross(b3, b3_dot)
+    hj = _heading_jets(jets[1])
+    (b1c, b2c), (b1c1, _), _ = _frame_jets((b3, b3_dot, jnp.zeros(3)), (hj[0], hj[1], jnp.zeros(3)))
+    phi = jnp.arctan2(R[:, 0] @ b2c, R[:, 0] @ b1c)
+    w = _smoothstep((jnp.sum(jnp.cross(b3, hj[0]) ** 2) - YAW_GATE[0]) / (YAW_GATE[1] - YAW_GATE[0]))
+    w_par = w * (b1c1 @ b2c - gains.k_yaw * jnp.sin(phi))
+    return f, R.T @ (w_perp + w_par * b3)
+
+
+def cascade_rates(quad: Quadrotor, gains: RateGains, g, xi: Array, jets) -> tuple[Array, Array, Array]:
+    """homtrack's cascade for an autopilot's rate loop: the thrust ``f`` (N), a body-rate setpoint
+    ``Omega_sp (3,)`` (rad/s) and its time derivative ``Omega_sp_dot (3,)`` (rad/s^2) along the
+    closed loop (the vehicle accelerating by ``f``, its attitude turning at ``Omega``; forward mode).
+
+    The thrust direction follows Corollary 1's first-order law on S^2: with ``R_d`` the horizontal
+    lift of the commanded direction ``b3_c``, ``e = R_d^T b3`` obeys ``e_dot = k_tilt (e3 - (e . e3)
+    e)`` once the body rates are the setpoint, a gradient flow on S^2 whose only other equilibrium
+    (``b3 = -b3_c``) is unstable. Yaw obeys ``phi_dot = -k_yaw sin(phi)`` where the heading is
+    defined (the gate of :func:`cascade_wrench`)."""
+    x, R = g
+    v, Om = xi[:3], xi[3:]
+    (xd, vd, ad, jd, sd), (psi, psi1, psi2) = jets
+    f, Om_sp = _rate_setpoint(quad, gains, x, v, R, jets)
+    acc = f / quad.mass * R[:, 2] - quad.gravity * jnp.asarray(E3)
+    zero = jnp.zeros_like(psi)
+    tangent = (v, acc, R @ hat(Om), ((vd, ad, jd, sd, jnp.zeros(3)), (psi1, psi2, zero)))
+    _, Om_sp_dot = jax.jvp(lambda *a: _rate_setpoint(quad, gains, *a)[1], (x, v, R, jets), tangent)
+    return f, Om_sp, Om_sp_dot
+
+
+def rate_loop_torque(quad: Quadrotor, gains: RateGains, Om_sp: Array, Om_sp_dot: Array, Om: Array) -> Array:
+    """The modelled autopilot rate loop: ``M = J (k_rate (Omega_sp - Omega) + Omega_sp_dot) + Omega
+    x J Omega`` (N m), PX4's proportional rate loop with the gyroscopic term and, where
+    ``gains.feedforward``, the setpoint's derivative (without it ``Omega_sp_dot`` is ignored and a
+    moving setpoint is tracked with a lag). PX4's integral and derivative terms act on biases
+    and noise that this model does not have."""
+    J = jnp.asarray(quad.J)
+    ff = Om_sp_dot if gains.feedforward else jnp.zeros(3)
+    return J * (jnp.asarray(gains.k_rate) * (Om_sp - Om) + ff) + jnp.cross(Om, J * Om)
+
+
+def rate_mode_wrench(quad: Quadrotor, gains: RateGains, g, xi: Array, jets) -> tuple[Array, Array]:
+    """:func:`cascade_rates` through :func:`rate_loop_torque`: the wrench ``(f, M)`` the vehicle
+    gets in rate mode (the controller ``"homtrack_rates"``)."""
+    f, Om_sp, Om_sp_dot = cascade_rates(quad, gains, g, xi, jets)
+    return f, rate_loop_torque(quad, gains, Om_sp, Om_sp_dot, xi[3:])
+
+
 CONTROLLERS = {"homtrack": (cascade_wrench, CascadeGains), "lee": (lee_wrench, LeeGains),
-               "tilt": (tilt_prioritized_wrench, TiltGains)}
+               "tilt": (tilt_prioritized_wrench, TiltGains), "homtrack_rates": (rate_mode_wrench, RateGains)}

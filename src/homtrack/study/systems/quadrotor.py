@@ -17,8 +17,8 @@ from homtrack.lie.control import errors as group_errors
 from homtrack.lie.groups import SO3
 from homtrack.lie.plant import dexpinv_neg, rkmk_step
 from homtrack.quadrotor import GROUP as QUADROTOR_GROUP
-from homtrack.quadrotor import (CascadeGains, Circle, LeeGains, Quadrotor, TiltGains, cascade_wrench, flat_state,
-                                lee_wrench, tilt_prioritized_wrench)
+from homtrack.quadrotor import (CascadeGains, Circle, LeeGains, Quadrotor, RateGains, TiltGains, cascade_wrench,
+                                flat_state, lee_wrench, rate_mode_wrench, tilt_prioritized_wrench)
 from homtrack.study.metrics import Settings, modal_norm
 from homtrack.study.perturbations import Loop, Perturbations
 from homtrack.study.systems.base import System, _group_measure, _perturbed_scan, _reference_rows, _rigid_bodies
@@ -29,6 +29,8 @@ QUADROTOR_CONTROLLERS = {
     "lee": "geometric SE(3) controller, rotorpy SE3Control's gains (Lee, Leok & McClamroch 2010)",
     "homtrack_lee_yaw": "the cascade with Lee's attitude gains on its yaw loop too (the same linearisation as lee)",
     "tilt": "tilt-prioritised attitude control, PX4's law (Brescianini & D'Andrea 2018), Lee's linearisation at hover",
+    "homtrack_rates": "the cascade in rate mode: thrust and a body-rate setpoint (Corollary 1's first-order law on S^2) "
+                      "through a modelled rate loop with feedforward",
 }
 
 
@@ -70,7 +72,10 @@ class QuadrotorSystem(System):
         shared = dict(kx=lee.kx, kv=lee.kv, kp=lee.kR, kd=lee.kOmega)
         return {"homtrack": CascadeGains(**shared), "lee": lee,
                 "homtrack_lee_yaw": CascadeGains(**shared, k_psi=lee.kR, k_psi_d=lee.kOmega),
-                "tilt": TiltGains(kx=lee.kx, kv=lee.kv, kR=lee.kR, kOmega=lee.kOmega)}
+                "tilt": TiltGains(kx=lee.kx, kv=lee.kv, kR=lee.kR, kOmega=lee.kOmega),
+                # the tilt loop's double pole at half Lee's kOmega, the cascade's yaw pole
+                "homtrack_rates": RateGains(kx=lee.kx, kv=lee.kv, k_tilt=lee.kOmega / 2, k_yaw=10.0,
+                                            k_rate=(lee.kOmega / 2, lee.kOmega / 2, 10.0))}
 
     def sample(self, key, num, speed):
         """Positions ``x_d(0) + N(0, position_spread^2)`` (m), attitudes uniform on SO(3) (upside
@@ -118,7 +123,8 @@ class QuadrotorSystem(System):
 
     def _thrusts(self, controller, quad):
         gains = self.gains[controller]
-        wrench = {CascadeGains: cascade_wrench, LeeGains: lee_wrench, TiltGains: tilt_prioritized_wrench}[type(gains)]
+        wrench = {CascadeGains: cascade_wrench, LeeGains: lee_wrench, TiltGains: tilt_prioritized_wrench,
+                  RateGains: rate_mode_wrench}[type(gains)]
         return lambda g, xi, jets: quad.mix(*wrench(quad, gains, g, xi, jets))
 
     def closed_loop_field(self, controller):
