@@ -68,3 +68,19 @@ def test_homtrack_flies_rotorpys_multirotor_from_random_attitudes_including_upsi
     # Lee 2010 through the same client and mixer recovers the upside-down one too
     pe, tilt = _fly(RotorpyController(quad_params, "lee"), R0[picks[-1]], Om0[picks[-1]], x0[picks[-1]])
     assert pe[-1] < 0.02 and tilt[-1] < 0.02
+
+
+def test_rotorpys_crazyflie_is_homtracks_crazyflie():
+    from rotorpy.vehicles.crazyflie_params import quad_params
+
+    # rotorpy's Izz breaks the triangle inequality by 1%: homtrack takes the flat plate's Ixx + Iyy
+    with pytest.raises(ValueError, match="triangle inequality"):
+        vehicle_from_params(quad_params)
+    cf = dict(quad_params, Izz=quad_params["Ixx"] + quad_params["Iyy"])
+    assert abs(cf["Izz"] / quad_params["Izz"] - 1) < 0.011
+    quad, ours = vehicle_from_params(cf), Q.crazyflie(mixer="torque_first")
+    np.testing.assert_allclose(quad.rotors, ours.rotors, atol=1e-15)
+    assert quad == dataclasses.replace(ours, rotors=quad.rotors)
+    np.testing.assert_allclose(quad.allocation(), Multirotor(cf).f_to_TM, atol=1e-15)
+    assert quad_params["tau_m"] == Q.CRAZYFLIE_MOTOR_LAG
+    assert 1.9 < ours.max_thrust / (ours.mass * ours.gravity) < 2.0

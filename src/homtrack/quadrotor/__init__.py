@@ -57,7 +57,7 @@ The package holds, from the vehicle up:
 * :mod:`~homtrack.quadrotor.rotorpy`: rotorpy's client (extra ``homtrack[rotorpy]``; not imported here).
 """
 
-from homtrack.quadrotor.plant import E3, GROUP, MIXERS, Quadrotor, hummingbird
+from homtrack.quadrotor.plant import CRAZYFLIE_MOTOR_LAG, E3, GROUP, MIXERS, Quadrotor, crazyflie, hummingbird
 from homtrack.quadrotor.flatness import (
     _EPS,
     Circle,
@@ -95,4 +95,4 @@ from homtrack.quadrotor.closed_loop import QuadrotorRollout, _field, _run_chunk,
 __all__ = ["Quadrotor", "hummingbird", "FlatReference", "Hover", "Circle", "Loop", "flat_state", "CascadeGains",
            "LeeGains", "TiltGains", "thrust_direction_force", "cascade_wrench", "lee_wrench", "tilt_prioritized_wrench",
            "simulate", "random_states", "QuadrotorRollout", "GROUP", "MIXERS", "RateGains", "cascade_rates",
-           "rate_loop_torque", "rate_mode_wrench"]
+           "rate_loop_torque", "rate_mode_wrench", "crazyflie", "CRAZYFLIE_MOTOR_LAG"]

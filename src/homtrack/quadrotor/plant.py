@@ -139,3 +139,21 @@ class Quadrotor:
 def hummingbird() -> Quadrotor:
     """The default :class:`Quadrotor` (AscTec Hummingbird, rotorpy 3.0's parameters)."""
     return Quadrotor()
+
+
+CRAZYFLIE_MOTOR_LAG = 0.072
+"""The Crazyflie's motor time constant (s), rotorpy 3.0's ``tau_m`` (the study's ``--motor-lag``)."""
+
+
+def crazyflie(mixer: str = "tilt_first") -> Quadrotor:
+    """The Bitcraze Crazyflie 2 as rotorpy 3.0 parameterises it (``crazyflie_params``): 30 g,
+    rotors at (+-0.0304, +-0.0304) m, 0-2500 rad/s, so 0.144 N a rotor (thrust-to-weight 1.96);
+    its motor lag is :data:`CRAZYFLIE_MOTOR_LAG`. ``mixer`` as :class:`Quadrotor`'s.
+
+    One change: rotorpy's ``Izz = 2.89e-5`` exceeds ``Ixx + Iyy = 2.86e-5``, which no rigid body
+    does (homtrack refuses it), so ``Izz`` is that sum, the flat plate's limit (1% less)."""
+    a = 0.03040559
+    return Quadrotor(mass=0.03, J=(1.43e-5, 1.43e-5, 2.86e-5),
+                     rotors=tuple((a * sx, a * sy, 0.0) for sx, sy in ((1, 1), (1, -1), (-1, -1), (-1, 1))),
+                     directions=(1.0, -1.0, 1.0, -1.0), k_eta=2.3e-8, k_m=7.8e-10, speed_limits=(0.0, 2500.0),
+                     mixer=mixer)

@@ -20,7 +20,7 @@ import functools
 from typing import Callable
 
 from homtrack.general.problems import PROBLEMS
-from homtrack.quadrotor import Quadrotor
+from homtrack.quadrotor import Quadrotor, crazyflie
 from homtrack.study.systems.base import System
 from homtrack.study.systems.general import GeneralSystem
 from homtrack.study.systems.groups import GROUP_CONTROLLERS, GroupSystem
@@ -43,6 +43,8 @@ SYSTEMS: dict[str, Callable[[], System]] = {
     # the same vehicle with the mixer that keeps roll and pitch, then thrust, and gives up yaw first
     "quadrotor_tilt_first": functools.partial(QuadrotorSystem, quad=Quadrotor(mixer="tilt_first"),
                                               name="quadrotor_tilt_first"),
+    # the Bitcraze Crazyflie 2 (rotorpy's parameters, T/W 1.96) with the tilt-first mixer
+    "quadrotor_crazyflie": functools.partial(QuadrotorSystem, quad=crazyflie(), name="quadrotor_crazyflie"),
     **{f"general:{name}": functools.partial(GeneralSystem, problem=name) for name in PROBLEMS},
 }
 
