@@ -86,3 +86,49 @@ def test_rate_mode_recovers_1000_random_attitudes_and_converges():
     pe, ae = np.asarray(out.position_error[-1]), np.asarray(out.attitude_error[-1])
     assert (np.asarray(R0)[:, 2, 2] < -0.9).sum() > 30
     assert np.all(pe < 1e-6) and np.all(ae < 1e-6), (np.sort(pe)[-3:], np.sort(ae)[-3:])
+
+
+def test_the_thrust_vector_limit_keeps_vertical_priority_and_the_margin(rng):
+    F_max, margin = 10.0, 3.0
+    for _ in range(200):
+        F = rng.normal(size=3) * rng.choice([1.0, 5.0, 20.0])
+        L = np.asarray(Q.limit_thrust_vector(jnp.asarray(F), F_max, margin))
+        if np.linalg.norm(F) <= F_max:
+            np.testing.assert_array_equal(L, F)  # feasible: untouched
+            continue
+        assert np.linalg.norm(L) <= F_max * (1 + 1e-12)
+        assert np.dot(L[:2], F[:2]) >= 0 and abs(L[0] * F[1] - L[1] * F[0]) <= 1e-9 * max(1.0, np.abs(F).max() ** 2)
+        assert abs(L[2]) <= abs(F[2]) + 1e-12
+        # vertical priority: the vertical part is cut only to keep min(|F_xy|, margin) horizontal
+        keep = min(np.linalg.norm(F[:2]), margin)
+        assert abs(L[2]) == pytest.approx(min(abs(F[2]), np.sqrt(F_max**2 - keep**2)), rel=1e-12)
+        assert np.linalg.norm(L[:2]) >= keep * (1 - 1e-12) or np.linalg.norm(L) < F_max * (1 - 1e-9)
+
+
+def test_the_limited_outer_loops_derivatives_are_those_of_the_bounded_force_along_the_flow(rng):
+    """With the limit active, ``F1, F2`` of :func:`_outer_loop` against central differences of the
+    bounded force along the flow (the vehicle accelerating by the bounded thrust, turning at Omega)."""
+    gains = Q.CascadeGains(thrust_limit=(0.3, 0.1))  # 30% of the collective: active on this state
+    x, R = np.array([2.0, -1.0, 0.5]), np.asarray(so3_exp(jnp.asarray([0.4, -0.3, 0.2])))
+    v, Om = np.array([1.0, 0.5, -2.0]), np.array([0.3, -0.5, 0.8])
+    ref, t = Q.Circle(), 0.4
+    out = Q._outer_loop(QUAD, gains.kx, gains.kv, (x, R), np.concatenate([v, Om]), ref(jnp.asarray(t)), gains.thrust_limit)
+    (F, F1, F2), f = out[0], out[1]
+    raw = Q._outer_loop(QUAD, gains.kx, gains.kv, (x, R), np.concatenate([v, Om]), ref(jnp.asarray(t)))[0][0]
+    assert np.linalg.norm(np.asarray(raw)) > 0.3 * QUAD.max_thrust * 1.05  # the limit acts here
+    b3, b3_dot = R[:, 2], np.cross(R @ Om, R[:, 2])
+    acc = f / QUAD.mass * b3 - QUAD.gravity * np.array([0.0, 0.0, 1.0])
+    jerk = ((np.asarray(F1) @ b3 + np.asarray(F) @ b3_dot) * b3 + f * b3_dot) / QUAD.mass
+
+    def bounded(s):  # a path with the flow's 2-jet in (x, v) and its 1-jet in R
+        g = (x + s * v + s * s / 2 * acc + s**3 / 6 * jerk, R @ np.asarray(so3_exp(jnp.asarray(s * Om))))
+        return np.asarray(Q._outer_loop(QUAD, gains.kx, gains.kv, g, np.concatenate([v + s * acc + s * s / 2 * jerk, Om]),
+                                        ref(jnp.asarray(t + s)), gains.thrust_limit)[0][0])
+
+    h = 1e-3
+    b = {k: bounded(k * h) for k in (-2, -1, 0, 1, 2)}
+    d1 = (b[-2] - 8 * b[-1] + 8 * b[1] - b[2]) / (12 * h)
+    d2 = (-b[2] + 16 * b[1] - 30 * b[0] + 16 * b[-1] - b[-2]) / (12 * h * h)
+    np.testing.assert_allclose(np.asarray(F), b[0], rtol=1e-14)
+    np.testing.assert_allclose(np.asarray(F1), d1, rtol=1e-6, atol=1e-6 * np.abs(d1).max())
+    np.testing.assert_allclose(np.asarray(F2), d2, rtol=1e-4, atol=1e-4 * np.abs(d2).max())

@@ -85,6 +85,7 @@ from homtrack.quadrotor.control import (
     cascade_rates,
     cascade_wrench,
     lee_wrench,
+    limit_thrust_vector,
     rate_loop_torque,
     rate_mode_wrench,
     thrust_direction_force,
@@ -95,4 +96,4 @@ from homtrack.quadrotor.closed_loop import QuadrotorRollout, _field, _run_chunk,
 __all__ = ["Quadrotor", "hummingbird", "FlatReference", "Hover", "Circle", "Loop", "flat_state", "CascadeGains",
            "LeeGains", "TiltGains", "thrust_direction_force", "cascade_wrench", "lee_wrench", "tilt_prioritized_wrench",
            "simulate", "random_states", "QuadrotorRollout", "GROUP", "MIXERS", "RateGains", "cascade_rates",
-           "rate_loop_torque", "rate_mode_wrench", "crazyflie", "CRAZYFLIE_MOTOR_LAG"]
+           "rate_loop_torque", "rate_mode_wrench", "crazyflie", "CRAZYFLIE_MOTOR_LAG", "limit_thrust_vector"]

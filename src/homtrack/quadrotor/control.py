@@ -18,7 +18,9 @@ from homtrack.quadrotor.plant import E3, Quadrotor
 class CascadeGains:
     """Gains of :func:`cascade_wrench`: position ``kx, kv`` (1/s^2, 1/s, per axis), the S^2
     thrust-direction loop ``kp, kd`` (Corollary 1 with unit mass: 1/s^2, 1/s) and yaw
-    ``k_psi, k_psi_d`` (1/s^2, 1/s)."""
+    ``k_psi, k_psi_d`` (1/s^2, 1/s). ``thrust_limit``: ``(fraction, margin)`` of the collective
+    thrust for PX4's thrust-vector limit on the outer loop (:func:`limit_thrust_vector`; every
+    controller's gains take it), or ``None``."""
 
     kx: tuple[float, float, float] = (6.5, 6.5, 15.0)
     kv: tuple[float, float, float] = (4.0, 4.0, 9.0)
@@ -26,6 +28,7 @@ class CascadeGains:
     kd: float = 46.64
     k_psi: float = 100.0
     k_psi_d: float = 20.0
+    thrust_limit: tuple[float, float] | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -38,6 +41,7 @@ class LeeGains:
     kv: tuple[float, float, float] = (4.0, 4.0, 9.0)
     kR: float = 544.0
     kOmega: float = 46.64
+    thrust_limit: tuple[float, float] | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -53,6 +57,7 @@ class TiltGains:
     kR: float = 544.0
     kOmega: float = 46.64
     yaw_weight: float = 0.4
+    thrust_limit: tuple[float, float] | None = None
 
 
 def thrust_direction_force(b3: Array, b3_dot: Array, b3c: Array, w_c: Array, w_c_dot: Array,
@@ -66,9 +71,28 @@ def thrust_direction_force(b3: Array, b3_dot: Array, b3c: Array, w_c: Array, w_c
     return -kp * ((b3 @ b3c) * b3 - b3c) + damping + ((z @ b3) * b3 - z)
 
 
-def _outer_loop(quad: Quadrotor, kx, kv, g, xi, jets):
+def limit_thrust_vector(F: Array, F_max: float | Array, margin: float | Array) -> Array:
+    """PX4's thrust-vector limit (``PositionControl::_velocityControl``) on a world force
+    ``F (3,)`` (N, z up): the vertical part first, ``|F_z| <= sqrt(F_max^2 - min(|F_xy|,
+    margin)^2)`` so that ``margin`` (N) of horizontal force is kept, then the horizontal part
+    scaled to ``|F_xy| <= sqrt(F_max^2 - F_z^2)``. The identity wherever ``|F| <= F_max``."""
+    Fxy = F[:2]
+    n2 = Fxy @ Fxy
+    nxy = jnp.sqrt(jnp.where(n2 > 0, n2, 1.0)) * (n2 > 0)
+    keep = jnp.minimum(nxy, margin)
+    z_max = jnp.sqrt(jnp.maximum(F_max**2 - keep**2, 0.0))
+    Fz = jnp.clip(F[2], -z_max, z_max)
+    xy_max = jnp.sqrt(jnp.maximum(F_max**2 - Fz**2, 0.0))
+    scale = jnp.where(nxy > xy_max, xy_max / jnp.where(nxy > xy_max, nxy, 1.0), 1.0)
+    return jnp.concatenate([Fxy * scale, Fz[None]])
+
+
+def _outer_loop(quad: Quadrotor, kx, kv, g, xi, jets, limit=None):
     """The shared position loop: ``F_d`` and its first two derivatives along the closed loop,
-    the thrust ``f = F_d . b3``, and ``b3, b3_dot, omega``."""
+    the thrust ``f = F_d . b3``, and ``b3, b3_dot, omega``. ``limit = (fraction, margin)``
+    bounds ``F_d`` by :func:`limit_thrust_vector` at ``fraction`` of the rotors' collective
+    thrust with ``margin`` of it kept horizontal (PX4's ``MPC_THR_MAX``, ``MPC_THR_XY_MARG``),
+    and differentiates the bounded force (the closed loop flies with it)."""
     (xd, vd, ad, jd, sd), _ = jets
     x, R = g
     v, Om = xi[:3], xi[3:]
@@ -79,14 +103,27 @@ def _outer_loop(quad: Quadrotor, kx, kv, g, xi, jets):
     omega = R @ Om
     b3_dot = jnp.cross(omega, b3)
     ex, ev = x - xd, v - vd
-    F = m * (-kx * ex - kv * ev + ad + g0 * e3)
+    if limit is None:
+        bound = lambda F: F  # noqa: E731
+    else:
+        bound = lambda F: limit_thrust_vector(F, limit[0] * quad.max_thrust, limit[1] * quad.max_thrust)  # noqa: E731
+    F_raw = m * (-kx * ex - kv * ev + ad + g0 * e3)
+    F = bound(F_raw)
     f = F @ b3
     acc = f / m * b3 - g0 * e3
     ev1 = acc - ad
-    F1 = m * (-kx * ev - kv * ev1 + jd)
+    F1_raw = m * (-kx * ev - kv * ev1 + jd)
+    F1 = F1_raw if limit is None else jax.jvp(bound, (F_raw,), (F1_raw,))[1]
     f1 = F1 @ b3 + F @ b3_dot
     ev2 = (f1 * b3 + f * b3_dot) / m - jd
-    F2 = m * (-kx * ev1 - kv * ev2 + sd)
+    F2_raw = m * (-kx * ev1 - kv * ev2 + sd)
+    if limit is None:
+        F2 = F2_raw
+    else:  # the second derivative of bound along F_raw + s F1_raw + s^2 F2_raw / 2
+        def d1(r):
+            return jax.jvp(lambda u: bound(F_raw + u * F1_raw + 0.5 * u * u * F2_raw), (r,), (jnp.ones_like(r),))[1]
+
+        F2 = jax.jvp(d1, (jnp.zeros(()),), (jnp.ones(()),))[1]
     return (F, F1, F2), f, b3, b3_dot, omega
 
 
@@ -102,7 +139,7 @@ def _smoothstep(r: Array) -> Array:
 def cascade_wrench(quad: Quadrotor, gains: CascadeGains, g, xi: Array, jets) -> tuple[Array, Array]:
     """homtrack's cascade (the notes of :mod:`homtrack.quadrotor`): thrust ``f`` (N) and body torque
     ``M (3,)`` (N m) for one state ``g = (x, R)``, ``xi = (v, Omega) (6,)`` and the reference's jets."""
-    (F, F1, F2), f, b3, b3_dot, omega = _outer_loop(quad, gains.kx, gains.kv, g, xi, jets)
+    (F, F1, F2), f, b3, b3_dot, omega = _outer_loop(quad, gains.kx, gains.kv, g, xi, jets, gains.thrust_limit)
     _, R = g
     b3c, b3c1, b3c2 = _unit_jets(F, F1, F2)
     u = thrust_direction_force(b3, b3_dot, b3c, jnp.cross(b3c, b3c1), jnp.cross(b3c, b3c2), gains.kp, gains.kd)
@@ -132,7 +169,7 @@ def lee_wrench(quad: Quadrotor, gains: LeeGains, g, xi: Array, jets) -> tuple[Ar
     ``M = -J (kR e_R + kOmega e_Omega) + Omega x J Omega - J (hat(Omega) R^T R_c Omega_c - R^T R_c
     Omega_c_dot)`` with ``R_c = [b1_c, b3_c x b1_c, b3_c]``, ``b3_c = F_d / |F_d|``, and
     ``Omega_c, Omega_c_dot`` from the closed-form derivatives of ``R_c``."""
-    (F, F1, F2), f, _, _, _ = _outer_loop(quad, gains.kx, gains.kv, g, xi, jets)
+    (F, F1, F2), f, _, _, _ = _outer_loop(quad, gains.kx, gains.kv, g, xi, jets, gains.thrust_limit)
     _, R = g
     b3j = _unit_jets(F, F1, F2)
     Rc, Om_c, Om_c_dot = _attitude_jets(b3j, _heading_jets(jets[1]))
@@ -161,7 +198,7 @@ def tilt_prioritized_wrench(quad: Quadrotor, gains: TiltGains, g, xi: Array, jet
     and a body-rate loop ``M = J (kOmega (Omega_sp - Omega) + E Omega_c_dot - Omega x E Omega_c) +
     Omega x J Omega`` with Lee's feedforward. Within 1e-6 of a half-turn of the thrust axis the
     shortest arc is undefined and the full attitude is used, as PX4 does."""
-    (F, F1, F2), f, b3, _, _ = _outer_loop(quad, gains.kx, gains.kv, g, xi, jets)
+    (F, F1, F2), f, b3, _, _ = _outer_loop(quad, gains.kx, gains.kv, g, xi, jets, gains.thrust_limit)
     _, R = g
     Rc, Om_c, Om_c_dot = _attitude_jets(_unit_jets(F, F1, F2), _heading_jets(jets[1]))
     b3c = Rc[:, 2]
@@ -200,6 +237,7 @@ class RateGains:
     k_yaw: float = 10.0
     k_rate: tuple[float, float, float] = (23.32, 23.32, 10.0)
     feedforward: bool = True
+    thrust_limit: tuple[float, float] | None = None
 
 
 def _rate_setpoint(quad: Quadrotor, gains: RateGains, x, v, R, jets):
@@ -207,7 +245,8 @@ def _rate_setpoint(quad: Quadrotor, gains: RateGains, x, v, R, jets):
     (gradient) law on S^2 and yaw by ``phi_dot = -k_yaw sin(phi)``. A function of ``(x, v, R)``
     and the jets, not of ``Omega``, so its time derivative needs no angular acceleration."""
     g = (x, R)
-    (F, F1, _), f, b3, _, _ = _outer_loop(quad, gains.kx, gains.kv, g, jnp.concatenate([v, jnp.zeros(3)]), jets)
+    (F, F1, _), f, b3, _, _ = _outer_loop(quad, gains.kx, gains.kv, g, jnp.concatenate([v, jnp.zeros(3)]), jets,
+                                         gains.thrust_limit)
     b3c, b3c1, _ = _unit_jets(F, F1, jnp.zeros(3))
     w_c = jnp.cross(b3c, b3c1)  # the horizontal lift's world angular velocity
     # e = R_d^T b3 obeys e_dot = k_tilt (e3 - (e . e3) e): the gradient flow of k_tilt (1 - e . e3)

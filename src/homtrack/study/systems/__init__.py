@@ -43,6 +43,9 @@ SYSTEMS: dict[str, Callable[[], System]] = {
     # the same vehicle with the mixer that keeps roll and pitch, then thrust, and gives up yaw first
     "quadrotor_tilt_first": functools.partial(QuadrotorSystem, quad=Quadrotor(mixer="tilt_first"),
                                               name="quadrotor_tilt_first"),
+    # every controller's outer loop bounded as PX4 bounds its thrust vector (MPC_THR_MAX 1, MPC_THR_XY_MARG 0.3)
+    "quadrotor_px4_limit": functools.partial(QuadrotorSystem, quad=Quadrotor(mixer="tilt_first"), thrust_limit=(1.0, 0.3),
+                                             name="quadrotor_px4_limit"),
     # the Bitcraze Crazyflie 2 (rotorpy's parameters, T/W 1.96) with the tilt-first mixer
     "quadrotor_crazyflie": functools.partial(QuadrotorSystem, quad=crazyflie(), name="quadrotor_crazyflie"),
     **{f"general:{name}": functools.partial(GeneralSystem, problem=name) for name in PROBLEMS},

@@ -50,13 +50,16 @@ class QuadrotorSystem(System):
     ``R_d, Omega_d`` the flatness map's. A disturbance is a world force (N) and a body torque
     (N m), six channels; a mismatch scales the mass and the three moments; ``saturation`` is
     the rotors' thrust limit (N per rotor, the vehicle's own by default), which the mixer knows;
-    the saturation duty counts the steps where a rotor sits at a limit.
+    the saturation duty counts the steps where a rotor sits at a limit. ``thrust_limit`` puts
+    PX4's thrust-vector limit (:func:`~homtrack.quadrotor.control.limit_thrust_vector`) on every
+    controller's outer loop.
     """
 
     reference: Any = Circle()
     quad: Quadrotor = Quadrotor()
     lee_gains: LeeGains = LeeGains()
     position_spread: float = 0.5
+    thrust_limit: tuple[float, float] | None = None
     name: str = "quadrotor"
     rotors: ClassVar[bool] = True
 
@@ -68,14 +71,15 @@ class QuadrotorSystem(System):
     def gains(self) -> dict[str, Any]:
         """Each controller's gains: Lee's position and attitude gains for all, the cascade's own
         yaw loop (:class:`~homtrack.quadrotor.CascadeGains`) or Lee's attitude gains on yaw."""
-        lee = self.lee_gains
-        shared = dict(kx=lee.kx, kv=lee.kv, kp=lee.kR, kd=lee.kOmega)
+        lee = dataclasses.replace(self.lee_gains, thrust_limit=self.thrust_limit)
+        shared = dict(kx=lee.kx, kv=lee.kv, kp=lee.kR, kd=lee.kOmega, thrust_limit=self.thrust_limit)
         return {"homtrack": CascadeGains(**shared), "lee": lee,
                 "homtrack_lee_yaw": CascadeGains(**shared, k_psi=lee.kR, k_psi_d=lee.kOmega),
-                "tilt": TiltGains(kx=lee.kx, kv=lee.kv, kR=lee.kR, kOmega=lee.kOmega),
+                "tilt": TiltGains(kx=lee.kx, kv=lee.kv, kR=lee.kR, kOmega=lee.kOmega, thrust_limit=self.thrust_limit),
                 # the tilt loop's double pole at half Lee's kOmega, the cascade's yaw pole
                 "homtrack_rates": RateGains(kx=lee.kx, kv=lee.kv, k_tilt=lee.kOmega / 2, k_yaw=10.0,
-                                            k_rate=(lee.kOmega / 2, lee.kOmega / 2, 10.0))}
+                                            k_rate=(lee.kOmega / 2, lee.kOmega / 2, 10.0),
+                                            thrust_limit=self.thrust_limit)}
 
     def sample(self, key, num, speed):
         """Positions ``x_d(0) + N(0, position_spread^2)`` (m), attitudes uniform on SO(3) (upside
