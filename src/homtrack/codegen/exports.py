@@ -142,7 +142,7 @@ def quadrotor(quad=None, controller: str = "homtrack", prefix: str | None = None
     if controller not in CONTROLLERS:
         raise ValueError(f"controller must be one of {sorted(CONTROLLERS)}, got {controller!r}")
     wrench, gains_cls = CONTROLLERS[controller]
-    names = [f.name for f in dataclasses.fields(gains_cls)]
+    names = _runtime_gains(gains_cls)
     sizes = [int(np.size(getattr(gains_cls(), n))) for n in names]
     n_gains = sum(sizes)
     prefix = prefix or f"homtrack_quadrotor_{controller}"
@@ -198,16 +198,25 @@ def quadrotor(quad=None, controller: str = "homtrack", prefix: str | None = None
                   (np.zeros(8), np.zeros(18), meas, example_gains))
 
 
+def _runtime_gains(gains_cls) -> list[str]:
+    # the outer loop's thrust-vector limit is a choice of structure, not a run-time gain: the
+    # export is the loop without it
+    return [f.name for f in dataclasses.fields(gains_cls) if f.name != "thrust_limit"]
+
+
 def quadrotor_gains(controller: str = "homtrack", gains=None, quad=None) -> np.ndarray:
-    """The ``gains`` input of :func:`quadrotor`'s export for a gains object and vehicle."""
+    """The ``gains`` input of :func:`quadrotor`'s export for a gains object and vehicle; a
+    ``ValueError`` for gains with a ``thrust_limit``, which the export does not have."""
     from homtrack.quadrotor.control import CONTROLLERS
     from homtrack.quadrotor.plant import Quadrotor
 
     quad = Quadrotor() if quad is None else quad
     _, gains_cls = CONTROLLERS[controller]
     gains = gains_cls() if gains is None else gains
-    return np.concatenate([np.atleast_1d(np.asarray(getattr(gains, f.name), float))
-                           for f in dataclasses.fields(gains_cls)] + [[quad.mass], np.asarray(quad.J), [quad.gravity]])
+    if gains.thrust_limit is not None:
+        raise ValueError("gains.thrust_limit must be None: the exported quadrotor controller has no thrust-vector limit")
+    return np.concatenate([np.atleast_1d(np.asarray(getattr(gains, n), float)) for n in _runtime_gains(gains_cls)]
+                          + [[quad.mass], np.asarray(quad.J), [quad.gravity]])
 
 
 # --- a user-defined space (Theorem 1) -----------------------------------------------------
