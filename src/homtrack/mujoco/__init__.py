@@ -6,7 +6,9 @@ tracking controller is Corollary 2 on that group with an invariant design metric
 through Remark 1 with MuJoCo's own ``M(q)`` and bias forces (:mod:`homtrack.mujoco.control`).
 :func:`rollout` runs it on MuJoCo, continuously (the control callback) or sampled and held for
 a whole batch (``mujoco.batch``). Shipped models (:func:`load`): ``satellite``,
-``aerial_robot``, ``double_pendulum``, ``gimbal``.
+``aerial_robot``, ``double_pendulum``, ``gimbal``, and the quadrotors ``x2`` and ``crazyflie``,
+which :class:`MultirotorController` flies with :mod:`homtrack.quadrotor`'s controllers
+(:mod:`homtrack.mujoco.multirotor`).
 
 In short (``reference``, ``nav`` and ``damping`` as on the docs page)::
 
@@ -24,19 +26,23 @@ from typing import Any
 
 from homtrack.mujoco.control import SatelliteController, TrackingController, design_gains, mass_matrix
 from homtrack.mujoco.joints import JointLayout, from_group, layout, to_group, to_velocity
+from homtrack.mujoco.multirotor import Multirotor, MultirotorController, hover_states, multirotor
 from homtrack.mujoco.rollout import MujocoRollout, rollout
 
 __all__ = ["TrackingController", "SatelliteController", "rollout", "MujocoRollout", "load", "model_path",
-           "MODELS", "layout", "to_group", "from_group", "to_velocity", "JointLayout", "mass_matrix", "design_gains"]
+           "MODELS", "layout", "to_group", "from_group", "to_velocity", "JointLayout", "mass_matrix", "design_gains",
+           "QUADROTORS", "Multirotor", "MultirotorController", "multirotor", "hover_states"]
 
 MODELS = ("satellite", "aerial_robot", "double_pendulum", "gimbal")
+QUADROTORS = ("x2", "crazyflie")
+"""The shipped multirotors: an X2-like vehicle (allocation of rank 3) and a Crazyflie-like one."""
 _DIR = Path(__file__).parent / "models"
 
 
 def model_path(name: str) -> Path:
-    """The MJCF file of a shipped model (one of :data:`MODELS`)."""
-    if name not in MODELS:
-        raise ValueError(f"name must be one of {MODELS}, got {name!r}")
+    """The MJCF file of a shipped model (one of :data:`MODELS` or :data:`QUADROTORS`)."""
+    if name not in MODELS + QUADROTORS:
+        raise ValueError(f"name must be one of {MODELS + QUADROTORS}, got {name!r}")
     return _DIR / f"{name}.xml"
 
 

@@ -22,7 +22,7 @@ satellite: a ball joint with two transverse torque actuators, driven by
 
 from __future__ import annotations
 
-from typing import Any, Callable
+from typing import Any, Callable, ClassVar
 
 import jax
 import jax.numpy as jnp
@@ -130,9 +130,22 @@ class _JointController:
 
     model: Any
     layout: JointLayout
+    writes: ClassVar[str] = "qfrc_applied"
+    """The ``MjData`` field that :meth:`command` fills (:func:`~homtrack.mujoco.rollout` writes it)."""
 
     def qfrc(self, model: Any, data: Any) -> np.ndarray:  # pragma: no cover - abstract
         raise NotImplementedError
+
+    def qfrc_batch(self, t: float, qpos: Array, qvel: Array, M_sparse: Array, bias: Array) -> Array:
+        raise NotImplementedError  # pragma: no cover - abstract
+
+    def command(self, model: Any, data: Any) -> np.ndarray:
+        """:meth:`qfrc`: what the control callback writes into :attr:`writes`."""
+        return self.qfrc(model, data)
+
+    def command_batch(self, t: float, qpos: Array, qvel: Array, M_sparse: Array, bias: Array) -> Array:
+        """:meth:`qfrc_batch`: what a held rollout writes into :attr:`writes` for every state."""
+        return self.qfrc_batch(t, qpos, qvel, M_sparse, bias)
 
     def _check_data(self, model: Any, data: Any) -> None:
         if model.nq != self.layout.nq or model.nv != self.layout.nv:

@@ -35,8 +35,10 @@ class MujocoRollout:
     ``t (T,)``; ``qpos (T, N, nq)``, ``qvel (T, N, nv)``; ``position_error (T, N)`` and
     ``velocity_error (T, N)``: the controller's errors (``|log e|`` and ``|xi_e|`` for
     :class:`~homtrack.mujoco.TrackingController`, the bearing's ``|y - y_d|`` and
-    ``|y_dot - y_d_dot|`` for :class:`~homtrack.mujoco.SatelliteController`);
-    ``control_dt``: the hold period (s), ``None`` for the continuous-time callback.
+    ``|y_dot - y_d_dot|`` for :class:`~homtrack.mujoco.SatelliteController`, the centre of mass's
+    ``|x - x_d|`` and ``|v - v_d|`` for :class:`~homtrack.mujoco.MultirotorController`);
+    ``control_dt``: the hold period (s), ``None`` for the continuous-time callback;
+    ``attitude_error (T, N)``: a multirotor's attitude error (rad), ``None`` for the others.
     """
 
     t: np.ndarray
@@ -45,6 +47,7 @@ class MujocoRollout:
     position_error: np.ndarray
     velocity_error: np.ndarray
     control_dt: float | None
+    attitude_error: np.ndarray | None = None
 
     @property
     def finite(self) -> np.ndarray:
@@ -52,8 +55,9 @@ class MujocoRollout:
         return validation.finite_rollouts(self.qpos, self.qvel)
 
     def converged(self, tol: float) -> np.ndarray:
-        """``(N,)``: final position and velocity errors both below ``tol``."""
-        return self.finite & (self.position_error[-1] < tol) & (self.velocity_error[-1] < tol)
+        """``(N,)``: final position and velocity errors (and attitude error, where there is one) below ``tol``."""
+        ok = self.finite & (self.position_error[-1] < tol) & (self.velocity_error[-1] < tol)
+        return ok if self.attitude_error is None else ok & (self.attitude_error[-1] < tol)
 
 
 def _steps(name: str, duration: float, h: float) -> int:
@@ -71,8 +75,9 @@ def rollout(model: Any, controller: Any, qpos0: Any, qvel0: Any, *, t_final: flo
     Args:
         model: the ``mujoco.MjModel`` the controller was made for (its integrator and timestep
             are used; RK4 is the accurate choice for continuous time).
-        controller: a :class:`~homtrack.mujoco.TrackingController` or
-            :class:`~homtrack.mujoco.SatelliteController`.
+        controller: a :class:`~homtrack.mujoco.TrackingController`,
+            :class:`~homtrack.mujoco.SatelliteController` (each writes ``qfrc_applied``) or
+            :class:`~homtrack.mujoco.MultirotorController` (writes ``ctrl``).
         qpos0, qvel0: ``(nq,)``/``(nv,)`` or ``(N, nq)``/``(N, nv)``; quaternions unit to
             :data:`homtrack.core.validation.MANIFOLD_TOL` (then normalised).
         t_final: horizon (s), a whole number of timesteps.
@@ -117,8 +122,9 @@ def rollout(model: Any, controller: Any, qpos0: Any, qvel0: Any, *, t_final: flo
         progress = n * num_steps > 10**6
     run = _continuous if control_dt is None else _held
     t, Q, V = run(mujoco, model, controller, qpos, qvel, float(t0), h, num_steps, per, save_every, nthread, progress)
-    pe, ve = (np.stack(x) for x in zip(*(controller.errors_batch(tk, qk, vk) for tk, qk, vk in zip(t, Q, V))))
-    return MujocoRollout(np.asarray(t), Q, V, pe, ve, None if control_dt is None else float(control_dt))
+    errors = [np.stack(x) for x in zip(*(controller.errors_batch(tk, qk, vk) for tk, qk, vk in zip(t, Q, V)))]
+    return MujocoRollout(np.asarray(t), Q, V, errors[0], errors[1], None if control_dt is None else float(control_dt),
+                         errors[2] if len(errors) > 2 else None)
 
 
 def _continuous(mujoco, model, controller, qpos, qvel, t0, h, num_steps, per, save_every, nthread, progress):
@@ -129,7 +135,7 @@ def _continuous(mujoco, model, controller, qpos, qvel, t0, h, num_steps, per, sa
     bar = Progress(n * num_steps, "mujoco rollout") if progress else None
 
     def callback(m, d):
-        d.qfrc_applied[:] = controller.qfrc(m, d)
+        getattr(d, controller.writes)[:] = controller.command(m, d)
 
     data = mujoco.MjData(model)
     previous = mujoco.get_mjcb_control()
@@ -158,7 +164,7 @@ def _held(mujoco, model, controller, qpos, qvel, t0, h, num_steps, per, save_eve
     n = qpos.shape[0]
     batch = Batch(model, nsim=n, nthread=nthread or min(n, os.cpu_count() or 1))
     bq, bv, bt = batch.bind("qpos"), batch.bind("qvel"), batch.bind("time")
-    applied = batch.bind("qfrc_applied")
+    applied = batch.bind(controller.writes)
     M, bias, passive = batch.bind("M"), batch.bind("qfrc_bias"), batch.bind("qfrc_passive")
     bq[:], bv[:], bt[:] = qpos, qvel, t0
     batch.forward(stage=int(mujoco.mjtStage.mjSTAGE_VEL))
@@ -171,7 +177,7 @@ def _held(mujoco, model, controller, qpos, qvel, t0, h, num_steps, per, save_eve
     every = save_every // per
     for k in range(1, num_periods + 1):
         t = t0 + (k - 1) * per * h
-        applied[:] = np.asarray(controller.qfrc_batch(t, bq, bv, M, bias - passive))
+        applied[:] = np.asarray(controller.command_batch(t, bq, bv, M, bias - passive))
         batch.step(nstep=per, stage=int(mujoco.mjtStage.mjSTAGE_VEL))
         if k % every == 0:
             Q[k // every], V[k // every] = bq, bv

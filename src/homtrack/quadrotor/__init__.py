@@ -57,7 +57,17 @@ The package holds, from the vehicle up:
 * :mod:`~homtrack.quadrotor.rotorpy`: rotorpy's client (extra ``homtrack[rotorpy]``; not imported here).
 """
 
-from homtrack.quadrotor.plant import CRAZYFLIE_MOTOR_LAG, E3, GROUP, MIXERS, Quadrotor, crazyflie, hummingbird
+from homtrack.quadrotor.plant import (
+    CRAZYFLIE_MOTOR_LAG,
+    E3,
+    GROUP,
+    MIXERS,
+    Quadrotor,
+    apply_inertia,
+    crazyflie,
+    hummingbird,
+    mix_thrusts,
+)
 from homtrack.quadrotor.flatness import (
     _EPS,
     Circle,
@@ -80,6 +90,7 @@ from homtrack.quadrotor.control import (
     RateGains,
     TiltGains,
     _outer_loop,
+    _rate_setpoint,
     _shortest_arc,
     _smoothstep,
     cascade_rates,
@@ -96,4 +107,5 @@ from homtrack.quadrotor.closed_loop import QuadrotorRollout, _field, _run_chunk,
 __all__ = ["Quadrotor", "hummingbird", "FlatReference", "Hover", "Circle", "Loop", "flat_state", "CascadeGains",
            "LeeGains", "TiltGains", "thrust_direction_force", "cascade_wrench", "lee_wrench", "tilt_prioritized_wrench",
            "simulate", "random_states", "QuadrotorRollout", "GROUP", "MIXERS", "RateGains", "cascade_rates",
-           "rate_loop_torque", "rate_mode_wrench", "crazyflie", "CRAZYFLIE_MOTOR_LAG", "limit_thrust_vector"]
+           "rate_loop_torque", "rate_mode_wrench", "crazyflie", "CRAZYFLIE_MOTOR_LAG", "limit_thrust_vector",
+           "mix_thrusts", "apply_inertia"]

@@ -11,7 +11,7 @@ import jax.numpy as jnp
 from homtrack.core.shapes import Array
 from homtrack.core.so import hat, matrix_to_quat, vee
 from homtrack.quadrotor.flatness import _attitude_jets, _frame_jets, _heading_jets, _unit_jets
-from homtrack.quadrotor.plant import E3, Quadrotor
+from homtrack.quadrotor.plant import E3, Quadrotor, apply_inertia
 
 
 @dataclasses.dataclass(frozen=True)
@@ -136,9 +136,16 @@ def _smoothstep(r: Array) -> Array:
     return r * r * (3.0 - 2.0 * r)
 
 
-def cascade_wrench(quad: Quadrotor, gains: CascadeGains, g, xi: Array, jets) -> tuple[Array, Array]:
+def cascade_wrench(quad: Quadrotor, gains: CascadeGains, g, xi: Array, jets, *,
+                   yaw_constraint: Array | None = None) -> tuple[Array, Array]:
     """homtrack's cascade (the notes of :mod:`homtrack.quadrotor`): thrust ``f`` (N) and body torque
-    ``M (3,)`` (N m) for one state ``g = (x, R)``, ``xi = (v, Omega) (6,)`` and the reference's jets."""
+    ``M (3,)`` (N m) for one state ``g = (x, R)``, ``xi = (v, Omega) (6,)`` and the reference's jets.
+
+    ``yaw_constraint``: for a vehicle whose rotors cannot produce a yaw torque of its own (an
+    allocation of rank 3), the covector ``c (3,)`` with ``c . M = 0`` on every torque the rotors
+    produce; the yaw loop is then given up and the free angular acceleration about ``b3`` keeps the
+    torque producible, so the thrust-direction loop is still exact. ``quad.J`` may be ``(3,)``
+    or a full ``(3, 3)``."""
     (F, F1, F2), f, b3, b3_dot, omega = _outer_loop(quad, gains.kx, gains.kv, g, xi, jets, gains.thrust_limit)
     _, R = g
     b3c, b3c1, b3c2 = _unit_jets(F, F1, F2)
@@ -159,9 +166,16 @@ def cascade_wrench(quad: Quadrotor, gains: CascadeGains, g, xi: Array, jets) -> 
     yaw = -gains.k_psi * jnp.sin(phi) - gains.k_psi_d * phi_dot + b1c2 @ b2c + b1c1 @ b2c1
     wdot_par = jnp.where(w > 0, w * jnp.where(w > 0, yaw, 0.0), 0.0) - (1.0 - w) * gains.k_psi_d * w_par
     Om = xi[3:]
-    J = jnp.asarray(quad.J)
+    J = quad.J
+    gyro = jnp.cross(Om, apply_inertia(J, Om))
+    if yaw_constraint is not None:
+        # yaw cannot be commanded on its own: spend the free omega_dot . b3 on keeping the torque
+        # where the rotors can produce it (c . M = 0), so the thrust direction's loop is exact
+        c = jnp.asarray(yaw_constraint)
+        base = c @ (apply_inertia(J, R.T @ wdot_perp) + gyro)
+        wdot_par = -base / (c @ apply_inertia(J, jnp.asarray(E3)))
     Om_dot = R.T @ (wdot_perp + wdot_par * b3)
-    return f, J * Om_dot + jnp.cross(Om, J * Om)
+    return f, apply_inertia(J, Om_dot) + gyro
 
 
 def lee_wrench(quad: Quadrotor, gains: LeeGains, g, xi: Array, jets) -> tuple[Array, Array]:
@@ -174,11 +188,12 @@ def lee_wrench(quad: Quadrotor, gains: LeeGains, g, xi: Array, jets) -> tuple[Ar
     b3j = _unit_jets(F, F1, F2)
     Rc, Om_c, Om_c_dot = _attitude_jets(b3j, _heading_jets(jets[1]))
     Om = xi[3:]
-    J = jnp.asarray(quad.J)
     eR = 0.5 * vee(Rc.T @ R - R.T @ Rc)
     E = R.T @ Rc
     eOm = Om - E @ Om_c
-    M = -J * (gains.kR * eR + gains.kOmega * eOm) + jnp.cross(Om, J * Om) - J * (jnp.cross(Om, E @ Om_c) - E @ Om_c_dot)
+    J = quad.J
+    M = (apply_inertia(J, -(gains.kR * eR + gains.kOmega * eOm) - (jnp.cross(Om, E @ Om_c) - E @ Om_c_dot))
+         + jnp.cross(Om, apply_inertia(J, Om)))
     return f, M
 
 
@@ -213,10 +228,11 @@ def tilt_prioritized_wrench(quad: Quadrotor, gains: TiltGains, g, xi: Array, jet
     e = 2.0 * q_e[:3]
     P = gains.kR / gains.kOmega * jnp.array([1.0, 1.0, 1.0 / gains.yaw_weight])
     Om = xi[3:]
-    J = jnp.asarray(quad.J)
     E = R.T @ Rc
     Om_sp = P * e + E @ Om_c
-    M = J * (gains.kOmega * (Om_sp - Om) + E @ Om_c_dot - jnp.cross(Om, E @ Om_c)) + jnp.cross(Om, J * Om)
+    J = quad.J
+    M = (apply_inertia(J, gains.kOmega * (Om_sp - Om) + E @ Om_c_dot - jnp.cross(Om, E @ Om_c))
+         + jnp.cross(Om, apply_inertia(J, Om)))
     return f, M
 
 
@@ -287,9 +303,8 @@ def rate_loop_torque(quad: Quadrotor, gains: RateGains, Om_sp: Array, Om_sp_dot:
     ``gains.feedforward``, the setpoint's derivative (without it ``Omega_sp_dot`` is ignored and a
     moving setpoint is tracked with a lag). PX4's integral and derivative terms act on biases
     and noise that this model does not have."""
-    J = jnp.asarray(quad.J)
     ff = Om_sp_dot if gains.feedforward else jnp.zeros(3)
-    return J * (jnp.asarray(gains.k_rate) * (Om_sp - Om) + ff) + jnp.cross(Om, J * Om)
+    return apply_inertia(quad.J, jnp.asarray(gains.k_rate) * (Om_sp - Om) + ff) + jnp.cross(Om, apply_inertia(quad.J, Om))
 
 
 def rate_mode_wrench(quad: Quadrotor, gains: RateGains, g, xi: Array, jets) -> tuple[Array, Array]:

@@ -11,7 +11,7 @@ import jax.numpy as jnp
 
 from homtrack.core.shapes import Array
 from homtrack.core.so import vee
-from homtrack.quadrotor.plant import E3, Quadrotor
+from homtrack.quadrotor.plant import E3, Quadrotor, apply_inertia
 
 _EPS = 1e-9  # below this |F_d| (N) or |b3 x heading| the direction is taken as undefined
 
@@ -153,6 +153,5 @@ def flat_state(quad: Quadrotor, jets) -> dict[str, Array]:
     F = m * (a + g0 * jnp.asarray(E3))
     b3, b31, b32 = _unit_jets(F, m * j, m * s)
     R, Om, Om1 = _attitude_jets((b3, b31, b32), _heading_jets(psi))
-    J = jnp.asarray(quad.J)
     return dict(b3=b3, b3_dot=b31, b3_ddot=b32, thrust=jnp.sqrt(F @ F), R=R, Omega=Om, Omega_dot=Om1,
-                torque=J * Om1 + jnp.cross(Om, J * Om))
+                torque=apply_inertia(quad.J, Om1) + jnp.cross(Om, apply_inertia(quad.J, Om)))

@@ -94,26 +94,7 @@ class Quadrotor:
           torque whatever still fits: yaw is given up first, as PX4's sequential
           desaturation does."""
         lo, hi = self.thrust_limits
-        Ainv = jnp.asarray(np.linalg.inv(self.allocation()))
-        d = Ainv[:, 0]  # rotor thrusts per newton of collective thrust (all > 0 for a quadrotor)
-        width = jnp.min((hi - lo) / d)
-        tilt = (Ainv[:, 1:] @ M) / d if self.mixer == "torque_first" else (Ainv[:, 1:3] @ M[:2]) / d
-        spread = jnp.max(tilt) - jnp.min(tilt)
-        s = jnp.where(spread > width, width / jnp.where(spread > 0, spread, 1.0), 1.0)
-        c_lo, c_hi = jnp.max(lo / d - s * tilt), jnp.min(hi / d - s * tilt)
-        c = jnp.clip(f, c_lo, jnp.maximum(c_lo, c_hi))
-        base = c + s * tilt
-        if self.mixer == "torque_first":
-            return d * base  # A^-1 (f, M) to round-off when feasible: s = 1 and c = f there
-        # the largest share k of the yaw torque that keeps every rotor within its limits
-        yaw = Ainv[:, 3] * M[2] / d
-        room = jnp.where(yaw > 0, (hi / d - base) / jnp.where(yaw > 0, yaw, 1.0),
-                         jnp.where(yaw < 0, (lo / d - base) / jnp.where(yaw < 0, yaw, 1.0), jnp.inf))
-        k = jnp.clip(jnp.min(room), 0.0, 1.0)
-        exact = Ainv @ jnp.concatenate([jnp.reshape(f, (1,)), M])
-        # a feasible command is realised as it is: without yaw the collective could have been
-        # clipped where only the yaw torque's share made the command fit
-        return jnp.where(jnp.all((exact >= lo) & (exact <= hi)), exact, d * (base + k * yaw))
+        return mix_thrusts(np.linalg.inv(self.allocation()), lo, hi, f, M, self.mixer)
 
     def acceleration(self, g, xi: Array, T: Array, *, mass: Array | None = None, J: Array | None = None,
                      disturbance: Array | None = None) -> Array:
@@ -134,6 +115,40 @@ class Quadrotor:
         if disturbance is not None:
             acc = acc + disturbance[:3] / m
         return jnp.concatenate([acc, (W[1:] - jnp.cross(Om, J * Om)) / J])
+
+
+def mix_thrusts(Ainv: np.ndarray, lo: Array, hi: Array, f: Array, M: Array, mixer: str) -> Array:
+    """Thrust commands ``(n,)`` (N) for the wrench ``(f, M)`` through a right inverse ``Ainv (n, 4)``
+    of the allocation (``A Ainv = I``, or ``Ainv[:, 3] = 0`` where yaw cannot be commanded on its
+    own), each thrust within ``[lo, hi]`` (scalars or ``(n,)``), by ``mixer``
+    (:meth:`Quadrotor.mix` describes the two). ``Ainv[:, 0]``, the thrusts of one newton of
+    collective thrust, must be positive."""
+    Ainv = jnp.asarray(Ainv)
+    d = Ainv[:, 0]
+    width = jnp.min((hi - lo) / d)
+    tilt = (Ainv[:, 1:] @ M) / d if mixer == "torque_first" else (Ainv[:, 1:3] @ M[:2]) / d
+    spread = jnp.max(tilt) - jnp.min(tilt)
+    s = jnp.where(spread > width, width / jnp.where(spread > 0, spread, 1.0), 1.0)
+    c_lo, c_hi = jnp.max(lo / d - s * tilt), jnp.min(hi / d - s * tilt)
+    c = jnp.clip(f, c_lo, jnp.maximum(c_lo, c_hi))
+    base = c + s * tilt
+    if mixer == "torque_first":
+        return d * base  # A^-1 (f, M) to round-off when feasible: s = 1 and c = f there
+    # the largest share k of the yaw torque that keeps every rotor within its limits
+    yaw = Ainv[:, 3] * M[2] / d
+    room = jnp.where(yaw > 0, (hi / d - base) / jnp.where(yaw > 0, yaw, 1.0),
+                     jnp.where(yaw < 0, (lo / d - base) / jnp.where(yaw < 0, yaw, 1.0), jnp.inf))
+    k = jnp.clip(jnp.min(room), 0.0, 1.0)
+    exact = Ainv @ jnp.concatenate([jnp.reshape(f, (1,)), M])
+    # a feasible command is realised as it is: without yaw the collective could have been
+    # clipped where only the yaw torque's share made the command fit
+    return jnp.where(jnp.all((exact >= lo) & (exact <= hi)), exact, d * (base + k * yaw))
+
+
+def apply_inertia(J: Array, w: Array) -> Array:
+    """``J w`` for an inertia given as principal moments ``(3,)`` or as a full ``(3, 3)`` matrix."""
+    J = jnp.asarray(J)
+    return J @ w if J.ndim == 2 else J * w
 
 
 def hummingbird() -> Quadrotor:
