@@ -105,6 +105,13 @@ def test_mujoco_demo_small_run_writes_figures_and_summary(tmp_path, demo):
     assert np.allclose(np.array(residual[:-1]) / np.array(residual[1:]), 2.0, rtol=0.1), residual
     assert summary["models"]["double_pendulum"]["frames"] in ("MuJoCo renderer",
                                                      "matplotlib body frames (MuJoCo rendering unavailable)")
+    # then both shipped quadrotors, flown home from 8 random attitudes (one near upside down)
+    for name in ("x2", "crazyflie"):
+        q = summary["quadrotors"][name]
+        assert q["converged"] == 8 and q["worst_final_position_error_m"] < 0.02, q
+        assert (tmp_path / f"mujoco_{name}_frames.png").stat().st_size > 10_000
+    assert summary["quadrotors"]["x2"]["yaw_commandable"] is False
+    assert (tmp_path / "mujoco_quadrotors.png").stat().st_size > 10_000
 
 
 @pytest.mark.slow

@@ -8,6 +8,11 @@ callback (continuous time, MuJoCo's RK4), and as a sampled-data controller held 
 fraction and the worst error per model; writes error figures, the hold residual against the
 control rate, and frames of the MuJoCo scene (rendered by MuJoCo where headless OpenGL works,
 ``MUJOCO_GL=egl``; otherwise the body frames drawn by matplotlib).
+
+Then the shipped quadrotors (``--quadrotors``: the X2-like vehicle, whose allocation has rank 3,
+and the Crazyflie-like one) fly home with the cascade (:class:`homtrack.mujoco.MultirotorController`)
+from ``--batch`` random attitudes, a tenth of them 0.05 rad short of upside down, at their own
+thrust limits, held at ``--control-rate`` Hz; a strip of frames shows the most nearly flipped one.
 """
 
 from __future__ import annotations
@@ -41,6 +46,8 @@ class MujocoDemoConfig:
     speed: float = 3.0
     tol: float = 1e-7
     models: tuple[str, ...] = MODELS
+    quadrotors: tuple[str, ...] = ("x2", "crazyflie")
+    quadrotor_tol: float = 0.02
     out: str = "out/mujoco"
 
 
@@ -140,6 +147,57 @@ def _frames(model, qpos: np.ndarray, path: Path, times: np.ndarray) -> str:
     return how
 
 
+def _quadrotor_figure(runs: dict, path: Path, tol: float, rate: float) -> None:
+    fig = Figure(figsize=(10, 2.6 * len(runs)), dpi=120)
+    for r, (name, out) in enumerate(runs.items()):
+        for c, (err, label) in enumerate(((out.position_error, "|x - x_d| (m)"), (out.attitude_error, "attitude (rad)"))):
+            ax = fig.add_subplot(len(runs), 2, 2 * r + c + 1)
+            ax.semilogy(out.t, np.maximum(err, 1e-12), lw=0.7, color="tab:blue", alpha=0.5)
+            ax.axhline(tol, color="k", ls=":", lw=0.8, label=f"tolerance {tol:g}")
+            ax.set_title(f"{name}: cascade held at {rate:g} Hz, {err.shape[1]} states", fontsize=9)
+            ax.set_xlabel("t (s)")
+            ax.set_ylabel(label)
+            ax.legend(fontsize=7, loc="upper right")
+    fig.tight_layout()
+    fig.savefig(path)
+
+
+def fly_quadrotors(cfg: MujocoDemoConfig, outdir: Path, summary: dict) -> None:
+    """The shipped quadrotors from random attitudes (the module notes); fills ``summary``."""
+    import homtrack.mujoco as hm
+    from homtrack.quadrotor import Hover
+
+    runs = {}
+    for name in cfg.quadrotors:
+        model = hm.load(name)
+        ctrl = hm.MultirotorController(model, Hover((0.0, 0.0, 1.0)))
+        qpos, qvel = hm.hover_states(np.random.default_rng(cfg.seed), cfg.batch, upside_down=max(1, cfg.batch // 10))
+        h = 1.0 / cfg.control_rate
+        per = round(h / model.opt.timestep)
+        start = time.perf_counter()
+        out = hm.rollout(model, ctrl, qpos, qvel, t_final=cfg.t_final, control_dt=h,
+                         save_every=per * max(1, round(0.05 / h)))
+        wall = time.perf_counter() - start
+        ok = out.converged(cfg.quadrotor_tol)
+        v = ctrl.vehicle
+        summary["quadrotors"][name] = {
+            "mass_kg": v.mass, "yaw_commandable": v.yaw, "max_thrust_N": v.max_thrust, "states": cfg.batch,
+            "converged": int(ok.sum()), "worst_final_position_error_m": float(out.position_error[-1].max()),
+            "worst_final_attitude_error_rad": float(out.attitude_error[-1].max()),
+            "largest_excursion_m": float(out.position_error.max()), "wall_s": wall}
+        print(f"  {name:16s} {v.mass:.3g} kg, yaw {'commanded' if v.yaw else 'given up (allocation of rank 3)'}: "
+              f"{int(ok.sum())}/{cfg.batch} within {cfg.quadrotor_tol:g} m and rad at {cfg.t_final:g} s (worst "
+              f"{out.position_error[-1].max():.1e} m, {out.attitude_error[-1].max():.1e} rad; largest excursion "
+              f"{out.position_error.max():.2f} m) in {wall:.1f} s")
+        flipped = int(np.argmax(out.attitude_error[0]))
+        picks = [int(np.argmin(np.abs(out.t - t))) for t in (0.0, 0.3, 0.6, 0.9, 1.2, 1.8, 3.0, cfg.t_final)]
+        summary["quadrotors"][name]["frames"] = _frames(model, out.qpos[picks, flipped],
+                                                        outdir / f"mujoco_{name}_frames.png", out.t[picks])
+        runs[name] = out
+    if runs:
+        _quadrotor_figure(runs, outdir / "mujoco_quadrotors.png", cfg.quadrotor_tol, cfg.control_rate)
+
+
 def _errors_figure(runs: dict, path: Path, tol: float, rate: float) -> None:
     fig = Figure(figsize=(10, 2.6 * len(runs)), dpi=120)
     for r, (name, (cont, held)) in enumerate(runs.items()):
@@ -180,12 +238,15 @@ def run(cfg: MujocoDemoConfig) -> dict:
     unknown = [m for m in cfg.models if m not in MODELS]
     if unknown:
         raise ValueError(f"models must be among {MODELS}, got {unknown}")
+    unknown = [m for m in cfg.quadrotors if m not in hm.QUADROTORS]
+    if unknown:
+        raise ValueError(f"quadrotors must be among {hm.QUADROTORS}, got {unknown}")
     rng = np.random.default_rng(cfg.seed)
     outdir = Path(cfg.out)
     outdir.mkdir(parents=True, exist_ok=True)
     print(f"homtrack demo mujoco (MuJoCo {mujoco.__version__}): {cfg.num} random states per model with the control "
           f"callback, {cfg.batch} held at {cfg.control_rate:g} Hz, horizon {cfg.t_final} s")
-    summary: dict = {"tolerance": cfg.tol, "models": {}, "config": dataclasses.asdict(cfg)}
+    summary: dict = {"tolerance": cfg.tol, "models": {}, "quadrotors": {}, "config": dataclasses.asdict(cfg)}
     runs, converged_all = {}, []
     for name in cfg.models:
         model, ctrl = design(name)
@@ -221,7 +282,8 @@ def run(cfg: MujocoDemoConfig) -> dict:
         stride = max(1, (cont.t.size - 1) // 5)
         how = _frames(model, cont.qpos[::stride, 0], outdir / f"mujoco_{name}_frames.png", cont.t[::stride])
         summary["models"][name]["frames"] = how
-    _errors_figure(runs, outdir / "mujoco_errors.png", cfg.tol, cfg.control_rate)
+    if runs:
+        _errors_figure(runs, outdir / "mujoco_errors.png", cfg.tol, cfg.control_rate)
     if "double_pendulum" in cfg.models:
         # The held batch above at the control rate, and the same states at half and twice it.
         model, ctrl, qpos, qvel = pendulum
@@ -236,9 +298,11 @@ def run(cfg: MujocoDemoConfig) -> dict:
         summary["hold_residual"] = dict(zip((f"{r:g} Hz" for r in rates), residual))
         print("  zero-order hold residual (double pendulum): "
               + ", ".join(f"{r:g} Hz {e:.2e}" for r, e in zip(rates, residual)))
-    converged = np.concatenate(converged_all)
-    summary["fraction_converged"] = float(converged.mean())
+    fly_quadrotors(cfg, outdir, summary)
+    converged = np.concatenate(converged_all) if converged_all else np.zeros(0, bool)
+    summary["fraction_converged"] = float(converged.mean()) if converged.size else None
     (outdir / "mujoco_summary.json").write_text(json.dumps(summary, indent=2))
-    print(f"  converged with the callback: {int(converged.sum())}/{converged.size}; wrote {outdir}/mujoco_*.png and "
-          "mujoco_summary.json")
+    if converged.size:
+        print(f"  converged with the callback: {int(converged.sum())}/{converged.size}")
+    print(f"  wrote {outdir}/mujoco_*.png and mujoco_summary.json")
     return summary
