@@ -33,6 +33,7 @@ from homtrack.core.shapes import Array
 from homtrack.lie.control import errors as group_errors
 from homtrack.lie.groups import LieGroup
 from homtrack.lie.navigation import NavigationFunction
+from homtrack.mujoco.checks import _check_model, check_data
 from homtrack.mujoco.force import generalized_force
 from homtrack.mujoco.joints import JointLayout, dense_mass_index, layout, to_group
 
@@ -103,16 +104,18 @@ def design_gains(group: LieGroup, inertia: Any, rate: float) -> tuple[Navigation
     return nav, 2.0 * rate * I
 
 
-def _check_model(model: Any) -> None:
-    try:
-        import mujoco
-    except ImportError as exc:  # pragma: no cover - the extra is installed by make test
-        raise ImportError("homtrack.mujoco needs MuJoCo: pip install 'homtrack[mujoco]'") from exc
-    if not isinstance(model, mujoco.MjModel):
-        raise ValueError(f"model must be a mujoco.MjModel, got {type(model).__name__}")
-    if model.neq > 0:
-        raise ValueError(f"model has {model.neq} equality constraint(s): they change the configuration space, "
-                         "which the joint group does not describe; remove them")
+def _warn_wide_hinges(model: Any, lay: JointLayout) -> None:
+    """A hinge limited to a range wider than a turn is still one SO(2) factor, which cannot tell
+    angles a turn apart: the controller may settle a whole turn from the reference (and read that
+    as converged)."""
+    import warnings
+
+    wide = [lay.names[j] for j in range(model.njnt) if lay.kinds[j] == "hinge" and model.jnt_limited[j]
+            and model.jnt_range[j, 1] - model.jnt_range[j, 0] > 2 * np.pi + 1e-9]
+    if wide:
+        warnings.warn(f"hinges {wide} have ranges wider than a full turn; the controller's SO(2) factor identifies "
+                      "angles 2 pi apart, so it may settle a whole turn from the reference, within the range",
+                      RuntimeWarning, stacklevel=3)
 
 
 def mass_matrix(model: Any, data: Any) -> np.ndarray:
@@ -179,10 +182,7 @@ class _JointController:
         B, gain, bias = actuation(model, data)
         unactuated = [i for i in unactuated_dofs(B) if i in self._forced_dofs()]
         if unactuated:
-            names = self.layout.dof_names()
-            raise ValueError("the model is not fully actuated: no actuator moves "
-                             + ", ".join(names[i] for i in unactuated)
-                             + "; use qfrc (data.qfrc_applied) or add actuators")
+            raise ValueError(underactuated_message(model, self.layout, B))
         force = np.linalg.lstsq(B, qfrc, rcond=None)[0]
         return (force - bias) / gain
 
@@ -207,6 +207,37 @@ def actuation(model: Any, data: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray
     prm = model.actuator_biasprm
     bias = np.where(affine, prm[:, 0] + prm[:, 1] * data.actuator_length + prm[:, 2] * data.actuator_velocity, 0.0)
     return B.T, gain, bias
+
+
+def underactuated_message(model: Any, lay: JointLayout, B: np.ndarray, tol: float = 1e-9) -> str:
+    """Why ``ctrl`` cannot realise an arbitrary generalised force: the directions of ``qfrc`` that
+    the actuators (``B (nv, nu)``) cannot produce, by degree of freedom, and what fits instead."""
+    names = lay.dof_names()
+    U, s, _ = np.linalg.svd(B, full_matrices=True)
+    rank = int(np.sum(s > tol * max(1.0, float(s.max(initial=0.0)))))
+    null = U[:, rank:]
+    reach = 1.0 - np.sum(null * null, axis=1)  # |projection of e_i onto the actuators' range|^2
+    none = [names[i] for i in range(lay.nv) if reach[i] < 1e-9]
+    text = (f"the model is not fully actuated: its {model.nu} actuator(s) reach {rank} of the {lay.nv} directions of "
+            "the generalised force")
+    if none:
+        text += "; no actuator moves " + ", ".join(none)
+    mixed = [u for u in null.T if np.sum(np.abs(u) > 1e-6) > 1]
+    if mixed and len(none) < null.shape[1]:
+        combos = []
+        for u in mixed[:3]:
+            big = np.flatnonzero(np.abs(u) > 1e-6)
+            combos.append(" + ".join(f"{u[i]:.3g} {names[i]}" for i in big[np.argsort(-np.abs(u[big]))][:4]))
+        text += "; and they cannot produce " + "; ".join(combos) + (" (and more)" if len(mixed) > 3 else "")
+    try:
+        from homtrack.mujoco.multirotor import multirotor
+
+        multirotor(model)
+    except ValueError:
+        return text + (". homtrack's joint controllers need every direction; a force through qfrc_applied would be one "
+                       "the robot cannot produce")
+    return text + (". Its actuators are thrusters on one free body: fly it with homtrack.mujoco.MultirotorController "
+                   "(the quadrotor's cascade)")
 
 
 def unactuated_dofs(B: np.ndarray, tol: float = 1e-9) -> list[int]:
@@ -266,6 +297,7 @@ class TrackingController(_JointController):
         self.model = model
         self.layout = layout(model)
         self.group = self.layout.group
+        _warn_wide_hinges(model, self.layout)
         _check_nav(self.group, nav)
         self.reference, self.nav = reference, nav
         nv = model.nv
@@ -288,7 +320,7 @@ class TrackingController(_JointController):
         callback; call ``mj_forward`` first elsewhere). With ``backend="c"``, :attr:`status` is
         the call's status (0 ok; otherwise the last good force was returned)."""
         self._check_data(model, data)
-        if self.backend == "c":
+        if self.backend == "c":  # the generated C guards its inputs itself: a status, and the last good force
             if self._c is None:
                 from homtrack.mujoco.cbackend import CBackend
 
@@ -296,6 +328,7 @@ class TrackingController(_JointController):
             qfrc = self._c.from_data(model, data)
             self.status = self._c.status
             return qfrc
+        check_data(model, data)
         x = np.concatenate([(data.time,), data.qpos, data.qvel, data.M, data.qfrc_bias - data.qfrc_passive])
         return np.asarray(self._one(x))
 
@@ -402,6 +435,7 @@ class SatelliteController(_JointController):
     def qfrc(self, model: Any, data: Any) -> np.ndarray:
         """The body torque ``(3,)`` (N m) at ``data.time``; its third component is exactly 0."""
         self._check_data(model, data)
+        check_data(model, data, mass=False)
         return np.asarray(self._one(np.concatenate([(data.time,), data.qpos, data.qvel])))
 
     def qfrc_batch(self, t: float, qpos: Array, qvel: Array, M_sparse: Array, bias: Array) -> Array:

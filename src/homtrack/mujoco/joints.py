@@ -74,7 +74,10 @@ def layout(model: Any) -> JointLayout:
     if model.njnt == 0:
         raise ValueError("model has no joints: there is no configuration to control")
     kinds = tuple(_KIND[int(t)] for t in model.jnt_type)
-    names = tuple(model.joint(i).name or f"joint{i}" for i in range(model.njnt))
+    # an unnamed joint is named by its body (``x2.free``), which is what a user can find in the MJCF
+    names = [model.joint(i).name or f"{model.body(int(model.jnt_bodyid[i])).name or f'body{int(model.jnt_bodyid[i])}'}"
+             f".{kinds[i]}" for i in range(model.njnt)]
+    names = tuple(n if names.count(n) == 1 or model.joint(i).name else f"{n}{i}" for i, n in enumerate(names))
     return JointLayout(kinds, names, tuple(int(a) for a in model.jnt_qposadr), tuple(int(a) for a in model.jnt_dofadr),
                        int(model.nq), int(model.nv))
 

@@ -33,6 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from homtrack.core.shapes import Array
+from homtrack.mujoco.checks import _check_model, check_data
 from homtrack.mujoco.joints import layout, to_group
 from homtrack.quadrotor.control import CONTROLLERS
 from homtrack.quadrotor.flatness import FlatReference, flat_state
@@ -141,8 +142,6 @@ def multirotor(model: Any, *, mixer: str = "tilt_first") -> Multirotor:
     ``-z``, an actuator that is not a thruster on the vehicle (its transmission, gain, bias,
     dynamics or direction), thrusters that cannot tilt the vehicle, or cannot lift it."""
     import mujoco
-
-    from homtrack.mujoco.control import _check_model
 
     _check_model(model)
     if mixer not in MIXERS:
@@ -307,7 +306,8 @@ class MultirotorController:
         return self.layout.group
 
     def command(self, model: Any, data: Any) -> np.ndarray:
-        """``ctrl (nu,)`` for ``data``'s state at ``data.time``."""
+        """``ctrl (nu,)`` for ``data``'s state at ``data.time``; a ``ValueError`` for a non-finite state."""
+        check_data(model, data, mass=False)
         return np.asarray(self._one(data.time, jnp.asarray(data.qpos), jnp.asarray(data.qvel)))
 
     def command_batch(self, t: float, qpos: Array, qvel: Array, M_sparse: Array = None, bias: Array = None) -> Array:

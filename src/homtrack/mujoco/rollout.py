@@ -120,11 +120,42 @@ def rollout(model: Any, controller: Any, qpos0: Any, qvel0: Any, *, t_final: flo
     n = qpos.shape[0]
     if progress is None:
         progress = n * num_steps > 10**6
+    _check_actuation(mujoco, model, controller, control_dt)
     run = _continuous if control_dt is None else _held
-    t, Q, V = run(mujoco, model, controller, qpos, qvel, float(t0), h, num_steps, per, save_every, nthread, progress)
+    t, Q, V, touched = run(mujoco, model, controller, qpos, qvel, float(t0), h, num_steps, per, save_every, nthread,
+                           progress)
+    if touched.any():
+        import warnings
+
+        first = int(np.flatnonzero(touched)[0])
+        warnings.warn(f"contacts acted in {int(touched.sum())} of {n} rollouts (rollout {first} first): the controller "
+                      "does not model contact forces, so it tracks only while nothing touches; disable contacts "
+                      "(<option><flag contact=\"disable\"/></option>) or keep the bodies apart", RuntimeWarning,
+                      stacklevel=2)
     errors = [np.stack(x) for x in zip(*(controller.errors_batch(tk, qk, vk) for tk, qk, vk in zip(t, Q, V)))]
     return MujocoRollout(np.asarray(t), Q, V, errors[0], errors[1], None if control_dt is None else float(control_dt),
                          errors[2] if len(errors) > 2 else None)
+
+
+def _check_actuation(mujoco, model, controller, control_dt) -> None:
+    """Refuse what MuJoCo would silently ignore, and warn of actuators the controller does not own."""
+    import warnings
+
+    off = bool(model.opt.disableflags & int(mujoco.mjtDisableBit.mjDSBL_ACTUATION))
+    if off and control_dt is None:
+        raise ValueError("the model disables actuation (mjDSBL_ACTUATION, <flag actuation=\"disable\"/>): MuJoCo then "
+                         "skips the control callback, so the controller would never run; enable actuation")
+    if off and controller.writes == "ctrl":
+        raise ValueError("the model disables actuation (mjDSBL_ACTUATION): MuJoCo ignores ctrl, which this controller "
+                         "writes; enable actuation")
+    if controller.writes == "qfrc_applied" and not off:
+        biased = [model.actuator(i).name or f"actuator {i}" for i in range(model.nu)
+                  if int(model.actuator_biastype[i]) != int(mujoco.mjtBias.mjBIAS_NONE)
+                  and np.any(model.actuator_biasprm[i, :3] != 0)]
+        if biased:
+            warnings.warn(f"actuators {biased} push on the joints even at ctrl = 0 (a bias: position or velocity "
+                          "servos), and the controller's qfrc_applied does not compensate them, so the joints will "
+                          "not track; remove those actuators or zero their bias", RuntimeWarning, stacklevel=3)
 
 
 def _continuous(mujoco, model, controller, qpos, qvel, t0, h, num_steps, per, save_every, nthread, progress):
@@ -132,6 +163,7 @@ def _continuous(mujoco, model, controller, qpos, qvel, t0, h, num_steps, per, sa
     num_saves = num_steps // save_every
     Q = np.empty((num_saves + 1, n, model.nq))
     V = np.empty((num_saves + 1, n, model.nv))
+    touched = np.zeros(n, dtype=bool)
     bar = Progress(n * num_steps, "mujoco rollout") if progress else None
 
     def callback(m, d):
@@ -148,6 +180,7 @@ def _continuous(mujoco, model, controller, qpos, qvel, t0, h, num_steps, per, sa
             for s in range(1, num_saves + 1):
                 for _ in range(save_every):
                     mujoco.mj_step(model, data)
+                    touched[i] |= data.ncon > 0
                 Q[s, i], V[s, i] = data.qpos, data.qvel
                 if bar and s % 20 == 0:
                     bar.update(i * num_steps + s * save_every)
@@ -155,7 +188,7 @@ def _continuous(mujoco, model, controller, qpos, qvel, t0, h, num_steps, per, sa
                 bar.update((i + 1) * num_steps)
     finally:
         mujoco.set_mjcb_control(previous)
-    return t0 + h * save_every * np.arange(num_saves + 1), Q, V
+    return t0 + h * save_every * np.arange(num_saves + 1), Q, V, touched
 
 
 def _held(mujoco, model, controller, qpos, qvel, t0, h, num_steps, per, save_every, nthread, progress):
@@ -164,6 +197,8 @@ def _held(mujoco, model, controller, qpos, qvel, t0, h, num_steps, per, save_eve
     n = qpos.shape[0]
     batch = Batch(model, nsim=n, nthread=nthread or min(n, os.cpu_count() or 1))
     bq, bv, bt = batch.bind("qpos"), batch.bind("qvel"), batch.bind("time")
+    ncon = batch.bind("ncon")
+    touched = np.zeros(n, dtype=bool)
     applied = batch.bind(controller.writes)
     M, bias, passive = batch.bind("M"), batch.bind("qfrc_bias"), batch.bind("qfrc_passive")
     bq[:], bv[:], bt[:] = qpos, qvel, t0
@@ -179,6 +214,7 @@ def _held(mujoco, model, controller, qpos, qvel, t0, h, num_steps, per, save_eve
         t = t0 + (k - 1) * per * h
         applied[:] = np.asarray(controller.command_batch(t, bq, bv, M, bias - passive))
         batch.step(nstep=per, stage=int(mujoco.mjtStage.mjSTAGE_VEL))
+        touched |= np.ravel(ncon) > 0  # at the period's end: a touch within a period can pass unseen
         if k % every == 0:
             Q[k // every], V[k // every] = bq, bv
         if bar and (k % max(1, num_periods // 100) == 0 or k == num_periods):
@@ -189,4 +225,4 @@ def _held(mujoco, model, controller, qpos, qvel, t0, h, num_steps, per, save_eve
 
         warnings.warn(f"MuJoCo reported an error in {len(errors)} of {n} simulations, e.g. {errors[0]!r}",
                       RuntimeWarning, stacklevel=3)
-    return t0 + h * save_every * np.arange(num_saves + 1), Q, V
+    return t0 + h * save_every * np.arange(num_saves + 1), Q, V, touched

@@ -1,0 +1,122 @@
+"""What MuJoCo would let pass silently is refused or warned of: non-finite and stale MjData,
+disabled actuation, contacts during a rollout, servos the controller does not own, hinges whose
+range spans more than a turn, and underactuated models (with a message that says what fits)."""
+
+from __future__ import annotations
+
+import warnings
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+mujoco = pytest.importorskip("mujoco")
+
+import homtrack.mujoco as hm  # noqa: E402
+from homtrack.lie.groups import SO2  # noqa: E402
+from homtrack.lie.navigation import SO2Cosine  # noqa: E402
+from homtrack.lie.references import GroupCurveFromPosition  # noqa: E402
+from homtrack.quadrotor import Hover  # noqa: E402
+
+HINGE = """<mujoco><compiler angle="radian"/><option timestep="0.002" integrator="RK4" gravity="0 0 0">{flags}</option>
+<worldbody>{floor}<body pos="0 0 {height}"><joint name="h" type="hinge" axis="0 0 1" {range}/>
+<geom type="capsule" fromto="0 0 0 0.3 0 0" size=".05" mass="1"/></body></worldbody>
+<actuator>{actuators}</actuator></mujoco>"""
+
+
+def _hinge(flags="", floor="", height=1.0, range="", actuators='<motor joint="h"/>'):
+    return mujoco.MjModel.from_xml_string(HINGE.format(flags=flags, floor=floor, height=height, range=range,
+                                                       actuators=actuators))
+
+
+def _controller(model):
+    ref = GroupCurveFromPosition(lambda t: SO2().exp(0.5 * jnp.sin(t) * jnp.ones(1)), SO2())
+    return hm.TrackingController(model, ref, nav=SO2Cosine(4.0), damping=np.eye(1) * 4.0)
+
+
+def test_non_finite_and_stale_data_are_refused_naming_the_field():
+    model = _hinge()
+    ctrl = _controller(model)
+    data = mujoco.MjData(model)
+    with pytest.raises(ValueError, match="mj_forward"):
+        ctrl.qfrc(model, data)  # no mj_forward yet: the mass matrix is zeros
+    mujoco.mj_forward(model, data)
+    assert np.all(np.isfinite(ctrl.qfrc(model, data)))
+    data.qpos[0] = np.nan
+    with pytest.raises(ValueError, match=r"data.qpos is not finite at indices \[0\]"):
+        ctrl.qfrc(model, data)
+    data.qpos[0], data.time = 0.0, np.inf
+    with pytest.raises(ValueError, match="data.time is not finite"):
+        ctrl.qfrc(model, data)
+    quad = hm.load("crazyflie")
+    flyer = hm.MultirotorController(quad, Hover())
+    qdata = mujoco.MjData(quad)
+    qdata.qvel[4] = np.nan
+    with pytest.raises(ValueError, match=r"data.qvel is not finite at indices \[4\]"):
+        flyer.command(quad, qdata)
+
+
+def test_disabled_actuation_is_refused_where_mujoco_would_skip_the_controller():
+    model = _hinge(flags='<flag actuation="disable"/>')
+    ctrl = _controller(model)
+    with pytest.raises(ValueError, match="skips the control callback"):
+        hm.rollout(model, ctrl, [0.0], [0.0], t_final=0.1)
+    out = hm.rollout(model, ctrl, [0.0], [0.0], t_final=0.1, control_dt=0.002)  # qfrc_applied still acts
+    assert out.finite.all()
+    quad = hm.load("crazyflie")
+    quad.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_ACTUATION)
+    qpos, qvel = hm.hover_states(np.random.default_rng(0), 2)
+    with pytest.raises(ValueError, match="ignores ctrl"):
+        hm.rollout(quad, hm.MultirotorController(quad, Hover()), qpos, qvel, t_final=0.1, control_dt=0.002)
+
+
+@pytest.mark.parametrize("control_dt", [None, 0.002])
+def test_contacts_during_a_rollout_are_warned_of(control_dt):
+    floor = '<body name="ground"><geom type="plane" size="2 2 .1"/></body>'
+    model = _hinge(floor=floor, height=0.02)  # the link lies in the floor
+    with pytest.warns(RuntimeWarning, match="contacts acted in 1 of 1 rollouts"):
+        hm.rollout(model, _controller(model), [0.0], [0.0], t_final=0.1, control_dt=control_dt)
+    model = _hinge(floor=floor, height=1.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        hm.rollout(model, _controller(model), [0.0], [0.0], t_final=0.1, control_dt=control_dt)
+
+
+def test_servos_the_controller_does_not_own_are_warned_of():
+    model = _hinge(actuators='<position joint="h" kp="100" kv="10"/>')
+    with pytest.warns(RuntimeWarning, match="push on the joints even at ctrl = 0"):
+        hm.rollout(model, _controller(model), [0.0], [0.0], t_final=0.1, control_dt=0.002)
+
+
+def test_a_hinge_whose_range_spans_more_than_a_turn_is_warned_of():
+    with pytest.warns(RuntimeWarning, match="wider than a full turn"):
+        _controller(_hinge(range='limited="true" range="-6.5 6.5"'))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        _controller(_hinge(range='limited="true" range="-2.9 2.9"'))
+
+
+def test_an_underactuated_model_is_told_what_it_cannot_produce_and_what_fits():
+    """The X2-like model through the joint controller's ctrl: the message counts the reachable
+    directions, names the free joint's degrees of freedom, and points to the multirotor
+    controller; an unnamed free joint is named by its body."""
+    from homtrack.lie.references import GroupCurveFromPosition as Curve
+    from homtrack.lie.groups import SO3, Product, Rn
+
+    text = open(hm.model_path("x2")).read().replace('<freejoint name="pose"/>', "<freejoint/>")
+    model = mujoco.MjModel.from_xml_string(text)
+    assert hm.layout(model).names == ("x2.free",)
+    group = Product(Rn(3), SO3())
+    ref = Curve(lambda t: (jnp.zeros(3) + 0.0 * t, jnp.eye(3)), group)
+    nav, damping = hm.design_gains(group, np.eye(6), rate=2.0)
+    ctrl = hm.TrackingController(model, ref, nav=nav, damping=damping)
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    with pytest.raises(ValueError, match=r"reach 3 of the 6 directions.*x2\.free\[v.*MultirotorController") as info:
+        ctrl.ctrl(model, data)
+    assert "qfrc_applied" not in str(info.value)
+    arm = _hinge(actuators="")
+    arm_ctrl, arm_data = _controller(arm), mujoco.MjData(arm)
+    mujoco.mj_forward(arm, arm_data)
+    with pytest.raises(ValueError, match="no actuators"):
+        arm_ctrl.ctrl(arm, arm_data)
