@@ -105,12 +105,19 @@ def random_states(model, rng: np.random.Generator, n: int, speed: float) -> tupl
     return q, speed * rng.standard_normal((n, model.nv))
 
 
-def _frames(model, qpos: np.ndarray, path: Path, times: np.ndarray) -> str:
-    """A strip of frames of one rollout: MuJoCo's renderer if it starts, else body frames."""
+RENDERED = "MuJoCo renderer"
+
+
+def _frames(model, qpos: np.ndarray, path: Path, times: np.ndarray, render: bool = True) -> str:
+    """A strip of frames of one rollout: MuJoCo's renderer if it starts (and ``render``), else
+    body frames. Once a renderer has failed to start, the caller passes ``render=False``: a second
+    attempt in the same process can abort it (GLFW without a display)."""
     import mujoco
 
     data = mujoco.MjData(model)
     try:
+        if not render:
+            raise RuntimeError("rendering unavailable in this process")
         renderer = mujoco.Renderer(model, 240, 320)
         cam = mujoco.MjvCamera()
         mujoco.mjv_defaultFreeCamera(model, cam)
@@ -123,7 +130,7 @@ def _frames(model, qpos: np.ndarray, path: Path, times: np.ndarray) -> str:
             renderer.update_scene(data, camera=cam)
             images.append(renderer.render().copy())
         renderer.close()
-        how = "MuJoCo renderer"
+        how = RENDERED
     except Exception:  # no headless OpenGL here: draw the body frames instead
         images, how = None, "matplotlib body frames (MuJoCo rendering unavailable)"
     fig = Figure(figsize=(2.2 * len(qpos), 2.4), dpi=120)
@@ -162,8 +169,9 @@ def _quadrotor_figure(runs: dict, path: Path, tol: float, rate: float) -> None:
     fig.savefig(path)
 
 
-def fly_quadrotors(cfg: MujocoDemoConfig, outdir: Path, summary: dict) -> None:
-    """The shipped quadrotors from random attitudes (the module notes); fills ``summary``."""
+def fly_quadrotors(cfg: MujocoDemoConfig, outdir: Path, summary: dict, render: bool = True) -> bool:
+    """The shipped quadrotors from random attitudes (the module notes); fills ``summary``.
+    Returns whether MuJoCo's renderer is still worth trying (``render`` as :func:`_frames`)."""
     import homtrack.mujoco as hm
     from homtrack.quadrotor import Hover
 
@@ -191,11 +199,13 @@ def fly_quadrotors(cfg: MujocoDemoConfig, outdir: Path, summary: dict) -> None:
               f"{out.position_error.max():.2f} m) in {wall:.1f} s")
         flipped = int(np.argmax(out.attitude_error[0]))
         picks = [int(np.argmin(np.abs(out.t - t))) for t in (0.0, 0.3, 0.6, 0.9, 1.2, 1.8, 3.0, cfg.t_final)]
-        summary["quadrotors"][name]["frames"] = _frames(model, out.qpos[picks, flipped],
-                                                        outdir / f"mujoco_{name}_frames.png", out.t[picks])
+        how = _frames(model, out.qpos[picks, flipped], outdir / f"mujoco_{name}_frames.png", out.t[picks], render)
+        summary["quadrotors"][name]["frames"] = how
+        render = how == RENDERED
         runs[name] = out
     if runs:
         _quadrotor_figure(runs, outdir / "mujoco_quadrotors.png", cfg.quadrotor_tol, cfg.control_rate)
+    return render
 
 
 def _errors_figure(runs: dict, path: Path, tol: float, rate: float) -> None:
@@ -247,7 +257,7 @@ def run(cfg: MujocoDemoConfig) -> dict:
     print(f"homtrack demo mujoco (MuJoCo {mujoco.__version__}): {cfg.num} random states per model with the control "
           f"callback, {cfg.batch} held at {cfg.control_rate:g} Hz, horizon {cfg.t_final} s")
     summary: dict = {"tolerance": cfg.tol, "models": {}, "quadrotors": {}, "config": dataclasses.asdict(cfg)}
-    runs, converged_all = {}, []
+    runs, converged_all, render = {}, [], True
     for name in cfg.models:
         model, ctrl = design(name)
         qpos, qvel = random_states(model, rng, max(cfg.num, cfg.batch), cfg.speed)
@@ -280,8 +290,9 @@ def run(cfg: MujocoDemoConfig) -> dict:
         if name == "double_pendulum":
             pendulum = (model, ctrl, qpos[: cfg.batch], qvel[: cfg.batch])
         stride = max(1, (cont.t.size - 1) // 5)
-        how = _frames(model, cont.qpos[::stride, 0], outdir / f"mujoco_{name}_frames.png", cont.t[::stride])
+        how = _frames(model, cont.qpos[::stride, 0], outdir / f"mujoco_{name}_frames.png", cont.t[::stride], render)
         summary["models"][name]["frames"] = how
+        render = how == RENDERED
     if runs:
         _errors_figure(runs, outdir / "mujoco_errors.png", cfg.tol, cfg.control_rate)
     if "double_pendulum" in cfg.models:
@@ -298,7 +309,7 @@ def run(cfg: MujocoDemoConfig) -> dict:
         summary["hold_residual"] = dict(zip((f"{r:g} Hz" for r in rates), residual))
         print("  zero-order hold residual (double pendulum): "
               + ", ".join(f"{r:g} Hz {e:.2e}" for r, e in zip(rates, residual)))
-    fly_quadrotors(cfg, outdir, summary)
+    fly_quadrotors(cfg, outdir, summary, render)
     converged = np.concatenate(converged_all) if converged_all else np.zeros(0, bool)
     summary["fraction_converged"] = float(converged.mean()) if converged.size else None
     (outdir / "mujoco_summary.json").write_text(json.dumps(summary, indent=2))
