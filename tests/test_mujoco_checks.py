@@ -82,10 +82,20 @@ def test_contacts_during_a_rollout_are_warned_of(control_dt):
         hm.rollout(model, _controller(model), [0.0], [0.0], t_final=0.1, control_dt=control_dt)
 
 
-def test_servos_the_controller_does_not_own_are_warned_of():
-    model = _hinge(actuators='<position joint="h" kp="100" kv="10"/>')
-    with pytest.warns(RuntimeWarning, match="push on the joints even at ctrl = 0"):
-        hm.rollout(model, _controller(model), [0.0], [0.0], t_final=0.1, control_dt=0.002)
+def test_qfrc_compensates_the_models_own_servos():
+    """A position servo (kp 100, kv 10) left at ctrl = 0 pulls the hinge home; ``qfrc`` subtracts
+    what it applies (``qfrc_actuator`` at the current state), so in continuous time the arm moves
+    as it does without the servo, to round-off. Held, the servo's force is compensated at each
+    period's start only: the gap is first order in the period (halves with it)."""
+    bare, servo = _hinge(), _hinge(actuators='<position joint="h" kp="100" kv="10" ctrlrange="-1 1"/>')
+    runs = [hm.rollout(m, _controller(m), [0.3], [0.0], t_final=8.0) for m in (bare, servo)]
+    assert runs[0].position_error[-1, 0] < 1e-3
+    assert np.abs(runs[1].qpos - runs[0].qpos).max() < 1e-10
+    gaps = []
+    for h in (0.004, 0.002):
+        held = [hm.rollout(m, _controller(m), [0.3], [0.0], t_final=8.0, control_dt=h) for m in (bare, servo)]
+        gaps.append(np.abs(held[1].qpos - held[0].qpos).max())
+    assert gaps[0] / gaps[1] == pytest.approx(2.0, rel=0.15), gaps
 
 
 def test_a_hinge_whose_range_spans_more_than_a_turn_is_warned_of():

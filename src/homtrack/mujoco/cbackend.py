@@ -166,8 +166,9 @@ class CBackend:
             bias_in[:] = bias
             return self._run()
 
-    def from_data(self, model: Any, data: Any) -> np.ndarray:
-        """The force for ``data``'s state: ``M`` by ``mj_fullM``, ``bias = qfrc_bias - qfrc_passive``."""
+    def from_data(self, model: Any, data: Any, actuated: bool = False) -> np.ndarray:
+        """The force for ``data``'s state: ``M`` by ``mj_fullM``, ``bias = qfrc_bias - qfrc_passive``,
+        less ``qfrc_actuator`` where ``actuated`` (the model's own actuators' share, current)."""
         import mujoco
 
         _, t_in, x, M_in, bias_in, _ = self.function.inputs
@@ -176,4 +177,6 @@ class CBackend:
             x[: self.nq], x[self.nq :] = data.qpos, data.qvel
             mujoco.mj_fullM(model, data, M_in.reshape(self.nv, self.nv))
             np.subtract(data.qfrc_bias, data.qfrc_passive, out=bias_in)
+            if actuated:
+                bias_in -= data.qfrc_actuator
             return self._run()

@@ -142,6 +142,11 @@ class _JointController:
     def qfrc_batch(self, t: float, qpos: Array, qvel: Array, M_sparse: Array, bias: Array) -> Array:
         raise NotImplementedError  # pragma: no cover - abstract
 
+    def _force(self, model: Any, data: Any, actuated: bool) -> np.ndarray:
+        """The whole generalised force, for :meth:`ctrl` to realise through the actuators (a
+        subclass whose :meth:`qfrc` subtracts the actuators' own share says how, without it)."""
+        return self.qfrc(model, data)
+
     def command(self, model: Any, data: Any) -> np.ndarray:
         """:meth:`qfrc`: what the control callback writes into :attr:`writes`."""
         return self.qfrc(model, data)
@@ -178,7 +183,7 @@ class _JointController:
         degree of freedom; a ``ValueError`` names the unactuated degrees of freedom otherwise.
         Control limits are MuJoCo's to apply (a clamped control no longer realises the force).
         """
-        qfrc = self.qfrc(model, data)
+        qfrc = self._force(model, data, actuated=False)  # all of it, through the actuators
         B, gain, bias = actuation(model, data)
         unactuated = [i for i in unactuated_dofs(B) if i in self._forced_dofs()]
         if unactuated:
@@ -315,27 +320,41 @@ class TrackingController(_JointController):
                                                         self.damping, self.mass_index)
 
     def qfrc(self, model: Any, data: Any) -> np.ndarray:
-        """The generalised force ``(nv,)`` (N m, N) at ``data.time`` for ``data``'s state, with
-        the mass matrix, bias and passive forces ``data`` holds (current inside the control
-        callback; call ``mj_forward`` first elsewhere). With ``backend="c"``, :attr:`status` is
-        the call's status (0 ok; otherwise the last good force was returned)."""
+        """The force for ``data.qfrc_applied`` ``(nv,)`` (N m, N) at ``data.time`` for ``data``'s
+        state: the design's generalised force, with the mass matrix, bias and passive forces
+        ``data`` holds (current inside the control callback; call ``mj_forward`` first
+        elsewhere), less what the model's own actuators apply at the current ``ctrl``
+        (``qfrc_actuator`` by ``mj_fwdActuation``: position servos, say, pulling towards their
+        setpoints). With ``backend="c"``, :attr:`status` is the call's status (0 ok; otherwise
+        the last good force was returned)."""
+        return self._force(model, data, actuated=model.nu > 0)
+
+    def _force(self, model: Any, data: Any, actuated: bool) -> np.ndarray:
+        import mujoco
+
         self._check_data(model, data)
+        if actuated:
+            mujoco.mj_fwdActuation(model, data)  # current; MuJoCo recomputes the same after the callback
         if self.backend == "c":  # the generated C guards its inputs itself: a status, and the last good force
             if self._c is None:
                 from homtrack.mujoco.cbackend import CBackend
 
                 self._c = CBackend(self)
-            qfrc = self._c.from_data(model, data)
+            qfrc = self._c.from_data(model, data, actuated)
             self.status = self._c.status
             return qfrc
         check_data(model, data)
-        x = np.concatenate([(data.time,), data.qpos, data.qvel, data.M, data.qfrc_bias - data.qfrc_passive])
+        known = data.qfrc_bias - data.qfrc_passive
+        if actuated:
+            known = known - data.qfrc_actuator
+        x = np.concatenate([(data.time,), data.qpos, data.qvel, data.M, known])
         return np.asarray(self._one(x))
 
     def qfrc_batch(self, t: float, qpos: Array, qvel: Array, M_sparse: Array, bias: Array) -> Array:
         """:meth:`qfrc` for ``N`` states at once from arrays: ``qpos (N, nq)``, ``qvel (N, nv)``,
-        MuJoCo's sparse mass matrices ``M_sparse (N, nC)`` (``data.M``) and
-        ``bias = qfrc_bias - qfrc_passive (N, nv)``."""
+        MuJoCo's sparse mass matrices ``M_sparse (N, nC)`` (``data.M``) and the known forces
+        ``bias = qfrc_bias - qfrc_passive - qfrc_actuator (N, nv)`` (:func:`~homtrack.mujoco.rollout`
+        passes the actuators' current share)."""
         return self._batch(t, qpos, qvel, M_sparse, bias)
 
     def to_group(self, qpos: Array) -> Any:

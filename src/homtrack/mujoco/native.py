@@ -56,8 +56,9 @@ def callback_source(export: Export, nq: int, nv: int) -> str:
     """The C text of ``void <prefix>_mjcb(const mjModel *m, mjData *d)`` around ``export``.
 
     It reads ``d->time``, ``d->qpos``, ``d->qvel``, the dense ``M`` (``mj_fullM``) and
-    ``d->qfrc_bias - d->qfrc_passive``, passes ``d->qfrc_applied`` as the held force, and writes
-    the force to ``d->qfrc_applied``. A model of other sizes is left alone and counted as
+    ``d->qfrc_bias - d->qfrc_passive - d->qfrc_actuator`` (the model's own actuators' force at the
+    current ``ctrl``, by ``mj_fwdActuation``, where it has actuators), passes ``d->qfrc_applied``
+    as the held force, and writes the force to ``d->qfrc_applied``. A model of other sizes is left alone and counted as
     refused (status -1)."""
     p = export.prefix
     P = p.upper()
@@ -101,10 +102,11 @@ void {p}_mjcb(const mjModel *m, mjData *d) {{
     return;
   }}
   t[0] = d->time;
+  if (m->nu > 0) mj_fwdActuation(m, d); /* the actuators' force now; MuJoCo recomputes it after us */
   for (i = 0; i < {nq}; ++i) x[i] = d->qpos[i];
   for (i = 0; i < {nv}; ++i) {{
     x[{nq} + i] = d->qvel[i];
-    bias[i] = d->qfrc_bias[i] - d->qfrc_passive[i];
+    bias[i] = d->qfrc_bias[i] - d->qfrc_passive[i] - (m->nu > 0 ? d->qfrc_actuator[i] : 0);
     held[i] = d->qfrc_applied[i];
   }}
   mj_fullM(m, d, M);

@@ -148,14 +148,12 @@ def _check_actuation(mujoco, model, controller, control_dt) -> None:
     if off and controller.writes == "ctrl":
         raise ValueError("the model disables actuation (mjDSBL_ACTUATION): MuJoCo ignores ctrl, which this controller "
                          "writes; enable actuation")
-    if controller.writes == "qfrc_applied" and not off:
-        biased = [model.actuator(i).name or f"actuator {i}" for i in range(model.nu)
-                  if int(model.actuator_biastype[i]) != int(mujoco.mjtBias.mjBIAS_NONE)
-                  and np.any(model.actuator_biasprm[i, :3] != 0)]
-        if biased:
-            warnings.warn(f"actuators {biased} push on the joints even at ctrl = 0 (a bias: position or velocity "
-                          "servos), and the controller's qfrc_applied does not compensate them, so the joints will "
-                          "not track; remove those actuators or zero their bias", RuntimeWarning, stacklevel=3)
+    if controller.writes == "qfrc_applied" and model.nu and not off and control_dt is not None:
+        dyn = [model.actuator(i).name or f"actuator {i}" for i in range(model.nu)
+               if int(model.actuator_dyntype[i]) != int(mujoco.mjtDyn.mjDYN_NONE)]
+        if dyn:
+            warnings.warn(f"actuators {dyn} have activation dynamics: held over a control period, the controller "
+                          "compensates their force at the period's start only", RuntimeWarning, stacklevel=3)
 
 
 def _continuous(mujoco, model, controller, qpos, qvel, t0, h, num_steps, per, save_every, nthread, progress):
@@ -201,8 +199,13 @@ def _held(mujoco, model, controller, qpos, qvel, t0, h, num_steps, per, save_eve
     touched = np.zeros(n, dtype=bool)
     applied = batch.bind(controller.writes)
     M, bias, passive = batch.bind("M"), batch.bind("qfrc_bias"), batch.bind("qfrc_passive")
+    # The model's own actuators act alongside qfrc_applied: their force at the period's start is
+    # known from a full forward pass (the acceleration stage), with the ctrl that will be applied.
+    actuated = controller.writes == "qfrc_applied" and model.nu > 0
+    actuator = batch.bind("qfrc_actuator") if actuated else 0.0
+    stage = int(mujoco.mjtStage.mjSTAGE_ACC if actuated else mujoco.mjtStage.mjSTAGE_VEL)
     bq[:], bv[:], bt[:] = qpos, qvel, t0
-    batch.forward(stage=int(mujoco.mjtStage.mjSTAGE_VEL))
+    batch.forward(stage=stage)
     num_periods = num_steps // per
     num_saves = num_steps // save_every
     Q = np.empty((num_saves + 1, n, model.nq))
@@ -212,8 +215,8 @@ def _held(mujoco, model, controller, qpos, qvel, t0, h, num_steps, per, save_eve
     every = save_every // per
     for k in range(1, num_periods + 1):
         t = t0 + (k - 1) * per * h
-        applied[:] = np.asarray(controller.command_batch(t, bq, bv, M, bias - passive))
-        batch.step(nstep=per, stage=int(mujoco.mjtStage.mjSTAGE_VEL))
+        applied[:] = np.asarray(controller.command_batch(t, bq, bv, M, bias - passive - actuator))
+        batch.step(nstep=per, stage=stage)
         touched |= np.ravel(ncon) > 0  # at the period's end: a touch within a period can pass unseen
         if k % every == 0:
             Q[k // every], V[k // every] = bq, bv
