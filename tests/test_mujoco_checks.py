@@ -13,7 +13,7 @@ import pytest
 mujoco = pytest.importorskip("mujoco")
 
 import homtrack.mujoco as hm  # noqa: E402
-from homtrack.lie.groups import SO2  # noqa: E402
+from homtrack.lie.groups import SO2, Rn  # noqa: E402
 from homtrack.lie.navigation import SO2Cosine  # noqa: E402
 from homtrack.lie.references import GroupCurveFromPosition  # noqa: E402
 from homtrack.quadrotor import Hover  # noqa: E402
@@ -29,9 +29,9 @@ def _hinge(flags="", floor="", height=1.0, range="", actuators='<motor joint="h"
                                                        actuators=actuators))
 
 
-def _controller(model):
+def _controller(model, factors=None):
     ref = GroupCurveFromPosition(lambda t: SO2().exp(0.5 * jnp.sin(t) * jnp.ones(1)), SO2())
-    return hm.TrackingController(model, ref, nav=SO2Cosine(4.0), damping=np.eye(1) * 4.0)
+    return hm.TrackingController(model, ref, nav=SO2Cosine(4.0), damping=np.eye(1) * 4.0, factors=factors)
 
 
 def test_non_finite_and_stale_data_are_refused_naming_the_field():
@@ -98,12 +98,54 @@ def test_qfrc_compensates_the_models_own_servos():
     assert gaps[0] / gaps[1] == pytest.approx(2.0, rel=0.15), gaps
 
 
-def test_a_hinge_whose_range_spans_more_than_a_turn_is_warned_of():
+def test_a_hinge_whose_range_spans_more_than_a_turn_is_warned_of_as_so2():
+    wide = 'limited="true" range="-6.5 6.5"'
     with pytest.warns(RuntimeWarning, match="wider than a full turn"):
-        _controller(_hinge(range='limited="true" range="-6.5 6.5"'))
+        _controller(_hinge(range=wide), factors={"h": "SO2"})
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        _controller(_hinge(range='limited="true" range="-2.9 2.9"'))
+        _controller(_hinge(range='limited="true" range="-2.9 2.9"'), factors={"h": "SO2"})
+        _interval_controller(_hinge(range=wide), 0.0)  # the default, Rn(1): no turn to confuse
+
+
+def _interval_controller(model, target, factors=None):
+    lay = hm.layout(model, factors)
+    if lay.group == SO2():
+        ref = GroupCurveFromPosition(lambda t: SO2().exp(jnp.array([target]) + 0.0 * t), SO2())
+    else:
+        ref = GroupCurveFromPosition(lambda t: jnp.array([target]) + 0.0 * t, Rn(1))
+    nav, damping = hm.design_gains(lay.group, np.eye(1) * 0.03, rate=3.0)
+    return hm.TrackingController(model, ref, nav=nav, damping=damping, factors=factors)
+
+
+def test_a_limited_hinge_goes_the_long_way_inside_its_range():
+    """A hinge limited to +-2.9 rad, from -2.7 to +2.7: as Rn(1) (the default for a limited
+    hinge) it crosses 0 and reaches the target without touching the limit; as SO2 it takes the
+    short way through pi and sticks at the limit."""
+    model = _hinge(range='limited="true" range="-2.9 2.9"')
+    assert hm.layout(model).group == Rn(1) and hm.layout(model, {"h": "SO2"}).group == SO2()
+    out = hm.rollout(model, _interval_controller(model, 2.7), [-2.7], [0.0], t_final=8.0, save_every=1)
+    assert out.position_error[-1, 0] < 1e-6
+    assert np.abs(out.qpos).max() < 2.9 - 1e-3
+    stuck = hm.rollout(model, _interval_controller(model, 2.7, {"h": "SO2"}), [-2.7], [0.0], t_final=8.0)
+    assert stuck.position_error[-1, 0] > 0.5 and stuck.qpos[-1, 0, 0] < -2.85
+
+
+def test_a_reference_outside_a_joints_range_and_bad_factors_are_refused():
+    model = _hinge(range='limited="true" range="-2.9 2.9"')
+    ref = GroupCurveFromPosition(lambda t: 3.2 * jnp.sin(t) * jnp.ones(1), Rn(1))
+    nav, damping = hm.design_gains(Rn(1), np.eye(1) * 0.03, rate=3.0)
+    ctrl = hm.TrackingController(model, ref, nav=nav, damping=damping)
+    with pytest.raises(ValueError, match=r"leaves joint 'h'\'s range \[-2.9, 2.9\] at t = 1.1"):
+        hm.rollout(model, ctrl, [0.0], [0.0], t_final=2.0)
+    hm.rollout(model, ctrl, [0.0], [0.0], t_final=1.0)  # inside the range until then
+    for factors, match in (({"elbow": "Rn"}, "no joint 'elbow'"), ({"h": "R1"}, "must be one of")):
+        with pytest.raises(ValueError, match=match):
+            hm.layout(model, factors)
+    slide = mujoco.MjModel.from_xml_string(HINGE.replace('type="hinge"', 'type="slide"').format(
+        flags="", floor="", height=1.0, range="", actuators=""))
+    with pytest.raises(ValueError, match="only hinges"):
+        hm.layout(slide, {"h": "SO2"})
 
 
 def test_an_underactuated_model_is_told_what_it_cannot_produce_and_what_fits():

@@ -110,12 +110,12 @@ def _warn_wide_hinges(model: Any, lay: JointLayout) -> None:
     as converged)."""
     import warnings
 
-    wide = [lay.names[j] for j in range(model.njnt) if lay.kinds[j] == "hinge" and model.jnt_limited[j]
-            and model.jnt_range[j, 1] - model.jnt_range[j, 0] > 2 * np.pi + 1e-9]
+    wide = [lay.names[j] for j in range(model.njnt) if lay.kinds[j] == "hinge" and not lay.interval(j)
+            and model.jnt_limited[j] and model.jnt_range[j, 1] - model.jnt_range[j, 0] > 2 * np.pi + 1e-9]
     if wide:
         warnings.warn(f"hinges {wide} have ranges wider than a full turn; the controller's SO(2) factor identifies "
-                      "angles 2 pi apart, so it may settle a whole turn from the reference, within the range",
-                      RuntimeWarning, stacklevel=3)
+                      "angles 2 pi apart, so it may settle a whole turn from the reference, within the range "
+                      "(factors={name: 'Rn'} takes the angle as a number)", RuntimeWarning, stacklevel=3)
 
 
 def mass_matrix(model: Any, data: Any) -> np.ndarray:
@@ -146,6 +146,10 @@ class _JointController:
         """The whole generalised force, for :meth:`ctrl` to realise through the actuators (a
         subclass whose :meth:`qfrc` subtracts the actuators' own share says how, without it)."""
         return self.qfrc(model, data)
+
+    def check_reference(self, t0: float, t1: float) -> None:
+        """A ``ValueError`` if the reference leaves a limited joint's range on ``[t0, t1]`` (s)
+        (a subclass with a joint-space reference checks; the default has none to check)."""
 
     def command(self, model: Any, data: Any) -> np.ndarray:
         """:meth:`qfrc`: what the control callback writes into :attr:`writes`."""
@@ -272,6 +276,8 @@ class TrackingController(_JointController):
         damping: ``D``, SPD ``(nv, nv)`` (``nv`` entries: a diagonal).
         inertia: the invariant design metric ``I``, SPD ``(nv, nv)``; default the model's mass
             matrix at ``model.qpos0``.
+        factors: per hinge by name, ``"SO2"`` or ``"Rn"`` (:func:`~homtrack.mujoco.layout`;
+            default ``"Rn"`` for a limited hinge, whose configuration is an interval).
         backend: ``"jax"`` (default) or ``"c"``: :meth:`qfrc` calls the same force as generated
             C (:mod:`homtrack.mujoco.native`), compiled at the first call (needs a C compiler:
             the ``RuntimeError`` of :func:`homtrack.codegen.build.compiler` otherwise). The C call
@@ -285,7 +291,7 @@ class TrackingController(_JointController):
     """
 
     def __init__(self, model: Any, reference: Callable, *, nav: NavigationFunction, damping: Any,
-                 inertia: Any = None, backend: str = "jax") -> None:
+                 inertia: Any = None, backend: str = "jax", factors: dict[str, str] | None = None) -> None:
         import mujoco
 
         from homtrack.lie.api import _check_nav
@@ -300,7 +306,7 @@ class TrackingController(_JointController):
             raise ValueError(f"reference must be callable as reference(t) -> (g_d, xi_d, xi_d_dot), "
                              f"got {type(reference).__name__}")
         self.model = model
-        self.layout = layout(model)
+        self.layout = layout(model, factors)
         self.group = self.layout.group
         _warn_wide_hinges(model, self.layout)
         _check_nav(self.group, nav)
@@ -318,6 +324,28 @@ class TrackingController(_JointController):
         self.mass_index = jnp.asarray(dense_mass_index(model))
         self._one, self._batch, self._errors = _compile(self.layout, nav, reference, self.inertia, self.inertia_inv,
                                                         self.damping, self.mass_index)
+
+    def check_reference(self, t0: float, t1: float, samples: int = 401) -> None:
+        """A ``ValueError`` naming the joint, the time and the range if the reference leaves a
+        limited hinge (taken as ``Rn(1)``) or slide's range anywhere on ``samples`` times over
+        ``[t0, t1]`` (s): the controller would drive the joint into its limit."""
+        from homtrack.mujoco.joints import from_group
+
+        lay, model = self.layout, self.model
+        limited = [j for j in range(model.njnt) if model.jnt_limited[j]
+                   and (lay.kinds[j] == "slide" or (lay.kinds[j] == "hinge" and lay.interval(j)))]
+        if not limited:
+            return
+        ts = np.linspace(t0, t1, samples)
+        q = np.asarray(jax.vmap(lambda t: from_group(lay, self.reference(t)[0]))(jnp.asarray(ts)))
+        for j in limited:
+            lo, hi = model.jnt_range[j]
+            a = q[:, lay.qposadr[j]]
+            out = np.flatnonzero((a < lo) | (a > hi))
+            if out.size:
+                k = int(out[0])
+                raise ValueError(f"the reference leaves joint {lay.names[j]!r}'s range [{lo:g}, {hi:g}] at t = {ts[k]:.3g} s "
+                                 f"(it reaches {a[k]:.4g}); keep the reference inside the joint's range")
 
     def qfrc(self, model: Any, data: Any) -> np.ndarray:
         """The force for ``data.qfrc_applied`` ``(nv,)`` (N m, N) at ``data.time`` for ``data``'s

@@ -7,9 +7,15 @@ joint      ``qpos``          ``qvel``                        factor(s) of the co
 =========  ================  ==============================  ======================================
 free       ``(x, quat)`` 7   ``(v_world, w_body)`` 6          ``Rn(3), SO3()``
 ball       ``quat`` 4        ``w_body`` 3                     ``SO3()``
-hinge      angle 1           angular rate 1                   ``SO2()`` (the angle as a 2x2 rotation)
+hinge      angle 1           angular rate 1                   ``SO2()`` (the angle as a 2x2 rotation);
+                                                             ``Rn(1)`` (the angle itself) if limited
 slide      position 1        rate 1                           ``Rn(1)``
 =========  ================  ==============================  ======================================
+
+A limited hinge's configuration is an interval, not the circle: on ``SO2()`` the controller would
+take the short way round through +-pi, outside the range, and stick at the limit. So a limited
+hinge is ``Rn(1)`` by default, an unlimited one ``SO2()``; ``layout(model, factors={"joint":
+"SO2"})`` (or ``"Rn"``) chooses per hinge.
 
 Quaternions are ``(w, x, y, z)``; a ball joint's rotation is the child body's relative to its
 parent. The factors in joint order form a :class:`~homtrack.lie.groups.Product` (one factor is
@@ -51,12 +57,19 @@ class JointLayout:
     dofadr: tuple[int, ...]
     nq: int
     nv: int
+    intervals: tuple[bool, ...] = ()
+    """Per joint: a hinge taken as ``Rn(1)`` (its angle as a number) rather than ``SO2()``."""
+
+    def interval(self, j: int) -> bool:
+        return bool(self.intervals) and self.intervals[j]
 
     @property
     def group(self) -> LieGroup:
         """The configuration group: the joints' factors in joint order (see the module table)."""
         factors: list[LieGroup] = []
-        for kind in self.kinds:
+        for j, kind in enumerate(self.kinds):
+            if kind == "hinge" and self.interval(j):
+                kind = "slide"
             factors += {"free": [Rn(3), SO3()], "ball": [SO3()], "hinge": [SO2()], "slide": [Rn(1)]}[kind]
         return factors[0] if len(factors) == 1 else Product(*factors)
 
@@ -69,8 +82,15 @@ class JointLayout:
         return out
 
 
-def layout(model: Any) -> JointLayout:
-    """The joint layout of a ``mujoco.MjModel``; a ``ValueError`` for a model with no joints."""
+FACTORS = {"SO2": False, "Rn": True}
+"""The factors a hinge can be (``layout``'s ``factors``): ``"SO2"``, or ``"Rn"`` for ``Rn(1)``."""
+
+
+def layout(model: Any, factors: dict[str, str] | None = None) -> JointLayout:
+    """The joint layout of a ``mujoco.MjModel``; a ``ValueError`` for a model with no joints.
+
+    ``factors``: per hinge by name, ``"SO2"`` or ``"Rn"`` (default: ``"Rn"`` for a limited hinge,
+    ``"SO2"`` for an unlimited one; the module notes say why)."""
     if model.njnt == 0:
         raise ValueError("model has no joints: there is no configuration to control")
     kinds = tuple(_KIND[int(t)] for t in model.jnt_type)
@@ -78,8 +98,18 @@ def layout(model: Any) -> JointLayout:
     names = [model.joint(i).name or f"{model.body(int(model.jnt_bodyid[i])).name or f'body{int(model.jnt_bodyid[i])}'}"
              f".{kinds[i]}" for i in range(model.njnt)]
     names = tuple(n if names.count(n) == 1 or model.joint(i).name else f"{n}{i}" for i, n in enumerate(names))
+    intervals = [kinds[j] == "hinge" and bool(model.jnt_limited[j]) for j in range(model.njnt)]
+    for name, factor in (factors or {}).items():
+        if name not in names:
+            raise ValueError(f"factors: the model has no joint {name!r}; its joints are {list(names)}")
+        j = names.index(name)
+        if kinds[j] != "hinge":
+            raise ValueError(f"factors: joint {name!r} is a {kinds[j]} joint; only hinges have a choice of factor")
+        if factor not in FACTORS:
+            raise ValueError(f"factors[{name!r}] must be one of {sorted(FACTORS)}, got {factor!r}")
+        intervals[j] = FACTORS[factor]
     return JointLayout(kinds, names, tuple(int(a) for a in model.jnt_qposadr), tuple(int(a) for a in model.jnt_dofadr),
-                       int(model.nq), int(model.nv))
+                       int(model.nq), int(model.nv), tuple(intervals))
 
 
 def _wxyz_to_matrix(quat: Array) -> Array:
@@ -92,12 +122,12 @@ def to_group(lay: JointLayout, qpos: Array) -> Any:
     Quaternions are normalised first (MuJoCo keeps them unit to round-off)."""
     qpos = jnp.asarray(qpos)
     parts: list[Any] = []
-    for kind, a in zip(lay.kinds, lay.qposadr):
+    for j, (kind, a) in enumerate(zip(lay.kinds, lay.qposadr)):
         if kind == "free":
             parts += [qpos[..., a : a + 3], _wxyz_to_matrix(qpos[..., a + 3 : a + 7])]
         elif kind == "ball":
             parts.append(_wxyz_to_matrix(qpos[..., a : a + 4]))
-        elif kind == "hinge":
+        elif kind == "hinge" and not lay.interval(j):
             parts.append(SO2().exp(qpos[..., a : a + 1]))
         else:
             parts.append(qpos[..., a : a + 1])
@@ -110,14 +140,14 @@ def from_group(lay: JointLayout, g: Any) -> Array:
     parts = list(g) if isinstance(lay.group, Product) else [g]
     out: list[Array] = []
     it = iter(parts)
-    for kind in lay.kinds:
+    for j, kind in enumerate(lay.kinds):
         if kind in ("free", "ball"):
             if kind == "free":
                 out.append(jnp.asarray(next(it)))
             xyzw = matrix_to_quat(jnp.asarray(next(it)))
             wxyz = jnp.concatenate([xyzw[..., 3:], xyzw[..., :3]], -1)
             out.append(jnp.where(wxyz[..., :1] < 0, -wxyz, wxyz))
-        elif kind == "hinge":
+        elif kind == "hinge" and not lay.interval(j):
             out.append(SO2().log(next(it)))
         else:
             out.append(jnp.asarray(next(it)))

@@ -305,6 +305,9 @@ class MultirotorController:
     def group(self):
         return self.layout.group
 
+    def check_reference(self, t0: float, t1: float) -> None:
+        """Nothing to check: a free body has no joint limits."""
+
     def command(self, model: Any, data: Any) -> np.ndarray:
         """``ctrl (nu,)`` for ``data``'s state at ``data.time``; a ``ValueError`` for a non-finite state."""
         check_data(model, data, mass=False)

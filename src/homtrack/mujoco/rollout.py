@@ -121,6 +121,7 @@ def rollout(model: Any, controller: Any, qpos0: Any, qvel0: Any, *, t_final: flo
     if progress is None:
         progress = n * num_steps > 10**6
     _check_actuation(mujoco, model, controller, control_dt)
+    controller.check_reference(float(t0), float(t0) + num_steps * h)
     run = _continuous if control_dt is None else _held
     t, Q, V, touched = run(mujoco, model, controller, qpos, qvel, float(t0), h, num_steps, per, save_every, nthread,
                            progress)
