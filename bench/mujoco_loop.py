@@ -5,6 +5,8 @@ synchronous CPU dispatch (as a control program sets it), all side by side:
 
 * ``qfrc``: ``TrackingController.qfrc(model, data)`` from a live ``MjData`` (what the control
   callback calls): packing the state, the compiled Corollary 2 + Remark 1 call, the result back;
+* ``ctrl``: ``TrackingController.ctrl(model, data)``, the same force realised through the
+  model's motors (the ratio ``ctrl / qfrc`` beside it);
 * ``compiled core``: the same compiled call on an already packed device array (its floor);
 * ``mj_step`` without a controller, and with the controller in the control callback (RK4: four
   calls a step);
@@ -48,6 +50,7 @@ def run(quick: bool) -> dict:
     out = {"model": "double_pendulum", "nv": int(model.nv), "integrator": "RK4",
            "mujoco_version": mujoco.__version__}
     out["qfrc"] = _stats_us(lambda: ctrl.qfrc(model, data), calls)
+    out["ctrl"] = _stats_us(lambda: ctrl.ctrl(model, data), calls)
     out["compiled_core"] = _stats_us(lambda: ctrl._one(packed).block_until_ready(), calls)
     plain = mujoco.MjData(model)
     plain.qpos[:], plain.qvel[:] = qpos[0], qvel[0]
@@ -112,9 +115,10 @@ def main() -> None:
     parser.add_argument("--json", default=None)
     args = parser.parse_args()
     res = run(args.quick)
-    for key in ("qfrc", "compiled_core", "mj_step", "mj_step_with_callback", "qfrc_c",
+    for key in ("qfrc", "ctrl", "compiled_core", "mj_step", "mj_step_with_callback", "qfrc_c",
                 "mj_step_with_native_callback"):
         print(f"{key:28s} p50 {res[key]['p50_us']:8.1f} us   p99 {res[key]['p99_us']:8.1f} us")
+    print(f"ctrl / qfrc (p50)            {res['ctrl']['p50_us'] / res['qfrc']['p50_us']:.2f}")
     hb = res["held_batch"]
     print(f"held batch ({hb['states']} states, 500 Hz)  {hb['ns_per_state_period']:.0f} ns per state-period")
     for key in [k for k in res if k.startswith("native_rollout_")]:

@@ -19,19 +19,19 @@ from homtrack.lie.references import GroupCurveFromPosition  # noqa: E402
 from homtrack.quadrotor import Hover  # noqa: E402
 
 HINGE = """<mujoco><compiler angle="radian"/><option timestep="0.002" integrator="RK4" gravity="0 0 0">{flags}</option>
-<worldbody>{floor}<body pos="0 0 {height}"><joint name="h" type="hinge" axis="0 0 1" {range}/>
+<worldbody>{floor}<body pos="0 0 {height}"><joint name="h" type="hinge" axis="0 0 1" {joint}/>
 <geom type="capsule" fromto="0 0 0 0.3 0 0" size=".05" mass="1"/></body></worldbody>
 <actuator>{actuators}</actuator></mujoco>"""
 
 
-def _hinge(flags="", floor="", height=1.0, range="", actuators='<motor joint="h"/>'):
-    return mujoco.MjModel.from_xml_string(HINGE.format(flags=flags, floor=floor, height=height, range=range,
+def _hinge(flags="", floor="", height=1.0, joint="", actuators='<motor joint="h"/>'):
+    return mujoco.MjModel.from_xml_string(HINGE.format(flags=flags, floor=floor, height=height, joint=joint,
                                                        actuators=actuators))
 
 
-def _controller(model, factors=None):
+def _controller(model, factors=None, **kw):
     ref = GroupCurveFromPosition(lambda t: SO2().exp(0.5 * jnp.sin(t) * jnp.ones(1)), SO2())
-    return hm.TrackingController(model, ref, nav=SO2Cosine(4.0), damping=np.eye(1) * 4.0, factors=factors)
+    return hm.TrackingController(model, ref, nav=SO2Cosine(4.0), damping=np.eye(1) * 4.0, factors=factors, **kw)
 
 
 def test_non_finite_and_stale_data_are_refused_naming_the_field():
@@ -101,11 +101,11 @@ def test_qfrc_compensates_the_models_own_servos():
 def test_a_hinge_whose_range_spans_more_than_a_turn_is_warned_of_as_so2():
     wide = 'limited="true" range="-6.5 6.5"'
     with pytest.warns(RuntimeWarning, match="wider than a full turn"):
-        _controller(_hinge(range=wide), factors={"h": "SO2"})
+        _controller(_hinge(joint=wide), factors={"h": "SO2"})
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        _controller(_hinge(range='limited="true" range="-2.9 2.9"'), factors={"h": "SO2"})
-        _interval_controller(_hinge(range=wide), 0.0)  # the default, Rn(1): no turn to confuse
+        _controller(_hinge(joint='limited="true" range="-2.9 2.9"'), factors={"h": "SO2"})
+        _interval_controller(_hinge(joint=wide), 0.0)  # the default, Rn(1): no turn to confuse
 
 
 def _interval_controller(model, target, factors=None):
@@ -122,7 +122,7 @@ def test_a_limited_hinge_goes_the_long_way_inside_its_range():
     """A hinge limited to +-2.9 rad, from -2.7 to +2.7: as Rn(1) (the default for a limited
     hinge) it crosses 0 and reaches the target without touching the limit; as SO2 it takes the
     short way through pi and sticks at the limit."""
-    model = _hinge(range='limited="true" range="-2.9 2.9"')
+    model = _hinge(joint='limited="true" range="-2.9 2.9"')
     assert hm.layout(model).group == Rn(1) and hm.layout(model, {"h": "SO2"}).group == SO2()
     out = hm.rollout(model, _interval_controller(model, 2.7), [-2.7], [0.0], t_final=8.0, save_every=1)
     assert out.position_error[-1, 0] < 1e-6
@@ -132,7 +132,7 @@ def test_a_limited_hinge_goes_the_long_way_inside_its_range():
 
 
 def test_a_reference_outside_a_joints_range_and_bad_factors_are_refused():
-    model = _hinge(range='limited="true" range="-2.9 2.9"')
+    model = _hinge(joint='limited="true" range="-2.9 2.9"')
     ref = GroupCurveFromPosition(lambda t: 3.2 * jnp.sin(t) * jnp.ones(1), Rn(1))
     nav, damping = hm.design_gains(Rn(1), np.eye(1) * 0.03, rate=3.0)
     ctrl = hm.TrackingController(model, ref, nav=nav, damping=damping)
@@ -143,7 +143,7 @@ def test_a_reference_outside_a_joints_range_and_bad_factors_are_refused():
         with pytest.raises(ValueError, match=match):
             hm.layout(model, factors)
     slide = mujoco.MjModel.from_xml_string(HINGE.replace('type="hinge"', 'type="slide"').format(
-        flags="", floor="", height=1.0, range="", actuators=""))
+        flags="", floor="", height=1.0, joint="", actuators=""))
     with pytest.raises(ValueError, match="only hinges"):
         hm.layout(slide, {"h": "SO2"})
 
@@ -172,3 +172,18 @@ def test_an_underactuated_model_is_told_what_it_cannot_produce_and_what_fits():
     mujoco.mj_forward(arm, arm_data)
     with pytest.raises(ValueError, match="no actuators"):
         arm_ctrl.ctrl(arm, arm_data)
+
+
+def test_dry_friction_is_refused_naming_the_joint_unless_accepted():
+    """MuJoCo applies frictionloss through its constraint solver; the controller cannot cancel
+    it, so it is refused (naming the joint, the value and the remedy) or, if accepted, measured:
+    0.2 N m on the hinge leaves an error, and with it removed the hinge tracks."""
+    model = _hinge(joint='frictionloss="0.2"')
+    with pytest.raises(ValueError, match=r"dry friction.*h \(0.2\).*dof_frictionloss\[:\] = 0"):
+        _controller(model)
+    with pytest.raises(ValueError, match="'refuse' or 'ignore'"):
+        _controller(model, frictionloss="cancel")
+    stalled = hm.rollout(model, _controller(model, frictionloss="ignore"), [0.3], [0.0], t_final=8.0)
+    model.dof_frictionloss[:] = 0.0
+    tracked = hm.rollout(model, _controller(model), [0.3], [0.0], t_final=8.0)
+    assert stalled.position_error[-1, 0] > 1e-3 > 10 * tracked.position_error[-1, 0]

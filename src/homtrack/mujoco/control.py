@@ -104,6 +104,19 @@ def design_gains(group: LieGroup, inertia: Any, rate: float) -> tuple[Navigation
     return nav, 2.0 * rate * I
 
 
+def _check_frictionloss(model: Any, lay: JointLayout, policy: str) -> None:
+    if policy not in ("refuse", "ignore"):
+        raise ValueError(f"frictionloss must be 'refuse' or 'ignore', got {policy!r}")
+    loss = np.asarray(model.dof_frictionloss)
+    if policy == "refuse" and np.any(loss > 0):
+        names = lay.dof_names()
+        dofs = ", ".join(f"{names[i]} ({loss[i]:g})" for i in np.flatnonzero(loss > 0))
+        raise ValueError(f"the model has dry friction (frictionloss, N m or N) on {dofs}: MuJoCo's constraint solver "
+                         "applies it, the controller cannot cancel it, and the joints stall short of the reference. "
+                         "Set model.dof_frictionloss[:] = 0 (or remove frictionloss from the MJCF) to track, or "
+                         "pass frictionloss='ignore' to accept the error")
+
+
 def _warn_wide_hinges(model: Any, lay: JointLayout) -> None:
     """A hinge limited to a range wider than a turn is still one SO(2) factor, which cannot tell
     angles a turn apart: the controller may settle a whole turn from the reference (and read that
@@ -133,6 +146,8 @@ class _JointController:
 
     model: Any
     layout: JointLayout
+    _actuation: tuple[np.ndarray, np.ndarray] | None = None  # ctrl's (moment matrix, its pseudo-inverse)
+    _structure: tuple[Any, tuple] | None = None  # ctrl's (model, actuation_structure(model))
     writes: ClassVar[str] = "qfrc_applied"
     """The ``MjData`` field that :meth:`command` fills (:func:`~homtrack.mujoco.rollout` writes it)."""
 
@@ -188,17 +203,23 @@ class _JointController:
         Control limits are MuJoCo's to apply (a clamped control no longer realises the force).
         """
         qfrc = self._force(model, data, actuated=False)  # all of it, through the actuators
-        B, gain, bias = actuation(model, data)
-        unactuated = [i for i in unactuated_dofs(B) if i in self._forced_dofs()]
-        if unactuated:
-            raise ValueError(underactuated_message(model, self.layout, B))
-        force = np.linalg.lstsq(B, qfrc, rcond=None)[0]
-        return (force - bias) / gain
+        if self._structure is None or self._structure[0] is not model:
+            self._structure = (model, actuation_structure(model))
+        B, gain, bias = actuation(model, data, self._structure[1])
+        # The rank test and the pseudo-inverse change only with the moment matrix, which is
+        # constant for joint transmissions: computed again only when it differs.
+        cached = self._actuation
+        if cached is None or cached[0].shape != B.shape or not np.array_equal(cached[0], B):
+            unactuated = [i for i in unactuated_dofs(B) if i in self._forced_dofs()]
+            if unactuated:
+                raise ValueError(underactuated_message(model, self.layout, B))
+            cached = self._actuation = (B.copy(), np.linalg.pinv(B))
+        return (cached[1] @ qfrc - bias) / gain
 
 
-def actuation(model: Any, data: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(B (nv, nu), gain (nu,), bias (nu,))`` with ``qfrc_actuator = B (gain * ctrl + bias)`` at
-    the current state; a ``ValueError`` for actuators this affine map does not describe."""
+def actuation_structure(model: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """What of :func:`actuation` the model alone fixes: ``(gain (nu,), affine (nu,) bool, biasprm
+    (nu, 3))``; a ``ValueError`` for actuators the affine map does not describe."""
     import mujoco
 
     if model.nu == 0:
@@ -207,13 +228,22 @@ def actuation(model: Any, data: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray
         raise ValueError("actuators with activation dynamics (dyntype != none) are not supported by ctrl")
     if np.any(model.actuator_gaintype != mujoco.mjtGain.mjGAIN_FIXED):
         raise ValueError("actuators need gaintype fixed (e.g. motor) for ctrl")
-    B = np.zeros((model.nu, model.nv))
-    mujoco.mju_sparse2dense(B, data.actuator_moment, data.moment_rownnz, data.moment_rowadr, data.moment_colind)
     gain = model.actuator_gainprm[:, 0].copy()
     if np.any(gain == 0):
         raise ValueError("an actuator has zero gain (gainprm[0] = 0)")
     affine = model.actuator_biastype == mujoco.mjtBias.mjBIAS_AFFINE
-    prm = model.actuator_biasprm
+    return gain, affine, model.actuator_biasprm[:, :3].copy()
+
+
+def actuation(model: Any, data: Any, structure: tuple | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(B (nv, nu), gain (nu,), bias (nu,))`` with ``qfrc_actuator = B (gain * ctrl + bias)`` at
+    the current state; a ``ValueError`` for actuators this affine map does not describe.
+    ``structure``: :func:`actuation_structure` of ``model``, when the caller keeps it."""
+    import mujoco
+
+    gain, affine, prm = actuation_structure(model) if structure is None else structure
+    B = np.zeros((model.nu, model.nv))
+    mujoco.mju_sparse2dense(B, data.actuator_moment, data.moment_rownnz, data.moment_rowadr, data.moment_colind)
     bias = np.where(affine, prm[:, 0] + prm[:, 1] * data.actuator_length + prm[:, 2] * data.actuator_velocity, 0.0)
     return B.T, gain, bias
 
@@ -278,6 +308,10 @@ class TrackingController(_JointController):
             matrix at ``model.qpos0``.
         factors: per hinge by name, ``"SO2"`` or ``"Rn"`` (:func:`~homtrack.mujoco.layout`;
             default ``"Rn"`` for a limited hinge, whose configuration is an interval).
+        frictionloss: ``"refuse"`` (default): a ``ValueError`` for a model with dry friction
+            (``frictionloss`` on a joint), which MuJoCo's constraint solver applies and the
+            controller cannot cancel; ``"ignore"`` accepts it, and a tracking error of about
+            the friction over the controller's stiffness.
         backend: ``"jax"`` (default) or ``"c"``: :meth:`qfrc` calls the same force as generated
             C (:mod:`homtrack.mujoco.native`), compiled at the first call (needs a C compiler:
             the ``RuntimeError`` of :func:`homtrack.codegen.build.compiler` otherwise). The C call
@@ -291,7 +325,8 @@ class TrackingController(_JointController):
     """
 
     def __init__(self, model: Any, reference: Callable, *, nav: NavigationFunction, damping: Any,
-                 inertia: Any = None, backend: str = "jax", factors: dict[str, str] | None = None) -> None:
+                 inertia: Any = None, backend: str = "jax", factors: dict[str, str] | None = None,
+                 frictionloss: str = "refuse") -> None:
         import mujoco
 
         from homtrack.lie.api import _check_nav
@@ -309,6 +344,7 @@ class TrackingController(_JointController):
         self.layout = layout(model, factors)
         self.group = self.layout.group
         _warn_wide_hinges(model, self.layout)
+        _check_frictionloss(model, self.layout, frictionloss)
         _check_nav(self.group, nav)
         self.reference, self.nav = reference, nav
         nv = model.nv
