@@ -187,3 +187,28 @@ def test_dry_friction_is_refused_naming_the_joint_unless_accepted():
     model.dof_frictionloss[:] = 0.0
     tracked = hm.rollout(model, _controller(model), [0.3], [0.0], t_final=8.0)
     assert stalled.position_error[-1, 0] > 1e-3 > 10 * tracked.position_error[-1, 0]
+
+
+def test_quaternion_order_is_explicit_and_the_identity_in_the_other_order_is_warned_of():
+    """MuJoCo's qpos is (w, x, y, z); splines take quat_order (scipy's (x, y, z, w) by default).
+    The same waypoints in either order give the same spline, and the identity written in the
+    other order (an exact half-turn as read) is warned of in both places."""
+    from homtrack.lie.groups import SO3
+    from homtrack.splines import GroupSpline
+
+    rng = np.random.default_rng(3)
+    xyzw = rng.normal(size=(4, 4))
+    xyzw /= np.linalg.norm(xyzw, axis=1, keepdims=True)
+    times = np.arange(4.0)
+    a = GroupSpline(SO3(), times, xyzw)
+    b = GroupSpline(SO3(), times, np.concatenate([xyzw[:, 3:], xyzw[:, :3]], 1), quat_order="wxyz")
+    np.testing.assert_allclose(np.asarray(a(jnp.asarray(1.3))[0]), np.asarray(b(jnp.asarray(1.3))[0]), atol=1e-12)
+    with pytest.raises(ValueError, match="quat_order"):
+        GroupSpline(SO3(), times, xyzw, quat_order="zyxw")
+    flipped = xyzw.copy()
+    flipped[0] = (1.0, 0.0, 0.0, 0.0)  # MuJoCo's identity, read as scipy's: a half-turn about x
+    with pytest.warns(RuntimeWarning, match=r"\(1, 0, 0, 0\).*half-turn"):
+        GroupSpline(SO3(), times, flipped)
+    quad = hm.load("crazyflie")
+    with pytest.warns(RuntimeWarning, match=r"joint 'pose'.*\(0, 0, 0, 1\).*half-turn"):
+        hm.rollout(quad, hm.MultirotorController(quad, Hover()), [0, 0, 1, 0, 0, 0, 1], np.zeros(6), t_final=0.01)

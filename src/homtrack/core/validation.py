@@ -243,6 +243,30 @@ def project_sphere_state(qname: str, q: np.ndarray, vname: str, v: np.ndarray) -
     return q, v - (q * v).sum(axis=-1, keepdims=True) * q
 
 
+QUATERNION_ORDERS = ("xyzw", "wxyz")
+"""Quaternion orders: scipy's and ROS's ``(x, y, z, w)``, MuJoCo's and Eigen's ``(w, x, y, z)``."""
+
+
+def quaternion_order(name: str, q: np.ndarray, order: str) -> np.ndarray:
+    """Unit quaternions ``q (..., 4)`` in ``order`` as ``(x, y, z, w)``; a ``ValueError`` for an
+    unknown order, and a ``RuntimeWarning`` for the one mistake that can be seen: the identity
+    written in the other order, which reads as an exact half-turn (``(0, 0, 0, 1)`` in MuJoCo's
+    order is a half-turn about z; ``(1, 0, 0, 0)`` in scipy's a half-turn about x)."""
+    if order not in QUATERNION_ORDERS:
+        raise ValueError(f"the quaternion order of {name} must be one of {QUATERNION_ORDERS}, got {order!r}")
+    q = np.asarray(q, dtype=float)
+    other_identity = q[..., 3] if order == "wxyz" else q[..., 0]
+    if q.size and np.any(np.abs(np.abs(other_identity) - 1.0) < 1e-12):
+        shown = "(0, 0, 0, 1)" if order == "wxyz" else "(1, 0, 0, 0)"
+        other = "xyzw" if order == "wxyz" else "wxyz"
+        import warnings
+
+        warnings.warn(f"{name} holds the quaternion {shown}: read in the order {order!r} it is a half-turn, while in "
+                      f"the order {other!r} it would be the identity; check the order it was written in",
+                      RuntimeWarning, stacklevel=3)
+    return np.concatenate([q[..., 1:], q[..., :1]], -1) if order == "wxyz" else q
+
+
 def project_rotation(name: str, R: np.ndarray) -> np.ndarray:
     """Check ``R (*batch, d, d)`` is a rotation to :data:`MANIFOLD_TOL` and return its nearest
     rotation (the polar factor, by SVD); exact input comes back unchanged to round-off."""

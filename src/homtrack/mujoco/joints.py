@@ -184,10 +184,12 @@ def check_qpos(lay: JointLayout, name: str, qpos: Any, tol: float) -> np.ndarray
     for kind, a in zip(lay.kinds, lay.qposadr):
         if kind in ("free", "ball"):
             s = a + 3 if kind == "free" else a
+            joint = lay.names[lay.qposadr.index(a)]
             norm = np.linalg.norm(q[..., s : s + 4], axis=-1)
             worst = float(np.max(np.abs(norm - 1.0))) if norm.size else 0.0
             if worst > tol:
-                raise ValueError(f"{name}: the quaternion of joint {lay.names[lay.qposadr.index(a)]!r} must be unit "
+                raise ValueError(f"{name}: the quaternion of joint {joint!r} must be unit "
                                  f"to {tol:g}; |quat| - 1 reaches {worst:.3g}")
             q[..., s : s + 4] /= norm[..., None]
+            validation.quaternion_order(f"{name} (joint {joint!r}, MuJoCo's (w, x, y, z))", q[..., s : s + 4], "wxyz")
     return q

@@ -83,19 +83,22 @@ def _rotation_angle(group: LieGroup, a: Any, b: Any) -> np.ndarray:
     return np.max(np.stack(out), axis=0)
 
 
-def _as_elements(group: LieGroup, waypoints: Any, name: str = "waypoints") -> Any:
+def _as_elements(group: LieGroup, waypoints: Any, name: str = "waypoints", quat_order: str = "xyzw") -> Any:
     """Waypoints as a stack of group elements (numpy), from the forms planners emit (see GroupSpline)."""
+    if quat_order not in validation.QUATERNION_ORDERS:
+        raise ValueError(f"quat_order must be one of {validation.QUATERNION_ORDERS}, got {quat_order!r}")
     if isinstance(group, Product):
         if not isinstance(waypoints, (tuple, list)) or len(waypoints) != len(group.factors):
             raise ValueError(f"{name} must be a tuple of {len(group.factors)} stacks, one per factor of {group}")
-        return tuple(_as_elements(f, w, f"{name}[{i}]") for i, (f, w) in enumerate(zip(group.factors, waypoints)))
+        return tuple(_as_elements(f, w, f"{name}[{i}]", quat_order) for i, (f, w) in enumerate(zip(group.factors, waypoints)))
     arr = validation.as_array(name, waypoints)
     if isinstance(group, SO3) and arr.ndim == 2 and arr.shape[-1] == 4:
         norm = np.linalg.norm(arr, axis=-1)
         if np.max(np.abs(norm - 1.0)) > validation.MANIFOLD_TOL:
             raise ValueError(f"{name}: quaternions must be unit to {validation.MANIFOLD_TOL:g}, "
                              f"|q| - 1 reaches {np.max(np.abs(norm - 1.0)):.3g}")
-        arr = np.asarray(_quat_to_matrix(jnp.asarray(arr / norm[:, None])))
+        xyzw = validation.quaternion_order(name, arr / norm[:, None], quat_order)
+        arr = np.asarray(_quat_to_matrix(jnp.asarray(xyzw)))
     if isinstance(group, SO2) and arr.ndim == 1:
         c, s = np.cos(arr), np.sin(arr)
         arr = np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
@@ -131,7 +134,7 @@ class GroupSpline(GroupCurve):
         group: ``SO3()``, ``SE3()``, ``SO2()``, ``Rn(n)`` or a ``Product`` of them.
         times: ``(K,)`` strictly increasing waypoint times (s), ``K >= 2``.
         waypoints: ``K`` elements stacked, in the forms planners emit: rotation matrices
-            ``(K, 3, 3)`` or scipy quaternions ``(K, 4)`` ``(x, y, z, w)`` for SO(3), poses
+            ``(K, 3, 3)`` or quaternions ``(K, 4)`` in ``quat_order`` for SO(3), poses
             ``(K, 4, 4)`` for SE(3), matrices ``(K, 2, 2)`` or angles ``(K,)`` (rad) for SO(2),
             points ``(K, n)`` for R^n, a tuple of such stacks for a product (e.g. positions and
             quaternions). Checked and projected onto the group to the tolerance policy.
@@ -139,18 +142,20 @@ class GroupSpline(GroupCurve):
         velocities: ``(xi_start, xi_end)``, the body velocities ``(dim,)`` at the ends (in the
             group's conventions: rad/s, m/s); default zero (rest to rest).
         accelerations: ``(start, end)`` body accelerations ``(dim,)``, degree 5 only; default zero.
+        quat_order: ``"xyzw"`` (scipy's, ROS's; the default) or ``"wxyz"`` (MuJoCo's, Eigen's)
+            for quaternion waypoints; the identity written in the other order is warned of.
 
     Consecutive waypoints a half-turn apart are refused: the shortest rotation between them is
     not unique. Equality is identity, so a compiled simulation is reused for the same spline.
     """
 
     def __init__(self, group: LieGroup, times: Any, waypoints: Any, *, degree: int = 3,
-                 velocities: Any = None, accelerations: Any = None) -> None:
+                 velocities: Any = None, accelerations: Any = None, quat_order: str = "xyzw") -> None:
         if not isinstance(group, LieGroup):
             raise ValueError(f"group must be a homtrack LieGroup, got {type(group).__name__}")
         self.group = group
         self.degree = p = _check_degree(degree)
-        W = _as_elements(group, waypoints)
+        W = _as_elements(group, waypoints, quat_order=quat_order)
         K = group.batch_shape(W)[0]
         t = _check_times(times, K)
         angle = _rotation_angle(group, _TREE(lambda x: x[:-1], W), _TREE(lambda x: x[1:], W))

@@ -16,7 +16,7 @@ from homtrack.splines.sphere import SphereSpline
 
 
 def retime(waypoints: Any, *, max_speed: Any, max_acceleration: Any, group: LieGroup | None = None,
-           degree: int = 3, start: float = 0.0, samples: int = 64) -> GroupSpline | SphereSpline:
+           degree: int = 3, start: float = 0.0, samples: int = 64, quat_order: str = "xyzw") -> GroupSpline | SphereSpline:
     """Waypoint times from speed and acceleration limits, for a planner that gives only the path.
 
     Each segment first gets the duration ``max(L / v, sqrt(L / a))`` for its geodesic length
@@ -37,6 +37,7 @@ def retime(waypoints: Any, *, max_speed: Any, max_acceleration: Any, group: LieG
         group: the group, or ``None`` for S^n.
         degree, start: the spline's degree and its first time (s).
         samples: sample times per segment for the peaks.
+        quat_order: the order of quaternion waypoints, as :class:`GroupSpline`'s.
 
     Returns:
         The spline; its ``times`` are the chosen waypoint times.
@@ -50,7 +51,7 @@ def retime(waypoints: Any, *, max_speed: Any, max_acceleration: Any, group: LieG
         length = 2.0 * np.arctan2(np.linalg.norm(P[1:] - P[:-1], axis=-1), np.linalg.norm(P[1:] + P[:-1], axis=-1))
         dim = 1
     else:
-        W = _as_elements(group, waypoints)
+        W = _as_elements(group, waypoints, quat_order=quat_order)
         length = np.linalg.norm(np.asarray(_log_between(group, _TREE(lambda x: x[:-1], W), _TREE(lambda x: x[1:], W))),
                                 axis=-1)
         dim = group.dim
