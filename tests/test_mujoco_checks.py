@@ -212,3 +212,61 @@ def test_quaternion_order_is_explicit_and_the_identity_in_the_other_order_is_war
     quad = hm.load("crazyflie")
     with pytest.warns(RuntimeWarning, match=r"joint 'pose'.*\(0, 0, 0, 1\).*half-turn"):
         hm.rollout(quad, hm.MultirotorController(quad, Hover()), [0, 0, 1, 0, 0, 0, 1], np.zeros(6), t_final=0.01)
+
+
+ARM = """<mujoco><compiler angle="radian"/><option timestep="{h}" integrator="{integ}" gravity="0 0 -9.81"/>
+<worldbody><body pos="0 0 1"><joint name="h" type="hinge" axis="0 1 0" damping="0.5" armature="0.01"/>
+<geom type="capsule" fromto="0 0 0 0.3 0 0" size=".05" mass="1"/></body></worldbody>
+<actuator><position joint="h" kp="100" kv="10"/></actuator></mujoco>"""
+
+
+def _track_sinusoid(h, integ, use_ctrl, compensate=True):
+    """The worst error over t in [4, 6] s of a damped hinge on a position servo tracking a
+    sinusoid, the controller in the callback writing qfrc_applied or ctrl. ``compensate=False``
+    builds the controller for RK4 (no implicit terms) and then switches the integrator."""
+    model = mujoco.MjModel.from_xml_string(ARM.format(h=h, integ=integ if compensate else "RK4"))
+    ref = GroupCurveFromPosition(lambda t: SO2().exp(0.5 * jnp.sin(t) * jnp.ones(1)), SO2())
+    nav, damping = hm.design_gains(SO2(), np.eye(1) * 0.04, rate=6.0)
+    ctrl = hm.TrackingController(model, ref, nav=nav, damping=damping)
+    model.opt.integrator = getattr(mujoco.mjtIntegrator, "mjINT_" + integ.upper())
+    data = mujoco.MjData(model)
+    data.qpos[0] = 0.3
+
+    def callback(m, d):
+        if use_ctrl:
+            d.ctrl[:] = ctrl.ctrl(m, d)
+        else:
+            d.qfrc_applied[:] = ctrl.qfrc(m, d)
+
+    mujoco.set_mjcb_control(callback)
+    try:
+        worst = 0.0
+        for _ in range(int(round(6.0 / h))):
+            mujoco.mj_step(model, data)
+            if data.time > 4.0:
+                worst = max(worst, ctrl.errors(data)[0])
+    finally:
+        mujoco.set_mjcb_control(None)
+    return worst
+
+
+@pytest.mark.parametrize("use_ctrl", [False, True])
+def test_implicit_integrators_realise_the_design_acceleration_in_their_step(use_ctrl):
+    """With the integrator's implicit damping in the force (``(M - h D) a``: joint damping, the
+    servo's kv), implicitfast's step and Euler's both become explicit Euler of the design closed
+    loop: the same errors to round-off, first order in h, against 43x more under implicitfast
+    without it (its kv eaten by MuJoCo's implicit step). RK4 needs nothing: 3e-10."""
+    fast = [_track_sinusoid(h, "implicitfast", use_ctrl) for h in (0.004, 0.002)]
+    euler = [_track_sinusoid(h, "Euler", use_ctrl) for h in (0.004, 0.002)]
+    np.testing.assert_allclose(fast, euler, rtol=1e-9)
+    assert fast[0] / fast[1] == pytest.approx(2.0, rel=0.02) and fast[1] < 2e-4
+    assert _track_sinusoid(0.002, "implicitfast", use_ctrl, compensate=False) > 20 * fast[1]
+    assert _track_sinusoid(0.002, "RK4", use_ctrl) < 1e-9
+
+
+def test_implicit_terms_the_controller_leaves_out_are_warned_of():
+    text = ARM.format(h=0.002, integ="implicit")
+    model = mujoco.MjModel.from_xml_string(text)
+    with pytest.warns(RuntimeWarning, match="Coriolis terms of integrator implicit"):
+        hm.TrackingController(model, GroupCurveFromPosition(lambda t: SO2().exp(0.0 * t * jnp.ones(1)), SO2()),
+                              nav=SO2Cosine(1.0), damping=np.eye(1))

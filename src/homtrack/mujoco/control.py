@@ -48,12 +48,13 @@ def error_norms(lay: JointLayout, reference: Callable, t: Array, qpos: Array, qv
     return jnp.linalg.norm(lay.group.log(e)), jnp.linalg.norm(xi_e)
 
 
-def _compile(lay, nav, reference, inertia, inertia_inv, damping, index):
+def _compile(lay, nav, reference, inertia, inertia_inv, damping, index, shift):
     """The controller's compiled calls, with its design data closed over: a call then passes
-    only the state (no hashing of static arguments at kHz rates)."""
+    only the state (no hashing of static arguments at kHz rates). ``shift``: what the
+    integrator's implicit damping adds to the mass matrix in one step (:func:`implicit_damping`)."""
 
     def dense(M_sparse):
-        return jnp.concatenate([M_sparse, jnp.zeros(M_sparse.shape[:-1] + (1,))], -1)[..., index]
+        return jnp.concatenate([M_sparse, jnp.zeros(M_sparse.shape[:-1] + (1,))], -1)[..., index] + shift
 
     def one(t, qpos, qvel, M_sparse, bias):
         return generalized_force(lay, nav, reference, t, qpos, qvel, dense(M_sparse), bias, inertia, inertia_inv,
@@ -69,6 +70,73 @@ def _compile(lay, nav, reference, inertia, inertia_inv, damping, index):
     batch = jax.vmap(one, in_axes=(None, 0, 0, 0, 0))
     errs = jax.vmap(lambda t, q, v: error_norms(lay, reference, t, q, v), in_axes=(None, 0, 0))
     return jax.jit(packed), jax.jit(batch), jax.jit(errs)
+
+
+def implicit_damping(model: Any) -> np.ndarray:
+    """``-h D (nv, nv)``: what MuJoCo's integrator adds to the mass matrix in its step, where it
+    integrates the velocity derivative ``D`` of the passive and actuator forces implicitly
+    (``v+ = v + h (M - h D)^-1 f``). The controller's force is then ``(M - h D) a + ...``, so the
+    step realises the design's acceleration ``a`` exactly (explicit Euler of the closed loop).
+
+    ``D`` holds what each integrator treats implicitly: joint damping (``Euler``, unless
+    ``mjDSBL_EULERDAMP``; ``implicitfast`` and ``implicit``) and the velocity terms of affine
+    actuator biases on joint transmissions (a position servo's ``kv``; ``implicitfast`` and
+    ``implicit``). RK4 treats nothing implicitly: zeros. A ``RuntimeWarning`` names what ``D``
+    holds that is left out here (tendon damping, fluid forces, velocity-dependent actuators on
+    other transmissions, ``implicit``'s Coriolis terms): those keep a first-order error in ``h``."""
+    import warnings
+
+    import mujoco
+
+    nv, h, integ = model.nv, float(model.opt.timestep), int(model.opt.integrator)
+    D = np.zeros((nv, nv))
+    I = mujoco.mjtIntegrator
+    if integ == int(I.mjINT_RK4):
+        return D
+    flags = int(model.opt.disableflags)
+    damper = not flags & int(mujoco.mjtDisableBit.mjDSBL_DAMPER)
+    implicit = integ in (int(I.mjINT_IMPLICIT), int(I.mjINT_IMPLICITFAST))
+    if integ == int(I.mjINT_EULER):
+        if damper and not flags & int(mujoco.mjtDisableBit.mjDSBL_EULERDAMP):
+            D -= np.diag(model.dof_damping)
+        return -h * D
+    if not implicit:
+        warnings.warn(f"integrator {mujoco.mjtIntegrator(integ).name}: its implicit terms are not known to the "
+                      "controller, whose force is then realised to first order in the timestep", RuntimeWarning,
+                      stacklevel=3)
+        return D
+    if damper:
+        D -= np.diag(model.dof_damping)
+    left = []
+    if damper and model.ntendon and np.any(model.tendon_damping > 0):
+        left.append("tendon damping")
+    if model.opt.density > 0 or model.opt.viscosity > 0:
+        left.append("fluid forces")
+    if integ == int(I.mjINT_IMPLICIT):
+        left.append("the Coriolis terms of integrator implicit")
+    if model.nu and not flags & int(mujoco.mjtDisableBit.mjDSBL_ACTUATION):
+        data = mujoco.MjData(model)
+        mujoco.mj_forward(model, data)
+        B = np.zeros((model.nu, nv))
+        mujoco.mju_sparse2dense(B, data.actuator_moment, data.moment_rownnz, data.moment_rowadr, data.moment_colind)
+        for i in range(model.nu):
+            kv = model.actuator_biasprm[i, 2] if int(model.actuator_biastype[i]) == int(mujoco.mjtBias.mjBIAS_AFFINE) \
+                else 0.0
+            gain_v = model.actuator_gainprm[i, 2] if int(model.actuator_gaintype[i]) == int(mujoco.mjtGain.mjGAIN_AFFINE) \
+                else 0.0
+            if kv == 0 and gain_v == 0:
+                continue
+            joint = int(model.actuator_trntype[i]) in (int(mujoco.mjtTrn.mjTRN_JOINT),
+                                                       int(mujoco.mjtTrn.mjTRN_JOINTINPARENT))
+            if joint and gain_v == 0 and int(model.actuator_dyntype[i]) == int(mujoco.mjtDyn.mjDYN_NONE):
+                D += kv * np.outer(B[i], B[i])  # constant moment arm: d(b (kv b . v)) / dv
+            else:
+                left.append(f"actuator {model.actuator(i).name or i}'s velocity terms")
+    if left:
+        warnings.warn(f"integrator {mujoco.mjtIntegrator(integ).name} treats " + ", ".join(left) + " implicitly; the "
+                      "controller does not include them, so its force is realised to first order in the timestep",
+                      RuntimeWarning, stacklevel=3)
+    return -h * D
 
 
 def design_gains(group: LieGroup, inertia: Any, rate: float) -> tuple[NavigationFunction, np.ndarray]:
@@ -358,8 +426,9 @@ class TrackingController(_JointController):
         self.inertia_inv = jnp.asarray(np.linalg.inv(I))
         self.damping = jnp.asarray(validation.spd("damping", damping, nv))
         self.mass_index = jnp.asarray(dense_mass_index(model))
+        self.mass_shift = implicit_damping(model)
         self._one, self._batch, self._errors = _compile(self.layout, nav, reference, self.inertia, self.inertia_inv,
-                                                        self.damping, self.mass_index)
+                                                        self.damping, self.mass_index, jnp.asarray(self.mass_shift))
 
     def check_reference(self, t0: float, t1: float, samples: int = 401) -> None:
         """A ``ValueError`` naming the joint, the time and the range if the reference leaves a
