@@ -105,6 +105,9 @@ def test_mujoco_demo_small_run_writes_figures_and_summary(tmp_path, demo):
     assert np.allclose(np.array(residual[:-1]) / np.array(residual[1:]), 2.0, rtol=0.1), residual
     assert summary["models"]["double_pendulum"]["frames"] in ("MuJoCo renderer",
                                                      "matplotlib body frames (MuJoCo rendering unavailable)")
+    # the arm on its servos, implicitfast: first order in the step
+    assert summary["arm"]["worst_error_last_2s_rad"] < 5e-4
+    assert (tmp_path / "mujoco_arm7_frames.png").stat().st_size > 10_000
     # then both shipped quadrotors, flown home from 8 random attitudes (one near upside down)
     for name in ("x2", "crazyflie"):
         q = summary["quadrotors"][name]

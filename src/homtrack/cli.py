@@ -78,13 +78,16 @@ _DEMOS = {
         "For each shipped MJCF model, random initial states (uniform attitudes and angles) track a reference "
         "with MuJoCo's control callback (continuous time, MuJoCo's RK4) and, for a larger batch stepped by "
         "mujoco.batch, held at --control-rate Hz; prints the converged fraction and worst errors; writes error "
-        "figures, the hold residual against the rate and frames of the scene. Then the shipped quadrotors (x2, "
+        "figures, the hold residual against the rate and frames of the scene. Then a 7-joint arm on its position "
+        "servos (implicitfast) tracks a joint sinusoid through ctrl. Then the shipped quadrotors (x2, "
         "rank-3 allocation; crazyflie) fly home with the cascade from --batch random attitudes, a tenth near upside "
         "down, at their own thrust limits. Needs homtrack[mujoco].",
         [("--batch", "batch", int, "states of the held (sampled-data) batch per model"),
          ("--control-rate", "control_rate", float, "rate of the held controller (Hz)"),
          ("--speed", "speed", float, "std of each initial velocity component (rad/s, m/s)"),
          ("--models", "models", lambda text: tuple(m for m in text.split(",") if m), "comma-separated shipped models"),
+         ("--arm", "arm", lambda text: text.lower() in ("1", "true", "yes", "on"),
+          "drive the 7-joint arm on its servos (true/false)"),
          ("--quadrotors", "quadrotors", lambda text: tuple(m for m in text.split(",") if m),
           "comma-separated shipped quadrotors (x2, crazyflie; empty for none)")],
     ),

@@ -9,7 +9,9 @@ fraction and the worst error per model; writes error figures, the hold residual 
 control rate, and frames of the MuJoCo scene (rendered by MuJoCo where headless OpenGL works,
 ``MUJOCO_GL=egl``; otherwise the body frames drawn by matplotlib).
 
-Then the shipped quadrotors (``--quadrotors``: the X2-like vehicle, whose allocation has rank 3,
+Then the 7-joint arm on its position servos (``--arm``; implicitfast, as Menagerie ships its arms)
+tracks a joint sinusoid through ``ctrl`` from ``--n`` postures. Then the shipped quadrotors
+(``--quadrotors``: the X2-like vehicle, whose allocation has rank 3,
 and the Crazyflie-like one) fly home with the cascade (:class:`homtrack.mujoco.MultirotorController`)
 from ``--batch`` random attitudes, a tenth of them 0.05 rad short of upside down, at their own
 thrust limits, held at ``--control-rate`` Hz; a strip of frames shows the most nearly flipped one.
@@ -46,6 +48,7 @@ class MujocoDemoConfig:
     speed: float = 3.0
     tol: float = 1e-7
     models: tuple[str, ...] = MODELS
+    arm: bool = True
     quadrotors: tuple[str, ...] = ("x2", "crazyflie")
     quadrotor_tol: float = 0.02
     out: str = "out/mujoco"
@@ -62,6 +65,41 @@ def gimbal_position(t):
     """The gimbal's reference: a steady yaw sweep with pitch and roll oscillations."""
     return (SO2().exp(jnp.array([0.8 * t])), SO2().exp(jnp.array([0.5 * jnp.sin(t)])),
             SO2().exp(jnp.array([0.3 * jnp.cos(1.3 * t)])))
+
+
+ARM_AMPLITUDE = (0.4, 0.3, 0.4, 0.3, 0.4, 0.3, 0.4)
+ARM_FREQUENCY = (0.9, 1.1, 0.7, 1.3, 1.0, 0.8, 1.2)
+
+
+def arm_reference(model):
+    """The 7-joint arm's reference: every joint swinging about the model's ``home`` keyframe
+    (amplitudes :data:`ARM_AMPLITUDE` rad, frequencies :data:`ARM_FREQUENCY` rad/s), inside
+    the joints' ranges; on the arm's group (limited hinges: ``Rn(1)`` each)."""
+    import homtrack.mujoco as hm
+
+    home = np.asarray(model.key_qpos[0], dtype=float)
+    amp, w = np.asarray(ARM_AMPLITUDE), np.asarray(ARM_FREQUENCY)
+
+    def position(t):
+        return tuple(jnp.reshape(home[i] + amp[i] * jnp.sin(w[i] * t), (1,)) for i in range(7))
+
+    return GroupCurveFromPosition(position, hm.layout(model).group)
+
+
+def arm_controller(model, rate: float = 8.0, actuate: str = "ctrl"):
+    """The arm on its servos: :func:`arm_reference`, the diagonal of M at ``home`` as the design
+    metric and :func:`homtrack.mujoco.design_gains` at ``rate`` (1/s)."""
+    import mujoco
+
+    import homtrack.mujoco as hm
+
+    data = mujoco.MjData(model)
+    mujoco.mj_resetDataKeyframe(model, data, 0)
+    mujoco.mj_forward(model, data)
+    inertia = np.diag(np.diag(hm.mass_matrix(model, data)))
+    nav, damping = hm.design_gains(hm.layout(model).group, inertia, rate=rate)
+    return hm.TrackingController(model, arm_reference(model), nav=nav, damping=damping, inertia=inertia,
+                                 actuate=actuate)
 
 
 def design(name: str, rate: float = 4.0):
@@ -108,7 +146,7 @@ def random_states(model, rng: np.random.Generator, n: int, speed: float) -> tupl
 RENDERED = "MuJoCo renderer"
 
 
-def _frames(model, qpos: np.ndarray, path: Path, times: np.ndarray, render: bool = True) -> str:
+def _frames(model, qpos: np.ndarray, path: Path, times: np.ndarray, render: bool = True, lookat=None) -> str:
     """A strip of frames of one rollout: MuJoCo's renderer if it starts (and ``render``), else
     body frames. Once a renderer has failed to start, the caller passes ``render=False``: a second
     attempt in the same process can abort it (GLFW without a display)."""
@@ -126,7 +164,7 @@ def _frames(model, qpos: np.ndarray, path: Path, times: np.ndarray, render: bool
         for q in qpos:
             data.qpos[:] = q
             mujoco.mj_forward(model, data)
-            cam.lookat[:] = data.xpos[1]  # follow the root body (the pivot, or the flying robot)
+            cam.lookat[:] = data.xpos[1] if lookat is None else lookat  # the root body: the pivot, or the flyer
             renderer.update_scene(data, camera=cam)
             images.append(renderer.render().copy())
         renderer.close()
@@ -167,6 +205,32 @@ def _quadrotor_figure(runs: dict, path: Path, tol: float, rate: float) -> None:
             ax.legend(fontsize=7, loc="upper right")
     fig.tight_layout()
     fig.savefig(path)
+
+
+def drive_arm(cfg: MujocoDemoConfig, outdir: Path, summary: dict, render: bool = True) -> bool:
+    """The 7-joint arm on its position servos (``ctrl``), implicitfast as shipped, from ``cfg.num``
+    postures near ``home``: the worst error over the last 2 s of a 6 s sinusoid; fills ``summary``.
+    Returns whether MuJoCo's renderer is still worth trying."""
+    import homtrack.mujoco as hm
+
+    model = hm.load("arm7")
+    ctrl = arm_controller(model)
+    rng = np.random.default_rng(cfg.seed)
+    qpos = np.asarray(model.key_qpos[0]) + 0.1 * rng.standard_normal((cfg.num, model.nq))
+    start = time.perf_counter()
+    out = hm.rollout(model, ctrl, qpos, 0.1 * rng.standard_normal((cfg.num, model.nv)), t_final=6.0)
+    wall = time.perf_counter() - start
+    worst = float(out.position_error[out.t > 4.0].max())
+    summary["arm"] = {"states": cfg.num, "integrator": "implicitfast", "timestep_s": float(model.opt.timestep),
+                      "worst_error_last_2s_rad": worst, "wall_s": wall}
+    print(f"  arm7 (7 hinges on position servos, implicitfast at {model.opt.timestep * 1e3:g} ms): {cfg.num} postures "
+          f"track a joint sinusoid through ctrl, worst |q - q_d| over the last 2 s {worst:.1e} rad (first order in "
+          f"the step) in {wall:.1f} s")
+    stride = max(1, (out.t.size - 1) // 5)
+    how = _frames(model, out.qpos[::stride, 0], outdir / "mujoco_arm7_frames.png", out.t[::stride], render,
+                  lookat=(0.2, 0.0, 0.5))
+    summary["arm"]["frames"] = how
+    return how == RENDERED
 
 
 def fly_quadrotors(cfg: MujocoDemoConfig, outdir: Path, summary: dict, render: bool = True) -> bool:
@@ -309,6 +373,8 @@ def run(cfg: MujocoDemoConfig) -> dict:
         summary["hold_residual"] = dict(zip((f"{r:g} Hz" for r in rates), residual))
         print("  zero-order hold residual (double pendulum): "
               + ", ".join(f"{r:g} Hz {e:.2e}" for r, e in zip(rates, residual)))
+    if cfg.arm:
+        render = drive_arm(cfg, outdir, summary, render)
     fly_quadrotors(cfg, outdir, summary, render)
     converged = np.concatenate(converged_all) if converged_all else np.zeros(0, bool)
     summary["fraction_converged"] = float(converged.mean()) if converged.size else None

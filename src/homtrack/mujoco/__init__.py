@@ -6,7 +6,8 @@ tracking controller is Corollary 2 on that group with an invariant design metric
 through Remark 1 with MuJoCo's own ``M(q)`` and bias forces (:mod:`homtrack.mujoco.control`).
 :func:`rollout` runs it on MuJoCo, continuously (the control callback) or sampled and held for
 a whole batch (``mujoco.batch``). Shipped models (:func:`load`): ``satellite``,
-``aerial_robot``, ``double_pendulum``, ``gimbal``, and the quadrotors ``x2`` and ``crazyflie``,
+``aerial_robot``, ``double_pendulum``, ``gimbal``, the 7-joint arm ``arm7`` on position servos, and
+the quadrotors ``x2`` and ``crazyflie``,
 which :class:`MultirotorController` flies with :mod:`homtrack.quadrotor`'s controllers
 (:mod:`homtrack.mujoco.multirotor`).
 
@@ -31,18 +32,20 @@ from homtrack.mujoco.rollout import MujocoRollout, rollout
 
 __all__ = ["TrackingController", "SatelliteController", "rollout", "MujocoRollout", "load", "model_path",
            "MODELS", "layout", "to_group", "from_group", "to_velocity", "JointLayout", "mass_matrix", "design_gains",
-           "QUADROTORS", "Multirotor", "MultirotorController", "multirotor", "hover_states"]
+           "QUADROTORS", "ARMS", "Multirotor", "MultirotorController", "multirotor", "hover_states"]
 
 MODELS = ("satellite", "aerial_robot", "double_pendulum", "gimbal")
 QUADROTORS = ("x2", "crazyflie")
 """The shipped multirotors: an X2-like vehicle (allocation of rank 3) and a Crazyflie-like one."""
+ARMS = ("arm7",)
+"""The shipped arms: a Panda-like 7-joint arm on position servos, implicitfast, as Menagerie ships it."""
 _DIR = Path(__file__).parent / "models"
 
 
 def model_path(name: str) -> Path:
-    """The MJCF file of a shipped model (one of :data:`MODELS` or :data:`QUADROTORS`)."""
-    if name not in MODELS + QUADROTORS:
-        raise ValueError(f"name must be one of {MODELS + QUADROTORS}, got {name!r}")
+    """The MJCF file of a shipped model (one of :data:`MODELS`, :data:`QUADROTORS` or :data:`ARMS`)."""
+    if name not in MODELS + QUADROTORS + ARMS:
+        raise ValueError(f"name must be one of {MODELS + QUADROTORS + ARMS}, got {name!r}")
     return _DIR / f"{name}.xml"
 
 

@@ -142,7 +142,7 @@ class CBackend:
         (self.function,) = native.load([self.export])
         self.gains = tracking_gains(controller)
         self.nq, self.nv = controller.layout.nq, controller.layout.nv
-        self.mass_shift = np.asarray(controller.mass_shift, float).reshape(-1)  # the integrator's implicit part
+        self.implicit = controller.implicit  # the integrator's implicit part of the step's mass
         self.function.inputs[0][:] = 0.0  # no good force yet
         self._lock = threading.Lock()  # the native function's buffers are shared
         self.status = OK
@@ -163,7 +163,7 @@ class CBackend:
         with self._lock:
             t_in[0] = t
             x[: self.nq], x[self.nq :] = qpos, qvel
-            M_in[:] = np.ravel(M) + self.mass_shift
+            M_in[:] = np.ravel(M + self.implicit.full(self.nv))
             bias_in[:] = bias
             return self._run()
 
@@ -177,7 +177,9 @@ class CBackend:
             t_in[0] = data.time
             x[: self.nq], x[self.nq :] = data.qpos, data.qvel
             mujoco.mj_fullM(model, data, M_in.reshape(self.nv, self.nv))
-            M_in += self.mass_shift
+            M_in += self.implicit.shift.reshape(-1)
+            if self.implicit.dofs.size:  # the servos', as clamped now (all of them for ctrl)
+                M_in[:: self.nv + 1] += self.implicit.servo_diagonal(data.actuator_force if actuated else None, self.nv)
             np.subtract(data.qfrc_bias, data.qfrc_passive, out=bias_in)
             if actuated:
                 bias_in -= data.qfrc_actuator

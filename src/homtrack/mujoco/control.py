@@ -22,6 +22,7 @@ satellite: a ball joint with two transverse torque actuators, driven by
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any, Callable, ClassVar
 
 import jax
@@ -72,39 +73,77 @@ def _compile(lay, nav, reference, inertia, inertia_inv, damping, index, shift):
     return jax.jit(packed), jax.jit(batch), jax.jit(errs)
 
 
-def implicit_damping(model: Any) -> np.ndarray:
-    """``-h D (nv, nv)``: what MuJoCo's integrator adds to the mass matrix in its step, where it
-    integrates the velocity derivative ``D`` of the passive and actuator forces implicitly
-    (``v+ = v + h (M - h D)^-1 f``). The controller's force is then ``(M - h D) a + ...``, so the
-    step realises the design's acceleration ``a`` exactly (explicit Euler of the closed loop).
+@dataclasses.dataclass(frozen=True)
+class ImplicitTerms:
+    """What MuJoCo's integrator adds to the mass matrix in its step (:func:`implicit_damping`):
+    ``shift (nv, nv)``, the constant part ``-h D`` (joint damping), and per position servo on a
+    one-dof joint its diagonal entry ``-h kv gear^2`` at ``dofs``, which MuJoCo drops while the
+    servo's force is clamped at its ``forcerange`` (``lower``, ``upper``)."""
+
+    shift: np.ndarray
+    actuators: np.ndarray
+    dofs: np.ndarray
+    values: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
+
+    def servo_diagonal(self, actuator_force: np.ndarray | None, nv: int) -> np.ndarray:
+        """``(*b, nv)``: the servos' diagonal entries at ``actuator_force (*b, nu)`` (all of them
+        where it is ``None``: the force ``ctrl`` is about to set, within its range)."""
+        if actuator_force is None:
+            on = np.ones(self.actuators.shape)
+        else:
+            f = np.asarray(actuator_force)[..., self.actuators]
+            on = ((f > self.lower) & (f < self.upper)).astype(float)
+        out = np.zeros(on.shape[:-1] + (nv,))
+        for k, j in enumerate(self.dofs):  # a servo a joint: a handful
+            out[..., j] += on[..., k] * self.values[k]
+        return out
+
+    def full(self, nv: int) -> np.ndarray:
+        """``(nv, nv)``: the shift with every servo unclamped."""
+        return self.shift + np.diag(self.servo_diagonal(None, nv))
+
+
+def implicit_damping(model: Any) -> ImplicitTerms:
+    """What MuJoCo's integrator adds to the mass matrix in its step, where it integrates the
+    velocity derivative ``D`` of the passive and actuator forces implicitly (``v+ = v + h (M - h
+    D)^-1 f``). The controller's force is then ``(M - h D) a + ...``, so the step realises the
+    design's acceleration ``a`` exactly (explicit Euler of the closed loop).
 
     ``D`` holds what each integrator treats implicitly: joint damping (``Euler``, unless
     ``mjDSBL_EULERDAMP``; ``implicitfast`` and ``implicit``) and the velocity terms of affine
-    actuator biases on joint transmissions (a position servo's ``kv``; ``implicitfast`` and
-    ``implicit``). RK4 treats nothing implicitly: zeros. A ``RuntimeWarning`` names what ``D``
-    holds that is left out here (tendon damping, fluid forces, velocity-dependent actuators on
-    other transmissions, ``implicit``'s Coriolis terms): those keep a first-order error in ``h``."""
+    actuator biases on one-dof joint transmissions (a position servo's ``kv``; ``implicitfast``
+    and ``implicit``), the latter only while the servo's force is not clamped. RK4 treats
+    nothing implicitly. A ``RuntimeWarning`` names what ``D`` holds that is left out here
+    (tendon damping, fluid forces, velocity-dependent actuators on other transmissions,
+    ``implicit``'s Coriolis terms): those keep a first-order error in ``h``."""
     import warnings
 
     import mujoco
 
     nv, h, integ = model.nv, float(model.opt.timestep), int(model.opt.integrator)
     D = np.zeros((nv, nv))
+    servos: list[tuple[int, int, float, float, float]] = []
+
+    def terms() -> ImplicitTerms:
+        a = np.array(servos, dtype=float).reshape(-1, 5)
+        return ImplicitTerms(-h * D, a[:, 0].astype(int), a[:, 1].astype(int), -h * a[:, 2], a[:, 3], a[:, 4])
+
     I = mujoco.mjtIntegrator
     if integ == int(I.mjINT_RK4):
-        return D
+        return terms()
     flags = int(model.opt.disableflags)
     damper = not flags & int(mujoco.mjtDisableBit.mjDSBL_DAMPER)
-    implicit = integ in (int(I.mjINT_IMPLICIT), int(I.mjINT_IMPLICITFAST))
     if integ == int(I.mjINT_EULER):
         if damper and not flags & int(mujoco.mjtDisableBit.mjDSBL_EULERDAMP):
             D -= np.diag(model.dof_damping)
-        return -h * D
-    if not implicit:
+        return terms()
+    if integ not in (int(I.mjINT_IMPLICIT), int(I.mjINT_IMPLICITFAST)):
         warnings.warn(f"integrator {mujoco.mjtIntegrator(integ).name}: its implicit terms are not known to the "
                       "controller, whose force is then realised to first order in the timestep", RuntimeWarning,
                       stacklevel=3)
-        return D
+        return terms()
     if damper:
         D -= np.diag(model.dof_damping)
     left = []
@@ -114,29 +153,30 @@ def implicit_damping(model: Any) -> np.ndarray:
         left.append("fluid forces")
     if integ == int(I.mjINT_IMPLICIT):
         left.append("the Coriolis terms of integrator implicit")
+    one_dof = (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE))
     if model.nu and not flags & int(mujoco.mjtDisableBit.mjDSBL_ACTUATION):
-        data = mujoco.MjData(model)
-        mujoco.mj_forward(model, data)
-        B = np.zeros((model.nu, nv))
-        mujoco.mju_sparse2dense(B, data.actuator_moment, data.moment_rownnz, data.moment_rowadr, data.moment_colind)
         for i in range(model.nu):
-            kv = model.actuator_biasprm[i, 2] if int(model.actuator_biastype[i]) == int(mujoco.mjtBias.mjBIAS_AFFINE) \
-                else 0.0
+            affine = int(model.actuator_biastype[i]) == int(mujoco.mjtBias.mjBIAS_AFFINE)
+            kv = model.actuator_biasprm[i, 2] if affine else 0.0
             gain_v = model.actuator_gainprm[i, 2] if int(model.actuator_gaintype[i]) == int(mujoco.mjtGain.mjGAIN_AFFINE) \
                 else 0.0
             if kv == 0 and gain_v == 0:
                 continue
-            joint = int(model.actuator_trntype[i]) in (int(mujoco.mjtTrn.mjTRN_JOINT),
-                                                       int(mujoco.mjtTrn.mjTRN_JOINTINPARENT))
-            if joint and gain_v == 0 and int(model.actuator_dyntype[i]) == int(mujoco.mjtDyn.mjDYN_NONE):
-                D += kv * np.outer(B[i], B[i])  # constant moment arm: d(b (kv b . v)) / dv
+            joint = int(model.actuator_trnid[i, 0])
+            simple = (int(model.actuator_trntype[i]) == int(mujoco.mjtTrn.mjTRN_JOINT) and gain_v == 0
+                      and int(model.jnt_type[joint]) in one_dof
+                      and int(model.actuator_dyntype[i]) == int(mujoco.mjtDyn.mjDYN_NONE))
+            if simple:
+                lo, hi = model.actuator_forcerange[i] if model.actuator_forcelimited[i] else (-np.inf, np.inf)
+                gear = float(model.actuator_gear[i, 0])
+                servos.append((i, int(model.jnt_dofadr[joint]), kv * gear * gear, lo, hi))
             else:
                 left.append(f"actuator {model.actuator(i).name or i}'s velocity terms")
     if left:
         warnings.warn(f"integrator {mujoco.mjtIntegrator(integ).name} treats " + ", ".join(left) + " implicitly; the "
                       "controller does not include them, so its force is realised to first order in the timestep",
                       RuntimeWarning, stacklevel=3)
-    return -h * D
+    return terms()
 
 
 def design_gains(group: LieGroup, inertia: Any, rate: float) -> tuple[NavigationFunction, np.ndarray]:
@@ -216,13 +256,15 @@ class _JointController:
     layout: JointLayout
     _actuation: tuple[np.ndarray, np.ndarray] | None = None  # ctrl's (moment matrix, its pseudo-inverse)
     _structure: tuple[Any, tuple] | None = None  # ctrl's (model, actuation_structure(model))
+    _held_actuation: tuple | None = None  # a held rollout's ctrl: the joint actuators' constant structure
     writes: ClassVar[str] = "qfrc_applied"
     """The ``MjData`` field that :meth:`command` fills (:func:`~homtrack.mujoco.rollout` writes it)."""
 
     def qfrc(self, model: Any, data: Any) -> np.ndarray:  # pragma: no cover - abstract
         raise NotImplementedError
 
-    def qfrc_batch(self, t: float, qpos: Array, qvel: Array, M_sparse: Array, bias: Array) -> Array:
+    def qfrc_batch(self, t: float, qpos: Array, qvel: Array, M_sparse: Array, bias: Array,
+                   actuator_force: Array | None = None) -> Array:
         raise NotImplementedError  # pragma: no cover - abstract
 
     def _force(self, model: Any, data: Any, actuated: bool) -> np.ndarray:
@@ -238,9 +280,10 @@ class _JointController:
         """:meth:`qfrc`: what the control callback writes into :attr:`writes`."""
         return self.qfrc(model, data)
 
-    def command_batch(self, t: float, qpos: Array, qvel: Array, M_sparse: Array, bias: Array) -> Array:
+    def command_batch(self, t: float, qpos: Array, qvel: Array, M_sparse: Array, bias: Array,
+                      actuator_force: Array | None = None) -> Array:
         """:meth:`qfrc_batch`: what a held rollout writes into :attr:`writes` for every state."""
-        return self.qfrc_batch(t, qpos, qvel, M_sparse, bias)
+        return self.qfrc_batch(t, qpos, qvel, M_sparse, bias, actuator_force)
 
     def _check_data(self, model: Any, data: Any) -> None:
         if model.nq != self.layout.nq or model.nv != self.layout.nv:
@@ -374,6 +417,10 @@ class TrackingController(_JointController):
         damping: ``D``, SPD ``(nv, nv)`` (``nv`` entries: a diagonal).
         inertia: the invariant design metric ``I``, SPD ``(nv, nv)``; default the model's mass
             matrix at ``model.qpos0``.
+        actuate: ``"qfrc"`` (default): :func:`~homtrack.mujoco.rollout` writes :meth:`qfrc` into
+            ``qfrc_applied``, the model's own actuators compensated; ``"ctrl"``: it writes
+            :meth:`ctrl` into ``ctrl``, the force realised through the model's actuators
+            (servos included; held, through one-dof joint transmissions).
         factors: per hinge by name, ``"SO2"`` or ``"Rn"`` (:func:`~homtrack.mujoco.layout`;
             default ``"Rn"`` for a limited hinge, whose configuration is an interval).
         frictionloss: ``"refuse"`` (default): a ``ValueError`` for a model with dry friction
@@ -394,10 +441,15 @@ class TrackingController(_JointController):
 
     def __init__(self, model: Any, reference: Callable, *, nav: NavigationFunction, damping: Any,
                  inertia: Any = None, backend: str = "jax", factors: dict[str, str] | None = None,
-                 frictionloss: str = "refuse") -> None:
+                 frictionloss: str = "refuse", actuate: str = "qfrc") -> None:
         import mujoco
 
         from homtrack.lie.api import _check_nav
+
+        if actuate not in ("qfrc", "ctrl"):
+            raise ValueError(f"actuate must be 'qfrc' or 'ctrl', got {actuate!r}")
+        self.actuate = actuate
+        self.writes = "qfrc_applied" if actuate == "qfrc" else "ctrl"
 
         _check_model(model)
         if backend not in ("jax", "c"):
@@ -426,9 +478,13 @@ class TrackingController(_JointController):
         self.inertia_inv = jnp.asarray(np.linalg.inv(I))
         self.damping = jnp.asarray(validation.spd("damping", damping, nv))
         self.mass_index = jnp.asarray(dense_mass_index(model))
-        self.mass_shift = implicit_damping(model)
+        self.implicit = implicit_damping(model)
+        # the servos' diagonal entries go into the sparse M per call (MuJoCo drops a clamped servo's)
+        self._diagonal = np.array([int(model.M_rowadr[j] + model.M_rownnz[j] - 1) for j in range(nv)], dtype=int)
+        if not np.array_equal(np.asarray(model.M_colind)[self._diagonal], np.arange(nv)):
+            raise RuntimeError("MuJoCo's sparse mass matrix no longer ends each row with its diagonal")
         self._one, self._batch, self._errors = _compile(self.layout, nav, reference, self.inertia, self.inertia_inv,
-                                                        self.damping, self.mass_index, jnp.asarray(self.mass_shift))
+                                                        self.damping, self.mass_index, jnp.asarray(self.implicit.shift))
 
     def check_reference(self, t0: float, t1: float, samples: int = 401) -> None:
         """A ``ValueError`` naming the joint, the time and the range if the reference leaves a
@@ -480,15 +536,70 @@ class TrackingController(_JointController):
         known = data.qfrc_bias - data.qfrc_passive
         if actuated:
             known = known - data.qfrc_actuator
-        x = np.concatenate([(data.time,), data.qpos, data.qvel, data.M, known])
+        x = np.concatenate([(data.time,), data.qpos, data.qvel, self._step_mass(data.M, data.actuator_force, actuated),
+                            known])
         return np.asarray(self._one(x))
 
-    def qfrc_batch(self, t: float, qpos: Array, qvel: Array, M_sparse: Array, bias: Array) -> Array:
+    def _step_mass(self, M_sparse: np.ndarray, actuator_force: np.ndarray, actuated: bool) -> np.ndarray:
+        """MuJoCo's sparse ``M (*b, nC)`` with the servos' implicit diagonal entries added, as
+        clamped at ``actuator_force (*b, nu)`` (``actuated``) or all of them (for ``ctrl``)."""
+        if not self.implicit.dofs.size:
+            return M_sparse
+        extra = self.implicit.servo_diagonal(actuator_force if actuated else None, self.layout.nv)
+        out = np.array(M_sparse, dtype=float, copy=True)
+        out[..., self._diagonal] += extra
+        return out
+
+    def qfrc_batch(self, t: float, qpos: Array, qvel: Array, M_sparse: Array, bias: Array,
+                   actuator_force: Array | None = None) -> Array:
         """:meth:`qfrc` for ``N`` states at once from arrays: ``qpos (N, nq)``, ``qvel (N, nv)``,
-        MuJoCo's sparse mass matrices ``M_sparse (N, nC)`` (``data.M``) and the known forces
-        ``bias = qfrc_bias - qfrc_passive - qfrc_actuator (N, nv)`` (:func:`~homtrack.mujoco.rollout`
-        passes the actuators' current share)."""
-        return self._batch(t, qpos, qvel, M_sparse, bias)
+        MuJoCo's sparse mass matrices ``M_sparse (N, nC)`` (``data.M``), the known forces ``bias =
+        qfrc_bias - qfrc_passive - qfrc_actuator (N, nv)`` and the actuators' forces
+        ``actuator_force (N, nu)`` (which servos are clamped; :func:`~homtrack.mujoco.rollout`
+        passes both)."""
+        M = self._step_mass(np.asarray(M_sparse), actuator_force, actuator_force is not None)
+        return self._batch(t, qpos, qvel, M, bias)
+
+    def command(self, model: Any, data: Any) -> np.ndarray:
+        """:meth:`qfrc` or, with ``actuate="ctrl"``, :meth:`ctrl`."""
+        return self.qfrc(model, data) if self.actuate == "qfrc" else self.ctrl(model, data)
+
+    def command_batch(self, t: float, qpos: Array, qvel: Array, M_sparse: Array, bias: Array,
+                      actuator_force: Array | None = None) -> Array:
+        """:meth:`qfrc_batch`, or with ``actuate="ctrl"`` the controls ``(N, nu)`` that realise the
+        whole force through actuators on one-dof joints (their length and velocity are then
+        ``gear`` times the joint's)."""
+        if self.actuate == "qfrc":
+            return self.qfrc_batch(t, qpos, qvel, M_sparse, bias, actuator_force)
+        force = np.asarray(self.qfrc_batch(t, qpos, qvel, M_sparse, bias))
+        gain, affine, prm, pinv, qadr, dadr, gear = self._joint_actuation()
+        length, velocity = gear * np.asarray(qpos)[:, qadr], gear * np.asarray(qvel)[:, dadr]
+        servo = np.where(affine, prm[:, 0] + prm[:, 1] * length + prm[:, 2] * velocity, 0.0)
+        return (force @ pinv.T - servo) / gain
+
+    def _joint_actuation(self):
+        """For held ``ctrl``: the actuation structure with every actuator on a one-dof joint."""
+        import mujoco
+
+        model = self.model
+        if self._held_actuation is None:
+            one_dof = (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE))
+            joints = model.actuator_trnid[:, 0]
+            bad = [model.actuator(i).name or f"actuator {i}" for i in range(model.nu)
+                   if int(model.actuator_trntype[i]) != int(mujoco.mjtTrn.mjTRN_JOINT)
+                   or int(model.jnt_type[joints[i]]) not in one_dof]
+            if bad:
+                raise ValueError(f"a held rollout with actuate='ctrl' needs actuators on hinge or slide joints; {bad} "
+                                 "are not: use the control callback (control_dt=None) or actuate='qfrc'")
+            gain, affine, prm = actuation_structure(model)
+            data = mujoco.MjData(model)
+            mujoco.mj_forward(model, data)
+            B, _, _ = actuation(model, data, (gain, affine, prm))
+            if unactuated_dofs(B):
+                raise ValueError(underactuated_message(model, self.layout, B))
+            self._held_actuation = (gain, affine, prm, np.linalg.pinv(B), model.jnt_qposadr[joints],
+                                    model.jnt_dofadr[joints], model.actuator_gear[:, 0].copy())
+        return self._held_actuation
 
     def to_group(self, qpos: Array) -> Any:
         """``qpos (*b, nq)`` -> an element of :attr:`group`."""
@@ -590,7 +701,8 @@ class SatelliteController(_JointController):
         check_data(model, data, mass=False)
         return np.asarray(self._one(np.concatenate([(data.time,), data.qpos, data.qvel])))
 
-    def qfrc_batch(self, t: float, qpos: Array, qvel: Array, M_sparse: Array, bias: Array) -> Array:
+    def qfrc_batch(self, t: float, qpos: Array, qvel: Array, M_sparse: Array, bias: Array,
+                   actuator_force: Array | None = None) -> Array:
         """:meth:`qfrc` for ``N`` states (``M_sparse`` and ``bias`` are not needed: the model is the
         torque-free rigid body the controller was derived for)."""
         return self._batch(t, qpos, qvel)

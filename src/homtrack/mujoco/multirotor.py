@@ -313,7 +313,8 @@ class MultirotorController:
         check_data(model, data, mass=False)
         return np.asarray(self._one(data.time, jnp.asarray(data.qpos), jnp.asarray(data.qvel)))
 
-    def command_batch(self, t: float, qpos: Array, qvel: Array, M_sparse: Array = None, bias: Array = None) -> Array:
+    def command_batch(self, t: float, qpos: Array, qvel: Array, M_sparse: Array = None, bias: Array = None,
+                      actuator_force: Array = None) -> Array:
         """``ctrl (N, nu)`` for states ``qpos (N, 7)``, ``qvel (N, 6)`` at ``t`` (s); the mass matrix
         and bias forces that :func:`~homtrack.mujoco.rollout` passes are not needed."""
         return self._batch(t, jnp.asarray(qpos), jnp.asarray(qvel))

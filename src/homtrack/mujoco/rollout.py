@@ -149,12 +149,41 @@ def _check_actuation(mujoco, model, controller, control_dt) -> None:
     if off and controller.writes == "ctrl":
         raise ValueError("the model disables actuation (mjDSBL_ACTUATION): MuJoCo ignores ctrl, which this controller "
                          "writes; enable actuation")
+    if model.nu and not off and control_dt is not None:
+        _warn_stiff_servos(mujoco, model, control_dt)
     if controller.writes == "qfrc_applied" and model.nu and not off and control_dt is not None:
         dyn = [model.actuator(i).name or f"actuator {i}" for i in range(model.nu)
                if int(model.actuator_dyntype[i]) != int(mujoco.mjtDyn.mjDYN_NONE)]
         if dyn:
             warnings.warn(f"actuators {dyn} have activation dynamics: held over a control period, the controller "
                           "compensates their force at the period's start only", RuntimeWarning, stacklevel=3)
+
+
+def _warn_stiff_servos(mujoco, model, control_dt: float) -> None:
+    """A servo faster than the hold: within a period its own spring and damper move the joint
+    while the controller's command stays as it was at the period's start, so neither a held
+    ctrl nor a held compensation realises the design's force."""
+    import warnings
+
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    diag = np.array([data.M[int(model.M_rowadr[j] + model.M_rownnz[j] - 1)] for j in range(model.nv)])
+    fast = []
+    for i in range(model.nu):
+        if int(model.actuator_biastype[i]) != int(mujoco.mjtBias.mjBIAS_AFFINE):
+            continue
+        if int(model.actuator_trntype[i]) != int(mujoco.mjtTrn.mjTRN_JOINT):
+            continue
+        j = int(model.jnt_dofadr[model.actuator_trnid[i, 0]])
+        g2 = float(model.actuator_gear[i, 0]) ** 2
+        rate = max(abs(model.actuator_biasprm[i, 2]) * g2 / diag[j], np.sqrt(abs(model.actuator_biasprm[i, 1]) * g2 / diag[j]))
+        if rate * control_dt > 0.1:
+            fast.append(f"{model.actuator(i).name or f'actuator {i}'} ({rate:.0f} 1/s)")
+    if fast:
+        warnings.warn(f"servos {fast} are faster than the hold of {control_dt:g} s can follow (rate x period > 0.1): "
+                      "within a period they move the joint on their own, so the held controller's force is not "
+                      "realised; use the control callback (control_dt=None) or a shorter period", RuntimeWarning,
+                      stacklevel=3)
 
 
 def _continuous(mujoco, model, controller, qpos, qvel, t0, h, num_steps, per, save_every, nthread, progress):
@@ -204,6 +233,7 @@ def _held(mujoco, model, controller, qpos, qvel, t0, h, num_steps, per, save_eve
     # known from a full forward pass (the acceleration stage), with the ctrl that will be applied.
     actuated = controller.writes == "qfrc_applied" and model.nu > 0
     actuator = batch.bind("qfrc_actuator") if actuated else 0.0
+    force = batch.bind("actuator_force") if actuated else None
     stage = int(mujoco.mjtStage.mjSTAGE_ACC if actuated else mujoco.mjtStage.mjSTAGE_VEL)
     bq[:], bv[:], bt[:] = qpos, qvel, t0
     batch.forward(stage=stage)
@@ -216,7 +246,7 @@ def _held(mujoco, model, controller, qpos, qvel, t0, h, num_steps, per, save_eve
     every = save_every // per
     for k in range(1, num_periods + 1):
         t = t0 + (k - 1) * per * h
-        applied[:] = np.asarray(controller.command_batch(t, bq, bv, M, bias - passive - actuator))
+        applied[:] = np.asarray(controller.command_batch(t, bq, bv, M, bias - passive - actuator, force))
         batch.step(nstep=per, stage=stage)
         touched |= np.ravel(ncon) > 0  # at the period's end: a touch within a period can pass unseen
         if k % every == 0:
