@@ -1,0 +1,223 @@
+"""homtrack.design: gains from specifications. The predicted eigenvalues against the numerical
+linearisation of each family's closed loop (automatic differentiation of the controller and the
+plant at rest), the predicted settling time against the nonlinear closed loop from a small
+error, LQR against scipy's Riccati solution, and bad specifications refused."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy.linalg import solve_continuous_are
+
+from homtrack import design
+from homtrack.design import Spec
+from homtrack.lie.groups import SO3, Product, Rn
+
+
+def _close_eigs(a, b, tol=1e-8):
+    """Equal as multisets to ``tol`` relative: each of ``a`` matched to its nearest unmatched ``b``."""
+    a, rest = list(np.asarray(a, complex)), list(np.asarray(b, complex))
+    assert len(a) == len(rest), (a, rest)
+    scale = max(1.0, float(np.abs(rest).max()))
+    for x in a:
+        k = int(np.argmin(np.abs(np.asarray(rest) - x)))
+        assert abs(rest[k] - x) <= tol * scale, (x, rest)
+        rest.pop(k)
+
+
+def _settling(t, err, tol=design.SETTLING_TOL):
+    """The last time ``err`` is at least ``tol`` of its first value (sampled)."""
+    above = np.flatnonzero(np.asarray(err) >= tol * float(err[0]))
+    return float(t[above[-1]])
+
+
+# --- specifications ------------------------------------------------------------------------
+
+@pytest.mark.parametrize("z", [0.3, 0.7, 1.0, 1.6])
+def test_the_settling_time_is_the_free_responses_and_the_specification_round_trips(z):
+    w = 3.0
+    t = np.linspace(0.0, 20.0, 400_001)
+    s1, s2 = Spec(w, z).poles
+    # the free response from an offset at rest, by its poles (a double pole at z = 1)
+    if z == 1.0:
+        e = (1 + w * t) * np.exp(-w * t)
+    else:
+        e = ((s2 * np.exp(s1 * t) - s1 * np.exp(s2 * t)) / (s2 - s1)).real
+    assert Spec(w, z).settling_time == pytest.approx(_settling(t, np.abs(e)), abs=1e-4)
+    back = Spec.from_settling(Spec(w, z).settling_time, Spec(w, z).overshoot if z < 1 else 0.0)
+    assert back.frequency == pytest.approx(w, rel=1e-9) and back.damping == pytest.approx(min(z, 1.0), rel=1e-9) \
+        or z > 1.0
+
+
+@pytest.mark.parametrize("bad, match", [
+    (lambda: Spec(-1.0), "frequency"), (lambda: Spec(2.0, 0.0), "damping"), (lambda: Spec(float("nan")), "frequency"),
+    (lambda: Spec.from_settling(-1.0), "settling_time"), (lambda: Spec.from_settling(1.0, 1.2), "overshoot"),
+    (lambda: design.lie(SO3(), -np.eye(3), Spec(1.0)), "inertia"),
+    (lambda: design.quadrotor(Spec(5.0), Spec(3.0), Spec(2.0)), "tilt.frequency"),
+    (lambda: design.sphere(2.0), "spec"),
+])
+def test_bad_specifications_are_refused_naming_the_argument(bad, match):
+    with pytest.raises(ValueError, match=match):
+        bad()
+
+
+# --- S^n -----------------------------------------------------------------------------------
+
+def _sphere_linearisation(kp, kd, mass, n=2):
+    """The closed loop of Corollary 1 on S^n at a constant reference, linearised at rest in the
+    tangent chart at q_d = e_n: ``x_ddot = E^T f(q(x), E x_dot) / m`` (the curvature term is
+    quadratic)."""
+    from homtrack.sphere import control
+
+    qd = jnp.eye(n + 1)[-1]
+    E = jnp.eye(n + 1)[:, :n]
+    eye, zero = jnp.eye(n + 1), jnp.zeros((n + 1, n + 1))
+
+    def acc(x, v):
+        r = jnp.sqrt(x @ x + 1e-300)
+        q = jnp.cos(r) * qd + jnp.sin(r) / r * (E @ x)
+        return E.T @ control.tracking_force(q, E @ v, eye, zero, zero, kp, kd, mass) / mass
+
+    z = jnp.zeros(n)
+    Ax, Av = jax.jacfwd(acc, 0)(z, z), jax.jacfwd(acc, 1)(z, z)
+    return np.block([[np.zeros((n, n)), np.eye(n)], [np.asarray(Ax), np.asarray(Av)]])
+
+
+def _north(t):
+    return jnp.array([0.0, 0.0, 1.0]) + 0.0 * t
+
+
+def test_sphere_designs_have_the_predicted_eigenvalues_and_settle_as_specified():
+    import homtrack.sphere as hs
+    from homtrack.references import CurveFromPosition
+
+    spec = Spec.from_settling(2.0, 0.05)
+    d = design.sphere(spec, mass=1.5)
+    _close_eigs(np.linalg.eigvals(_sphere_linearisation(d.gains["kp"], d.gains["kd"], 1.5)),
+                np.concatenate([spec.poles, spec.poles]))
+    q_d = np.array([0.0, 0.0, 1.0])
+    q0 = np.array([np.sin(1e-3), 0.0, np.cos(1e-3)])
+    out = hs.simulate(CurveFromPosition(_north, 2), q0[None], np.zeros((1, 3)), kp=d.gains["kp"], kd=d.gains["kd"], mass=1.5,
+                      t_final=4.0, dt=1e-3)
+    err = np.linalg.norm(np.asarray(out.q).reshape(-1, 3) - q_d, axis=-1)
+    assert _settling(np.asarray(out.t), err) == pytest.approx(2.0, rel=0.1)
+    assert d.settling_times == pytest.approx([2.0], rel=1e-9)  # one mode per tangent direction
+
+
+# --- Lie groups ----------------------------------------------------------------------------
+
+def _lie_linearisation(group, nav, inertia, damping):
+    from homtrack.lie.control import tracking_torque
+    from homtrack.lie.plant import acceleration
+
+    I = jnp.asarray(inertia)
+    Iinv = jnp.linalg.inv(I)
+    n = group.dim
+    ident = group.identity()
+
+    def acc(x, v):
+        tau = tracking_torque(group, group.exp(x), v, ident, jnp.zeros(n), jnp.zeros(n), I, jnp.asarray(damping), nav)
+        return acceleration(group, v, tau, I, Iinv)
+
+    z = jnp.zeros(n)
+    Ax, Av = jax.jacfwd(acc, 0)(z, z), jax.jacfwd(acc, 1)(z, z)
+    return np.block([[np.zeros((n, n)), np.eye(n)], [np.asarray(Ax), np.asarray(Av)]])
+
+
+FULL_J = np.array([[0.031, 0.002, -0.001], [0.002, 0.044, 0.003], [-0.001, 0.003, 0.052]])
+
+
+@pytest.mark.parametrize("case", ["so3_full", "so3_isotropic", "r3_so3"])
+def test_lie_designs_have_the_predicted_eigenvalues(case):
+    group, I = {"so3_full": (SO3(), FULL_J), "so3_isotropic": (SO3(), 0.04 * np.eye(3)),
+                "r3_so3": (Product(Rn(3), SO3()), np.diag([1.5, 1.5, 1.5, 0.03, 0.04, 0.05]))}[case]
+    spec = Spec(4.0, 0.8)
+    d = design.lie(group, I, spec)
+    A = _lie_linearisation(group, d.gains["nav"], I, d.gains["damping"])
+    _close_eigs(np.linalg.eigvals(A), d.eigenvalues)
+    if case == "so3_isotropic":
+        assert any("Morse" in n for n in d.notes)  # split, and said so
+    else:
+        assert not d.notes
+        _close_eigs(d.eigenvalues, np.concatenate([spec.poles] * group.dim))
+
+
+def _identity(t):
+    return jnp.eye(3) + 0.0 * t
+
+
+def test_an_so3_design_settles_as_specified_in_the_nonlinear_closed_loop():
+    import homtrack.lie as hl
+    from homtrack.lie.references import GroupCurveFromPosition
+
+    spec = Spec.from_settling(1.5, 0.0)
+    d = design.lie(SO3(), FULL_J, spec)
+    axis = np.array([0.3, -0.5, 0.8]) / np.linalg.norm([0.3, -0.5, 0.8])
+    g0 = np.asarray(SO3().exp(jnp.asarray(1e-3 * axis)))
+    ref = GroupCurveFromPosition(_identity, SO3())
+    out = hl.simulate(SO3(), ref, g0[None], np.zeros((1, 3)), inertia=FULL_J, damping=d.gains["damping"], nav=d.gains["nav"],
+                      t_final=3.0, dt=1e-3)
+    err = np.linalg.norm(np.asarray(SO3().log(jnp.asarray(out.g))), axis=-1).reshape(-1)
+    assert _settling(np.asarray(out.t), err) == pytest.approx(1.5, rel=0.1)
+
+
+# --- the quadrotor -------------------------------------------------------------------------
+
+def test_the_quadrotor_cascade_linearises_to_its_three_loops():
+    """The 12-state closed loop (cascade, Hummingbird, rotors unsaturated) linearised at hover
+    by automatic differentiation of the plant and controller: its eigenvalues are the position,
+    tilt and yaw loops' poles."""
+    from homtrack.quadrotor import GROUP, Hover, cascade_wrench, hummingbird
+
+    pos, tilt, yaw = Spec(2.0, 0.9), Spec(12.0, 0.8), Spec(5.0, 1.0)
+    d = design.quadrotor(pos, tilt, yaw)
+    quad, gains, ref = hummingbird(), d.gains["gains"], Hover((0.0, 0.0, 1.0))
+    jets = ref(jnp.asarray(0.0))
+    x_d = jnp.asarray((0.0, 0.0, 1.0))
+
+    def field(y):
+        x, r, v, om = y[:3], y[3:6], y[6:9], y[9:]
+        g = (x_d + x, SO3().exp(r))
+        xi = jnp.concatenate([v, om])
+        acc = quad.acceleration(g, xi, quad.mix(*cascade_wrench(quad, gains, g, xi, jets)))
+        # body exponential coordinates of R: r_dot = Omega to first order
+        return jnp.concatenate([v, om, acc])
+
+    A = np.asarray(jax.jacfwd(field)(jnp.zeros(12)))
+    _close_eigs(np.linalg.eigvals(A), d.eigenvalues, tol=1e-8)
+    assert GROUP.dim == 6
+
+
+# --- LQR -----------------------------------------------------------------------------------
+
+def test_lqr_equals_scipys_riccati_solution_and_gives_the_papers_controller():
+    from homtrack.lie.control import tracking_torque
+    from homtrack.lie.navigation import SO3Trace
+
+    I = np.diag([0.03, 0.04, 0.05])
+    Q = np.diag([4.0, 6.0, 9.0, 0.1, 0.2, 0.3])
+    R = np.diag([0.5, 0.7, 0.9])
+    d = design.lie_lqr(SO3(), I, Q, R)
+    A = np.block([[np.zeros((3, 3)), np.eye(3)], [np.zeros((3, 3)), np.zeros((3, 3))]])
+    B = np.vstack([np.zeros((3, 3)), np.linalg.inv(I)])
+    P = solve_continuous_are(A, B, Q, R)
+    K = np.linalg.solve(R, B.T @ P)
+    np.testing.assert_allclose(d.gains["K"], K, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(d.gains["nav"].stiffness()), K[:, :3], rtol=1e-10, atol=1e-12)
+    # the closed loop is the paper's controller: the same torque as with the gains written by hand
+    Kp = K[:, :3]
+    by_hand = SO3Trace(0.5 * np.trace(Kp) * np.eye(3) - Kp)
+    rng = np.random.default_rng(0)
+    g = np.asarray(SO3().random(jax.random.key(1), ()))
+    xi = rng.normal(size=3)
+    args = (jnp.eye(3), jnp.asarray(rng.normal(size=3)), jnp.asarray(rng.normal(size=3)), jnp.asarray(I))
+    a = tracking_torque(SO3(), jnp.asarray(g), jnp.asarray(xi), *args[:3], args[3], jnp.asarray(d.gains["damping"]),
+                        d.gains["nav"])
+    b = tracking_torque(SO3(), jnp.asarray(g), jnp.asarray(xi), *args[:3], args[3], jnp.asarray(K[:, 3:]), by_hand)
+    np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-12, atol=1e-14)
+    # and its eigenvalues are the Riccati closed loop's
+    _close_eigs(d.eigenvalues, np.linalg.eigvals(A - B @ K))
+    with pytest.raises(ValueError, match="Q must be"):
+        design.lie_lqr(SO3(), I, -Q, R)
