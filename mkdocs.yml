@@ -96,6 +96,7 @@ nav:
       - MuJoCo models: mujoco.md
       - References from waypoints: splines.md
       - Define your own space: tutorial_new_space.md
+  - Choosing gains: gains.md
   - On the flight computer: flight_computer.md
   - Verification study:
       - verification/index.md
@@ -121,6 +122,7 @@ nav:
       - homtrack.mujoco: api/mujoco.md
       - homtrack.splines: api/splines.md
       - homtrack.general: api/general.md
+      - homtrack.design: api/design.md
       - homtrack.study: api/study.md
       - homtrack.core: api/core.md
       - CLI, plots, demos: api/tools.md
