@@ -221,3 +221,34 @@ def test_lqr_equals_scipys_riccati_solution_and_gives_the_papers_controller():
     _close_eigs(d.eigenvalues, np.linalg.eigvals(A - B @ K))
     with pytest.raises(ValueError, match="Q must be"):
         design.lie_lqr(SO3(), I, -Q, R)
+
+
+def _origin_pose(t):
+    return (jnp.zeros(3) + 0.0 * t, jnp.eye(3) + 0.0 * t)
+
+
+def test_a_product_design_settles_as_specified_in_the_nonlinear_closed_loop():
+    """R^3 x SO(3) with a block-diagonal metric, from a 1e-3 error in position and attitude."""
+    import homtrack.lie as hl
+    from homtrack.lie.references import GroupCurveFromPosition
+
+    group, I = Product(Rn(3), SO3()), np.diag([1.5, 1.5, 1.5, 0.03, 0.04, 0.05])
+    spec = Spec.from_settling(2.0, 0.02)
+    d = design.lie(group, I, spec)
+    g0 = (np.array([[1e-3, 0.0, 0.0]]), np.asarray(SO3().exp(jnp.asarray([0.0, 1e-3, 0.0])))[None])
+    out = hl.simulate(group, GroupCurveFromPosition(_origin_pose, group), g0, np.zeros((1, 6)), inertia=I,
+                      damping=d.gains["damping"], nav=d.gains["nav"], t_final=4.0, dt=1e-3)
+    err = np.linalg.norm(np.asarray(group.log(jax.tree_util.tree_map(jnp.asarray, out.g))), axis=-1).reshape(-1)
+    assert _settling(np.asarray(out.t), err) == pytest.approx(2.0, rel=0.1)
+
+
+def test_a_quadrotor_design_settles_its_position_as_specified():
+    """From a 1 mm offset at hover, the cascade's position settles in the position loop's
+    specified time within 10% (the tilt loop, 4.7x faster, lags it slightly: 3.13 s for 3 s)."""
+    from homtrack.quadrotor import Hover, simulate
+
+    pos = Spec.from_settling(3.0, 0.0)
+    d = design.quadrotor(pos, Spec(14.0, 0.9), Spec(6.0, 1.0))
+    out = simulate(Hover((0.0, 0.0, 1.0)), np.array([[1e-3, 0.0, 1.0]]), np.zeros((1, 3)), np.eye(3)[None],
+                   np.zeros((1, 3)), gains=d.gains["gains"], t_final=6.0, dt=1e-3)
+    assert _settling(np.asarray(out.t), np.asarray(out.position_error)[:, 0]) == pytest.approx(3.0, rel=0.1)
