@@ -1,6 +1,7 @@
 """The ``homtrack`` command line: ``homtrack demo {sphere,aerial,satellite,quadrotor,general,waypoints,mujoco}``,
 ``homtrack verify`` (Monte-Carlo comparison with the baselines, :mod:`homtrack.study`),
-``homtrack sweep`` (the study over a grid of gains) and ``homtrack cache`` (the compilation
+``homtrack sweep`` (the study over a grid of gains), ``homtrack tune`` (the fastest bandwidth under a
+torque limit) and ``homtrack cache`` (the compilation
 cache's folder, :mod:`homtrack.core.cache`, which every other command uses)."""
 
 from __future__ import annotations
@@ -207,6 +208,27 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--kd", required=True, help="comma-separated damping gains (or factors)")
     _study_options(w, sweepable=False, num=1024)
     w.add_argument("--out", default="out/sweep", help="output folder")
+    t = sub.add_parser(
+        "tune", help="the fastest bandwidth that settles and saturates within a request, under a torque limit",
+        description="Scale the system's gains as one bandwidth s (kp -> s^2 kp, kd -> s kd: every mode of the "
+        "linearisation keeps its damping ratio, its frequency times s) and bisect in log s for the fastest s "
+        "whose Monte-Carlo study (--n states, --seed) settles at least --settled of the states with a mean "
+        "saturation duty at most --duty under --torque-limit per body axis; then check that s on --n fresh "
+        "states (--check-seed). Prints each point; writes tune.json and tune_<system>.png. Exit status 1 if the "
+        "fresh states miss the request.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    t.add_argument("--system", default="so3", help="the study system (so3)")
+    t.add_argument("--torque-limit", dest="torque_limit", type=float, required=True, help="per body axis (N m)")
+    t.add_argument("--settled", type=float, default=0.99, help="the least settled fraction")
+    t.add_argument("--duty", type=float, default=0.2, help="the largest mean saturation duty (a fraction of the time)")
+    t.add_argument("--speed", type=float, default=1.0, help="velocity scale of the initial states (std per component)")
+    t.add_argument("--n", dest="num", type=int, default=512, help="states per study")
+    t.add_argument("--seed", type=int, default=0, help="the search's states")
+    t.add_argument("--check-seed", dest="check_seed", type=int, default=1, help="the fresh states of the check")
+    t.add_argument("--low", type=float, default=0.25, help="the slowest bandwidth tried")
+    t.add_argument("--high", type=float, default=8.0, help="the fastest bandwidth tried")
+    t.add_argument("--steps", type=int, default=8, help="bisection steps")
+    t.add_argument("--out", default="out/tune", help="output folder")
     c = sub.add_parser(
         "cache", help="the compilation cache: where it is, how large; --clear empties it",
         description="homtrack's commands keep XLA's compiled programs in a cache folder, so a second run of the same "
@@ -227,6 +249,27 @@ def build_parser() -> argparse.ArgumentParser:
                    "{\"times\": [...], \"points\": [...], \"degree\": 3} (sphere, so3, se3, r3so3)")
     x.add_argument("--out", required=True, help="the folder to write into")
     return parser
+
+
+def _tune(args) -> int:
+    from homtrack.study.tune import tune
+
+    print(f"homtrack tune --system {args.system}: the fastest bandwidth settling >= {100 * args.settled:g}% with "
+          f"saturation duty <= {100 * args.duty:g}% under {args.torque_limit:g} N m per axis ({args.num} states)")
+    try:
+        r = tune(args.system, torque_limit=args.torque_limit, settled=args.settled, duty=args.duty, speed=args.speed,
+                 num=args.num, seed=args.seed, check_seed=args.check_seed, low=args.low, high=args.high,
+                 steps=args.steps, out=args.out)
+    except ValueError as err:
+        print(f"homtrack: error: {err}", file=sys.stderr)
+        return 2
+    c = r["check"]
+    print(f"bandwidth {r['bandwidth']:.4g} (gain factors kp {r['gains'][0]:.4g}, kd {r['gains'][1]:.4g}); on "
+          f"{args.num} fresh states: settled {100 * c['fraction_settled']:.2f}% [{100 * c['ci95'][0]:.2f}, "
+          f"{100 * c['ci95'][1]:.2f}], saturation duty {100 * c['saturation_duty']:.2f}%, decay rate "
+          f"{c['decay_rate_median']:.3g} 1/s (predicted {c['predicted_decay_rate']:.3g}) -> "
+          f"{'meets' if r['met'] else 'MISSES'} the request; wrote {args.out}/tune.json and {r['figure']}")
+    return 0 if r["met"] else 1
 
 
 def _export(args) -> int:
@@ -500,6 +543,8 @@ def main(argv: list[str] | None = None) -> int:
         except ValueError as err:
             print(f"homtrack: error: {err}", file=sys.stderr)
             return 2
+    if args.command == "tune":
+        return _tune(args)
     config = _config_class(args.demo)
     fields = {f.name for f in dataclasses.fields(config)}
     for name in ("num", "save_every"):
