@@ -13,6 +13,7 @@ import pytest
 from homtrack.study.tune import holding_torque, tune
 
 
+@pytest.mark.slow
 def test_tune_finds_the_top_of_the_feasible_bandwidths_and_the_fresh_states_meet_the_request(tmp_path):
     r = tune("so3", torque_limit=0.3, settled=0.99, duty=0.2, num=128, steps=4, out=str(tmp_path))
     pts = r["points"]
@@ -57,3 +58,17 @@ def test_the_holding_torque_is_the_references_own_need():
     proc = subprocess.run([sys.executable, "-m", "homtrack.cli", "tune", "--torque-limit", f"{hold / 2:g}", "--n", "8"],
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == 2 and "at or below" in proc.stderr
+
+
+@pytest.mark.slow
+def test_a_gain_sweep_compiles_each_controllers_rollout_once():
+    """The gains are traced arguments of the study's rollouts, so a 4 x 4 sweep of two controllers
+    adds at most one compiled rollout per controller, not one per grid point."""
+    from homtrack.study.grid import sweep_gains
+    from homtrack.study.systems import sphere as S
+
+    before = S._sphere_run._cache_size()
+    r = sweep_gains("sphere", kp=(1.0, 2.0, 4.0, 8.0), kd=(1.0, 2.0, 3.0, 4.0), controllers=("homtrack", "lee"),
+                    num=16, progress=False, confirm=())
+    assert S._sphere_run._cache_size() - before <= 2
+    assert np.asarray(r["cells"]["homtrack@1"]["fraction_converged"]).shape == (4, 4)

@@ -3,8 +3,9 @@ sharded machinery as :func:`homtrack.study.study` (in-process, on devices or on 
 
 ``homtrack sweep`` on the command line calls :func:`sweep_gains`. Every grid point draws the
 same initial states and perturbations (the sampling does not depend on the gains), so the
-grid compares gains, not samples. Each point compiles its own rollouts (the gains are constants
-of the compiled program), which a large grid amortises over its states.
+grid compares gains, not samples. The gains are traced arguments of the compiled rollouts, so
+the whole grid compiles each controller's rollout once (and once more per shape of the failure
+confirmations at finer steps, ``confirm``).
 """
 
 from __future__ import annotations
