@@ -252,3 +252,33 @@ def test_a_quadrotor_design_settles_its_position_as_specified():
     out = simulate(Hover((0.0, 0.0, 1.0)), np.array([[1e-3, 0.0, 1.0]]), np.zeros((1, 3)), np.eye(3)[None],
                    np.zeros((1, 3)), gains=d.gains["gains"], t_final=6.0, dt=1e-3)
     assert _settling(np.asarray(out.t), np.asarray(out.position_error)[:, 0]) == pytest.approx(3.0, rel=0.1)
+
+
+def test_a_mujoco_model_designed_by_lie_settles_as_specified():
+    """The double pendulum's joint group (SO(3) x SO(3)) with a block-diagonal design metric (the
+    diagonal blocks of M at rest): Remark 1 makes MuJoCo's model the design system, so from a
+    1e-3 error it settles in the specified time (MuJoCo's RK4, the control callback)."""
+    mujoco = pytest.importorskip("mujoco")
+    import homtrack.mujoco as hm
+    from homtrack.lie.references import GroupCurveFromPosition
+
+    model = hm.load("double_pendulum")
+    group = hm.layout(model).group
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    M = hm.mass_matrix(model, data)
+    I = np.zeros_like(M)
+    I[:3, :3], I[3:, 3:] = M[:3, :3], M[3:, 3:]
+    d = design.lie(group, I, Spec.from_settling(1.0, 0.0))
+    ref = GroupCurveFromPosition(_two_identities, group)
+    ctrl = hm.TrackingController(model, ref, nav=d.gains["nav"], damping=d.gains["damping"], inertia=I)
+    qpos0 = np.concatenate([np.asarray(SO3().exp(jnp.asarray(a))) for a in ([1e-3, 0, 0], [0, -1e-3, 0])])
+    from homtrack.mujoco.joints import from_group
+
+    q0 = np.asarray(from_group(hm.layout(model), (jnp.asarray(qpos0[:3]), jnp.asarray(qpos0[3:]))))
+    out = hm.rollout(model, ctrl, q0, np.zeros(model.nv), t_final=2.0, save_every=1)
+    assert _settling(out.t, out.position_error[:, 0]) == pytest.approx(1.0, rel=0.1)
+
+
+def _two_identities(t):
+    return (jnp.eye(3) + 0.0 * t, jnp.eye(3) + 0.0 * t)
