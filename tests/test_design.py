@@ -282,3 +282,18 @@ def test_a_mujoco_model_designed_by_lie_settles_as_specified():
 
 def _two_identities(t):
     return (jnp.eye(3) + 0.0 * t, jnp.eye(3) + 0.0 * t)
+
+
+@pytest.mark.parametrize("spin", [0.0, 2.0])
+def test_a_satellite_design_settles_its_bearing_as_specified(spin):
+    """The full rigid body (RKMK4 on SO(3)), torque only about the transverse axes, a 1e-3 rad
+    bearing error at rest (spinning at ``spin`` rad/s about the antenna, cancelled by Remark 1)."""
+    from homtrack import satellite
+    from homtrack.references import CurveFromPosition
+
+    J1, J3 = 0.02, 0.03
+    d = design.satellite(Spec.from_settling(2.0, 0.0), J1)
+    R0 = np.asarray(SO3().exp(jnp.asarray([1e-3, 0.0, 0.0])))[None]
+    out = satellite.simulate(CurveFromPosition(_north, 2), R0, np.array([[0.0, 0.0, spin]]), J1=J1, J3=J3,
+                             kp=d.gains["kp"], kd=d.gains["kd"], t_final=4.0, dt=1e-3)
+    assert _settling(np.asarray(out.t), np.asarray(out.position_error)[:, 0]) == pytest.approx(2.0, rel=0.1)

@@ -11,7 +11,7 @@ direction. So a specification per mode, a natural frequency ``w`` and a damping 
 every mode of the linearisation is ``s^2 + 2 z w s + w^2``. This module turns specifications into
 the gains each family takes:
 
-* :func:`sphere`: ``kp, kd`` for S^n;
+* :func:`sphere`: ``kp, kd`` for S^n; :func:`satellite`: the same for the satellite's bearing;
 * :func:`lie`: a navigation function and damping for ``Rn``, ``SO2``, ``SO3`` and their products
   (SO(3)'s Morse condition, distinct eigenvalues of ``K``, enforced by a stated split);
 * :func:`quadrotor`: :class:`~homtrack.quadrotor.CascadeGains` from the position, thrust-direction
@@ -35,7 +35,7 @@ import numpy as np
 
 from homtrack.core import validation
 
-__all__ = ["Spec", "Design", "sphere", "lie", "quadrotor", "lqr", "lie_lqr", "mode_settling_time"]
+__all__ = ["Spec", "Design", "sphere", "satellite", "lie", "quadrotor", "lqr", "lie_lqr", "mode_settling_time"]
 
 SETTLING_TOL = 0.02
 """Settling is entering, for good, ``SETTLING_TOL`` of the initial error (the 2% criterion)."""
@@ -164,6 +164,14 @@ def sphere(spec: Spec, mass: float = 1.0) -> Design:
     kp, kd = m * spec.frequency**2, 2.0 * m * spec.damping * spec.frequency
     eig, ts, os = _modes(np.eye(1) * m, np.eye(1) * kd, np.eye(1) * kp)
     return Design({"kp": kp, "kd": kd}, eig, ts, os)
+
+
+def satellite(spec: Spec, J1: float) -> Design:
+    """``kp, kd`` for the axisymmetric satellite's bearing (Example
+    ``axisymmetric_satellite_example``): the bearing is the sphere system with metric ``J1 rho``
+    (with Remark 1's spin cancellation, for any spin), so :func:`sphere` with ``mass = J1``
+    (:func:`homtrack.satellite.simulate`'s ``kp``, ``kd``)."""
+    return sphere(spec, mass=validation.positive("J1", J1))
 
 
 def _so3_stiffness(H: np.ndarray, split: float, notes: list) -> tuple[np.ndarray, np.ndarray]:
