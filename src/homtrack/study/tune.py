@@ -140,27 +140,19 @@ def tune_figure(result: dict, path) -> Path:
     req = result["request"]
     ticks = [2.0**k for k in range(math.floor(math.log2(s.min())), math.ceil(math.log2(s.max())) + 1)]
 
-    def bandwidth_axis(ax):
+    fig = Figure(figsize=(11, 3.4), dpi=120)
+    panels = (("fraction_settled", "settled (%)", "settled", "requested", "tab:blue"),
+              ("saturation_duty", "saturation duty (%)", "duty", "allowed", "tab:orange"))
+    for k, (key, ylabel, bound, word, color) in enumerate(panels):
+        ax = fig.add_subplot(1, 3, k + 1)
+        ax.semilogx(s, [100 * p[key] for p in pts], "o-", color=color)
+        ax.axhline(100 * req[bound], color="k", ls=":", lw=0.8, label=f"{word} {100 * req[bound]:g}%")
+        ax.plot([result["bandwidth"]], [100 * result["check"][key]], "r*", ms=10, label="chosen, fresh states")
         ax.set_xticks(ticks, [f"{t:g}" for t in ticks])
         ax.minorticks_off()  # the log axis's own minor labels (3x10^-1 ...) collide
-
-    fig = Figure(figsize=(11, 3.4), dpi=120)
-    ax = fig.add_subplot(1, 3, 1)
-    ax.semilogx(s, [100 * p["fraction_settled"] for p in pts], "o-")
-    ax.axhline(100 * req["settled"], color="k", ls=":", lw=0.8, label=f"requested {100 * req['settled']:g}%")
-    ax.plot([result["bandwidth"]], [100 * result["check"]["fraction_settled"]], "r*", ms=10, label="chosen, fresh states")
-    bandwidth_axis(ax)
-    ax.set_xlabel("bandwidth (factor on the system's frequencies)")
-    ax.set_ylabel("settled (%)")
-    ax.legend(fontsize=7)
-    ax = fig.add_subplot(1, 3, 2)
-    ax.semilogx(s, [100 * p["saturation_duty"] for p in pts], "o-", color="tab:orange")
-    ax.axhline(100 * req["duty"], color="k", ls=":", lw=0.8, label=f"allowed {100 * req['duty']:g}%")
-    ax.plot([result["bandwidth"]], [100 * result["check"]["saturation_duty"]], "r*", ms=10, label="chosen, fresh states")
-    bandwidth_axis(ax)
-    ax.set_xlabel("bandwidth")
-    ax.set_ylabel("saturation duty (%)")
-    ax.legend(fontsize=7)
+        ax.set_xlabel("bandwidth (factor on the system's frequencies)")
+        ax.set_ylabel(ylabel)
+        ax.legend(fontsize=7)
     ax = fig.add_subplot(1, 3, 3)
     pred = np.array([p["predicted_decay_rate"] for p in pts])
     meas = np.array([p["decay_rate_median"] for p in pts])
