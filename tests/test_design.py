@@ -297,3 +297,112 @@ def test_a_satellite_design_settles_its_bearing_as_specified(spin):
     out = satellite.simulate(CurveFromPosition(_north, 2), R0, np.array([[0.0, 0.0, spin]]), J1=J1, J3=J3,
                              kp=d.gains["kp"], kd=d.gains["kd"], t_final=4.0, dt=1e-3)
     assert _settling(np.asarray(out.t), np.asarray(out.position_error)[:, 0]) == pytest.approx(2.0, rel=0.1)
+
+
+@pytest.mark.parametrize("problem", ["stiefel_problem", "sphere_pair_problem"])
+def test_a_general_space_design_has_the_predicted_eigenvalues(problem):
+    """Theorem 1 on a user's space (V_2(R^4), S^2 x S^2): the error system of
+    :func:`homtrack.general.control.error_dynamics` with the designed potential and dissipation,
+    linearised at the origin in the chart ``x -> retract(o + U x)`` by automatic differentiation,
+    has the design's eigenvalues; its slowest mode is the spec."""
+    from homtrack.general import problems
+    from homtrack.general.control import error_dynamics
+
+    prob = getattr(problems, problem)()
+    space = prob.space
+    spec = Spec(3.0, 0.9)
+    d = design.general(space, prob.design.potential, spec)
+    U = jnp.asarray(design._tangent_basis(space))
+    o = jnp.asarray(space.origin)
+    n = U.shape[1]
+
+    def acc(x, v):
+        e = space.retract(o + U @ x)
+        return U.T @ error_dynamics(space, d.gains["design"], e, space.project(e, U @ v))
+
+    z = jnp.zeros(n)
+    A = np.block([[np.zeros((n, n)), np.eye(n)],
+                  [np.asarray(jax.jacfwd(acc, 0)(z, z)), np.asarray(jax.jacfwd(acc, 1)(z, z))]])
+    _close_eigs(np.linalg.eigvals(A), d.eigenvalues, tol=1e-8)
+    assert np.max(d.eigenvalues.real) == pytest.approx(max(spec.poles.real), rel=1e-9)
+
+
+def _origin_of(space):
+    o = jnp.asarray(space.origin)
+    return lambda t: (o + 0.0 * t, jnp.zeros_like(o), jnp.zeros_like(o))
+
+
+def test_a_general_space_design_settles_as_specified():
+    """S^2 x S^2 through Theorem 1 by autodiff, its slowest mode designed for 2 s critically
+    damped: from a 1e-3 error at rest along that mode's direction, the nonlinear closed loop
+    settles in 2 s within 10%."""
+    from homtrack.general import problems
+    from homtrack.general.closed_loop import simulate
+
+    prob = problems.sphere_pair_problem()
+    space = prob.space
+    spec = Spec.from_settling(2.0, 0.0)
+    d = design.general(space, prob.design.potential, spec)
+    U, G, H = design.general_linearisation(space, d.gains["design"].potential)
+    lam, V = np.linalg.eig(np.linalg.solve(G, H))
+    slow = np.real(V[:, np.argmin(lam.real)])
+    q0 = np.asarray(space.retract(jnp.asarray(space.origin) + jnp.asarray(U @ (1e-3 * slow / np.linalg.norm(slow)))))
+    ref = _origin_of(space)
+    out = simulate(space, d.gains["design"], ref, q0[None], np.zeros((1, q0.size)), t_final=4.0, dt=1e-3)
+    err = np.linalg.norm(np.asarray(out.q).reshape(-1, q0.size) - np.asarray(space.origin), axis=-1)
+    assert _settling(np.asarray(out.t), err) == pytest.approx(2.0, rel=0.1)
+
+
+def test_the_satellites_closed_loop_linearises_to_the_bearing_design():
+    """The full body (R = exp(hat r), Omega; transverse torque only) under the designed bearing
+    controller, linearised at rest pointing at the reference by automatic differentiation: its six
+    eigenvalues are the bearing's two modes in both transverse directions, and a double zero (the
+    rotation about the antenna and its rate, which nothing controls)."""
+    from homtrack import satellite
+
+    J1, J3 = 0.02, 0.03
+    spec = Spec(4.0, 0.7)
+    d = design.satellite(spec, J1)
+    eye, zero = jnp.eye(3), jnp.zeros((3, 3))
+
+    def field(y):
+        r, om = y[:3], y[3:]
+        tau = satellite.transverse_torque(SO3().exp(r), om, eye, zero, zero, J1, J3, d.gains["kp"], d.gains["kd"])
+        return jnp.concatenate([om, satellite.acceleration(om, tau, J1, J3)])  # r_dot = Omega to first order
+
+    A = np.asarray(jax.jacfwd(field)(jnp.zeros(6)))
+    _close_eigs(np.linalg.eigvals(A), np.concatenate([spec.poles, spec.poles, [0.0, 0.0]]), tol=1e-8)
+
+
+def test_a_mujoco_closed_loop_linearises_to_the_design():
+    """The double pendulum in MuJoCo under the designed controller: MuJoCo's own ``qacc`` (the
+    controller's qfrc applied, ``mj_forward``), differentiated by central differences in the joint
+    group's exponential coordinates at rest on the reference, has the design's eigenvalues."""
+    mujoco = pytest.importorskip("mujoco")
+    import homtrack.mujoco as hm
+    from homtrack.lie.references import GroupCurveFromPosition
+    from homtrack.mujoco.joints import from_group
+
+    model = hm.load("double_pendulum")
+    lay = hm.layout(model)
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    M = hm.mass_matrix(model, data)
+    I = np.zeros_like(M)
+    I[:3, :3], I[3:, 3:] = M[:3, :3], M[3:, 3:]
+    d = design.lie(lay.group, I, Spec(3.0, 0.8))
+    ctrl = hm.TrackingController(model, GroupCurveFromPosition(_two_identities, lay.group), nav=d.gains["nav"],
+                                 damping=d.gains["damping"], inertia=I)
+
+    def qacc(y):
+        g = (SO3().exp(jnp.asarray(y[:3])), SO3().exp(jnp.asarray(y[3:6])))
+        data.qpos[:], data.qvel[:], data.time = np.asarray(from_group(lay, g)), y[6:], 0.0
+        mujoco.mj_forward(model, data)
+        data.qfrc_applied[:] = ctrl.qfrc(model, data)
+        mujoco.mj_forward(model, data)
+        return data.qacc.copy()
+
+    h = 1e-6
+    J = np.stack([(qacc(h * e) - qacc(-h * e)) / (2 * h) for e in np.eye(12)], axis=1)
+    A = np.block([[np.zeros((6, 6)), np.eye(6)], [J]])
+    _close_eigs(np.linalg.eigvals(A), d.eigenvalues, tol=1e-8)

@@ -14,6 +14,8 @@ the gains each family takes:
 * :func:`sphere`: ``kp, kd`` for S^n; :func:`satellite`: the same for the satellite's bearing;
 * :func:`lie`: a navigation function and damping for ``Rn``, ``SO2``, ``SO3`` and their products
   (SO(3)'s Morse condition, distinct eigenvalues of ``K``, enforced by a stated split);
+* :func:`general`: Theorem 1's design on a user's space (the navigation function's shape scaled,
+  the dissipation a multiple of the metric);
 * :func:`quadrotor`: :class:`~homtrack.quadrotor.CascadeGains` from the position, thrust-direction
   and yaw loops' specifications (the cascade's linearisation at hover is block-triangular, so its
   eigenvalues are the three loops');
@@ -35,7 +37,8 @@ import numpy as np
 
 from homtrack.core import validation
 
-__all__ = ["Spec", "Design", "sphere", "satellite", "lie", "quadrotor", "lqr", "lie_lqr", "mode_settling_time"]
+__all__ = ["Spec", "Design", "sphere", "satellite", "lie", "general", "general_linearisation", "quadrotor", "lqr",
+           "lie_lqr", "mode_settling_time"]
 
 SETTLING_TOL = 0.02
 """Settling is entering, for good, ``SETTLING_TOL`` of the initial error (the 2% criterion)."""
@@ -172,6 +175,67 @@ def satellite(spec: Spec, J1: float) -> Design:
     (with Remark 1's spin cancellation, for any spin), so :func:`sphere` with ``mass = J1``
     (:func:`homtrack.satellite.simulate`'s ``kp``, ``kd``)."""
     return sphere(spec, mass=validation.positive("J1", J1))
+
+
+def _tangent_basis(space: Any) -> np.ndarray:
+    """``U (N, d)``: an orthonormal basis of ``T_o Q`` in the embedding (the constraint's null space)."""
+    import jax.numpy as jnp
+
+    o = jnp.asarray(space.origin)
+    C = np.asarray(space.constraint_jacobian(o)).reshape(-1, o.size)
+    if C.size == 0:
+        return np.eye(o.size)
+    _, sv, Vt = np.linalg.svd(C)
+    rank = int(np.sum(sv > 1e-10 * max(1.0, sv.max())))
+    return Vt[rank:].T
+
+
+def general_linearisation(space: Any, potential: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(U, G, H)`` at the origin of a user's space (:mod:`homtrack.general`): a tangent basis
+    ``U (N, d)``, the metric ``G = U^T kappa(o) U`` and the potential's Riemannian Hessian ``H`` in
+    the chart ``x -> retract(o + U x)`` (automatic differentiation; at a critical point the
+    Hessian does not depend on the chart), both ``(d, d)``."""
+    import jax
+    import jax.numpy as jnp
+
+    U = _tangent_basis(space)
+    o = jnp.asarray(space.origin)
+    G = U.T @ np.asarray(space.metric(o)) @ U
+    H = np.asarray(jax.hessian(lambda x: potential(space.retract(o + jnp.asarray(U) @ x)))(jnp.zeros(U.shape[1])))
+    return U, G, 0.5 * (H + H.T)
+
+
+def general(space: Any, potential: Any, spec: Spec) -> Design:
+    """Theorem 1's design on a user's homogeneous space (:mod:`homtrack.general`) from the shape of
+    its navigation function ``potential`` (which it scales) and ``spec``: the potential ``c P``
+    with ``c`` putting the slowest mode of ``G e'' + kd G e' + c H e = 0`` (the linearisation at
+    the origin, :func:`general_linearisation`) at ``spec.frequency``, and ``kd = 2 z w`` (the
+    dissipation ``kd`` times the space's metric). The faster modes keep ``kd``, so their damping
+    ratios are lower: the notes give the spread. Returns ``gains = {"design": TrackingDesign}``."""
+    from homtrack.general.control import TrackingDesign
+
+    if not isinstance(spec, Spec):
+        raise ValueError(f"spec must be a homtrack.design.Spec, got {type(spec).__name__}")
+    if not callable(potential):
+        raise ValueError(f"potential must be callable as P(q) -> (), got {type(potential).__name__}")
+    _, G, H = general_linearisation(space, potential)
+    lam = np.linalg.eigvals(np.linalg.solve(G, H)).real
+    if lam.min() <= 0:
+        raise ValueError(f"potential: its Hessian at the origin is not positive definite (eigenvalues relative to the "
+                         f"metric {np.sort(lam)}): the origin must be its strict minimum")
+    w, z = spec.frequency, spec.damping
+    c, kd = w**2 / lam.min(), 2.0 * z * w
+    notes = []
+    if lam.max() > lam.min() * (1 + 1e-9):
+        w_max = w * math.sqrt(lam.max() / lam.min())
+        notes.append(f"the potential's Hessian is not a multiple of the metric: the modes' frequencies span {w:.4g} to "
+                     f"{w_max:.4g} rad/s, and their damping ratios {z:.3g} to {z * w / w_max:.3g}")
+
+    def scaled(q, P=potential, c=c):
+        return c * P(q)
+
+    eig, ts, os = _modes(G, kd * G, c * H)
+    return Design({"design": TrackingDesign(scaled, kd=kd), "scale": c, "kd": kd}, eig, ts, os, tuple(notes))
 
 
 def _so3_stiffness(H: np.ndarray, split: float, notes: list) -> tuple[np.ndarray, np.ndarray]:
