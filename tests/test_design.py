@@ -46,9 +46,9 @@ def test_the_settling_time_is_the_free_responses_and_the_specification_round_tri
     else:
         e = ((s2 * np.exp(s1 * t) - s1 * np.exp(s2 * t)) / (s2 - s1)).real
     assert Spec(w, z).settling_time == pytest.approx(_settling(t, np.abs(e)), abs=1e-4)
-    back = Spec.from_settling(Spec(w, z).settling_time, Spec(w, z).overshoot if z < 1 else 0.0)
-    assert back.frequency == pytest.approx(w, rel=1e-9) and back.damping == pytest.approx(min(z, 1.0), rel=1e-9) \
-        or z > 1.0
+    if z <= 1.0:  # an overdamped mode has no overshoot to specify it by
+        back = Spec.from_settling(Spec(w, z).settling_time, Spec(w, z).overshoot)
+        assert back.frequency == pytest.approx(w, rel=1e-9) and back.damping == pytest.approx(z, rel=1e-9)
 
 
 @pytest.mark.parametrize("bad, match", [
@@ -169,7 +169,7 @@ def test_the_quadrotor_cascade_linearises_to_its_three_loops():
     """The 12-state closed loop (cascade, Hummingbird, rotors unsaturated) linearised at hover
     by automatic differentiation of the plant and controller: its eigenvalues are the position,
     tilt and yaw loops' poles."""
-    from homtrack.quadrotor import GROUP, Hover, cascade_wrench, hummingbird
+    from homtrack.quadrotor import Hover, cascade_wrench, hummingbird
 
     pos, tilt, yaw = Spec(2.0, 0.9), Spec(12.0, 0.8), Spec(5.0, 1.0)
     d = design.quadrotor(pos, tilt, yaw)
@@ -187,7 +187,6 @@ def test_the_quadrotor_cascade_linearises_to_its_three_loops():
 
     A = np.asarray(jax.jacfwd(field)(jnp.zeros(12)))
     _close_eigs(np.linalg.eigvals(A), d.eigenvalues, tol=1e-8)
-    assert GROUP.dim == 6
 
 
 # --- LQR -----------------------------------------------------------------------------------

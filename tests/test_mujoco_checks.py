@@ -93,7 +93,7 @@ def test_qfrc_compensates_the_models_own_servos():
     assert np.abs(runs[1].qpos - runs[0].qpos).max() < 1e-10
     gaps = []
     for h in (0.004, 0.002):
-        with pytest.warns(RuntimeWarning, match="faster than the hold"):  # rate 290 1/s: the gap is measured
+        with pytest.warns(RuntimeWarning, match="faster than the hold"):  # the servo is, and the gap is what is asserted
             held = [hm.rollout(m, _controller(m), [0.3], [0.0], t_final=8.0, control_dt=h) for m in (bare, servo)]
         gaps.append(np.abs(held[1].qpos - held[0].qpos).max())
     assert gaps[0] / gaps[1] == pytest.approx(2.0, rel=0.15), gaps

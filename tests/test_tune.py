@@ -20,7 +20,7 @@ def test_tune_finds_the_top_of_the_feasible_bandwidths_and_the_fresh_states_meet
     s = np.array([p["bandwidth"] for p in pts])
     meets = np.array([p["meets"] for p in pts])
     best = r["bandwidth"]
-    # every point tried at or below the chosen bandwidth meets, the next one above misses
+    # every bandwidth at or below the chosen one meets the request, the next one above misses
     assert meets[s <= best].all() and not meets[s > best][0]
     # the request is what "meets" says, from each point's own numbers
     for p in pts:

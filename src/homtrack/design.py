@@ -129,7 +129,7 @@ class Design:
 
     def __str__(self) -> str:
         rows = [f"{k:>10s} = {np.array2string(np.asarray(v), precision=5)}" for k, v in self.gains.items()
-                if not hasattr(v, "stiffness")]
+                if isinstance(v, (float, np.ndarray))]  # the numbers; a navigation function or gains object prints apart
         modes = sorted(zip(self.settling_times, self.overshoots))
         rows.append("modes: " + ", ".join(f"settling {t:.4g} s / overshoot {100 * o:.3g}%" for t, o in modes[:6])
                     + (" ..." if len(modes) > 6 else ""))
@@ -147,8 +147,9 @@ def _modes(M: np.ndarray, D: np.ndarray, H: np.ndarray) -> tuple[np.ndarray, np.
     eig = np.linalg.eigvals(A)
     w2, V = np.linalg.eig(Minv @ H)
     Vinv = np.linalg.inv(V)
-    d = np.diag(Vinv @ Minv @ D @ V).real
-    offdiag = np.abs(Vinv @ Minv @ D @ V - np.diag(np.diag(Vinv @ Minv @ D @ V))).max()
+    DV = Vinv @ Minv @ D @ V  # the damping in the stiffness's modal coordinates
+    d = np.diag(DV).real
+    offdiag = np.abs(DV - np.diag(np.diag(DV))).max()
     if offdiag <= 1e-9 * max(1.0, np.abs(d).max()):
         w = np.sqrt(w2.real)
         z = d / (2.0 * w)

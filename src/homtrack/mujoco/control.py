@@ -480,9 +480,7 @@ class TrackingController(_JointController):
         self.mass_index = jnp.asarray(dense_mass_index(model))
         self.implicit = implicit_damping(model)
         # the servos' diagonal entries go into the sparse M per call (MuJoCo drops a clamped servo's)
-        self._diagonal = np.array([int(model.M_rowadr[j] + model.M_rownnz[j] - 1) for j in range(nv)], dtype=int)
-        if not np.array_equal(np.asarray(model.M_colind)[self._diagonal], np.arange(nv)):
-            raise RuntimeError("MuJoCo's sparse mass matrix no longer ends each row with its diagonal")
+        self._diagonal = np.diag(np.asarray(self.mass_index))
         self._one, self._batch, self._errors = _compile(self.layout, nav, reference, self.inertia, self.inertia_inv,
                                                         self.damping, self.mass_index, jnp.asarray(self.implicit.shift))
 

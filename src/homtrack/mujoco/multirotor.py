@@ -49,7 +49,7 @@ class Multirotor:
     """A MuJoCo multirotor's parameters as :func:`multirotor` reads them (SI units, body frame).
 
     ``mass`` (kg); ``com (3,)``: the centre of mass from the body's origin (m); ``J (3, 3)``: the
-    inertia about it (kg m^2); ``actuators (n,)``: their ids; ``allocation (4, n)``; ``lower``,
+    inertia about it (kg m^2); ``allocation (4, n)``, a column per actuator in MuJoCo's order; ``lower``,
     ``upper (n,)``: each actuator's force range (N); ``gain (n,)``: force per unit ``ctrl``;
     ``yaw``: whether the allocation commands yaw on its own (rank 4); ``mixer``: one of
     :data:`homtrack.quadrotor.MIXERS` (``"tilt_first"``, the saturation-aware one, by default).
@@ -60,7 +60,6 @@ class Multirotor:
     com: tuple[float, float, float]
     J: tuple[tuple[float, float, float], ...]
     gravity: float
-    actuators: tuple[int, ...]
     allocation: tuple[tuple[float, ...], ...]
     lower: tuple[float, ...]
     upper: tuple[float, ...]
@@ -216,7 +215,7 @@ def multirotor(model: Any, *, mixer: str = "tilt_first") -> Multirotor:
         raise ValueError("the thrusters' yaw torque is tied to the collective thrust; the cascade needs it tied "
                          "to roll and pitch at most")
     vehicle = Multirotor(model.body(body).name or f"body {body}", mass, tuple(com), tuple(map(tuple, J)),
-                         float(-g[2]), tuple(range(model.nu)), tuple(map(tuple, A)), tuple(lower), tuple(upper),
+                         float(-g[2]), tuple(map(tuple, A)), tuple(lower), tuple(upper),
                          tuple(gains), yaw, mixer)
     d = vehicle.right_inverse()[:, 0]
     if np.any(d <= 0):

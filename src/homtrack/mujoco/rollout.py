@@ -167,7 +167,9 @@ def _warn_stiff_servos(mujoco, model, control_dt: float) -> None:
 
     data = mujoco.MjData(model)
     mujoco.mj_forward(model, data)
-    diag = np.array([data.M[int(model.M_rowadr[j] + model.M_rownnz[j] - 1)] for j in range(model.nv)])
+    from homtrack.mujoco.joints import dense_mass_index
+
+    diag = np.asarray(data.M)[np.diag(dense_mass_index(model))]
     fast = []
     for i in range(model.nu):
         if int(model.actuator_biastype[i]) != int(mujoco.mjtBias.mjBIAS_AFFINE):
