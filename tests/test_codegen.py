@@ -16,8 +16,10 @@ import numpy as np
 import pytest
 
 import homtrack.lie as hl
+import homtrack.quadrotor as hq
 import homtrack.sphere as hs
 from homtrack.codegen import build, exports, native, translate
+from homtrack.codegen.guard import OK
 from homtrack.lie import navigation as nv
 from homtrack.lie import references as lr
 from homtrack.sphere import references as sr
@@ -199,7 +201,23 @@ def test_satellite_and_quadrotor_exports_equal_jax_upside_down(rng):
     meas = np.concatenate([rng.normal(size=(n, 3)), Rq.reshape(n, 9), rng.normal(size=(n, 6))], 1)
     sample = rng.normal(size=(n, 18))
     gains = np.tile(exports.quadrotor_gains(), (n, 1))
+    # every other row with the navigation function stiffened beyond a quarter turn
+    gains[::2] = exports.quadrotor_gains(gains=hq.CascadeGains(flip_stiffness=3.0))
     assert _compare(quad, [np.zeros((n, 8)), sample, meas, gains], cquad) <= TOL
+    # a zero flip_stiffness is a valid gain; a nonzero one changes the command upside down
+    run = jax.jit(jax.vmap(quad.fn))
+    flipped = np.tile(exports.quadrotor_gains(gains=hq.CascadeGains(flip_stiffness=3.0)), (n, 1))
+    flat = np.tile(exports.quadrotor_gains(), (n, 1))
+    cmd, _, status = run(np.zeros((n, 8)), sample, meas, flipped)
+    cmd0, _, status0 = run(np.zeros((n, 8)), sample, meas, flat)
+    assert (np.asarray(status) == OK).all() and (np.asarray(status0) == OK).all()
+    changed = np.abs(np.asarray(cmd) - np.asarray(cmd0)).max(axis=1) > 1e-9
+    g0 = hq.CascadeGains()
+    F = -np.asarray(g0.kx) * (meas[:, :3] - sample[:, :3]) - np.asarray(g0.kv) * (meas[:, 12:15] - sample[:, 3:6])
+    F += sample[:, 6:9] + [0.0, 0.0, hq.Quadrotor().gravity]
+    c = np.einsum("ni,ni->n", F / np.linalg.norm(F, axis=1, keepdims=True), Rq[:, :, 2])  # b3 . b3_c
+    assert changed[c < -1e-3].all() and not changed[c >= 0].any()
+    assert (c[: n // 4] < -1e-3).mean() > 0.5  # the upside-down quarter is mostly beyond a quarter turn
 
 
 def _small(rng, n):

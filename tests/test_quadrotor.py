@@ -103,17 +103,54 @@ def test_thrust_direction_force_is_corollary_1_with_the_horizontal_lift(rng):
         np.testing.assert_allclose(force, ref_force, atol=1e-12)
 
 
+def _flip_potential(c, kp, a):
+    """The stiffened navigation function of thrust_direction_force, as a function of c = b3 . b3_c."""
+    return kp * (1.0 - c + 0.25 * a * np.maximum(-c, 0.0) ** 4)
+
+
+def test_flip_stiffness_is_minus_the_gradient_of_a_navigation_function_equal_to_corollary_1s_ahead(rng):
+    # With no damping and no feedforward (b3_dot = w_c = w_c_dot = 0) the force is the potential's
+    # alone: minus its gradient on S^2, checked by central differences along tangent directions.
+    # It is Corollary 1's exactly wherever b3 . b3_c >= 0, and stiffer beyond.
+    kp, a, h = 7.0, 3.0, 1e-5
+    zero = np.zeros(3)
+    cs = []
+    for _ in range(40):
+        q, qd = (v / np.linalg.norm(v) for v in rng.standard_normal((2, 3)))
+        force = np.asarray(Q.thrust_direction_force(q, zero, qd, zero, zero, kp, 0.0, a))
+        v = np.cross(q, rng.standard_normal(3))
+        v /= np.linalg.norm(v)
+        P = [_flip_potential((np.cos(t) * q + np.sin(t) * v) @ qd, kp, a) for t in (h, -h)]
+        np.testing.assert_allclose(force @ v, -(P[0] - P[1]) / (2 * h), rtol=1e-7, atol=1e-8)
+        assert abs(force @ q) < 1e-12
+        qdot, w, w1 = (np.cross(q, rng.standard_normal(3)), *rng.standard_normal((2, 3)))
+        full = np.asarray(Q.thrust_direction_force(q, qdot, qd, w, w1, kp, 2.0, a))
+        plain = np.asarray(Q.thrust_direction_force(q, qdot, qd, w, w1, kp, 2.0))
+        c = q @ qd
+        cs.append(c)
+        if c >= 0:
+            np.testing.assert_array_equal(full, plain)
+        else:  # only the potential's part differs: (1 + a |c|^3) times Corollary 1's
+            np.testing.assert_allclose(full - plain, -kp * a * (-c) ** 3 * (c * q - qd), atol=1e-12)
+    assert min(cs) < -0.5 and max(cs) > 0.5
+    with pytest.raises(ValueError, match="flip_stiffness must be >= 0"):
+        Q.check_gains("homtrack", Q.CascadeGains(flip_stiffness=-1.0))
+
+
 @pytest.mark.slow
-def test_the_thrust_direction_obeys_corollary_1s_error_system_when_the_outer_loop_is_frozen():
+@pytest.mark.parametrize("flip_stiffness", [0.0, 3.0])
+def test_the_thrust_direction_obeys_corollary_1s_error_system_when_the_outer_loop_is_frozen(flip_stiffness):
     # kx = kv = 0: F_d = m (a_d + g e3), so b3_c(t) is the reference's own thrust direction, a
     # curve fixed in advance. The inner loop (kp, kd) makes b3 the S^2 mechanical system under
     # Corollary 1: e = R_d^T b3 (R_d the horizontal lift of b3_c) obeys the autonomous error
-    # system, integrated here on its own by solve_ivp together with the lift.
+    # system, integrated here on its own by solve_ivp together with the lift. With a
+    # flip_stiffness it is Theorem 1's with the stiffened potential, from beyond a quarter turn.
     kp, kd = 60.0, 12.0
-    gains = Q.CascadeGains(kx=(0.0, 0.0, 0.0), kv=(0.0, 0.0, 0.0), kp=kp, kd=kd)
+    gains = Q.CascadeGains(kx=(0.0, 0.0, 0.0), kv=(0.0, 0.0, 0.0), kp=kp, kd=kd, flip_stiffness=flip_stiffness)
     ref = Q.Circle(radius=1.0, rate=1.5, yaw_rate=0.0)
     fs0 = _flat(ref, 0.0)
-    tilt = np.asarray(jax.scipy.linalg.expm(hat(np.array([0.5, -0.3, 0.2]))))
+    start = [0.5, -0.3, 0.2] if flip_stiffness == 0 else [2.6, -0.4, 0.2]
+    tilt = np.asarray(jax.scipy.linalg.expm(hat(np.array(start))))
     R0 = fs0["R"] @ tilt
     Om0 = np.array([0.6, -0.8, 0.1])
     (x, v, *_), _ = ref(jnp.asarray(0.0))
@@ -130,11 +167,12 @@ def test_the_thrust_direction_obeys_corollary_1s_error_system_when_the_outer_loo
 
     def rhs(t, z):
         # the lift R_d_dot = hat(b3_c x b3_c_dot) R_d, and the error system written out in numpy:
-        # e_ddot = -|e_dot|^2 e + kp (e3 - e_3 e) - kd e_dot
+        # e_ddot = -|e_dot|^2 e + kp (1 + a max(-e_3, 0)^3) (e3 - e_3 e) - kd e_dot
         Rd, e, edot = z[:9].reshape(3, 3), z[9:12], z[12:]
         qd, qd1, _ = lift_rhs(t)
         w = np.cross(qd, qd1)
-        eddot = -(edot @ edot) * e + kp * (np.array([0, 0, 1.0]) - e[2] * e) - kd * edot
+        stiff = kp * (1.0 + flip_stiffness * max(-e[2], 0.0) ** 3)
+        eddot = -(edot @ edot) * e + stiff * (np.array([0, 0, 1.0]) - e[2] * e) - kd * edot
         return np.concatenate([(np.cross(w, Rd.T).T).ravel(), edot, eddot])
 
     qd, qd1, _ = lift_rhs(0.0)
@@ -145,6 +183,7 @@ def test_the_thrust_direction_obeys_corollary_1s_error_system_when_the_outer_loo
                     rtol=1e-11, atol=1e-12, method="DOP853")
     predicted = np.einsum("ijt,jt->ti", sol.y[:9].reshape(3, 3, -1), sol.y[9:12])
     assert np.abs(predicted - b3).max() < 1e-7
+    assert (sol.y[11].min() < -0.5) == (flip_stiffness > 0)  # the stiffened start is beyond a quarter turn
     # and the error decays: the inner loop converges to b3_c
     assert np.linalg.norm(sol.y[9:12, -1] - [0, 0, 1]) < 1e-3
 
@@ -218,6 +257,8 @@ def test_the_study_matches_lees_position_and_tilt_modes_at_hover_and_keeps_its_o
     np.testing.assert_allclose(A, fd, atol=1e-6)
     lee, lee_yaw = system.closed_loop_matrix("lee"), system.closed_loop_matrix("homtrack_lee_yaw")
     np.testing.assert_allclose(lee_yaw, lee, atol=1e-9)  # with Lee's gains on yaw: Lee's linearisation
+    # stiffened beyond a quarter turn only: the cascade's linearisation
+    np.testing.assert_array_equal(system.closed_loop_matrix("homtrack_flip"), A)
     # at hover the body z axis is the world's, so yaw is row 11 (Omega_z_dot) alone: everything
     # else is Lee's, and the yaw row is the S^1 pendulum's -k_psi phi - k_psi_d phi_dot
     rows = np.arange(12) != 11

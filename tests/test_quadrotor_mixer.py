@@ -4,11 +4,14 @@ yaw first. And the X2-like vehicle whose yaw authority saturates, flown with eac
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import numpy as np
 import pytest
 
 import homtrack.quadrotor as Q
+from homtrack.core.so import hat
 from homtrack.quadrotor.plant import MIXERS, Quadrotor
 
 
@@ -157,3 +160,31 @@ def test_the_studys_tilt_controller_has_lees_closed_loop_at_hover_with_either_mi
         system = SYSTEMS[name]()
         np.testing.assert_allclose(system.closed_loop_matrix("tilt"), system.closed_loop_matrix("lee"), atol=1e-9)
     assert SYSTEMS["quadrotor_tilt_first"]().quad.mixer == "tilt_first"
+
+
+@pytest.mark.slow
+def test_stiffened_beyond_a_quarter_turn_the_saturated_cascade_turns_over_sooner_and_strays_less():
+    """At 2.5 N per rotor from 48 attitudes within ~30 degrees of upside down: with
+    ``flip_stiffness=3`` the thrust axis is back within a quarter turn of the reference's sooner,
+    and the vehicle falls and strays less, than under Corollary 1's potential; both recover."""
+    from homtrack.study.perturbations import Perturbations
+    from homtrack.study.systems import SYSTEMS
+
+    system = SYSTEMS["quadrotor_tilt_first"]()
+    quad = system.vehicle(Perturbations(saturation=2.5))
+    x0, v0, R0, Om0 = Q.random_states(jax.random.PRNGKey(5), 48)
+    R0 = np.diag([1.0, -1.0, -1.0]) @ np.asarray(jax.vmap(lambda w: jax.scipy.linalg.expm(hat(w)))(
+        0.3 * jax.random.normal(jax.random.PRNGKey(6), (48, 3))))
+    runs = {}
+    for a in (0.0, 3.0):
+        gains = dataclasses.replace(system.gains["homtrack"], flip_stiffness=a)
+        out = Q.simulate(system.reference, x0, v0, R0, Om0, controller="homtrack", gains=gains, quad=quad,
+                         t_final=10.0, dt=5e-3, save_every=4)
+        upright = np.asarray(out.thrust_direction_error) < np.pi / 2
+        runs[a] = dict(turned=np.argmax(upright, 0) * 4 * 5e-3, strayed=np.asarray(out.position_error).max(0),
+                       final=np.asarray(out.position_error)[-1], fell=np.asarray(out.x_d[:, 2][:, None] - out.x[..., 2]).max(0))
+        assert upright[-1].all() and (runs[a]["final"] < 0.02).all()
+    plain, flip = runs[0.0], runs[3.0]
+    assert np.median(flip["turned"]) < 0.8 * np.median(plain["turned"])
+    assert np.median(flip["strayed"]) < np.median(plain["strayed"])
+    assert np.median(flip["fell"]) < np.median(plain["fell"])

@@ -88,6 +88,18 @@ def test_rate_mode_recovers_1000_random_attitudes_and_converges():
     assert np.all(pe < 1e-6) and np.all(ae < 1e-6), (np.sort(pe)[-3:], np.sort(ae)[-3:])
 
 
+@pytest.mark.slow
+def test_without_the_feedforward_the_rate_mode_settles_to_a_lag_on_the_circle():
+    """The same 1000 states with ``feedforward=False`` (an autopilot that takes rates only):
+    every state settles, but to the lag of tracking a moving setpoint, not to round-off."""
+    x0, v0, R0, Om0 = Q.random_states(jax.random.key(0), 1000)
+    out = Q.simulate(Q.Circle(), x0, v0, R0, Om0, controller="homtrack_rates", gains=Q.RateGains(feedforward=False),
+                     t_final=15.0, dt=5e-3, save_every=3000)
+    pe, ae = np.asarray(out.position_error[-1]), np.asarray(out.attitude_error[-1])
+    assert pe.max() < 5e-4 and ae.max() < 1e-4, (pe.max(), ae.max())
+    assert np.median(pe) > 1e-4  # the lag: with the feedforward the median is below 1e-10
+
+
 def test_the_thrust_vector_limit_keeps_vertical_priority_and_the_margin(rng):
     F_max, margin = 10.0, 3.0
     for _ in range(200):

@@ -145,6 +145,7 @@ def quadrotor(quad=None, controller: str = "homtrack", prefix: str | None = None
     names = _runtime_gains(gains_cls)
     sizes = [int(np.size(getattr(gains_cls(), n))) for n in names]
     n_gains = sum(sizes)
+    may_be_zero = np.concatenate([np.full(s, n in ZERO_GAINS) for n, s in zip(names, sizes)] + [np.zeros(4, bool)])
     prefix = prefix or f"homtrack_quadrotor_{controller}"
 
     def step(state, sample, measurement, gains):
@@ -156,7 +157,7 @@ def quadrotor(quad=None, controller: str = "homtrack", prefix: str | None = None
             g_vals[n] = gains[at : at + s] if s > 1 else gains[at]
             at += s
         mass, J, gravity = gains[n_gains], gains[n_gains + 1 : n_gains + 4], gains[n_gains + 4]
-        gains_ok = jnp.all(gains[: n_gains + 4] > 0) & (gravity >= 0)
+        gains_ok = jnp.all(jnp.where(may_be_zero, gains[: n_gains + 4] >= 0, gains[: n_gains + 4] > 0)) & (gravity >= 0)
         status = _status(finite, off, gains_ok)
         ok = status == OK
         safe_gains = gains_cls(**{n: _safe(ok, val, 1.0) for n, val in g_vals.items()})
@@ -196,6 +197,10 @@ def quadrotor(quad=None, controller: str = "homtrack", prefix: str | None = None
                           "exported vehicle)", step, inputs, outputs,
                   f"homtrack.quadrotor.control.{wrench.__name__} and Quadrotor.mix",
                   (np.zeros(8), np.zeros(18), meas, example_gains))
+
+
+ZERO_GAINS = frozenset({"flip_stiffness"})
+"""Run-time gains that may be 0 (every other one must be > 0)."""
 
 
 def _runtime_gains(gains_cls) -> list[str]:

@@ -35,7 +35,7 @@ import numpy as np
 from homtrack.core.shapes import Array
 from homtrack.mujoco.checks import _check_model, check_data
 from homtrack.mujoco.joints import layout, to_group
-from homtrack.quadrotor.control import CONTROLLERS
+from homtrack.quadrotor.control import CONTROLLERS, check_gains
 from homtrack.quadrotor.flatness import FlatReference, flat_state
 from homtrack.quadrotor.plant import MIXERS, mix_thrusts
 
@@ -260,13 +260,8 @@ class MultirotorController:
 
     def __init__(self, model: Any, reference: FlatReference, *, controller: str = "homtrack", gains: Any = None,
                  vehicle: Multirotor | None = None) -> None:
-        if controller not in CONTROLLERS:
-            raise ValueError(f"controller must be one of {sorted(CONTROLLERS)}, got {controller!r}")
-        wrench, gains_cls = CONTROLLERS[controller]
-        gains = gains_cls() if gains is None else gains
-        if not isinstance(gains, gains_cls):
-            raise ValueError(f"gains must be a {gains_cls.__name__} for controller {controller!r}, "
-                             f"got {type(gains).__name__}")
+        gains = check_gains(controller, gains)
+        wrench = CONTROLLERS[controller][0]
         if not isinstance(reference, FlatReference):
             raise ValueError(f"reference must be a homtrack.quadrotor.FlatReference, got {type(reference).__name__}")
         self.vehicle = multirotor(model) if vehicle is None else vehicle

@@ -34,7 +34,10 @@ and the component ``omega_dot . b3`` is left free. The cascade (:func:`cascade_w
 **What is guaranteed.** With the rotors unsaturated, the thrust-direction error obeys exactly the
 autonomous error system of Corollary 1 (eq. ``mechanical_error_dynamics`` on S^2) about the curve
 ``b3_c(t)``: almost-global convergence of the inner loop, whatever ``b3_c(t)`` the outer loop
-asks for, including from upside down. The yaw error obeys the damped pendulum on S^1 where
+asks for, including from upside down. ``CascadeGains(flip_stiffness=a)`` replaces eq.
+``sphere_navigation`` by another navigation function, stiffer only beyond a quarter turn (where
+the commanded thrust is negative and no rotor gives it); the thrust-direction error then obeys
+Theorem 1's error system with that potential, with the same guarantee. The yaw error obeys the damped pendulum on S^1 where
 ``|b3 x heading|^2 >= 0.4`` (not wherever the heading frame is defined: nearer the heading the
 loop is blended with spin damping). The
 position loop and the cascade as a whole carry **no** proof here: their convergence (and what
@@ -95,6 +98,7 @@ from homtrack.quadrotor.control import (
     _smoothstep,
     cascade_rates,
     cascade_wrench,
+    check_gains,
     lee_wrench,
     limit_thrust_vector,
     rate_loop_torque,
@@ -108,4 +112,4 @@ __all__ = ["Quadrotor", "hummingbird", "FlatReference", "Hover", "Circle", "Loop
            "LeeGains", "TiltGains", "thrust_direction_force", "cascade_wrench", "lee_wrench", "tilt_prioritized_wrench",
            "simulate", "random_states", "QuadrotorRollout", "GROUP", "MIXERS", "RateGains", "cascade_rates",
            "rate_loop_torque", "rate_mode_wrench", "crazyflie", "CRAZYFLIE_MOTOR_LAG", "limit_thrust_vector",
-           "mix_thrusts", "apply_inertia"]
+           "mix_thrusts", "apply_inertia", "check_gains"]

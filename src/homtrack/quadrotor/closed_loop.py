@@ -17,7 +17,7 @@ from homtrack.core.shapes import Array
 from homtrack.core.so import so3_log
 from homtrack.lie.groups import SO3
 from homtrack.lie.plant import rkmk_step
-from homtrack.quadrotor.control import CONTROLLERS
+from homtrack.quadrotor.control import CONTROLLERS, check_gains
 from homtrack.quadrotor.flatness import FlatReference, flat_state
 from homtrack.quadrotor.plant import GROUP, Quadrotor, hummingbird
 
@@ -99,12 +99,7 @@ def simulate(reference: FlatReference, x0, v0, R0, Omega0, *, controller: str = 
         gains: :class:`CascadeGains` / :class:`LeeGains` (default: the class's defaults).
         quad: the vehicle (default :func:`hummingbird`); the rotor limits are always on.
     """
-    if controller not in CONTROLLERS:
-        raise ValueError(f"controller must be one of {sorted(CONTROLLERS)}, got {controller!r}")
-    gains_cls = CONTROLLERS[controller][1]
-    gains = gains_cls() if gains is None else gains
-    if not isinstance(gains, gains_cls):
-        raise ValueError(f"gains must be a {gains_cls.__name__} for controller {controller!r}, got {type(gains).__name__}")
+    gains = check_gains(controller, gains)
     quad = hummingbird() if quad is None else quad
     if not isinstance(quad, Quadrotor):
         raise ValueError(f"quad must be a homtrack.quadrotor.Quadrotor, got {type(quad).__name__}")

@@ -20,7 +20,9 @@ class CascadeGains:
     thrust-direction loop ``kp, kd`` (Corollary 1 with unit mass: 1/s^2, 1/s) and yaw
     ``k_psi, k_psi_d`` (1/s^2, 1/s). ``thrust_limit``: ``(fraction, margin)`` of the collective
     thrust for PX4's thrust-vector limit on the outer loop (:func:`limit_thrust_vector`; every
-    controller's gains take it), or ``None``."""
+    controller's gains take it), or ``None``. ``flip_stiffness`` (>= 0, dimensionless) stiffens
+    the thrust direction's navigation function beyond a quarter turn, where no rotor can give
+    the commanded thrust (:func:`thrust_direction_force`); 0 is Corollary 1's."""
 
     kx: tuple[float, float, float] = (6.5, 6.5, 15.0)
     kv: tuple[float, float, float] = (4.0, 4.0, 9.0)
@@ -29,6 +31,7 @@ class CascadeGains:
     k_psi: float = 100.0
     k_psi_d: float = 20.0
     thrust_limit: tuple[float, float] | None = None
+    flip_stiffness: float = 0.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -61,14 +64,24 @@ class TiltGains:
 
 
 def thrust_direction_force(b3: Array, b3_dot: Array, b3c: Array, w_c: Array, w_c_dot: Array,
-                           kp: float | Array, kd: float | Array) -> Array:
+                           kp: float | Array, kd: float | Array, flip_stiffness: float | Array = 0.0) -> Array:
     """Corollary 1, eq. ``sphere_mechanical_tracking_controller``, on S^2 with unit mass, written
     with the horizontal lift's world angular velocity ``w_c = b3c x b3c_dot`` and ``w_c_dot =
     b3c x b3c_ddot`` instead of the lift itself (``Rd Rd_dot^T = -hat(w_c)``, ``Rd Rd_ddot^T =
-    -hat(w_c_dot) + hat(w_c)^2``: the formula reads nothing else of ``Rd``). All ``(3,)``."""
+    -hat(w_c_dot) + hat(w_c)^2``: the formula reads nothing else of ``Rd``). All ``(3,)``.
+
+    ``flip_stiffness = a > 0`` is Theorem 1 with the navigation function ``P = kp (1 - c +
+    (a / 4) max(-c, 0)^4)``, ``c = b3 . b3c``, in place of eq. ``sphere_navigation``'s ``kp (1 -
+    c)``. ``P`` is C^3 and a function of ``c`` with ``dP/dc <= -kp < 0``, so its critical points
+    are those of ``c`` (``b3c``, the minimum, and ``-b3c``, nondegenerate): a navigation function,
+    and Theorem 1's guarantee holds. It equals Corollary 1's wherever ``c >= 0``; where ``c < 0``
+    the commanded thrust ``f = F_d . b3`` is negative, no rotor can give it, and the vehicle falls
+    until it turns over, so the restoring force there is made up to ``1 + a`` times stiffer."""
     damping = -kd * (b3_dot + jnp.cross(b3, w_c))
     z = -jnp.cross(w_c_dot, b3) + jnp.cross(w_c, jnp.cross(w_c, b3)) - 2.0 * jnp.cross(w_c, b3_dot)
-    return -kp * ((b3 @ b3c) * b3 - b3c) + damping + ((z @ b3) * b3 - z)
+    c = b3 @ b3c
+    stiffening = 1.0 + flip_stiffness * jnp.maximum(-c, 0.0) ** 3  # -dP/dc / kp
+    return -kp * stiffening * (c * b3 - b3c) + damping + ((z @ b3) * b3 - z)
 
 
 def limit_thrust_vector(F: Array, F_max: float | Array, margin: float | Array) -> Array:
@@ -149,7 +162,8 @@ def cascade_wrench(quad: Quadrotor, gains: CascadeGains, g, xi: Array, jets, *,
     (F, F1, F2), f, b3, b3_dot, omega = _outer_loop(quad, gains.kx, gains.kv, g, xi, jets, gains.thrust_limit)
     _, R = g
     b3c, b3c1, b3c2 = _unit_jets(F, F1, F2)
-    u = thrust_direction_force(b3, b3_dot, b3c, jnp.cross(b3c, b3c1), jnp.cross(b3c, b3c2), gains.kp, gains.kd)
+    u = thrust_direction_force(b3, b3_dot, b3c, jnp.cross(b3c, b3c1), jnp.cross(b3c, b3c2), gains.kp, gains.kd,
+                               gains.flip_stiffness)
     w_par = omega @ b3
     w_perp = omega - w_par * b3
     wdot_perp = jnp.cross(b3, u - w_par * w_perp)
@@ -312,6 +326,20 @@ def rate_mode_wrench(quad: Quadrotor, gains: RateGains, g, xi: Array, jets) -> t
     gets in rate mode (the controller ``"homtrack_rates"``)."""
     f, Om_sp, Om_sp_dot = cascade_rates(quad, gains, g, xi, jets)
     return f, rate_loop_torque(quad, gains, Om_sp, Om_sp_dot, xi[3:])
+
+
+def check_gains(controller: str, gains):
+    """``gains`` for ``controller`` (a key of :data:`CONTROLLERS`; ``None`` is the class's
+    defaults), or a ``ValueError`` naming what is wrong: the public boundary's check."""
+    if controller not in CONTROLLERS:
+        raise ValueError(f"controller must be one of {sorted(CONTROLLERS)}, got {controller!r}")
+    gains_cls = CONTROLLERS[controller][1]
+    gains = gains_cls() if gains is None else gains
+    if not isinstance(gains, gains_cls):
+        raise ValueError(f"gains must be a {gains_cls.__name__} for controller {controller!r}, got {type(gains).__name__}")
+    if isinstance(gains, CascadeGains) and not gains.flip_stiffness >= 0.0:
+        raise ValueError(f"gains.flip_stiffness must be >= 0, got {gains.flip_stiffness}")
+    return gains
 
 
 CONTROLLERS = {"homtrack": (cascade_wrench, CascadeGains), "lee": (lee_wrench, LeeGains),

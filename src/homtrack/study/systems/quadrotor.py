@@ -28,10 +28,17 @@ QUADROTOR_CONTROLLERS = {
     "homtrack": "cascade: Lee's thrust, Corollary 1 on the thrust direction in S^2, yaw on S^1 (Welde & Kumar 2024)",
     "lee": "geometric SE(3) controller, rotorpy SE3Control's gains (Lee, Leok & McClamroch 2010)",
     "homtrack_lee_yaw": "the cascade with Lee's attitude gains on its yaw loop too (the same linearisation as lee)",
+    "homtrack_flip": "the cascade with its thrust direction's navigation function stiffened beyond a quarter turn "
+                     "(flip_stiffness, 3 by default), where no rotor can give the commanded thrust (Theorem 1 on S^2)",
     "tilt": "tilt-prioritised attitude control, PX4's law (Brescianini & D'Andrea 2018), Lee's linearisation at hover",
     "homtrack_rates": "the cascade in rate mode: thrust and a body-rate setpoint (Corollary 1's first-order law on S^2) "
                       "through a modelled rate loop with feedforward",
 }
+
+
+FLIP_STIFFNESS = 3.0
+"""``homtrack_flip``'s default :attr:`~homtrack.quadrotor.CascadeGains.flip_stiffness`: the
+restoring force four times Corollary 1's upside down (``bench/quadrotor_flip.py`` sweeps it)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -45,11 +52,13 @@ class QuadrotorSystem(System):
     and tilt modes of the linearisation at hover are the same (:meth:`closed_loop_matrix`; the
     tests check it). The cascade's yaw loop keeps its own gains (``k_psi, k_psi_d = 100, 20``:
     a double mode at -10 1/s, against Lee's -23.3 on yaw); ``homtrack_lee_yaw`` gives it Lee's,
-    which makes the whole linearisation Lee's. The errors are on
+    which makes the whole linearisation Lee's; ``homtrack_flip`` stiffens its thrust direction's
+potential beyond a quarter turn only, which leaves the linearisation the cascade's. The errors are on
     R^3 x SO(3): ``|(x - x_d, log(R_d^T R))|`` and ``|(v - v_d, Omega - R^T R_d Omega_d)|``, with
     ``R_d, Omega_d`` the flatness map's. A disturbance is a world force (N) and a body torque
     (N m), six channels; a mismatch scales the mass and the three moments; ``saturation`` is
     the rotors' thrust limit (N per rotor, the vehicle's own by default), which the mixer knows;
+    ``flip_stiffness`` is ``homtrack_flip``'s (:class:`~homtrack.quadrotor.CascadeGains`);
     the saturation duty counts the steps where a rotor sits at a limit. ``thrust_limit`` puts
     PX4's thrust-vector limit (:func:`~homtrack.quadrotor.control.limit_thrust_vector`) on every
     controller's outer loop.
@@ -60,8 +69,13 @@ class QuadrotorSystem(System):
     lee_gains: LeeGains = LeeGains()
     position_spread: float = 0.5
     thrust_limit: tuple[float, float] | None = None
+    flip_stiffness: float = FLIP_STIFFNESS
     name: str = "quadrotor"
     rotors: ClassVar[bool] = True
+
+    def __post_init__(self) -> None:
+        if not self.flip_stiffness >= 0.0:
+            raise ValueError(f"flip_stiffness must be >= 0, got {self.flip_stiffness}")
 
     @property
     def controllers(self):
@@ -75,6 +89,7 @@ class QuadrotorSystem(System):
         shared = dict(kx=lee.kx, kv=lee.kv, kp=lee.kR, kd=lee.kOmega, thrust_limit=self.thrust_limit)
         return {"homtrack": CascadeGains(**shared), "lee": lee,
                 "homtrack_lee_yaw": CascadeGains(**shared, k_psi=lee.kR, k_psi_d=lee.kOmega),
+                "homtrack_flip": CascadeGains(**shared, flip_stiffness=self.flip_stiffness),
                 "tilt": TiltGains(kx=lee.kx, kv=lee.kv, kR=lee.kR, kOmega=lee.kOmega, thrust_limit=self.thrust_limit),
                 # the tilt loop's double pole at half Lee's kOmega, the cascade's yaw pole
                 "homtrack_rates": RateGains(kx=lee.kx, kv=lee.kv, k_tilt=lee.kOmega / 2, k_yaw=10.0,
