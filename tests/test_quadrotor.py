@@ -305,6 +305,9 @@ def test_the_quadrotor_study_recovers_from_upside_down_and_high_rates_and_is_the
                      t_final=3.0, dt=1e-2, save_every=300)
     np.testing.assert_allclose(metrics["final_error"], np.hypot(out.position_error[-1], out.attitude_error[-1]),
                                rtol=1e-9)
+    # how far each flight strayed, drawn beside the outcomes
+    assert "verify_quadrotor_excursion.png" in (tmp_path / "report.md").read_text()
+    assert (tmp_path / "verify_quadrotor_excursion.png").stat().st_size > 10_000
     # a replay file of the tuple configuration (x, R) reproduces the study
     saved = json.loads((tmp_path / "replay_homtrack_v10.json").read_text())
     again = V.replay(str(tmp_path / "replay_homtrack_v10.json"), ("homtrack",))["homtrack"]

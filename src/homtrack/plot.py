@@ -312,7 +312,30 @@ def verify_figures(result: dict, raw: dict, outdir: str | Path) -> dict[str, str
             ax.text(0.5, 0.5, "no state converged to tol", ha="center", va="center", transform=ax.transAxes)
     figs["convergence_times"] = str(_save(fig, outdir / f"verify_{stem}_times.png", f"{system}: convergence times"))
 
-    # 3. On S^2: initial configurations of the failures, front and back hemispheres.
+    # 3. Where the system records how far each flight strayed (the quadrotor): the fraction of
+    # states that strayed beyond d, against d, so medians and tails read off one curve.
+    first = raw[f"{ctrls[0]}@{speeds[0]:g}"][1]
+    if "max_position_error" in first:
+        fig = Figure(figsize=(3.6 * len(speeds), 3.2))
+        for i, s in enumerate(speeds):
+            ax = fig.add_subplot(1, len(speeds), i + 1)
+            for c in ctrls:
+                d = np.sort(raw[f"{c}@{s:g}"][1]["max_position_error"])
+                d = d[np.isfinite(d)]
+                ax.loglog(d, 1.0 - np.arange(d.size) / d.size, label=c)
+            ax.axhline(0.5, color="0.6", lw=0.8, ls=":")
+            ax.axhline(0.05, color="0.6", lw=0.8, ls="--")
+            ax.set_xlabel(f"largest position error d (m), speed {s:g}")
+            ax.set_ylabel("fraction of states beyond d")
+            ax.grid(True, which="both", alpha=0.25)
+            ax.legend(fontsize=7)
+        active = ", ".join(f"{k.replace('_', ' ')} {v:g}" for k, v in result.get("perturbations", {}).items()
+                           if v and not isinstance(v, bool))
+        figs["excursion"] = str(_save(fig, outdir / f"verify_{stem}_excursion.png",
+                                      f"{system}{f' ({active})' if active else ''}: how far each flight strayed, "
+                                      f"{result['num']} states (dotted: median, dashed: p95)"))
+
+    # 4. On S^2: initial configurations of the failures, front and back hemispheres.
     if system == "sphere":
         s = speeds[-1]
         basis_f, light = _view_and_light((1.0, -0.6, 0.5))
