@@ -164,6 +164,65 @@ def test_at_rank_3_the_cascade_gives_up_yaw_and_keeps_its_thrust_direction_loop_
     assert checked >= 100
 
 
+
+@pytest.mark.parametrize("controller", ["lee", "tilt", "homtrack_rates"])
+def test_at_rank_3_every_controller_gives_up_yaw_as_the_cascade_does(controller, rng):
+    """With ``give_up_yaw`` (the default) a baseline on the X2-like model commands the vehicle's
+    own attitude turned by the shortest arc onto ``b3_c`` (no yaw error), and MuJoCo's angular
+    acceleration perpendicular to ``b3`` is the one its torque asks for: only yaw is given up.
+    Without it the mixer drops the yaw of the torque, and the perpendicular part is not kept."""
+    from homtrack.mujoco.multirotor import _own_heading, _state
+    from homtrack.quadrotor import CONTROLLERS
+    from homtrack.quadrotor.control import _outer_loop, _shortest_arc
+    from homtrack.quadrotor.flatness import _attitude_jets, _heading_jets, _unit_jets
+
+    model = hm.load("x2")
+    model.opt.density, model.opt.viscosity = 0.0, 0.0
+    v = hm.multirotor(model)
+    ref = Hover((0.0, 0.0, 1.0), heading=0.7)
+    wrench, gains_cls = CONTROLLERS[controller]
+    gains = gains_cls()
+    fair = hm.MultirotorController(model, ref, controller=controller, vehicle=v)
+    naive = hm.MultirotorController(model, ref, controller=controller, vehicle=v, give_up_yaw=False)
+    data = mujoco.MjData(model)
+    J = np.asarray(v.J)
+    checked, naive_off = 0, 0.0
+    for _ in range(100):
+        axis = np.array([*rng.normal(size=2), 0.0])
+        angle = rng.uniform(0, 0.05)
+        q = np.concatenate([[np.cos(angle / 2)], np.sin(angle / 2) * axis / np.linalg.norm(axis)])
+        data.qpos[:] = np.concatenate([[0, 0, 1] + 0.02 * rng.normal(size=3), q])
+        data.qvel[:] = np.concatenate([0.05 * rng.normal(size=3), 0.05 * rng.normal(size=3)])
+        mujoco.mj_forward(model, data)
+        g, xi = _state(v, fair.layout, jnp.asarray(data.qpos), jnp.asarray(data.qvel))
+        jets = ref(jnp.asarray(0.0))
+        psi = _own_heading(v, gains, g, xi, jets)
+        own = (jets[0], (psi, 0.0, 0.0))
+        (F, F1, F2), *_ = _outer_loop(v, gains.kx, gains.kv, g, xi, own, gains.thrust_limit)
+        Rc = np.asarray(_attitude_jets(_unit_jets(F, F1, F2), _heading_jets(own[1]))[0])
+        R = np.asarray(g[1])
+        np.testing.assert_allclose(Rc, np.asarray(_shortest_arc(R[:, 2], Rc[:, 2])) @ R, atol=1e-9)  # no yaw error
+        f, M = wrench(v, gains, g, xi, own)
+        T = np.asarray(v.mix(f, M))
+        if np.any(T <= 1e-9) or np.any(T >= 13 - 1e-9):
+            continue
+        Om = data.qvel[3:]
+        b3 = R[:, 2]
+        perp = lambda w: w - (w @ b3) * b3  # noqa: E731
+        want = perp(R @ np.linalg.solve(J, np.asarray(M) - np.cross(Om, J @ Om)))
+        for ctrl, kept in ((fair, True), (naive, False)):
+            data.ctrl[:] = ctrl.command(model, data)
+            mujoco.mj_forward(model, data)
+            got = perp(R @ data.qacc[3:])
+            if kept:
+                np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-9)
+            else:
+                naive_off = max(naive_off, float(np.abs(got - want).max()))
+        checked += 1
+    assert checked >= 50
+    assert naive_off > 1e-3  # the mixer's dropped yaw moves the tilt too (the heading 0.7 rad off)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["x2", "crazyflie"])
 def test_both_models_recover_from_100_random_attitudes_at_their_own_limits(name, rng):

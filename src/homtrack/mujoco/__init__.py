@@ -27,12 +27,12 @@ from typing import Any
 
 from homtrack.mujoco.control import SatelliteController, TrackingController, design_gains, mass_matrix
 from homtrack.mujoco.joints import JointLayout, from_group, layout, to_group, to_velocity
-from homtrack.mujoco.multirotor import Multirotor, MultirotorController, hover_states, multirotor
+from homtrack.mujoco.multirotor import Multirotor, MultirotorController, hover_states, multirotor, producible_torque
 from homtrack.mujoco.rollout import MujocoRollout, rollout
 
 __all__ = ["TrackingController", "SatelliteController", "rollout", "MujocoRollout", "load", "model_path",
            "MODELS", "layout", "to_group", "from_group", "to_velocity", "JointLayout", "mass_matrix", "design_gains",
-           "QUADROTORS", "ARMS", "Multirotor", "MultirotorController", "multirotor", "hover_states"]
+           "QUADROTORS", "ARMS", "Multirotor", "MultirotorController", "multirotor", "hover_states", "producible_torque"]
 
 MODELS = ("satellite", "aerial_robot", "double_pendulum", "gimbal")
 QUADROTORS = ("x2", "crazyflie")

@@ -21,6 +21,9 @@ its own. The mixer then gives yaw up entirely, and the cascade spends the angula
 about ``b3`` (which its thrust-direction loop leaves free) on keeping its torque producible
 (``yaw_constraint`` of :func:`~homtrack.quadrotor.cascade_wrench`), so the thrust direction still
 obeys Corollary 1's error system exactly while the rotors are unsaturated; the heading drifts.
+:class:`MultirotorController` flies the other controllers the same way by default: the vehicle's
+own heading as their heading command, and their torque made producible by
+:func:`producible_torque`.
 """
 
 from __future__ import annotations
@@ -35,7 +38,7 @@ import numpy as np
 from homtrack.core.shapes import Array
 from homtrack.mujoco.checks import _check_model, check_data
 from homtrack.mujoco.joints import layout, to_group
-from homtrack.quadrotor.control import CONTROLLERS, check_gains
+from homtrack.quadrotor.control import CONTROLLERS, _outer_loop, _shortest_arc, check_gains
 from homtrack.quadrotor.flatness import FlatReference, flat_state
 from homtrack.quadrotor.plant import MIXERS, mix_thrusts
 
@@ -238,6 +241,30 @@ def _state(vehicle: Multirotor, lay, qpos: Array, qvel: Array):
     return (xo + R @ c, R), jnp.concatenate([qvel[:3] + R @ jnp.cross(Om, c), Om])
 
 
+def _own_heading(vehicle: Multirotor, gains: Any, g, xi: Array, jets) -> Array:
+    """The heading angle ``psi`` (rad) whose command attitude is the vehicle's own attitude turned
+    by the shortest arc from ``b3`` to the commanded ``b3_c``: then the controller sees no yaw
+    error, only tilt. (``b1_c`` is the heading projected orthogonally to ``b3_c``; the horizontal
+    ``h = u - (u_z / b3c_z) b3_c`` projects onto any ``u`` orthogonal to ``b3_c``.)"""
+    (F, _, _), _, b3, _, _ = _outer_loop(vehicle, gains.kx, gains.kv, g, xi, jets, gains.thrust_limit)
+    b3c = F / jnp.linalg.norm(F)
+    u = _shortest_arc(b3, b3c) @ g[1][:, 0]
+    z = jnp.where(jnp.abs(b3c[2]) > 1e-9, b3c[2], 1e-9)  # a horizontal thrust command: any heading
+    h = u - (u[2] / z) * b3c
+    return jnp.arctan2(h[1], h[0])
+
+
+def producible_torque(J: Any, M: Array, c: Array) -> Array:
+    """The torque ``M (3,)`` (N m, body) made producible at rank 3 (``c . M = 0``, ``c`` the
+    :attr:`Multirotor.yaw_constraint`) by changing only the angular acceleration about ``b3``:
+    ``M - (c . M) / (c . J e3) J e3``, with ``J (3, 3)`` about the centre of mass (kg m^2). The
+    angular acceleration perpendicular to ``b3`` is the one ``M`` asked for, exactly: what the
+    cascade's ``yaw_constraint`` does, for any controller's torque."""
+    Je3 = jnp.asarray(J)[:, 2]
+    c = jnp.asarray(c)
+    return M - (c @ M) / (c @ Je3) * Je3
+
+
 class MultirotorController:
     """One of :data:`homtrack.quadrotor.CONTROLLERS` flying a MuJoCo multirotor along a
     :class:`~homtrack.quadrotor.FlatReference` of its centre of mass, through the vehicle's mixer.
@@ -248,6 +275,12 @@ class MultirotorController:
         controller: ``"homtrack"`` (the cascade, default), ``"lee"``, ``"tilt"`` or
             ``"homtrack_rates"``; ``gains``: its gains class (default: the class's defaults).
         vehicle: a :class:`Multirotor` (default ``multirotor(model)``).
+        give_up_yaw: at rank 3, fly every controller as the cascade flies (``True``, default):
+            its heading command is the vehicle's own (:func:`_own_heading`: the command
+            attitude is the shortest turn of the thrust axis onto ``b3_c``), and its torque is made producible
+            by changing only its angular acceleration about ``b3`` (:func:`producible_torque`), so its
+            tilt loop runs as designed. ``False`` leaves the yaw to the mixer, which drops it
+            (the cascade gives yaw up either way).
 
     ``data.ctrl[:] = controller.command(model, data)`` in ``mujoco.set_mjcb_control`` is the
     continuous-time loop; :func:`homtrack.mujoco.rollout` runs it continuously or held. Errors
@@ -259,7 +292,7 @@ class MultirotorController:
     writes: ClassVar[str] = "ctrl"
 
     def __init__(self, model: Any, reference: FlatReference, *, controller: str = "homtrack", gains: Any = None,
-                 vehicle: Multirotor | None = None) -> None:
+                 vehicle: Multirotor | None = None, give_up_yaw: bool = True) -> None:
         gains = check_gains(controller, gains)
         wrench = CONTROLLERS[controller][0]
         if not isinstance(reference, FlatReference):
@@ -272,10 +305,16 @@ class MultirotorController:
         vehicle, lay = self.vehicle, self.layout
         c = vehicle.yaw_constraint
         extra = {} if c is None or controller != "homtrack" else {"yaw_constraint": jnp.asarray(c)}
+        yawless = c is not None and controller != "homtrack" and bool(give_up_yaw)
 
         def one(t, qpos, qvel):
             g, xi = _state(vehicle, lay, qpos, qvel)
-            f, M = wrench(vehicle, gains, g, xi, reference(t), **extra)
+            jets = reference(t)
+            if yawless:
+                jets = (jets[0], (_own_heading(vehicle, gains, g, xi, jets), 0.0 * jets[1][1], 0.0 * jets[1][2]))
+            f, M = wrench(vehicle, gains, g, xi, jets, **extra)
+            if yawless:
+                M = producible_torque(vehicle.J, M, c)
             return vehicle.to_ctrl(vehicle.mix(f, M))
 
         def errors(t, qpos, qvel):
