@@ -56,6 +56,7 @@ def test_the_settling_time_is_the_free_responses_and_the_specification_round_tri
     (lambda: Spec.from_settling(-1.0), "settling_time"), (lambda: Spec.from_settling(1.0, 1.2), "overshoot"),
     (lambda: design.lie(SO3(), -np.eye(3), Spec(1.0)), "inertia"),
     (lambda: design.quadrotor(Spec(5.0), Spec(3.0), Spec(2.0)), "tilt.frequency"),
+    (lambda: design.quadrotor(Spec(2.0), Spec(9.0), Spec(4.0), flip_stiffness=-1.0), "flip_stiffness"),
     (lambda: design.sphere(2.0), "spec"),
 ])
 def test_bad_specifications_are_refused_naming_the_argument(bad, match):
@@ -165,14 +166,16 @@ def test_an_so3_design_settles_as_specified_in_the_nonlinear_closed_loop():
 
 # --- the quadrotor -------------------------------------------------------------------------
 
-def test_the_quadrotor_cascade_linearises_to_its_three_loops():
+@pytest.mark.parametrize("flip_stiffness", [0.0, 3.0])
+def test_the_quadrotor_cascade_linearises_to_its_three_loops(flip_stiffness):
     """The 12-state closed loop (cascade, Hummingbird, rotors unsaturated) linearised at hover
     by automatic differentiation of the plant and controller: its eigenvalues are the position,
-    tilt and yaw loops' poles."""
+    tilt and yaw loops' poles, stiffened beyond a quarter turn or not."""
     from homtrack.quadrotor import Hover, cascade_wrench, hummingbird
 
     pos, tilt, yaw = Spec(2.0, 0.9), Spec(12.0, 0.8), Spec(5.0, 1.0)
-    d = design.quadrotor(pos, tilt, yaw)
+    d = design.quadrotor(pos, tilt, yaw, flip_stiffness=flip_stiffness)
+    assert d.gains["gains"].flip_stiffness == flip_stiffness
     quad, gains, ref = hummingbird(), d.gains["gains"], Hover((0.0, 0.0, 1.0))
     jets = ref(jnp.asarray(0.0))
     x_d = jnp.asarray((0.0, 0.0, 1.0))

@@ -182,7 +182,8 @@ def test_stiffened_beyond_a_quarter_turn_the_saturated_cascade_turns_over_sooner
                          t_final=10.0, dt=5e-3, save_every=4)
         upright = np.asarray(out.thrust_direction_error) < np.pi / 2
         runs[a] = dict(turned=np.argmax(upright, 0) * 4 * 5e-3, strayed=np.asarray(out.position_error).max(0),
-                       final=np.asarray(out.position_error)[-1], fell=np.asarray(out.x_d[:, 2][:, None] - out.x[..., 2]).max(0))
+                       final=np.asarray(out.position_error)[-1],
+                       fell=np.asarray(out.x_d[:, 2][:, None] - out.x[..., 2]).max(0))
         assert upright[-1].all() and (runs[a]["final"] < 0.02).all()
     plain, flip = runs[0.0], runs[3.0]
     assert np.median(flip["turned"]) < 0.8 * np.median(plain["turned"])

@@ -305,13 +305,15 @@ def lie(group: Any, inertia: Any, spec: Spec, *, split: float = 0.01) -> Design:
 
 
 def quadrotor(position: Spec | tuple[Spec, Spec, Spec], tilt: Spec, yaw: Spec, *,
-              thrust_limit: tuple[float, float] | None = None) -> Design:
+              thrust_limit: tuple[float, float] | None = None, flip_stiffness: float = 0.0) -> Design:
     """:class:`~homtrack.quadrotor.CascadeGains` from three loops' specifications: ``position``
     (one per axis, or the same for all: ``kx = w^2``, ``kv = 2 z w``), the thrust direction's S^2
     loop ``tilt`` (Corollary 1 with unit mass: ``kp = w^2``, ``kd = 2 z w``) and ``yaw``. The
     cascade's linearisation at hover is block-triangular (the thrust-direction and yaw errors
     obey their own autonomous systems; the position error is driven by them), so its 12
-    eigenvalues are the loops': position (3 modes), tilt (2), yaw (1)."""
+    eigenvalues are the loops': position (3 modes), tilt (2), yaw (1). ``flip_stiffness`` (>= 0)
+    stiffens the thrust direction's potential beyond a quarter turn only
+    (:class:`~homtrack.quadrotor.CascadeGains`), which leaves the linearisation as designed."""
     from homtrack.quadrotor import CascadeGains
 
     pos = (position,) * 3 if isinstance(position, Spec) else tuple(position)
@@ -319,12 +321,15 @@ def quadrotor(position: Spec | tuple[Spec, Spec, Spec], tilt: Spec, yaw: Spec, *
         if len(s) != (3 if name == "position" else 1) or not all(isinstance(x, Spec) for x in s):
             raise ValueError(f"{name} must be a homtrack.design.Spec" + (" or three of them" if name == "position"
                                                                         else "") + f", got {s!r}")
+    if not flip_stiffness >= 0.0:
+        raise ValueError(f"flip_stiffness must be >= 0, got {flip_stiffness}")
     if tilt.frequency <= max(p.frequency for p in pos):
         raise ValueError("tilt.frequency must exceed every position frequency: the thrust direction's loop is the "
                          "cascade's inner loop")
     gains = CascadeGains(kx=tuple(p.frequency**2 for p in pos), kv=tuple(2 * p.damping * p.frequency for p in pos),
                          kp=tilt.frequency**2, kd=2 * tilt.damping * tilt.frequency, k_psi=yaw.frequency**2,
-                         k_psi_d=2 * yaw.damping * yaw.frequency, thrust_limit=thrust_limit)
+                         k_psi_d=2 * yaw.damping * yaw.frequency, thrust_limit=thrust_limit,
+                         flip_stiffness=float(flip_stiffness))
     specs = list(pos) + [tilt, tilt, yaw]
     eig = np.concatenate([s.poles for s in specs])
     return Design({"gains": gains}, eig, np.array([s.settling_time for s in specs]),

@@ -276,11 +276,11 @@ class MultirotorController:
             ``"homtrack_rates"``; ``gains``: its gains class (default: the class's defaults).
         vehicle: a :class:`Multirotor` (default ``multirotor(model)``).
         give_up_yaw: at rank 3, fly every controller as the cascade flies (``True``, default):
-            its heading command is the vehicle's own (:func:`_own_heading`: the command
-            attitude is the shortest turn of the thrust axis onto ``b3_c``), and its torque is made producible
-            by changing only its angular acceleration about ``b3`` (:func:`producible_torque`), so its
-            tilt loop runs as designed. ``False`` leaves the yaw to the mixer, which drops it
-            (the cascade gives yaw up either way).
+            its heading command is the vehicle's own (the command attitude is the vehicle's
+            attitude turned by the shortest arc onto ``b3_c``, so there is no yaw error), and its
+            torque is made producible by changing only its angular acceleration about ``b3``
+            (:func:`producible_torque`), so its tilt loop runs as designed. ``False`` leaves the
+            yaw to the mixer, which drops it (the cascade gives yaw up either way).
 
     ``data.ctrl[:] = controller.command(model, data)`` in ``mujoco.set_mjcb_control`` is the
     continuous-time loop; :func:`homtrack.mujoco.rollout` runs it continuously or held. Errors

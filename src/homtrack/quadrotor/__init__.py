@@ -37,10 +37,9 @@ autonomous error system of Corollary 1 (eq. ``mechanical_error_dynamics`` on S^2
 asks for, including from upside down. ``CascadeGains(flip_stiffness=a)`` replaces eq.
 ``sphere_navigation`` by another navigation function, stiffer only beyond a quarter turn (where
 the commanded thrust is negative and no rotor gives it); the thrust-direction error then obeys
-Theorem 1's error system with that potential, with the same guarantee. The yaw error obeys the damped pendulum on S^1 where
-``|b3 x heading|^2 >= 0.4`` (not wherever the heading frame is defined: nearer the heading the
-loop is blended with spin damping). The
-position loop and the cascade as a whole carry **no** proof here: their convergence (and what
+Theorem 1's error system with that potential, with the same guarantee. The yaw error obeys
+the damped pendulum on S^1 where ``|b3 x heading|^2 >= 0.4`` (not wherever the heading frame
+is defined: nearer the heading the loop is blended with spin damping). The position loop and the cascade as a whole carry **no** proof here: their convergence (and what
 rotor saturation does to it) is measured, not claimed. The heading is undefined where ``b3`` is
 parallel to ``(cos psi, sin psi, 0)`` (the thrust axis horizontal along the heading), as in
 Lee 2010; near there the yaw loop is handed over to damping.
