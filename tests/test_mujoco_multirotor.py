@@ -34,12 +34,34 @@ COMPOSITE = """
 </actuator></mujoco>"""
 
 
+# MuJoCo Menagerie's Crazyflie 2 (bitcraze_crazyflie_2/cf2.xml) as written there, its meshes left
+# out: a body thrust and three pure body moments, all at one site at the centre of mass
+CF2_WRENCH = """<mujoco model="cf2">
+  <option integrator="RK4" density="1.225" viscosity="1.8e-5"/>
+  <compiler inertiafromgeom="false" autolimits="true"/>
+  <worldbody>
+    <body name="cf2" pos="0 0 0.1">
+      <freejoint/>
+      <inertial pos="0 0 0" mass="0.027" diaginertia="2.3951e-5 2.3951e-5 3.2347e-5"/>
+      <geom type="box" size="0.03 0.03 0.01" contype="0" conaffinity="0"/>
+      <site name="actuation" size="0.001"/>
+    </body>
+  </worldbody>
+  <actuator>
+    <motor ctrlrange="0 0.35" gear="0 0 1 0 0 0" site="actuation" name="body_thrust"/>
+    <motor ctrlrange="-0.00001 0.00001" gear="0 0 0 -1 0 0" site="actuation" name="x_moment"/>
+    <motor ctrlrange="-0.00001 0.00001" gear="0 0 0 0 -1 0" site="actuation" name="y_moment"/>
+    <motor ctrlrange="-0.00001 0.00001" gear="0 0 0 0 0 -1" site="actuation" name="z_moment"/>
+  </actuator>
+</mujoco>"""
+
+
 def _models():
     return {"x2": hm.load("x2"), "crazyflie": hm.load("crazyflie"),
-            "composite": mujoco.MjModel.from_xml_string(COMPOSITE)}
+            "composite": mujoco.MjModel.from_xml_string(COMPOSITE), "cf2": mujoco.MjModel.from_xml_string(CF2_WRENCH)}
 
 
-@pytest.mark.parametrize("name", ["x2", "crazyflie", "composite"])
+@pytest.mark.parametrize("name", ["x2", "crazyflie", "composite", "cf2"])
 def test_the_vehicle_read_from_the_model_is_mujocos_mass_matrix_and_actuator_forces(name, rng):
     """Mass, centre of mass and full inertia against MuJoCo's mass matrix of the free joint
     (``M_vv = m I``, ``M_vw = -m hat(c)``, ``M_ww = J_c + m hat(c)^T hat(c)`` at the identity), and
@@ -71,7 +93,8 @@ def test_the_vehicle_read_from_the_model_is_mujocos_mass_matrix_and_actuator_for
 
 
 def test_the_ranges_and_ranks_read_from_the_models():
-    x2, cf, comp = (hm.multirotor(m) for m in _models().values())
+    x2, cf, comp, cf2 = (hm.multirotor(m) for m in _models().values())
+    assert cf2.max_thrust == pytest.approx(0.35) and cf2.upper[1:] == (1e-5,) * 3
     assert not x2.yaw and cf.yaw and comp.yaw
     np.testing.assert_allclose(x2.yaw_constraint, [-0.0201 / 0.18, 0.0, 1.0], atol=1e-12)
     assert x2.max_thrust == pytest.approx(52.0) and cf.max_thrust == pytest.approx(4 * 0.14375)
@@ -80,7 +103,7 @@ def test_the_ranges_and_ranks_read_from_the_models():
     np.testing.assert_allclose(np.asarray(comp.allocation)[0], [1.0, 1.0, 2.0, 1.0])
 
 
-@pytest.mark.parametrize("name", ["x2", "crazyflie", "composite"])
+@pytest.mark.parametrize("name", ["x2", "crazyflie", "composite", "cf2"])
 def test_the_mixer_realises_every_feasible_wrench(name, rng):
     """Feasible actuator forces' wrench ``A T`` is realised exactly by the mixer (at rank 3 its
     thrust and roll and pitch torques; yaw follows the allocation)."""
@@ -93,6 +116,60 @@ def test_the_mixer_realises_every_feasible_wrench(name, rng):
         T = np.asarray(v.mix(jnp.asarray(w[0]), jnp.asarray(w[1:])))
         assert np.all(T >= lo - 1e-12) and np.all(T <= hi + 1e-12)
         np.testing.assert_allclose((A @ T)[rows], w[rows], rtol=1e-10, atol=1e-12)
+
+
+def test_a_thrust_and_three_body_moments_mix_channel_by_channel_tilt_first(rng):
+    """Menagerie's Crazyflie 2 (a body thrust and three body moments): each actuator one
+    wrench component. Beyond the moment limits the roll and pitch torque keeps its direction
+    (scaled into its box), and thrust and yaw torque are clipped, each on its own."""
+    v = hm.multirotor(_models()["cf2"])
+    assert v.channels == (0, 1, 2, 3) and v.yaw
+    np.testing.assert_array_equal(np.asarray(v.allocation), np.diag([1.0, -1.0, -1.0, -1.0]))
+    A = np.asarray(v.allocation)
+    for _ in range(200):
+        f = rng.uniform(-0.2, 0.6)
+        M = rng.normal(size=3) * 3e-5
+        T = np.asarray(v.mix(jnp.asarray(f), jnp.asarray(M)))
+        assert np.all(T >= np.asarray(v.lower) - 1e-15) and np.all(T <= np.asarray(v.upper) + 1e-15)
+        got = A @ T
+        assert got[0] == pytest.approx(np.clip(f, 0.0, 0.35), abs=1e-15)
+        assert got[3] == pytest.approx(np.clip(M[2], -1e-5, 1e-5), abs=1e-18)
+        k = min(1.0, 1e-5 / np.abs(M[:2]).max())
+        np.testing.assert_allclose(got[1:3], k * M[:2], rtol=1e-12, atol=1e-20)
+
+
+def test_pure_moment_actuators_beside_thrusters_are_refused():
+    xml = CF2_WRENCH.replace('<motor ctrlrange="0 0.35" gear="0 0 1 0 0 0" site="actuation" name="body_thrust"/>',
+                             '<motor ctrlrange="0 0.2" gear="0 0 1 0 0 0" site="actuation" name="a"/>'
+                             '<motor ctrlrange="0 0.2" gear="0 0 1 0 0 0" site="actuation" name="b"/>')
+    with pytest.raises(ValueError, match="pure body-moment actuators"):
+        hm.multirotor(mujoco.MjModel.from_xml_string(xml))
+
+
+@pytest.mark.slow
+def test_menageries_crazyflie_flies_on_gains_designed_for_its_moment_limits():
+    """Its moments are limited to 1e-5 N m (0.42 rad/s^2 of roll): with the Hummingbird's gains no
+    controller keeps it in the air even from a 0.1 rad tilt, and gains designed for its authority
+    (``design.quadrotor``: position 0.5 rad/s, tilt 2 rad/s) bring 20 such starts to hover."""
+    from homtrack import design
+    from homtrack.design import Spec
+
+    model = _models()["cf2"]
+    rng = np.random.default_rng(1)
+    n = 20
+    qpos = np.zeros((n, 7))
+    qpos[:, :3] = [0.0, 0.0, 1.0] + 0.1 * rng.normal(size=(n, 3))
+    ang = 0.1 * rng.normal(size=(n, 3))
+    th = np.linalg.norm(ang, axis=1, keepdims=True)
+    qpos[:, 3:4], qpos[:, 4:] = np.cos(th / 2), np.sin(th / 2) * ang / th
+    qvel = np.zeros((n, 6))
+    fast = hm.rollout(model, hm.MultirotorController(model, Hover((0.0, 0.0, 1.0))), qpos, qvel, t_final=10.0,
+                      control_dt=0.002)
+    assert fast.position_error[-1].min() > 10.0  # fallen
+    gains = design.quadrotor(Spec(0.5, 1.0), Spec(2.0, 0.9), Spec(1.0, 1.0)).gains["gains"]
+    slow = hm.rollout(model, hm.MultirotorController(model, Hover((0.0, 0.0, 1.0)), gains=gains), qpos, qvel,
+                      t_final=20.0, control_dt=0.002)
+    assert slow.converged(0.02).all() and slow.position_error.max() < 2.0, slow.position_error[-1].max()
 
 
 def test_the_crazyflie_model_is_homtrack_quadrotors_crazyflie(rng):

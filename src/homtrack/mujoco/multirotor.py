@@ -11,6 +11,10 @@ them. :func:`multirotor` reads from the model what the cascade needs:
   the centre of mass (N m) of actuator forces ``T (n,)`` (N), from each actuator's site and gear;
 * the thrust range of each actuator, from ``ctrlrange``, ``forcerange`` and the gain.
 
+Actuators may instead be one body thrust and three pure body moments (MuJoCo Menagerie's
+Crazyflie 2): each drives one wrench component (:attr:`Multirotor.channels`), and the mixer works
+component by component.
+
 With ``x`` the centre of mass, ``m x_ddot = f b3 - m g0 e3`` and ``J Omega_dot = M - Omega x J
 Omega`` hold as in :mod:`homtrack.quadrotor`, so the cascade, Lee's controller and the
 tilt-prioritised law run unchanged on the model (:class:`MultirotorController`).
@@ -100,6 +104,8 @@ class Multirotor:
         -1)``: no force, no torque); a wrench whose least-norm forces leave the limits is
         realised along it where some shift fits. With more actuators than the wrench has rows,
         "feasible" means the least-norm forces are within the limits."""
+        if self.channels is not None:
+            return self._mix_channels(f, M)
         lo, hi = jnp.asarray(self.lower), jnp.asarray(self.upper)
         Ainv = self.right_inverse()
         T = mix_thrusts(Ainv, lo, hi, f, M, self.mixer)
@@ -112,6 +118,36 @@ class Multirotor:
         lam_lo, lam_hi = jnp.max(jnp.minimum(a, b)), jnp.min(jnp.maximum(a, b))
         shifted = exact + jnp.clip(0.0, lam_lo, lam_hi) * n
         return jnp.where(lam_lo <= lam_hi, shifted, T)
+
+    @property
+    def channels(self) -> tuple[int, ...] | None:
+        """Where each actuator drives one wrench component alone and each component has one
+        actuator (Menagerie's Crazyflie 2: a body thrust and three body moments at one site),
+        the component of each actuator (0 thrust, 1-3 the torque about x, y, z); else ``None``."""
+        A = np.asarray(self.allocation)
+        nonzero = np.abs(A) > 0
+        if A.shape[1] != 4 or not (nonzero.sum(axis=0) == 1).all() or not (nonzero.sum(axis=1) == 1).all():
+            return None
+        return tuple(int(np.flatnonzero(col)[0]) for col in nonzero.T)
+
+    def _mix_channels(self, f: Array, M: Array) -> Array:
+        """Actuator forces for independent channels: the torque about x and y scaled together into
+        its box (its direction kept: the thrust direction's loop first), the thrust and the yaw
+        torque each clipped into theirs. Exact whenever feasible."""
+        A = np.asarray(self.allocation)
+        rows = np.asarray(self.channels)
+        a = A[rows, np.arange(4)]  # wrench component = a * actuator force
+        lo_w = np.minimum(a * np.asarray(self.lower), a * np.asarray(self.upper))
+        hi_w = np.maximum(a * np.asarray(self.lower), a * np.asarray(self.upper))
+        lo_c, hi_c = np.empty(4), np.empty(4)  # the bounds per wrench component
+        lo_c[rows], hi_c[rows] = lo_w, hi_w
+        w = jnp.concatenate([jnp.reshape(f, (1,)), M])
+        tilt = w[1:3]
+        room = jnp.where(tilt > 0, hi_c[1:3] / jnp.where(tilt > 0, tilt, 1.0),
+                         jnp.where(tilt < 0, lo_c[1:3] / jnp.where(tilt < 0, tilt, 1.0), jnp.inf))
+        k = jnp.clip(jnp.min(room), 0.0, 1.0)
+        wc = jnp.concatenate([jnp.clip(w[:1], lo_c[:1], hi_c[:1]), k * tilt, jnp.clip(w[3:], lo_c[3:], hi_c[3:])])
+        return wc[jnp.asarray(rows)] / jnp.asarray(a)
 
     def _null_direction(self) -> np.ndarray | None:
         """The allocation's null direction at rank 3 with four actuators, every entry nonzero (else ``None``)."""
@@ -192,8 +228,10 @@ def multirotor(model: Any, *, mixer: str = "tilt_first") -> Multirotor:
         Rs = Rb.T @ data.site_xmat[site].reshape(3, 3)
         gear = model.actuator_gear[a]
         force, moment = Rs @ gear[:3], Rs @ gear[3:]
-        if force[2] <= 0 or np.linalg.norm(force[:2]) > 1e-9 * np.linalg.norm(force):
-            raise ValueError(f"{name}: a thruster pushes along the body's +z axis; its force per unit is {force}")
+        pure_moment = np.linalg.norm(force) == 0 and np.linalg.norm(moment) > 0  # a body moment (Menagerie's cf2)
+        if not pure_moment and (force[2] <= 0 or np.linalg.norm(force[:2]) > 1e-9 * np.linalg.norm(force)):
+            raise ValueError(f"{name}: a thruster pushes along the body's +z axis (or an actuator is a pure body "
+                             f"moment); its force per unit is {force}, its moment {moment}")
         lever = (data.site_xpos[site] - xb) @ Rb - com
         cols.append(np.concatenate([[force[2]], np.cross(lever, force) + moment]))
         gain = float(model.actuator_gainprm[a, 0])
@@ -220,8 +258,13 @@ def multirotor(model: Any, *, mixer: str = "tilt_first") -> Multirotor:
     vehicle = Multirotor(model.body(body).name or f"body {body}", mass, tuple(com), tuple(map(tuple, J)),
                          float(-g[2]), tuple(map(tuple, A)), tuple(lower), tuple(upper),
                          tuple(gains), yaw, mixer)
+    moments = np.abs(A[0]) == 0
+    if moments.any() and vehicle.channels is None:
+        raise ValueError("pure body-moment actuators fly only as one thrust and three moments (one actuator a "
+                         f"wrench component, as Menagerie's Crazyflie 2); this allocation mixes them with thrusters"
+                         f"\nA =\n{A}")
     d = vehicle.right_inverse()[:, 0]
-    if np.any(d <= 0):
+    if vehicle.channels is None and np.any(d <= 0):
         raise ValueError("the centre of mass is outside the thrusters' support: hovering needs some actuator "
                          f"below zero thrust (per newton of collective thrust: {d})")
     if not np.all(np.isfinite(vehicle.upper)):
