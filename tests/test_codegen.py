@@ -201,6 +201,10 @@ def test_satellite_and_quadrotor_exports_equal_jax_upside_down(rng):
     meas = np.concatenate([rng.normal(size=(n, 3)), Rq.reshape(n, 9), rng.normal(size=(n, 6))], 1)
     sample = rng.normal(size=(n, 18))
     gains = np.tile(exports.quadrotor_gains(), (n, 1))
+    with pytest.raises(ValueError, match="flip_stiffness must be >= 0"):
+        exports.quadrotor_gains(gains=hq.CascadeGains(flip_stiffness=-1.0))
+    with pytest.raises(ValueError, match="gains must be a CascadeGains"):
+        exports.quadrotor_gains(gains=hq.LeeGains())
     # every other row with the navigation function stiffened beyond a quarter turn
     gains[::2] = exports.quadrotor_gains(gains=hq.CascadeGains(flip_stiffness=3.0))
     assert _compare(quad, [np.zeros((n, 8)), sample, meas, gains], cquad) <= TOL

@@ -211,13 +211,14 @@ def _runtime_gains(gains_cls) -> list[str]:
 
 def quadrotor_gains(controller: str = "homtrack", gains=None, quad=None) -> np.ndarray:
     """The ``gains`` input of :func:`quadrotor`'s export for a gains object and vehicle; a
-    ``ValueError`` for gains with a ``thrust_limit``, which the export does not have."""
-    from homtrack.quadrotor.control import CONTROLLERS
+    ``ValueError`` for gains that :func:`homtrack.quadrotor.check_gains` refuses, or with a
+    ``thrust_limit``, which the export does not have."""
+    from homtrack.quadrotor.control import CONTROLLERS, check_gains
     from homtrack.quadrotor.plant import Quadrotor
 
     quad = Quadrotor() if quad is None else quad
-    _, gains_cls = CONTROLLERS[controller]
-    gains = gains_cls() if gains is None else gains
+    gains = check_gains(controller, gains)
+    gains_cls = CONTROLLERS[controller][1]
     if gains.thrust_limit is not None:
         raise ValueError("gains.thrust_limit must be None: the exported quadrotor controller has no thrust-vector limit")
     return np.concatenate([np.atleast_1d(np.asarray(getattr(gains, n), float)) for n in _runtime_gains(gains_cls)]
