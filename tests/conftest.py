@@ -283,9 +283,21 @@ def pytest_collection_modifyitems(config, items):
 _low_level_programs_cached = True  # collection may have compiled
 
 
+_current_file = None
+
+
 @pytest.hookimpl(tryfirst=True)
 def pytest_runtest_setup(item):
-    global _low_level_programs_cached
+    global _low_level_programs_cached, _current_file
+    # Each compiled program holds about three memory mappings; a worker that kept every program of
+    # half the suite neared the kernel's limit (vm.max_map_count, 65530), and XLA then failed to
+    # compile ("Cannot allocate memory") or aborted. A worker keeps one file's programs at a time.
+    if item.path != _current_file:
+        if _current_file is not None:
+            import jax
+
+            jax.clear_caches()
+        _current_file = item.path
     if not _LOW_OPTIMISATION:
         return
     if not _is_optimized(item):
